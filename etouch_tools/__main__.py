@@ -1,0 +1,3 @@
+from etouch_tools.cli import main
+
+main()

@@ -1,0 +1,260 @@
+"""The only place that knows how etouch messages are encoded (ROS 2 CDR, little-endian).
+
+General messages go through the rosbags typestore, built from the package's own `.msg`
+files. Tactile frames, the bulk of every file, also have a vectorised path: all frames of a
+session share one byte layout, so a batch encodes or decodes as one numpy structured array.
+Tests check both paths give identical bytes.
+"""
+
+from __future__ import annotations
+
+import functools
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from etouch_tools import wellknown as wk
+from etouch_tools.errors import SchemaMismatchError
+from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
+
+_MSG_NAMES = ("TactileFrame", "SkinLayout", "TouchLabel", "SpikeRaster", "EmotionEstimate", "BehaviourCommand")
+_CDR_LE_HEADER = b"\x00\x01\x00\x00"
+
+
+def msg_dir() -> Path:
+    """The directory of the `.msg` files: inside the installed package, else the source tree."""
+    installed = resources.files("etouch_tools") / "_schemas" / "etouch_msgs" / "msg"
+    if installed.is_dir():
+        return Path(str(installed))
+    source = Path(__file__).resolve().parents[2] / "schemas" / "etouch_msgs" / "msg"
+    if source.is_dir():
+        return source
+    raise FileNotFoundError("etouch_msgs .msg files are missing from the installation")
+
+
+@functools.cache
+def typestore() -> Any:
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    types: dict = {}
+    for name in _MSG_NAMES:
+        text = (msg_dir() / f"{name}.msg").read_text()
+        types.update(get_types_from_msg(text, f"etouch_msgs/msg/{name}"))
+    store.register(types)
+    return store
+
+
+@functools.cache
+def msgdef(msgtype: str) -> str:
+    """Full ros2msg schema text (what MCAP embeds): our commented `.msg`, then its dependencies."""
+    generated, _digest = typestore().generate_msgdef(msgtype, ros_version=2)
+    own = (msg_dir() / f"{msgtype.rsplit('/', 1)[-1]}.msg").read_text()
+    _main, sep, deps = generated.partition("=" * 80 + "\n")
+    return own.rstrip("\n") + "\n" + sep + deps if sep else own
+
+
+def encode(msgtype: str, **fields: Any) -> bytes:
+    """Encode one message; `header` may be given as (stamp_ns, frame_id)."""
+    store = typestore()
+    cls = store.types[msgtype]
+    if isinstance(fields.get("header"), tuple):
+        fields["header"] = make_header(*fields["header"])
+    return bytes(store.serialize_cdr(cls(**fields), msgtype))
+
+
+def decode(msgtype: str, raw: bytes | memoryview) -> Any:
+    return typestore().deserialize_cdr(raw, msgtype)
+
+
+def make_header(stamp_ns: int, frame_id: str) -> Any:
+    store = typestore()
+    Time = store.types["builtin_interfaces/msg/Time"]
+    Header = store.types["std_msgs/msg/Header"]
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=frame_id)
+
+
+def stamp_ns(header: Any) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+# -- tactile frames: vectorised path ------------------------------------------------------------
+
+
+@functools.cache
+def frame_dtype(frame_id_len: int, taxels: int, temperatures: int, electrostatics: int) -> np.dtype:
+    """numpy dtype of one CDR-encoded TactileFrame with these sizes (4-byte encapsulation first).
+
+    CDR aligns each primitive to its size, counted from the end of the encapsulation header.
+    """
+    fields: list[tuple[str, str, int]] = []
+    pos = 0
+
+    def put(name: str, fmt: str, size: int, align: int) -> None:
+        nonlocal pos
+        pos = -(-pos // align) * align
+        fields.append((name, fmt, pos + 4))
+        pos += size
+
+    put("sec", "<i4", 4, 4)
+    put("nanosec", "<u4", 4, 4)
+    put("frame_id_len", "<u4", 4, 4)
+    put("frame_id", f"S{frame_id_len}", frame_id_len, 1)  # includes the NUL
+    put("sequence", "<u8", 8, 8)
+    put("rows", "<u2", 2, 2)
+    put("cols", "<u2", 2, 2)
+    put("pressure_len", "<u4", 4, 4)
+    put("pressure", f"({taxels},)<f4", 4 * taxels, 4)
+    put("temperature_len", "<u4", 4, 4)
+    put("temperature", f"({temperatures},)<f4", 4 * temperatures, 4)
+    put("electrostatic_len", "<u4", 4, 4)
+    put("electrostatic", f"({electrostatics},)<f4", 4 * electrostatics, 4)
+    fields.insert(0, ("encapsulation", "V4", 0))
+    names, formats, offsets = zip(*fields)
+    return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": pos + 4})
+
+
+def encode_frames(block: FrameBlock, *, frame_id: str) -> tuple[np.ndarray, int]:
+    """Encode a block of frames; returns (buffer of n*itemsize bytes as uint8, itemsize)."""
+    n, rows, cols = block.pressure_kpa.shape
+    fid = frame_id.encode() + b"\x00"
+    dt = frame_dtype(len(fid), rows * cols, block.temperature_c.shape[1], block.electrostatic.shape[1])
+    out = np.zeros(n, dt)
+    out["encapsulation"] = np.frombuffer(_CDR_LE_HEADER, "V4")[0]
+    sec, nanosec = np.divmod(np.asarray(block.log_time_ns, np.int64), 1_000_000_000)
+    out["sec"], out["nanosec"] = sec, nanosec
+    out["frame_id_len"], out["frame_id"] = len(fid), fid
+    out["sequence"] = block.sequence
+    out["rows"], out["cols"] = rows, cols
+    out["pressure_len"], out["pressure"] = rows * cols, block.pressure_kpa.reshape(n, -1)
+    out["temperature_len"], out["temperature"] = block.temperature_c.shape[1], block.temperature_c
+    out["electrostatic_len"], out["electrostatic"] = block.electrostatic.shape[1], block.electrostatic
+    return out.view(np.uint8).reshape(-1), dt.itemsize
+
+
+def decode_frames(raws: list[bytes]) -> FrameBlock:
+    """Decode TactileFrame messages into one block (vectorised when their layout agrees)."""
+    if not raws:
+        raise ValueError("no messages")
+    dt = _sniff_frame_dtype(raws[0])
+    if dt is not None and all(len(r) == dt.itemsize for r in raws):
+        arr = np.frombuffer(b"".join(raws), dt)
+        if _uniform(arr, dt):
+            return _block_from_struct(arr)
+    return FrameBlock.concat([_decode_frame_slow(r) for r in raws])
+
+
+def _sniff_frame_dtype(raw: bytes) -> np.dtype | None:
+    if raw[:4] != _CDR_LE_HEADER or len(raw) < 16:
+        return None
+    fid_len = int.from_bytes(raw[12:16], "little")
+    try:
+        msg = decode(wk.MSG_TACTILE_FRAME, raw)
+    except Exception as exc:  # rosbags raises several kinds on malformed bytes
+        raise SchemaMismatchError(f"cannot decode a TactileFrame: {exc}") from None
+    dt = frame_dtype(fid_len, len(msg.pressure), len(msg.temperature), len(msg.electrostatic))
+    return dt if dt.itemsize == len(raw) else None
+
+
+def _uniform(arr: np.ndarray, dt: np.dtype) -> bool:
+    first = arr[:1]
+    return all(
+        (arr[name] == first[name]).all()
+        for name in ("frame_id_len", "pressure_len", "temperature_len", "electrostatic_len", "rows", "cols")
+    ) and bool((arr["rows"].astype(np.int64) * arr["cols"] == arr["pressure_len"]).all())
+
+
+def _block_from_struct(arr: np.ndarray) -> FrameBlock:
+    n = len(arr)
+    rows, cols = (int(arr["rows"][0]), int(arr["cols"][0])) if n else (0, 0)
+    t = arr["sec"].astype(np.int64) * 1_000_000_000 + arr["nanosec"].astype(np.int64)
+    return FrameBlock(
+        t,
+        arr["sequence"].astype(np.uint64),
+        np.ascontiguousarray(arr["pressure"]).reshape(n, rows, cols),
+        np.ascontiguousarray(arr["temperature"]),
+        np.ascontiguousarray(arr["electrostatic"]),
+    )
+
+
+def _decode_frame_slow(raw: bytes) -> FrameBlock:
+    msg = decode(wk.MSG_TACTILE_FRAME, raw)
+    if msg.rows * msg.cols != len(msg.pressure):
+        raise SchemaMismatchError(f"frame {msg.sequence}: {len(msg.pressure)} pressure values for {msg.rows}x{msg.cols}")
+    return FrameBlock(
+        np.array([stamp_ns(msg.header)], np.int64),
+        np.array([msg.sequence], np.uint64),
+        np.asarray(msg.pressure, np.float32).reshape(1, msg.rows, msg.cols),
+        np.asarray(msg.temperature, np.float32).reshape(1, -1),
+        np.asarray(msg.electrostatic, np.float32).reshape(1, -1),
+    )
+
+
+# -- layout and labels ---------------------------------------------------------------------------
+
+
+def encode_layout(layout: SkinLayout, *, stamp_ns: int, frame_id: str) -> bytes:
+    return encode(
+        wk.MSG_SKIN_LAYOUT,
+        header=(stamp_ns, frame_id),
+        sensor_model=layout.sensor_model,
+        rows=layout.rows,
+        cols=layout.cols,
+        taxel_pitch_mm=layout.taxel_pitch_mm,
+        taxel_x_mm=np.asarray(layout.taxel_x_mm, np.float32),
+        taxel_y_mm=np.asarray(layout.taxel_y_mm, np.float32),
+        pressure_unit=layout.pressure_unit,
+        pressure_full_scale=layout.pressure_full_scale,
+        temperature_names=list(layout.temperature_names),
+        temperature_unit=layout.temperature_unit,
+        electrostatic_names=list(layout.electrostatic_names),
+        electrostatic_unit=layout.electrostatic_unit,
+        sample_rate_hz=layout.sample_rate_hz,
+    )
+
+
+def decode_layout(raw: bytes) -> SkinLayout:
+    m = decode(wk.MSG_SKIN_LAYOUT, raw)
+    return SkinLayout(
+        rows=int(m.rows),
+        cols=int(m.cols),
+        sample_rate_hz=float(m.sample_rate_hz),
+        sensor_model=m.sensor_model,
+        taxel_pitch_mm=float(m.taxel_pitch_mm),
+        temperature_names=tuple(m.temperature_names),
+        electrostatic_names=tuple(m.electrostatic_names),
+        pressure_unit=m.pressure_unit,
+        pressure_full_scale=float(m.pressure_full_scale),
+        temperature_unit=m.temperature_unit,
+        electrostatic_unit=m.electrostatic_unit,
+        taxel_x_mm=tuple(float(v) for v in m.taxel_x_mm),
+        taxel_y_mm=tuple(float(v) for v in m.taxel_y_mm),
+    )
+
+
+def encode_label(label: TouchLabel, *, frame_id: str) -> bytes:
+    return encode(
+        wk.MSG_TOUCH_LABEL,
+        header=(label.start_time_ns, frame_id),
+        class_name=label.class_name,
+        class_id=label.class_id,
+        start_time_ns=label.start_time_ns,
+        end_time_ns=label.end_time_ns,
+        source=label.source,
+        gesture=label.gesture,
+    )
+
+
+def decode_label(raw: bytes) -> TouchLabel:
+    m = decode(wk.MSG_TOUCH_LABEL, raw)
+    return TouchLabel(
+        class_name=m.class_name,
+        class_id=int(m.class_id),
+        start_time_ns=int(m.start_time_ns),
+        end_time_ns=int(m.end_time_ns),
+        source=int(m.source),
+        gesture=m.gesture,
+    )

@@ -1,0 +1,147 @@
+"""In-memory forms of what a session file holds: the skin layout, blocks of frames, labels."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from etouch_tools import wellknown as wk
+from etouch_tools.errors import InvalidDataError, LayoutMismatchError
+
+
+@dataclass(frozen=True)
+class SkinLayout:
+    """Geometry and channels of one skin patch."""
+
+    rows: int
+    cols: int
+    sample_rate_hz: float
+    sensor_model: str
+    taxel_pitch_mm: float = 4.0
+    temperature_names: tuple[str, ...] = ()
+    electrostatic_names: tuple[str, ...] = ()
+    pressure_unit: str = "kPa"
+    pressure_full_scale: float = 0.0
+    temperature_unit: str = "degC"
+    electrostatic_unit: str = "1"
+    taxel_x_mm: tuple[float, ...] = ()
+    taxel_y_mm: tuple[float, ...] = ()
+
+    @classmethod
+    def canonical(cls, *, sensor_model: str = "etouch-sim-12x12") -> SkinLayout:
+        """The model's skin: 12x12 taxels, 24 thermal pads, 24 electrodes, 200 Hz."""
+        return cls(
+            rows=wk.CANONICAL_ROWS,
+            cols=wk.CANONICAL_COLS,
+            sample_rate_hz=wk.CANONICAL_SAMPLE_RATE_HZ,
+            sensor_model=sensor_model,
+            taxel_pitch_mm=4.0,
+            pressure_full_scale=200.0,
+            temperature_names=tuple(f"T{i:02d}" for i in range(wk.CANONICAL_TEMPERATURE_CHANNELS)),
+            electrostatic_names=tuple(f"E{i:02d}" for i in range(wk.CANONICAL_ELECTROSTATIC_CHANNELS)),
+        )
+
+    @property
+    def taxel_count(self) -> int:
+        return self.rows * self.cols
+
+    @property
+    def temperature_count(self) -> int:
+        return len(self.temperature_names)
+
+    @property
+    def electrostatic_count(self) -> int:
+        return len(self.electrostatic_names)
+
+    def check_block(self, block: FrameBlock) -> None:
+        """Raise LayoutMismatchError when the frames do not have this layout's shape."""
+        expected = (self.rows, self.cols, self.temperature_count, self.electrostatic_count)
+        got = (block.rows, block.cols, block.temperature_c.shape[1], block.electrostatic.shape[1])
+        if got != expected:
+            raise LayoutMismatchError(
+                f"frames are {got[0]}x{got[1]} taxels, {got[2]} temperature, {got[3]} electrostatic "
+                f"channels; the layout says {expected[0]}x{expected[1]}, {expected[2]}, {expected[3]}"
+            )
+
+
+@dataclass
+class FrameBlock:
+    """Consecutive frames as arrays, time-major: one row per frame."""
+
+    log_time_ns: np.ndarray  # (n,) int64, acquisition time
+    sequence: np.ndarray  # (n,) uint64, device frame counter
+    pressure_kpa: np.ndarray  # (n, rows, cols) float32
+    temperature_c: np.ndarray  # (n, k) float32
+    electrostatic: np.ndarray  # (n, m) float32, proximity 0-1
+
+    def __post_init__(self) -> None:
+        n = len(self.log_time_ns)
+        if not (len(self.sequence) == len(self.pressure_kpa) == len(self.temperature_c) == len(self.electrostatic) == n):
+            raise InvalidDataError("frame arrays differ in length")
+        if self.pressure_kpa.ndim != 3 or self.temperature_c.ndim != 2 or self.electrostatic.ndim != 2:
+            raise InvalidDataError("pressure must be (n, rows, cols), temperature and electrostatic (n, k)")
+
+    def __len__(self) -> int:
+        return len(self.log_time_ns)
+
+    @property
+    def rows(self) -> int:
+        return self.pressure_kpa.shape[1]
+
+    @property
+    def cols(self) -> int:
+        return self.pressure_kpa.shape[2]
+
+    def __getitem__(self, index: slice) -> FrameBlock:
+        return FrameBlock(
+            self.log_time_ns[index],
+            self.sequence[index],
+            self.pressure_kpa[index],
+            self.temperature_c[index],
+            self.electrostatic[index],
+        )
+
+    @classmethod
+    def empty(cls, layout: SkinLayout) -> FrameBlock:
+        return cls(
+            np.zeros(0, np.int64),
+            np.zeros(0, np.uint64),
+            np.zeros((0, layout.rows, layout.cols), np.float32),
+            np.zeros((0, layout.temperature_count), np.float32),
+            np.zeros((0, layout.electrostatic_count), np.float32),
+        )
+
+    @classmethod
+    def concat(cls, blocks: list[FrameBlock]) -> FrameBlock:
+        if not blocks:
+            raise InvalidDataError("no frames")
+        return cls(*(np.concatenate([getattr(b, f) for b in blocks]) for f in _BLOCK_FIELDS))
+
+    def nonfinite_rows(self) -> np.ndarray:
+        """Indices of frames holding NaN or infinite values."""
+        bad = ~np.isfinite(self.pressure_kpa).all(axis=(1, 2))
+        bad |= ~np.isfinite(self.temperature_c).all(axis=1)
+        bad |= ~np.isfinite(self.electrostatic).all(axis=1)
+        return np.flatnonzero(bad)
+
+
+_BLOCK_FIELDS = ("log_time_ns", "sequence", "pressure_kpa", "temperature_c", "electrostatic")
+
+
+@dataclass(frozen=True)
+class TouchLabel:
+    """A labelled segment of touch, [start_time_ns, end_time_ns)."""
+
+    class_name: str
+    start_time_ns: int
+    end_time_ns: int
+    source: int = wk.LABEL_SOURCE_SYNTHETIC
+    gesture: str = ""
+    class_id: int = field(default=-1)
+
+    def __post_init__(self) -> None:
+        if self.class_id < 0 and self.class_name in wk.EMOTIONS:
+            object.__setattr__(self, "class_id", wk.EMOTIONS.index(self.class_name))
+        if self.end_time_ns < self.start_time_ns:
+            raise InvalidDataError(f"label {self.class_name!r} ends before it starts")

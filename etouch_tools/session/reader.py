@@ -1,0 +1,273 @@
+"""Reading session files, whole or truncated, into numpy.
+
+A whole file is read through its index (log-time order, chunk CRCs checked). A file
+without a valid summary (a killed recorder, a cut download) is read chunk by chunk in
+file order: every complete chunk is yielded, and `truncated` says data may be missing.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+
+from etouch_tools import wellknown as wk
+from etouch_tools.errors import CorruptRecordingError, InvalidDataError, SchemaMismatchError
+from etouch_tools.session import codec
+from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclass
+class RawMessage:
+    topic: str
+    msgtype: str
+    log_time_ns: int
+    data: bytes
+
+
+@dataclass
+class ScanStats:
+    """What a file-order scan of a damaged file saw."""
+
+    chunks_read: int = 0
+    chunks_damaged: int = 0
+    stopped_at_byte: int | None = None
+    reason: str = ""
+    counts: dict[str, int] = field(default_factory=dict)
+
+
+class SessionReader:
+    """Read one session file. Raises CorruptRecordingError for files that are not MCAP."""
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        self._file: BinaryIO = _open_checked(self.path)
+        self.truncated = not _ends_with_magic(self._file)
+        self._summary = None if self.truncated else self._read_summary()
+        if self._summary is None:
+            self.truncated = True
+        self.scan = ScanStats()
+        self._check_schemas()
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> SessionReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- what is in the file ------------------------------------------------------------------
+
+    def channels(self) -> dict[str, tuple[str, int]]:
+        """topic -> (message type, message count)."""
+        if self._summary is not None:
+            counts = self._summary.statistics.channel_message_counts if self._summary.statistics else {}
+            return {
+                ch.topic: (self._summary.schemas[ch.schema_id].name if ch.schema_id else "", counts.get(cid, 0))
+                for cid, ch in self._summary.channels.items()
+            }
+        types: dict[str, str] = {}
+        counts: dict[str, int] = {}
+        for msg in self.iter_raw():
+            types[msg.topic] = msg.msgtype
+            counts[msg.topic] = counts.get(msg.topic, 0) + 1
+        return {t: (types[t], counts[t]) for t in types}
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        if self._summary is not None:
+            self._file.seek(0)
+            return {m.name: dict(m.metadata) for m in make_reader(self._file).iter_metadata()}
+        return {rec.name: dict(rec.metadata) for rec in self._scan_records() if type(rec).__name__ == "Metadata"}
+
+    def metadata_json(self, name: str) -> dict[str, Any]:
+        """A metadata record with JSON-encoded values decoded back."""
+        out: dict[str, Any] = {}
+        for key, value in self.metadata().get(name, {}).items():
+            try:
+                out[key] = json.loads(value)
+            except ValueError:
+                out[key] = value
+        return out
+
+    def attachments(self) -> dict[str, bytes]:
+        if self._summary is not None:
+            self._file.seek(0)
+            return {a.name: a.data for a in make_reader(self._file).iter_attachments()}
+        return {rec.name: rec.data for rec in self._scan_records() if type(rec).__name__ == "Attachment"}
+
+    # -- messages -----------------------------------------------------------------------------
+
+    def iter_raw(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
+        """Messages of the given topics (all when None), as undecoded bytes."""
+        wanted = None if topics is None else set(topics)
+        if self._summary is not None:
+            yield from self._iter_indexed(wanted)
+        else:
+            yield from self._iter_scanned(wanted)
+
+    def layout(self) -> SkinLayout:
+        for msg in self.iter_raw([wk.TOPIC_LAYOUT]):
+            return self._decoded(codec.decode_layout, msg)
+        raise SchemaMismatchError(f"{self.path}: no skin layout ({wk.TOPIC_LAYOUT}); not an etouch session file")
+
+    def labels(self, topic: str = wk.TOPIC_LABEL_TRUTH) -> list[TouchLabel]:
+        return [self._decoded(codec.decode_label, m) for m in self.iter_raw([topic])]
+
+    def decoded(self, topic: str) -> Iterator[tuple[int, Any]]:
+        """(log_time_ns, rosbags message) for every message of one topic."""
+        for msg in self.iter_raw([topic]):
+            yield msg.log_time_ns, self._decoded(lambda raw: codec.decode(msg.msgtype, raw), msg)
+
+    def iter_frame_blocks(self, *, frames_per_block: int = 4096, check_finite: bool = True) -> Iterator[FrameBlock]:
+        """Tactile frames in log-time order, in blocks of at most `frames_per_block`."""
+        pending: list[bytes] = []
+        for msg in self.iter_raw([wk.TOPIC_FRAME]):
+            pending.append(msg.data)
+            if len(pending) >= frames_per_block:
+                yield self._frame_block(pending, check_finite)
+                pending = []
+        if pending:
+            yield self._frame_block(pending, check_finite)
+
+    def read_frames(self, *, check_finite: bool = True) -> FrameBlock:
+        blocks = list(self.iter_frame_blocks(check_finite=check_finite))
+        if not blocks:
+            raise InvalidDataError(f"{self.path}: holds no tactile frames ({wk.TOPIC_FRAME})")
+        return FrameBlock.concat(blocks)
+
+    # -- internals ----------------------------------------------------------------------------
+
+    def _frame_block(self, raws: list[bytes], check_finite: bool) -> FrameBlock:
+        try:
+            block = codec.decode_frames(raws)
+        except SchemaMismatchError as exc:
+            raise SchemaMismatchError(f"{self.path}: {exc}") from None
+        if check_finite:
+            bad = block.nonfinite_rows()
+            if len(bad):
+                i = int(bad[0])
+                raise InvalidDataError(
+                    f"{self.path}: {len(bad)} frame(s) hold NaN or infinite values, first: sequence "
+                    f"{int(block.sequence[i])} at {block.log_time_ns[i] / 1e9:.3f} s"
+                )
+        return block
+
+    def _decoded(self, fn: Any, msg: RawMessage) -> Any:
+        try:
+            return fn(msg.data)
+        except Exception as exc:  # rosbags raises assorted errors on foreign bytes
+            raise SchemaMismatchError(f"{self.path}: cannot decode {msg.topic} as {msg.msgtype}: {exc}") from None
+
+    def _read_summary(self) -> Any:
+        try:
+            self._file.seek(0)
+            return make_reader(self._file, validate_crcs=True).get_summary()
+        except (McapError, OSError, ValueError, EOFError) as exc:
+            self.scan.reason = f"summary unreadable: {exc}"
+            return None
+
+    def _check_schemas(self) -> None:
+        """Our topics must carry our message types, whatever else the file holds."""
+        if self._summary is not None:
+            found = {
+                ch.topic: (self._summary.schemas[ch.schema_id].name if ch.schema_id else "", ch.message_encoding)
+                for ch in self._summary.channels.values()
+            }
+        else:
+            found, names = {}, {}
+            for rec in self._scan_records(schemas_only=True):
+                if isinstance(rec, Schema):
+                    names[rec.id] = rec.name
+                elif isinstance(rec, Channel):
+                    found[rec.topic] = (names.get(rec.schema_id, ""), rec.message_encoding)
+        for topic, (msgtype, encoding) in found.items():
+            expected = wk.TOPIC_TYPES.get(topic)
+            if expected and (msgtype != expected or encoding != "cdr"):
+                raise SchemaMismatchError(
+                    f"{self.path}: {topic} carries {msgtype or 'no schema'} ({encoding}), expected {expected} (cdr)"
+                )
+
+    def _iter_indexed(self, wanted: set[str] | None) -> Iterator[RawMessage]:
+        self._file.seek(0)
+        reader = make_reader(self._file, validate_crcs=True)
+        try:
+            for schema, channel, message in reader.iter_messages(topics=None if wanted is None else list(wanted)):
+                yield RawMessage(channel.topic, schema.name if schema else "", message.log_time, message.data)
+        except McapError as exc:
+            raise CorruptRecordingError(f"{self.path}: damaged data ({exc}); try `etouch-tools recover`") from None
+
+    def _iter_scanned(self, wanted: set[str] | None) -> Iterator[RawMessage]:
+        schemas: dict[int, str] = {}
+        channels: dict[int, Channel] = {}
+        for rec in self._scan_records():
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec.name
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+            elif isinstance(rec, Message):
+                ch = channels.get(rec.channel_id)
+                if ch is not None and (wanted is None or ch.topic in wanted):
+                    yield RawMessage(ch.topic, schemas.get(ch.schema_id, ""), rec.log_time, rec.data)
+
+    def _scan_records(self, *, schemas_only: bool = False) -> Iterator[Any]:
+        """Records in file order; chunks opened one by one, damaged ones skipped and counted."""
+        self._file.seek(0)
+        stats = ScanStats()
+        stream = StreamReader(self._file, emit_chunks=True, record_size_limit=1 << 30)
+        records = stream.records
+        while True:
+            try:
+                rec = next(records)
+            except StopIteration:
+                break
+            except Exception as exc:  # noqa: BLE001 - any damage ends the scan, what came before stays
+                stats.stopped_at_byte = self._file.tell()
+                stats.reason = f"{type(exc).__name__}: {exc}".rstrip(": ")
+                break
+            if isinstance(rec, Chunk):
+                try:
+                    inner = breakup_chunk(rec, validate_crc=True)
+                except Exception:  # noqa: BLE001 - a damaged chunk is skipped, not fatal
+                    stats.chunks_damaged += 1
+                    continue
+                stats.chunks_read += 1
+                yield from (sub for sub in inner if not (schemas_only and isinstance(sub, Message)))
+            else:
+                yield rec
+        self.scan = stats
+
+
+def _open_checked(path: Path) -> BinaryIO:
+    if not path.exists():
+        raise CorruptRecordingError(f"{path}: no such file")
+    if path.is_dir():
+        raise CorruptRecordingError(f"{path}: is a directory, not a session file")
+    f = open(path, "rb")  # noqa: SIM115 - closed by SessionReader.close
+    head = f.read(len(MCAP_MAGIC))
+    if not head:
+        f.close()
+        raise CorruptRecordingError(f"{path}: empty file")
+    if head != MCAP_MAGIC:
+        f.close()
+        raise CorruptRecordingError(f"{path}: not an MCAP file (starts with {head[:8]!r})")
+    return f
+
+
+def _ends_with_magic(f: BinaryIO) -> bool:
+    f.seek(0, 2)
+    size = f.tell()
+    if size < 2 * len(MCAP_MAGIC):
+        return False
+    f.seek(size - len(MCAP_MAGIC))
+    return f.read() == MCAP_MAGIC

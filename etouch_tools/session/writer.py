@@ -1,0 +1,177 @@
+"""Writing session files: MCAP, profile ros2, zstd chunks, flushed at least once a second."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
+from mcap.writer import CompressionType, Writer
+
+from etouch_tools import __version__
+from etouch_tools import wellknown as wk
+from etouch_tools.errors import InvalidDataError
+from etouch_tools.session import codec
+from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
+
+CHUNK_SIZE_BYTES = 256 * 1024  # ~1.5 s of canonical frames: small loss on a crash, +1.5 % size vs 1 MiB
+FLUSH_INTERVAL_S = 1.0
+
+
+class SessionWriter:
+    """Writes one session file. Use as a context manager; `close()` writes the summary.
+
+    Frames are checked (finite, layout shape) before they are written. Chunks are closed
+    and handed to the OS at least every `flush_interval_s`, so a killed process loses
+    at most about that much.
+    """
+
+    def __init__(
+        self,
+        path_or_stream: Path | str | BinaryIO,
+        *,
+        frame_id: str = "skin",
+        flush_interval_s: float = FLUSH_INTERVAL_S,
+        fsync: bool = False,
+        chunk_size_bytes: int = CHUNK_SIZE_BYTES,
+    ) -> None:
+        if isinstance(path_or_stream, (str, Path)):
+            self._stream: BinaryIO = open(path_or_stream, "wb")  # noqa: SIM115 (closed in close())
+            self._owns_stream = True
+        else:
+            self._stream, self._owns_stream = path_or_stream, False
+        self.frame_id = frame_id
+        self._flush_interval_s = flush_interval_s
+        self._fsync = fsync
+        self._last_flush = time.monotonic()
+        self._writer = Writer(self._stream, chunk_size=chunk_size_bytes, compression=CompressionType.ZSTD)
+        self._writer.start(profile=Profile.ROS2, library=f"etouch-tools {__version__}")
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._sequence: dict[str, int] = {}
+        self.layout: SkinLayout | None = None
+        self.frames_written = 0
+        self.closed = False
+
+    # -- context manager -----------------------------------------------------------------------
+
+    def __enter__(self) -> SessionWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- records -------------------------------------------------------------------------------
+
+    def channel_id(self, topic: str, msgtype: str | None = None) -> int:
+        """The channel for a topic, registered (with its schema) on first use."""
+        if topic not in self._channels:
+            msgtype = msgtype or wk.TOPIC_TYPES[topic]
+            if msgtype not in self._schemas:
+                self._schemas[msgtype] = self._writer.register_schema(
+                    name=msgtype, encoding=SchemaEncoding.ROS2, data=codec.msgdef(msgtype).encode()
+                )
+            self._channels[topic] = self._writer.register_channel(
+                topic=topic, message_encoding=MessageEncoding.CDR, schema_id=self._schemas[msgtype]
+            )
+        return self._channels[topic]
+
+    def write_raw(self, topic: str, data: bytes, *, log_time_ns: int, msgtype: str | None = None) -> None:
+        """Write one already-encoded message; log_time = publish_time, as everywhere here."""
+        channel = self.channel_id(topic, msgtype)
+        seq = self._sequence.get(topic, 0)
+        self._sequence[topic] = seq + 1
+        self._writer.add_message(channel, log_time=int(log_time_ns), data=data, publish_time=int(log_time_ns), sequence=seq)
+        self._maybe_flush()
+
+    def write(self, topic: str, *, log_time_ns: int, **fields: Any) -> None:
+        """Encode and write one message of the topic's type; header is stamped log_time_ns."""
+        fields.setdefault("header", (int(log_time_ns), self.frame_id))
+        self.write_raw(topic, codec.encode(wk.TOPIC_TYPES[topic], **fields), log_time_ns=log_time_ns)
+
+    def write_layout(self, layout: SkinLayout, *, log_time_ns: int) -> None:
+        self.layout = layout
+        data = codec.encode_layout(layout, stamp_ns=log_time_ns, frame_id=self.frame_id)
+        self.write_raw(wk.TOPIC_LAYOUT, data, log_time_ns=log_time_ns)
+
+    def write_frames(self, block: FrameBlock) -> None:
+        """Write a block of frames (checked: finite values, the layout's shape)."""
+        if self.layout is not None:
+            self.layout.check_block(block)
+        bad = block.nonfinite_rows()
+        if len(bad):
+            raise InvalidDataError(f"frame {int(block.sequence[bad[0]])} holds NaN or infinite values")
+        buf, size = codec.encode_frames(block, frame_id=self.frame_id)
+        mv = memoryview(buf)
+        for i, t in enumerate(block.log_time_ns.tolist()):
+            self.write_raw(wk.TOPIC_FRAME, mv[i * size : (i + 1) * size], log_time_ns=t)
+        self.frames_written += len(block)
+
+    def write_label(self, label: TouchLabel, *, topic: str = wk.TOPIC_LABEL_TRUTH) -> None:
+        data = codec.encode_label(label, frame_id=self.frame_id)
+        self.write_raw(topic, data, log_time_ns=label.start_time_ns)
+
+    def write_metadata(self, name: str, values: dict[str, Any]) -> None:
+        """A metadata record; values that are not strings are stored as JSON."""
+        as_text = {k: v if isinstance(v, str) else json.dumps(v) for k, v in values.items()}
+        self._writer.add_metadata(name, as_text)
+
+    def write_attachment(self, name: str, data: bytes, *, media_type: str, log_time_ns: int) -> None:
+        self._writer.add_attachment(
+            create_time=time.time_ns(), log_time=int(log_time_ns), name=name, data=data, media_type=media_type
+        )
+
+    # -- durability ----------------------------------------------------------------------------
+
+    def _maybe_flush(self) -> None:
+        now = time.monotonic()
+        if now - self._last_flush >= self._flush_interval_s:
+            self.flush()
+            self._last_flush = now
+
+    def flush(self) -> None:
+        """Close the open chunk and hand it to the OS (and to disk when fsync is on)."""
+        self._writer.flush()
+        self._stream.flush()
+        if self._fsync and hasattr(self._stream, "fileno"):
+            import os
+
+            os.fsync(self._stream.fileno())
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self._writer.finish()
+        self._stream.flush()
+        if self._owns_stream:
+            self._stream.close()
+
+
+def session_metadata(
+    *,
+    session_id: str,
+    source: str,
+    layout: SkinLayout,
+    generator: str = "",
+    seed: int | None = None,
+    **extra: Any,
+) -> dict[str, Any]:
+    """The `session` metadata record every file carries."""
+    return {
+        "session_id": session_id,
+        "source": source,
+        "skin_model": layout.sensor_model,
+        "sample_rate_hz": str(layout.sample_rate_hz),
+        "generator": generator,
+        "seed": "" if seed is None else str(seed),
+        "tool_version": __version__,
+        **extra,
+    }
+
+
+def as_float32(values: Any) -> np.ndarray:
+    return np.ascontiguousarray(values, dtype=np.float32)
