@@ -116,6 +116,9 @@ class FrameBlock:
     def concat(cls, blocks: list[FrameBlock]) -> FrameBlock:
         if not blocks:
             raise InvalidDataError("no frames")
+        shapes = {(b.pressure_kpa.shape[1:], b.temperature_c.shape[1], b.electrostatic.shape[1]) for b in blocks}
+        if len(shapes) > 1:
+            raise LayoutMismatchError(f"frames change shape within the stream: {sorted(shapes)}")
         return cls(*(np.concatenate([getattr(b, f) for b in blocks]) for f in _BLOCK_FIELDS))
 
     def nonfinite_rows(self) -> np.ndarray:

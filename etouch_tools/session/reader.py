@@ -204,8 +204,10 @@ class SessionReader:
         try:
             for schema, channel, message in reader.iter_messages(topics=None if wanted is None else list(wanted)):
                 yield RawMessage(channel.topic, schema.name if schema else "", message.log_time, message.data)
-        except McapError as exc:
-            raise CorruptRecordingError(f"{self.path}: damaged data ({exc}); try `etouch-tools recover`") from None
+        except Exception as exc:  # noqa: BLE001 - mcap, zstd and struct errors all mean damage here
+            raise CorruptRecordingError(
+                f"{self.path}: damaged data ({type(exc).__name__}: {exc}); try `etouch-tools recover`"
+            ) from None
 
     def _iter_scanned(self, wanted: set[str] | None) -> Iterator[RawMessage]:
         schemas: dict[int, str] = {}

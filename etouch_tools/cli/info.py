@@ -1,0 +1,80 @@
+"""`etouch-tools info`: what a session file holds."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, app, console, err_console
+from etouch_tools.errors import EtouchError
+
+
+@app.command()
+def info(
+    files: Annotated[list[Path], typer.Argument(help="Session files (.mcap) to describe.", show_default=False)],
+    *,
+    as_json: Annotated[bool, typer.Option("--json", help="Print a JSON list, one object per file.")] = False,
+) -> None:
+    """Channels with types and counts, duration, frame rate, dropped frames, labels and metadata.
+
+    Exit code 1 when a file cannot be read or holds NaN frames, 3 when a file is truncated.
+    """
+    from etouch_tools.session.summary import summarize
+
+    results, code = [], 0
+    for path in files:
+        try:
+            summary = summarize(path)
+        except EtouchError as exc:
+            err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+            code = EXIT_BAD_INPUT
+            continue
+        if summary.nonfinite_frames:
+            err_console.print(f"[bold red]error:[/] {path}: {summary.nonfinite_frames} frame(s) hold NaN or infinite values", highlight=False)
+            code = EXIT_BAD_INPUT
+        if summary.truncated:
+            err_console.print(
+                f"[yellow]warning:[/] {path}: truncated or damaged ({summary.damage}); the numbers below count "
+                f"every complete chunk. Rebuild an indexed file with `etouch-tools recover {path} -o FIXED.mcap`",
+                highlight=False, soft_wrap=True,
+            )
+            code = code if code == EXIT_BAD_INPUT else EXIT_DATA_LOST
+        results.append(summary)
+        if not as_json:
+            _print_summary(summary)
+    if as_json:
+        print(json.dumps([s.to_json() for s in results], indent=2))
+    raise typer.Exit(code)
+
+
+def _print_summary(s) -> None:
+    console.rule(f"[bold]{s.path}")
+    console.print(
+        f"duration {s.duration_s:.2f} s · {s.frames} frames · {s.frame_rate_hz:.1f} Hz · "
+        f"{s.size_bytes / 1e6:.2f} MB" + (" · [yellow]TRUNCATED[/]" if s.truncated else "")
+    )
+    if s.layout:
+        lay = s.layout
+        console.print(
+            f"skin {lay['sensor_model']}: {lay['grid']} taxels ({lay['pressure_unit']}), "
+            f"{lay['temperature_channels']} temperature, {lay['electrostatic_channels']} electrostatic channels"
+        )
+    drops = f"{s.sequence_gaps} sequence gaps ({s.dropped_frames} frames dropped), {s.duplicate_frames} duplicates"
+    console.print(drops if (s.sequence_gaps or s.duplicate_frames) else "no dropped or duplicate frames")
+    table = Table("topic", "type", "messages", box=None, pad_edge=False)
+    for topic, count in s.channels.items():
+        table.add_row(topic, s.channel_types.get(topic, ""), str(count))
+    console.print(table)
+    if s.labels:
+        console.print("labels: " + ", ".join(f"{k} {v:.1f} s" for k, v in s.labels.items()))
+    if not s.annotated:
+        console.print("[dim]not classified yet: run `etouch-tools classify` for spikes, emotion and behaviour channels[/]")
+    for name, values in s.metadata.items():
+        shown = ", ".join(f"{k}={v}" for k, v in values.items())
+        console.print(f"metadata [bold]{name}[/]: {shown}", highlight=False, soft_wrap=True)
+    if s.attachments:
+        console.print("attachments: " + ", ".join(s.attachments))

@@ -1,0 +1,98 @@
+"""What `info` reports about a session file: channels, timing, drops, labels, metadata."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from etouch_tools import wellknown as wk
+from etouch_tools.session.reader import SessionReader
+
+
+@dataclass
+class SessionSummary:
+    path: str
+    size_bytes: int
+    truncated: bool
+    channels: dict[str, int]
+    channel_types: dict[str, str]
+    frames: int = 0
+    start_time_ns: int | None = None
+    end_time_ns: int | None = None
+    duration_s: float = 0.0
+    frame_rate_hz: float = 0.0
+    sequence_gaps: int = 0  # places where the device counter jumps forward
+    dropped_frames: int = 0  # frames missing in those jumps
+    duplicate_frames: int = 0
+    nonfinite_frames: int = 0
+    layout: dict[str, Any] | None = None
+    labels: dict[str, float] = field(default_factory=dict)  # class -> seconds labelled
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    attachments: list[str] = field(default_factory=list)
+    annotated: bool = False
+    damage: str = ""  # what a scan of a damaged file stopped on
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def summarize(path: Path | str) -> SessionSummary:
+    """Read a whole session file once and describe it. Raises EtouchError on unreadable files."""
+    path = Path(path)
+    with SessionReader(path) as reader:
+        channels = reader.channels()
+        summary = SessionSummary(
+            path=str(path),
+            size_bytes=path.stat().st_size,
+            truncated=reader.truncated,
+            channels={t: n for t, (_, n) in channels.items()},
+            channel_types={t: ty for t, (ty, _) in channels.items()},
+            annotated=any(t in channels for t in wk.ANNOTATED_TOPICS),
+        )
+        if wk.TOPIC_LAYOUT in channels:
+            layout = reader.layout()
+            summary.layout = {
+                "sensor_model": layout.sensor_model,
+                "grid": f"{layout.rows}x{layout.cols}",
+                "temperature_channels": layout.temperature_count,
+                "electrostatic_channels": layout.electrostatic_count,
+                "sample_rate_hz": layout.sample_rate_hz,
+                "pressure_unit": layout.pressure_unit,
+            }
+        _add_frame_stats(summary, reader)
+        for label in reader.labels():
+            seconds = (label.end_time_ns - label.start_time_ns) / 1e9
+            summary.labels[label.class_name] = summary.labels.get(label.class_name, 0.0) + seconds
+        summary.metadata = reader.metadata()
+        summary.attachments = sorted(reader.attachments())
+        if reader.truncated:
+            scan = reader.scan
+            summary.damage = scan.reason or "no summary at the end of the file"
+    return summary
+
+
+def _add_frame_stats(summary: SessionSummary, reader: SessionReader) -> None:
+    first_t = last_t = prev_seq = None
+    for block in reader.iter_frame_blocks(check_finite=False):
+        summary.frames += len(block)
+        summary.nonfinite_frames += len(block.nonfinite_rows())
+        seq = block.sequence.astype(np.int64)
+        if prev_seq is not None:
+            seq = np.concatenate([[prev_seq], seq])
+        steps = np.diff(seq)
+        summary.sequence_gaps += int((steps > 1).sum())
+        summary.dropped_frames += int((steps[steps > 1] - 1).sum())
+        summary.duplicate_frames += int((steps == 0).sum())
+        prev_seq = int(seq[-1])
+        first_t = int(block.log_time_ns[0]) if first_t is None else first_t
+        last_t = int(block.log_time_ns[-1])
+    if first_t is None:
+        return
+    summary.start_time_ns, summary.end_time_ns = first_t, last_t
+    if summary.frames > 1:
+        span_s = (last_t - first_t) / 1e9
+        summary.frame_rate_hz = (summary.frames - 1) / span_s if span_s > 0 else 0.0
+        summary.duration_s = span_s + (1.0 / summary.frame_rate_hz if summary.frame_rate_hz else 0.0)

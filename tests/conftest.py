@@ -1,0 +1,47 @@
+"""Shared fixtures: small session files made with the real writer."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from etouch_tools import wellknown as wk
+from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
+from etouch_tools.session.writer import SessionWriter, session_metadata
+
+START_NS = 1_765_000_000_000_000_000
+
+
+def make_block(n: int, *, layout: SkinLayout | None = None, seed: int = 0, start_ns: int = START_NS) -> FrameBlock:
+    """Quantised random frames (compress like ADC data) on a layout, 200 Hz."""
+    layout = layout or SkinLayout.canonical()
+    rng = np.random.default_rng(seed)
+    period_ns = int(1e9 / layout.sample_rate_hz)
+    return FrameBlock(
+        start_ns + np.arange(n, dtype=np.int64) * period_ns,
+        np.arange(n, dtype=np.uint64),
+        np.round(rng.gamma(1.0, 4.0, (n, layout.rows, layout.cols)), 1).astype(np.float32),
+        np.round(31 + rng.normal(0, 0.1, (n, layout.temperature_count)), 2).astype(np.float32),
+        np.round(rng.random((n, layout.electrostatic_count)), 3).astype(np.float32),
+    )
+
+
+def write_session(path: Path, block: FrameBlock, *, layout: SkinLayout | None = None, labels=(), **writer_kw) -> Path:
+    layout = layout or SkinLayout.canonical()
+    with SessionWriter(path, **writer_kw) as w:
+        w.write_metadata("session", session_metadata(session_id=path.stem, source="test", layout=layout, seed=0))
+        w.write_metadata(wk.METADATA_LABEL_MAP, wk.LABEL_MAP)
+        w.write_layout(layout, log_time_ns=int(block.log_time_ns[0]))
+        for label in labels:
+            w.write_label(label)
+        w.write_frames(block)
+    return path
+
+
+@pytest.fixture
+def session_file(tmp_path: Path) -> Path:
+    block = make_block(2000)
+    label = TouchLabel("comfort", int(block.log_time_ns[0]), int(block.log_time_ns[-1]) + 5_000_000, gesture="slow stroke")
+    return write_session(tmp_path / "session.mcap", block, labels=[label])
