@@ -67,10 +67,8 @@ def test_info_on_bad_files_gives_one_line_each_and_no_traceback(tmp_path: Path, 
 
 
 def _leaf_commands(group, prefix=()):
-    import click
-
     for name, cmd in group.commands.items():
-        if isinstance(cmd, click.Group):
+        if hasattr(cmd, "commands"):  # a command group
             yield from _leaf_commands(cmd, (*prefix, name))
         else:
             yield (*prefix, name), cmd
