@@ -1,0 +1,210 @@
+"""Behaviour generation: the emotion stream becomes robot commands.
+
+Each decision takes the SNN's estimate for one window (class probabilities, hence the class and its
+confidence) and the intensity of the human's touch in that window, and returns a command: grip
+force (N), response delay (s), interaction intensity (0-1) and a social gesture.
+
+Safety and smoothness, in this order:
+- hysteresis: the probabilities are smoothed (exponential average) and the answered emotion only
+  changes when another class has led the smoothed estimate by `switch_margin` for
+  `switch_decisions` decisions in a row, so one noisy window never flips the gesture;
+- low confidence blends the targets toward neutral's (hold still);
+- grip force moves at most `force_rise_n_per_s` up and `force_fall_n_per_s` down (letting go is
+  allowed to be faster than squeezing), and never exceeds `max_grip_force_n`.
+
+The mapping table (`GESTURES`) is documented in the README, section `classify`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from etouch_tools import wellknown as wk
+from etouch_tools.errors import InvalidDataError
+
+
+@dataclass(frozen=True)
+class Gesture:
+    """What the robot does for one emotion (force as a fraction of the hard limit)."""
+
+    name: str
+    grip_force_fraction: float  # of max_grip_force_n at a medium touch (intensity 0.5)
+    touch_gain: float  # relative force change per unit of touch intensity above/below 0.5
+    response_delay_s: float
+    interaction_intensity: float  # 0-1
+
+
+# emotion -> gesture. Stress: hold less the harder the person presses (negative gain) and back off
+# at once; affection: mirror the hug.
+GESTURES: dict[str, Gesture] = {
+    "stress": Gesture("soften_grip_and_withdraw", 0.10, -0.8, 0.10, 0.15),
+    "neutral": Gesture("hold_still", 0.30, 0.0, 0.50, 0.30),
+    "comfort": Gesture("lean_in", 0.40, 0.5, 0.30, 0.60),
+    "affection": Gesture("return_hug", 0.50, 0.5, 0.20, 0.90),
+}
+
+
+@dataclass(frozen=True)
+class BehaviourConfig:
+    max_grip_force_n: float = 20.0  # hard limit, never exceeded
+    force_rise_n_per_s: float = 5.0  # rate limit when squeezing harder
+    force_fall_n_per_s: float = 20.0  # rate limit when letting go
+    initial_grip_force_n: float = 0.0  # the robot starts not holding
+    smoothing: float = 0.5  # weight of the newest estimate in the running average (0-1]
+    switch_margin: float = 0.10  # a new emotion must lead the current one by this much ...
+    switch_decisions: int = 2  # ... in this many consecutive decisions
+    min_confidence: float = 0.40  # at or below this smoothed confidence the targets are neutral's
+
+    def __post_init__(self) -> None:
+        checks = {
+            "max_grip_force_n must be > 0": self.max_grip_force_n > 0,
+            "force rates must be > 0": self.force_rise_n_per_s > 0 and self.force_fall_n_per_s > 0,
+            "initial_grip_force_n must be within [0, max_grip_force_n]": 0 <= self.initial_grip_force_n <= self.max_grip_force_n,
+            "smoothing must be in (0, 1]": 0 < self.smoothing <= 1,
+            "switch_margin must be >= 0": self.switch_margin >= 0,
+            "switch_decisions must be >= 1": self.switch_decisions >= 1,
+            "min_confidence must be in [0, 1)": 0 <= self.min_confidence < 1,
+        }
+        for message, ok in checks.items():
+            if not ok:
+                raise InvalidDataError(f"behaviour config: {message}")
+
+
+@dataclass(frozen=True)
+class BehaviourCommand:
+    time_ns: int
+    emotion: str
+    confidence: float
+    grip_force_n: float
+    response_delay_s: float
+    interaction_intensity: float
+    gesture: str
+
+    def fields(self) -> dict:
+        """The BehaviourCommand message fields (header excluded)."""
+        return {
+            "emotion": self.emotion,
+            "confidence": float(self.confidence),
+            "grip_force_n": float(self.grip_force_n),
+            "response_delay_s": float(self.response_delay_s),
+            "interaction_intensity": float(self.interaction_intensity),
+            "gesture": self.gesture,
+        }
+
+
+class BehaviourGenerator:
+    """Stateful: feed decisions in time order with `decide`."""
+
+    def __init__(self, config: BehaviourConfig | None = None, *, class_names: Sequence[str] = wk.EMOTIONS) -> None:
+        self.config = config or BehaviourConfig()
+        self.class_names = tuple(class_names)
+        missing = [c for c in self.class_names if c not in GESTURES]
+        if missing or "neutral" not in self.class_names:
+            raise InvalidDataError(f"behaviour: no gesture for class(es) {missing or ['neutral']}")
+        self._neutral = self.class_names.index("neutral")
+        self._smoothed: np.ndarray | None = None
+        self._current = self._neutral
+        self._challenger = -1
+        self._challenger_run = 0
+        self._force_n = self.config.initial_grip_force_n
+        self._last_time_ns: int | None = None
+
+    @property
+    def emotion(self) -> str:
+        return self.class_names[self._current]
+
+    def decide(
+        self,
+        time_ns: int,
+        probabilities: Sequence[float],
+        *,
+        touch_intensity: float,
+    ) -> BehaviourCommand:
+        """One decision from the estimate of the window ending at `time_ns`."""
+        probs = np.asarray(probabilities, np.float64)
+        if probs.shape != (len(self.class_names),) or not np.isfinite(probs).all():
+            raise InvalidDataError(f"behaviour: need {len(self.class_names)} finite probabilities, got {probs.tolist()}")
+        if self._last_time_ns is not None and time_ns < self._last_time_ns:
+            raise InvalidDataError("behaviour: decisions must come in time order")
+        self._update_emotion(probs)
+        confidence = float(self._smoothed[self._current])
+        cmd = self._targets(confidence, float(np.clip(touch_intensity, 0.0, 1.0)))
+        dt_s = 0.0 if self._last_time_ns is None else (time_ns - self._last_time_ns) / 1e9
+        self._force_n = self._rate_limited(cmd[0], dt_s)
+        self._last_time_ns = int(time_ns)
+        return BehaviourCommand(
+            time_ns=int(time_ns),
+            emotion=self.emotion,
+            confidence=confidence,
+            grip_force_n=self._force_n,
+            response_delay_s=cmd[1],
+            interaction_intensity=cmd[2],
+            gesture=GESTURES[self.emotion].name,
+        )
+
+    def decide_class(self, time_ns: int, emotion: str, confidence: float, *, touch_intensity: float) -> BehaviourCommand:
+        """As `decide`, from a class and its confidence (the rest spread evenly over the others)."""
+        k = len(self.class_names)
+        conf = float(np.clip(confidence, 0.0, 1.0))
+        probs = np.full(k, (1.0 - conf) / (k - 1))
+        probs[self.class_names.index(emotion)] = conf
+        return self.decide(time_ns, probs, touch_intensity=touch_intensity)
+
+    # -- internals -------------------------------------------------------------------------------
+
+    def _update_emotion(self, probs: np.ndarray) -> None:
+        a = self.config.smoothing
+        self._smoothed = probs.copy() if self._smoothed is None else a * probs + (1 - a) * self._smoothed
+        leader = int(np.argmax(self._smoothed))
+        leads = leader != self._current and (
+            self._smoothed[leader] - self._smoothed[self._current] >= self.config.switch_margin
+        )
+        if not leads:
+            self._challenger, self._challenger_run = -1, 0
+            return
+        self._challenger_run = self._challenger_run + 1 if leader == self._challenger else 1
+        self._challenger = leader
+        if self._challenger_run >= self.config.switch_decisions:
+            self._current, self._challenger, self._challenger_run = leader, -1, 0
+
+    def _targets(self, confidence: float, touch: float) -> tuple[float, float, float]:
+        """(grip force N, delay s, intensity) for the current emotion, blended toward neutral."""
+        cfg = self.config
+        weight = float(np.clip((confidence - cfg.min_confidence) / (1.0 - cfg.min_confidence), 0.0, 1.0))
+        mine, neutral = GESTURES[self.emotion], GESTURES["neutral"]
+
+        def force(g: Gesture) -> float:
+            return g.grip_force_fraction * cfg.max_grip_force_n * max(0.0, 1.0 + g.touch_gain * (touch - 0.5))
+
+        def blend(a: float, b: float) -> float:
+            return weight * a + (1.0 - weight) * b
+
+        grip = min(blend(force(mine), force(neutral)), cfg.max_grip_force_n)
+        return (
+            grip,
+            blend(mine.response_delay_s, neutral.response_delay_s),
+            float(np.clip(blend(mine.interaction_intensity, neutral.interaction_intensity), 0.0, 1.0)),
+        )
+
+    def _rate_limited(self, target_n: float, dt_s: float) -> float:
+        cfg = self.config
+        step = target_n - self._force_n
+        step = min(step, cfg.force_rise_n_per_s * dt_s) if step > 0 else max(step, -cfg.force_fall_n_per_s * dt_s)
+        return float(np.clip(self._force_n + step, 0.0, cfg.max_grip_force_n))
+
+
+def touch_intensity(pressure_features: np.ndarray) -> np.ndarray:
+    """Touch intensity 0-1 per window from normalised pressure features (windows, steps, taxels).
+
+    The mean over steps of the 90th percentile across taxels: a firm touch on part of the skin
+    counts as firm, the idle noise of untouched taxels does not dilute it.
+    """
+    x = np.asarray(pressure_features, np.float32)
+    if x.shape[-1] == 0 or x.shape[-2] == 0:
+        return np.zeros(x.shape[:-2], np.float32)
+    k = int(round(0.9 * (x.shape[-1] - 1)))
+    per_step = np.partition(x, k, axis=-1)[..., k]
+    return np.clip(per_step.mean(axis=-1), 0.0, 1.0)
