@@ -268,3 +268,17 @@ def test_writer_flushes_within_the_interval(tmp_path: Path) -> None:
     with SessionReader(path) as r:  # the writer is still open: no summary yet
         assert r.truncated and len(r.read_frames()) == 50
     w.close()
+
+
+@pytest.mark.parametrize("chunk_size_bytes", [1 << 20, 8 * 1024])
+def test_frames_come_back_in_log_time_order_whatever_the_file_order(tmp_path: Path, chunk_size_bytes: int) -> None:
+    """Within one chunk (sorted per chunk) and across overlapping chunks (the index's merge)."""
+    block = make_block(400)
+    order = np.random.default_rng(3).permutation(400)
+    path = tmp_path / "shuffled.mcap"
+    with SessionWriter(path, chunk_size_bytes=chunk_size_bytes) as w:
+        buf, size = codec.encode_frames(block, frame_id="skin")
+        for i in order:
+            w.write_raw(wk.TOPIC_FRAME, bytes(buf[i * size : (i + 1) * size]), log_time_ns=int(block.log_time_ns[i]))
+    with SessionReader(path) as r:
+        assert_blocks_equal(r.read_frames(), block)

@@ -16,6 +16,7 @@ from typing import Any, BinaryIO
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Message, Schema
+from mcap.data_stream import ReadDataStream
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from etouch_tools import wellknown as wk
@@ -130,15 +131,56 @@ class SessionReader:
             yield msg.log_time_ns, self._decoded(lambda raw: codec.decode(msg.msgtype, raw), msg)
 
     def iter_frame_blocks(self, *, frames_per_block: int = 4096, check_finite: bool = True) -> Iterator[FrameBlock]:
-        """Tactile frames in log-time order, in blocks of at most `frames_per_block`."""
+        """Tactile frames in log-time order, in blocks of about `frames_per_block`."""
         pending: list[bytes] = []
-        for msg in self.iter_raw([wk.TOPIC_FRAME]):
-            pending.append(msg.data)
+        for datas in self._frame_data_runs():
+            pending.extend(datas)
             if len(pending) >= frames_per_block:
                 yield self._frame_block(pending, check_finite)
                 pending = []
         if pending:
             yield self._frame_block(pending, check_finite)
+
+    def _frame_data_runs(self) -> Iterator[list[bytes]]:
+        """Encoded frames in log-time order, a run (one chunk, or one message) at a time.
+
+        When the chunks holding frames do not overlap in time (every file this tool writes),
+        chunks are read in file order and each is sorted on its own: the same order as the
+        index's merge, without its per-message heap.
+        """
+        chunks = self._frame_chunks_in_time_order()
+        if chunks is None:
+            for msg in self.iter_raw([wk.TOPIC_FRAME]):
+                yield [msg.data]
+            return
+        frame_channels = {cid for cid, ch in self._summary.channels.items() if ch.topic == wk.TOPIC_FRAME}
+        for index in chunks:
+            try:
+                self._file.seek(index.chunk_start_offset + 1 + 8)
+                chunk = Chunk.read(ReadDataStream(self._file))
+                records = breakup_chunk(chunk, validate_crc=True)
+            except Exception as exc:  # noqa: BLE001 - mcap, zstd and struct errors all mean damage here
+                raise CorruptRecordingError(
+                    f"{self.path}: damaged chunk at byte {index.chunk_start_offset} ({type(exc).__name__}: {exc}); "
+                    "try `etouch-tools recover`"
+                ) from None
+            msgs = [r for r in records if isinstance(r, Message) and r.channel_id in frame_channels]
+            times = [m.log_time for m in msgs]
+            if any(b < a for a, b in zip(times, times[1:])):
+                msgs.sort(key=lambda m: m.log_time)  # stable: ties keep file order, as the index does
+            yield [m.data for m in msgs]
+
+    def _frame_chunks_in_time_order(self) -> list[Any] | None:
+        if self._summary is None or not self._summary.chunk_indexes:
+            return None
+        frame_channels = {cid for cid, ch in self._summary.channels.items() if ch.topic == wk.TOPIC_FRAME}
+        chunks = sorted(
+            (c for c in self._summary.chunk_indexes if frame_channels & set(c.message_index_offsets)),
+            key=lambda c: c.chunk_start_offset,
+        )
+        if any(b.message_start_time < a.message_end_time for a, b in zip(chunks, chunks[1:])):
+            return None
+        return chunks
 
     def read_frames(self, *, check_finite: bool = True) -> FrameBlock:
         blocks = list(self.iter_frame_blocks(check_finite=check_finite))
