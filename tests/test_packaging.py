@@ -1,0 +1,28 @@
+"""The installed package finds its schemas without the source tree, and `python -m` works."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import etouch_tools
+
+
+def test_schemas_are_found_from_any_directory(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    code = "from etouch_tools.session import codec; d = codec.msg_dir(); print(d); print(sorted(p.name for p in d.iterdir()))"
+    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, check=True)
+    where, names = done.stdout.splitlines()
+    assert names == str(sorted(f"{n}.msg" for n in (
+        "BehaviourCommand", "EmotionEstimate", "SkinLayout", "SpikeRaster", "TactileFrame", "TouchLabel")))
+    package_dir = Path(etouch_tools.__file__).resolve().parent
+    installed_copy = package_dir / "_schemas"
+    # A wheel install carries the .msg files inside the package; an editable one reads the source tree.
+    assert Path(where).is_relative_to(installed_copy) or Path(where).is_relative_to(package_dir.parent / "schemas")
+
+
+def test_python_dash_m_runs_the_cli() -> None:
+    done = subprocess.run([sys.executable, "-m", "etouch_tools", "--version"], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == f"etouch-tools {etouch_tools.__version__}"
