@@ -1,0 +1,82 @@
+"""`etouch-tools import`: a foreign dataset (npz/csv captures + manifest.csv) -> session files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_OK, app, console, err_console, guarded, is_interactive
+
+
+@app.command("import")
+@guarded
+def import_(
+    dataset_dir: Annotated[
+        Path, typer.Argument(help="Dataset directory holding manifest.csv and the captures it names.", show_default=False)
+    ],
+    *,
+    out_dir: Annotated[
+        Path, typer.Option("--out", "-o", help="Output directory: sessions/*.mcap, manifest.csv, import.json.", show_default=False)
+    ],
+    label_map: Annotated[
+        Path | None,
+        typer.Option(
+            "--label-map",
+            help="JSON object: source label -> class (stress/neutral/comfort/affection) or null to exclude. "
+            "Default: DATASET_DIR/label_map.json when it exists, else labels must be class names.",
+        ),
+    ] = None,
+    rate_hz: Annotated[
+        float | None,
+        typer.Option("--rate-hz", help="Nominal frame rate (Hz) for the layout; times frames of captures without time_s."),
+    ] = None,
+    grid: Annotated[
+        str | None, typer.Option("--grid", help="Taxel grid ROWSxCOLS of .csv captures (taxel columns in row-major order).")
+    ] = None,
+    pressure_unit: Annotated[
+        str | None,
+        typer.Option("--pressure-unit", help="Unit of the pressure values: 'kPa', or 'raw' (default, unless a capture's meta says)."),
+    ] = None,
+    pressure_full_scale: Annotated[
+        float | None,
+        typer.Option("--pressure-full-scale", help="Full scale of the pressure values in their unit (e.g. 255 for 8-bit counts)."),
+    ] = None,
+) -> None:
+    """Write one session file per capture (frames, layout, truth label) and a manifest for train/evaluate.
+
+    Bad captures (missing file, inconsistent shapes, non-monotonic times, NaN, a label with no map entry) get one line each and the rest are imported; the exit code is then 1. Captures whose label maps to null are excluded and counted.
+    """
+    from rich.progress import Progress
+
+    from etouch_tools.ingest import ImportOptions, import_dataset, parse_grid
+
+    options = ImportOptions(
+        rate_hz=rate_hz,
+        grid=parse_grid(grid) if grid else None,
+        pressure_unit=pressure_unit,
+        pressure_full_scale=pressure_full_scale,
+    )
+    with Progress(console=err_console, transient=True, disable=not is_interactive()) as progress:
+        task = progress.add_task("importing", total=None)
+
+        def on_capture(index: int, total: int) -> None:
+            progress.update(task, completed=index, total=total)
+
+        report = import_dataset(dataset_dir, out_dir, label_map=label_map, options=options, on_capture=on_capture)
+    for problem in report.problems:
+        err_console.print(f"[bold red]error:[/] {problem}", highlight=False, soft_wrap=True)
+    if report.label_map_path:
+        console.print(f"label map: {report.label_map_path}", highlight=False)
+    classes = ", ".join(f"{name} {count}" for name, count in sorted(report.classes.items()))
+    console.print(
+        f"imported {report.imported} capture(s), {report.frames} frames ({classes or 'none'}) -> {out_dir}",
+        highlight=False,
+    )
+    if report.excluded:
+        by_label = ", ".join(f"{label} {count}" for label, count in sorted(report.excluded.items()))
+        console.print(f"excluded by the label map: {report.excluded_count} ({by_label})", highlight=False)
+    if report.problems:
+        console.print(f"{len(report.problems)} capture(s) not imported (see the errors above)", highlight=False)
+    raise typer.Exit(EXIT_BAD_INPUT if report.problems else EXIT_OK)

@@ -1,0 +1,263 @@
+"""Importing a foreign dataset: one session file per capture plus a manifest train/evaluate read."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from etouch_tools import __version__
+from etouch_tools import wellknown as wk
+from etouch_tools.errors import EtouchError, InvalidDataError
+from etouch_tools.ingest.captures import Capture, read_capture
+from etouch_tools.ingest.labels import LabelMap
+from etouch_tools.ingest.manifest import ordered_columns, read_manifest, write_manifest
+from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
+from etouch_tools.session.writer import SessionWriter, session_metadata
+
+MANIFEST_NAME = "manifest.csv"
+LABEL_MAP_NAME = "label_map.json"
+REPORT_NAME = "import.json"
+SESSIONS_DIR = "sessions"
+
+
+@dataclass
+class ImportOptions:
+    """How to read the source: options the format cannot carry itself."""
+
+    rate_hz: float | None = None  # nominal frame rate; times frames that have no time_s
+    grid: tuple[int, int] | None = None  # rows, cols of .csv captures
+    pressure_unit: str | None = None  # default: the capture's meta, else "raw"
+    pressure_full_scale: float | None = None  # in pressure_unit; default: meta, else 0 (unknown)
+
+
+@dataclass
+class ImportReport:
+    """What an import did; `problems` holds one line per capture that could not be imported."""
+
+    dataset_dir: str
+    out_dir: str
+    imported: int = 0
+    frames: int = 0
+    excluded: Counter = field(default_factory=Counter)  # source label -> captures excluded by the map
+    problems: list[str] = field(default_factory=list)
+    classes: Counter = field(default_factory=Counter)
+    label_map_path: str = ""
+    grids: Counter = field(default_factory=Counter)  # "19x27" -> captures
+
+    @property
+    def excluded_count(self) -> int:
+        return sum(self.excluded.values())
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "dataset_dir": self.dataset_dir,
+            "out_dir": self.out_dir,
+            "imported": self.imported,
+            "frames": self.frames,
+            "classes": dict(self.classes),
+            "excluded": self.excluded_count,
+            "excluded_by_label": dict(self.excluded),
+            "problems": list(self.problems),
+            "label_map": self.label_map_path,
+            "grids": dict(self.grids),
+            "tool_version": __version__,
+        }
+
+
+def find_label_map(dataset_dir: Path, label_map: Path | None) -> Path | None:
+    """The label map to use: the one given, else DATASET_DIR/label_map.json when it exists."""
+    if label_map is not None:
+        return label_map
+    default = dataset_dir / LABEL_MAP_NAME
+    return default if default.is_file() else None
+
+
+def import_dataset(
+    dataset_dir: Path | str,
+    out_dir: Path | str,
+    *,
+    label_map: Path | None = None,
+    options: ImportOptions | None = None,
+    on_capture: Callable[[int, int], None] | None = None,
+) -> ImportReport:
+    """Import every capture of DATASET_DIR/manifest.csv into OUT_DIR (sessions/, manifest.csv).
+
+    Raises EtouchError only when nothing can be done (no manifest, a bad label map, the output
+    would overwrite the input); a bad capture becomes one line in `report.problems`.
+    """
+    dataset_dir, out_dir = Path(dataset_dir), Path(out_dir)
+    options = options or ImportOptions()
+    if options.rate_hz is not None and not options.rate_hz > 0:
+        raise InvalidDataError(f"--rate-hz must be positive; got {options.rate_hz}")
+    columns, rows = read_manifest(dataset_dir / MANIFEST_NAME)
+    map_path = find_label_map(dataset_dir, label_map)
+    labels = LabelMap.load(map_path) if map_path else LabelMap()
+    if out_dir.resolve() == dataset_dir.resolve():
+        raise InvalidDataError(f"{out_dir}: the output directory is the dataset itself; choose another")
+    (out_dir / SESSIONS_DIR).mkdir(parents=True, exist_ok=True)
+
+    report = ImportReport(str(dataset_dir), str(out_dir), label_map_path=str(map_path or ""))
+    out_rows: list[dict[str, str]] = []
+    used_names: set[str] = set()
+    seen_files: set[str] = set()
+    for index, row in enumerate(rows):
+        if on_capture:
+            on_capture(index, len(rows))
+        where = f"{dataset_dir / MANIFEST_NAME}: line {index + 2}"
+        name = row["file"]
+        if not name:
+            report.problems.append(f"{where}: empty file name")
+            continue
+        if name in seen_files:
+            report.problems.append(f"{where}: {name} is listed twice; imported once")
+            continue
+        seen_files.add(name)
+        class_name, why = labels.resolve(row["label"])
+        if why:
+            report.problems.append(f"{dataset_dir / name}: {why}")
+            continue
+        if class_name is None:
+            report.excluded[row["label"]] += 1
+            continue
+        try:
+            capture = read_capture(dataset_dir / name, grid=options.grid, rate_hz=options.rate_hz)
+            session_name = _unique_name(Path(name), used_names)
+            layout = capture_layout(capture, dataset_name=dataset_dir.resolve().name, options=options)
+            write_session(
+                out_dir / SESSIONS_DIR / session_name,
+                capture,
+                layout=layout,
+                class_name=class_name,
+                row=row,
+                source_file=name,
+                dataset_name=dataset_dir.resolve().name,
+                labels=labels,
+            )
+        except EtouchError as exc:
+            report.problems.append(str(exc))
+            continue
+        out_rows.append(
+            {**row, "file": f"{SESSIONS_DIR}/{session_name}", "label": class_name,
+             "source_file": name, "source_label": row["label"]}
+        )
+        report.imported += 1
+        report.frames += capture.frame_count
+        report.classes[class_name] += 1
+        report.grids[f"{layout.rows}x{layout.cols}"] += 1
+    out_columns = ordered_columns([*columns, "source_file", "source_label"])
+    write_manifest(out_dir / MANIFEST_NAME, out_rows, out_columns)
+    (out_dir / REPORT_NAME).write_text(json.dumps(report.as_dict(), indent=1) + "\n", encoding="utf-8")
+    return report
+
+
+def _unique_name(source: Path, used: set[str]) -> str:
+    """sessions/<capture stem>.mcap; a second capture of the same stem gets a numbered name."""
+    stem = source.stem or "capture"
+    name, n = f"{stem}.mcap", 1
+    while name.lower() in used:
+        n += 1
+        name = f"{stem}-{n}.mcap"
+    used.add(name.lower())
+    return name
+
+
+def capture_layout(capture: Capture, *, dataset_name: str, options: ImportOptions) -> SkinLayout:
+    """The foreign skin as the capture describes it; pressure stays in its own unit."""
+    meta = capture.meta
+    _, rows, cols = capture.pressure.shape
+    return SkinLayout(
+        rows=rows,
+        cols=cols,
+        sample_rate_hz=float(options.rate_hz or meta.get("sample_rate_hz") or _rate_from_times(capture.time_s)),
+        sensor_model=str(meta.get("sensor_model") or meta.get("sensor") or dataset_name),
+        taxel_pitch_mm=float(meta.get("taxel_pitch_mm", 0.0)),  # 0: unknown
+        temperature_names=capture.temperature_names,
+        electrostatic_names=capture.electrostatic_names,
+        pressure_unit=str(options.pressure_unit or meta.get("pressure_unit") or "raw"),
+        pressure_full_scale=float(options.pressure_full_scale or meta.get("pressure_full_scale") or 0.0),
+        temperature_unit=str(meta.get("temperature_unit", "degC")),
+        electrostatic_unit=str(meta.get("electrostatic_unit", "1")),
+    )
+
+
+def _rate_from_times(time_s: np.ndarray) -> float:
+    if len(time_s) < 2:
+        return 0.0
+    return float(1.0 / np.median(np.diff(time_s)))
+
+
+def capture_frames(capture: Capture) -> FrameBlock:
+    """The capture as frames: log time = round(time_s * 1e9) ns, sequence = frame index."""
+    n = capture.frame_count
+    return FrameBlock(
+        np.round(capture.time_s * 1e9).astype(np.int64),
+        np.arange(n, dtype=np.uint64),
+        np.ascontiguousarray(capture.pressure, np.float32),
+        np.ascontiguousarray(capture.temperature, np.float32),
+        np.ascontiguousarray(capture.electrostatic, np.float32),
+    )
+
+
+def write_session(
+    path: Path,
+    capture: Capture,
+    *,
+    layout: SkinLayout,
+    class_name: str,
+    row: dict[str, str],
+    source_file: str,
+    dataset_name: str,
+    labels: LabelMap,
+) -> None:
+    """One session file: layout, frames, the truth label over the whole capture, metadata."""
+    block = capture_frames(capture)
+    times = block.log_time_ns
+    period_ns = int(np.median(np.diff(times))) if len(times) > 1 else 1
+    label = TouchLabel(
+        class_name,
+        int(times[0]),
+        int(times[-1]) + period_ns,  # end is exclusive: one frame period after the last frame
+        source=wk.LABEL_SOURCE_IMPORTED,
+        gesture=row["label"],
+    )
+    extra = {k: v for k, v in row.items() if k not in ("file", "label")}
+    tmp = path.with_name(path.name + ".part")
+    try:
+        with SessionWriter(tmp) as writer:
+            writer.write_metadata(
+                wk.METADATA_SESSION,
+                session_metadata(
+                    session_id=path.stem,
+                    source="import",
+                    layout=layout,
+                    generator=f"etouch-tools import {__version__}",
+                    dataset=dataset_name,
+                    source_file=source_file,
+                    source_sha256=_sha256(capture.path),
+                    source_label=row["label"],
+                    subject=row.get("subject", ""),
+                    manifest=extra,
+                    capture_meta=capture.meta,
+                    label_map_file=labels.path,
+                    source_label_map=labels.as_dict(),
+                ),
+            )
+            writer.write_metadata(wk.METADATA_LABEL_MAP, dict(wk.LABEL_MAP))
+            writer.write_layout(layout, log_time_ns=int(times[0]))
+            writer.write_frames(block)
+            writer.write_label(label)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
