@@ -1,0 +1,73 @@
+"""The default layout of a session in the Rerun viewer (embedded in every recording)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from etouch_tools.view import entities as ent
+
+
+def build_blueprint(views: dict[str, bool]) -> Any:
+    """Rows: skin | SNN rasters | emotion | behaviour, log and session info; only views with data."""
+    import rerun.blueprint as rrb
+
+    no_legend = rrb.PlotLegend(visible=False)
+    rows: list[Any] = []
+
+    skin = []
+    if views.get("frames"):
+        skin.append(rrb.Spatial2DView(origin=ent.PRESSURE, name="Pressure (kPa)"))
+        if views.get("temperature"):
+            skin.append(rrb.TimeSeriesView(origin=ent.TEMPERATURE, name="Temperature (°C)", plot_legend=no_legend))
+        if views.get("electrostatic"):
+            skin.append(rrb.TimeSeriesView(origin=ent.ELECTROSTATIC, name="Electrostatic (0-1)", plot_legend=no_legend))
+    if skin:
+        rows.append(rrb.Horizontal(*skin, column_shares=[1.0] + [1.5] * (len(skin) - 1)))
+
+    rasters = [
+        rrb.TimeSeriesView(origin=entity, name=name, plot_legend=no_legend)
+        for key, entity, name in (
+            ("input_spikes", ent.INPUT_SPIKES, "Input spikes (neuron)"),
+            ("hidden_spikes", ent.HIDDEN_SPIKES, "Hidden spikes (neuron)"),
+        )
+        if views.get(key)
+    ]
+    if rasters:
+        rows.append(rrb.Horizontal(*rasters))
+
+    lanes = [e for key, e in (("truth", ent.TRUTH), ("emotion", ent.EMOTION), ("behaviour", ent.GESTURE)) if views.get(key)]
+    emotion: list[Any] = []
+    if lanes:
+        emotion.append(rrb.StateTimelineView(origin="/", contents=lanes, name="Emotion: truth, estimate, gesture"))
+    if views.get("emotion"):
+        emotion.append(
+            rrb.TimeSeriesView(
+                origin=ent.PROBABILITIES,
+                name="Class probabilities",
+                axis_y=rrb.ScalarAxis(range=(0.0, 1.0), zoom_lock=True),
+            )
+        )
+    if emotion:
+        rows.append(rrb.Horizontal(*emotion))
+
+    bottom: list[Any] = []
+    if views.get("behaviour"):
+        bottom.append(
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin=ent.GRIP_FORCE, name="Grip force (N)", plot_legend=no_legend),
+                rrb.TimeSeriesView(origin=ent.RESPONSE_DELAY, name="Response delay (s)", plot_legend=no_legend),
+                rrb.TimeSeriesView(origin=ent.INTENSITY, name="Interaction intensity", plot_legend=no_legend),
+                name="Behaviour commands",
+            )
+        )
+        bottom.append(rrb.TextLogView(origin=ent.EVENTS, name="Behaviour decisions"))
+    bottom.append(rrb.TextDocumentView(origin=ent.INFO, name="Session"))
+    rows.append(rrb.Horizontal(*bottom))
+
+    return rrb.Blueprint(
+        rrb.Vertical(*rows),
+        rrb.TimePanel(timeline=ent.TIMELINE_TIME, state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        auto_views=False,
+    )

@@ -1,0 +1,47 @@
+"""Entity paths, timelines and colours of the Rerun view of a session (tests and docs name these)."""
+
+from __future__ import annotations
+
+APP_ID = "etouch-tools"
+
+# Timelines: seconds since the session start (first frame), and the frame index in the file.
+TIMELINE_TIME = "time"
+TIMELINE_FRAME = "frame"
+
+PRESSURE = "/skin/pressure"
+TEMPERATURE = "/skin/temperature"
+ELECTROSTATIC = "/skin/electrostatic"
+INPUT_SPIKES = "/snn/input_spikes"
+HIDDEN_SPIKES = "/snn/hidden_spikes"
+EMOTION = "/emotion/estimate"
+TRUTH = "/emotion/truth"
+PROBABILITIES = "/emotion/probabilities"
+GRIP_FORCE = "/behaviour/grip_force_n"
+RESPONSE_DELAY = "/behaviour/response_delay_s"
+INTENSITY = "/behaviour/interaction_intensity"
+GESTURE = "/behaviour/gesture"
+EVENTS = "/behaviour/events"
+INFO = "/session/info"
+
+# Truth lane value for time no label covers (a gap between labelled segments).
+UNLABELLED = "unlabelled"
+
+# 0xRRGGBBAA per emotion, in wellknown.EMOTIONS order.
+EMOTION_COLORS = {
+    "stress": 0xE53935FF,
+    "neutral": 0x78909CFF,
+    "comfort": 0x43A047FF,
+    "affection": 0xD81B60FF,
+}
+OTHER_COLOR = 0xFFB300FF
+
+# Input-raster colours by modality (pressure taxels, then temperature, then electrostatic).
+PRESSURE_SPIKE_COLOR = 0xFF8F00FF
+TEMPERATURE_SPIKE_COLOR = 0xE53935FF
+ELECTROSTATIC_SPIKE_COLOR = 0x1E88E5FF
+HIDDEN_SPIKE_COLOR = 0x8E24AAFF
+
+# Gesture lanes get colours from this cycle, in order of first appearance.
+GESTURE_COLORS = (0x26A69AFF, 0x5C6BC0FF, 0xFFA726FF, 0xAB47BCFF, 0x8D6E63FF, 0x29B6F6FF, 0xD4E157FF, 0xEC407AFF)
+
+PRESSURE_COLORMAP = "Inferno"

@@ -1,0 +1,509 @@
+"""Turn one session file into a Rerun recording: column-wise, block by block, one stream per file.
+
+Every entity is logged with `send_columns` on the `RecordingStream` the caller hands in; nothing
+touches Rerun's global recording, so many files can be exported in one process. Frames are read
+`frames_per_block` at a time and spike rasters are flushed every `SPIKE_ROWS_PER_SEND` steps, so
+memory stays bounded however long the session is (only the frame times, 8 bytes a frame, are kept).
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from etouch_tools import wellknown as wk
+from etouch_tools.errors import EtouchError, InvalidDataError, LayoutMismatchError
+from etouch_tools.session.model import FrameBlock, SkinLayout
+from etouch_tools.session.reader import SessionReader
+from etouch_tools.view import entities as ent
+
+SPIKE_ROWS_PER_SEND = 8192  # steps per send_columns call: ~12 MiB of float64 for 192 neurons
+FRAMES_PER_BLOCK = 4096  # ~20 s of canonical frames, ~3 MiB decoded
+
+# What a missing channel means for the view, for the one-line "missing" message.
+_ANNOTATED_WHAT = {
+    wk.TOPIC_INPUT_SPIKES: "input spikes",
+    wk.TOPIC_HIDDEN_SPIKES: "hidden spikes",
+    wk.TOPIC_EMOTION: "emotion",
+    wk.TOPIC_BEHAVIOUR: "behaviour",
+}
+
+
+@dataclass
+class ViewReport:
+    """What one export showed, and what the file lacked."""
+
+    path: Path
+    recording_id: str
+    session_id: str = ""
+    frames: int = 0
+    duration_s: float = 0.0
+    spike_steps: dict[str, int] = field(default_factory=dict)  # layer -> steps shown
+    emotion_windows: int = 0
+    decisions: int = 0
+    truth_labels: int = 0
+    truncated: bool = False
+    missing: list[str] = field(default_factory=list)  # topics the view would show but the file lacks
+    notes: list[str] = field(default_factory=list)
+    out_path: Path | None = None
+
+    def missing_line(self) -> str | None:
+        """One line naming what the file lacks, or None when it has everything the view shows."""
+        if not self.missing:
+            return None
+        annotated = [t for t in self.missing if t in wk.ANNOTATED_TOPICS]
+        parts = []
+        if wk.TOPIC_FRAME in self.missing:
+            parts.append(f"no tactile frames ({wk.TOPIC_FRAME})")
+        if len(annotated) == len(wk.ANNOTATED_TOPICS):
+            parts.append(f"no annotated channels ({', '.join(annotated)}); run `etouch-tools classify {self.path}`")
+        elif annotated:
+            parts.append("missing " + ", ".join(f"{_ANNOTATED_WHAT[t]} ({t})" for t in annotated))
+        return f"{self.path}: " + "; ".join(parts)
+
+
+@dataclass
+class _Plan:
+    """What the file holds, known before anything is logged (it decides the blueprint)."""
+
+    channels: dict[str, tuple[str, int]]
+    layout: SkinLayout | None
+    metadata: dict[str, dict[str, str]]
+    start_ns: int
+
+    def has(self, topic: str) -> bool:
+        return self.channels.get(topic, ("", 0))[1] > 0
+
+
+Connect = Callable[[Any, Any], None]  # (RecordingStream, Blueprint) -> None: attach the stream's sink
+
+
+def recording_id_for(path: Path, session_id: str) -> str:
+    """Stable per (file, session): re-exporting gives the same id; two files never share one."""
+    return str(uuid.uuid5(uuid.NAMESPACE_URL, f"etouch:{path.resolve()}:{session_id}"))
+
+
+def export_rrd(path: Path | str, out_path: Path | str, **kwargs: Any) -> ViewReport:
+    """Write the view of one session file to an `.rrd` with the default blueprint embedded."""
+    out_path = Path(out_path)
+    report = view_session(path, lambda rec, bp: rec.save(out_path, default_blueprint=bp), **kwargs)
+    report.out_path = out_path
+    return report
+
+
+def view_session(
+    path: Path | str,
+    connect: Connect,
+    *,
+    frames_per_block: int = FRAMES_PER_BLOCK,
+    on_frames: Callable[[int], None] | None = None,
+    keep_open: bool = False,
+) -> ViewReport:
+    """Log one session file to a new RecordingStream; `connect(rec, blueprint)` picks the sink.
+
+    Returns the report; with keep_open the stream is flushed but not disconnected (for a server
+    that must keep serving it) and is available as `report.stream`.
+    """
+    import rerun as rr
+
+    from etouch_tools.view.blueprint import build_blueprint
+
+    path = Path(path)
+    with SessionReader(path) as reader:
+        plan = _plan(reader)
+        session_id = str(plan.metadata.get(wk.METADATA_SESSION, {}).get("session_id", "")) or path.stem
+        report = ViewReport(path=path, recording_id=recording_id_for(path, session_id), session_id=session_id)
+        report.truncated = reader.truncated
+        report.missing = [t for t in (wk.TOPIC_FRAME, *wk.ANNOTATED_TOPICS) if not plan.has(t)]
+        rec = rr.RecordingStream(ent.APP_ID, recording_id=report.recording_id)
+        connect(rec, build_blueprint(plan_views(plan)))
+        try:
+            _Exporter(reader, rec, plan, report, frames_per_block, on_frames).run()
+        finally:
+            rec.flush()
+            if not keep_open:
+                rec.disconnect()
+        if keep_open:
+            report.stream = rec  # type: ignore[attr-defined]
+        return report
+
+
+def plan_views(plan: _Plan) -> dict[str, Any]:
+    """Which views the blueprint shows and how big the rasters are."""
+    layout = plan.layout
+    return {
+        "frames": plan.has(wk.TOPIC_FRAME),
+        "temperature": layout is None or layout.temperature_count > 0,
+        "electrostatic": layout is None or layout.electrostatic_count > 0,
+        "input_spikes": plan.has(wk.TOPIC_INPUT_SPIKES),
+        "hidden_spikes": plan.has(wk.TOPIC_HIDDEN_SPIKES),
+        "emotion": plan.has(wk.TOPIC_EMOTION),
+        "truth": plan.has(wk.TOPIC_LABEL_TRUTH),
+        "behaviour": plan.has(wk.TOPIC_BEHAVIOUR),
+    }
+
+
+def _plan(reader: SessionReader) -> _Plan:
+    channels = reader.channels()
+    try:
+        layout = reader.layout() if channels.get(wk.TOPIC_LAYOUT, ("", 0))[1] else None
+    except EtouchError:
+        layout = None
+    return _Plan(channels=channels, layout=layout, metadata=reader.metadata(), start_ns=_start_ns(reader, channels))
+
+
+def _start_ns(reader: SessionReader, channels: dict[str, tuple[str, int]]) -> int:
+    """Session start: the first frame, else the layout, else the first message of any topic."""
+    for topic in (wk.TOPIC_FRAME, wk.TOPIC_LAYOUT):
+        if channels.get(topic, ("", 0))[1]:
+            for msg in reader.iter_raw([topic]):
+                return msg.log_time_ns
+    for msg in reader.iter_raw(None):
+        return msg.log_time_ns
+    return 0
+
+
+class _Exporter:
+    def __init__(
+        self,
+        reader: SessionReader,
+        rec: Any,
+        plan: _Plan,
+        report: ViewReport,
+        frames_per_block: int,
+        on_frames: Callable[[int], None] | None,
+    ) -> None:
+        import rerun as rr
+
+        self.rr = rr
+        self.reader, self.rec, self.plan, self.report = reader, rec, plan, report
+        self.frames_per_block = frames_per_block
+        self.on_frames = on_frames or (lambda n: None)
+        self.frame_times_ns = np.zeros(0, np.int64)
+
+    # -- driver --------------------------------------------------------------------------------
+
+    def run(self) -> None:
+        self.rec.send_recording_name(self.reader.path.name)
+        self._log_properties()
+        self._log_info()  # early, so a live viewer shows it at once; logged again with the totals
+        if self.plan.has(wk.TOPIC_FRAME):
+            self._log_frames()
+        if self.plan.has(wk.TOPIC_LABEL_TRUTH):
+            self._log_truth()
+        self._log_spikes(wk.TOPIC_INPUT_SPIKES, ent.INPUT_SPIKES, "input")
+        self._log_spikes(wk.TOPIC_HIDDEN_SPIKES, ent.HIDDEN_SPIKES, "hidden")
+        if self.plan.has(wk.TOPIC_EMOTION):
+            self._log_emotion()
+        if self.plan.has(wk.TOPIC_BEHAVIOUR):
+            self._log_behaviour()
+        if self.reader.truncated:
+            self.report.notes.append(
+                "the file is truncated (no summary): showing the complete chunks, in file order"
+            )
+        self._log_info()
+
+    # -- time columns --------------------------------------------------------------------------
+
+    def _indexes(self, times_ns: np.ndarray, frames: np.ndarray | None = None) -> list[Any]:
+        rel = (np.asarray(times_ns, np.int64) - self.plan.start_ns).astype("timedelta64[ns]")
+        cols = [self.rr.TimeColumn(ent.TIMELINE_TIME, duration=rel)]
+        if frames is None and len(self.frame_times_ns):
+            frames = self._frame_at(times_ns)
+        if frames is not None:
+            cols.append(self.rr.TimeColumn(ent.TIMELINE_FRAME, sequence=frames))
+        return cols
+
+    def _frame_at(self, times_ns: np.ndarray) -> np.ndarray:
+        """Index of the last frame acquired at or before each instant (0 before the first)."""
+        idx = np.searchsorted(self.frame_times_ns, np.asarray(times_ns, np.int64), side="right") - 1
+        return np.clip(idx, 0, None).astype(np.int64)
+
+    def _send(self, entity: str, times_ns: np.ndarray, columns: Any, frames: np.ndarray | None = None) -> None:
+        self.rec.send_columns(entity, indexes=self._indexes(times_ns, frames), columns=columns, strict=True)
+
+    def _static(self, entity: str, archetype: Any) -> None:
+        self.rec.log(entity, archetype, static=True, strict=True)
+
+    # -- metadata ------------------------------------------------------------------------------
+
+    def _log_properties(self) -> None:
+        for name, values in sorted(self.plan.metadata.items()):
+            if values:
+                clean = {k.replace("/", "_").replace(" ", "_"): str(v) for k, v in values.items()}
+                self.rec.send_property(name, self.rr.AnyValues(**clean))
+
+    def _log_info(self) -> None:
+        from etouch_tools.view.info import info_markdown
+
+        text = info_markdown(self.reader.path, self.plan, self.report)
+        self._static(ent.INFO, self.rr.TextDocument(text, media_type=self.rr.MediaType.MARKDOWN))
+
+    # -- frames --------------------------------------------------------------------------------
+
+    def _log_frames(self) -> None:
+        rr = self.rr
+        layout = self.plan.layout
+        times: list[np.ndarray] = []
+        done = 0
+        shape: tuple[int, int, int, int] | None = None
+        range_kpa = 0.0
+        nonfinite = 0
+        for block in self.reader.iter_frame_blocks(frames_per_block=self.frames_per_block, check_finite=False):
+            block_shape = (block.rows, block.cols, block.temperature_c.shape[1], block.electrostatic.shape[1])
+            if shape is None:
+                shape = block_shape
+                self._frame_statics(block, layout)
+            elif block_shape != shape:
+                raise LayoutMismatchError(
+                    f"{self.reader.path}: frame shape changes from {shape} to {block_shape} at sequence "
+                    f"{int(block.sequence[0])}"
+                )
+            n = len(block)
+            frames = np.arange(done, done + n, dtype=np.int64)
+            nonfinite += len(block.nonfinite_rows())
+            range_kpa = max(range_kpa, _robust_max(block.pressure_kpa))
+            pressure = np.ascontiguousarray(block.pressure_kpa, dtype=np.float32).reshape(n, -1)
+            self._send(ent.PRESSURE, block.log_time_ns, rr.DepthImage.columns(buffer=pressure.view(np.uint8)), frames)
+            if block.temperature_c.shape[1]:
+                self._send(ent.TEMPERATURE, block.log_time_ns, rr.Scalars.columns(scalars=block.temperature_c), frames)
+            if block.electrostatic.shape[1]:
+                self._send(ent.ELECTROSTATIC, block.log_time_ns, rr.Scalars.columns(scalars=block.electrostatic), frames)
+            times.append(np.asarray(block.log_time_ns, np.int64))
+            done += n
+            self.on_frames(n)
+        self.frame_times_ns = np.concatenate(times) if times else np.zeros(0, np.int64)
+        if len(self.frame_times_ns) > 1 and np.any(np.diff(self.frame_times_ns) < 0):
+            self.frame_times_ns = np.sort(self.frame_times_ns)  # file order of a damaged file; map by time
+        self.report.frames = done
+        if done:
+            self.report.duration_s = float(self.frame_times_ns[-1] - self.frame_times_ns[0]) / 1e9
+        if nonfinite:
+            self.report.notes.append(f"{nonfinite} frame(s) hold NaN or infinite values (shown as gaps)")
+        full_scale = layout.pressure_full_scale if layout is not None else 0.0
+        top = range_kpa if range_kpa > 0 else (full_scale or 1.0)
+        self._static(ent.PRESSURE, rr.DepthImage.from_fields(depth_range=[0.0, top]))
+        unit = layout.pressure_unit if layout is not None else "kPa"
+        self.report.notes.append(f"pressure colour scale 0-{top:.3g} {unit} (99.9th percentile of the session)")
+
+    def _frame_statics(self, block: FrameBlock, layout: SkinLayout | None) -> None:
+        rr = self.rr
+        fmt = rr.components.ImageFormat(width=block.cols, height=block.rows, channel_datatype="F32")
+        self._static(
+            ent.PRESSURE,
+            rr.DepthImage.from_fields(format=fmt, colormap=ent.PRESSURE_COLORMAP, meter=1.0, depth_range=[0.0, 1.0]),
+        )
+        k, m = block.temperature_c.shape[1], block.electrostatic.shape[1]
+        t_names = list(layout.temperature_names) if layout and layout.temperature_count == k else _names("T", k)
+        e_names = list(layout.electrostatic_names) if layout and layout.electrostatic_count == m else _names("E", m)
+        if k:
+            self._static(ent.TEMPERATURE, rr.SeriesLines(names=t_names, widths=[1.0] * k))
+        if m:
+            self._static(ent.ELECTROSTATIC, rr.SeriesLines(names=e_names, widths=[1.0] * m))
+
+    # -- ground truth --------------------------------------------------------------------------
+
+    def _log_truth(self) -> None:
+        labels = sorted(self.reader.labels(), key=lambda lb: lb.start_time_ns)
+        if not labels:
+            return
+        times, states = [], []
+        for i, label in enumerate(labels):
+            times.append(label.start_time_ns)
+            states.append(label.class_name)
+            following = labels[i + 1].start_time_ns if i + 1 < len(labels) else None
+            if following is None or following > label.end_time_ns:
+                times.append(label.end_time_ns)
+                states.append(ent.UNLABELLED)
+        names = sorted({lb.class_name for lb in labels}, key=_emotion_order)
+        self._state_config(ent.TRUTH, [*names, ent.UNLABELLED], hidden={ent.UNLABELLED})
+        self._send(ent.TRUTH, np.array(times, np.int64), self.rr.StateChange.columns(state=states))
+        self.report.truth_labels = len(labels)
+
+    def _state_config(self, entity: str, values: list[str], *, hidden: set[str] = frozenset()) -> None:
+        colors = np.array([ent.EMOTION_COLORS.get(v, ent.OTHER_COLOR) for v in values], dtype=np.uint32)
+        self._static(
+            entity,
+            self.rr.StateConfiguration(
+                values=values,
+                labels=[v.title() for v in values],
+                colors=colors,
+                visible=[v not in hidden for v in values],
+            ),
+        )
+
+    # -- spike rasters -------------------------------------------------------------------------
+
+    def _log_spikes(self, topic: str, entity: str, layer: str) -> None:
+        """Raster as a multi-series Scalars: value = neuron index at a spike, NaN elsewhere.
+
+        Windows overlap when the hop is shorter than the window; each step is shown once, from
+        the first window that reaches it (the steps after the previous window's end).
+        """
+        if not self.plan.has(topic):
+            return
+        rr = self.rr
+        shown_until_ns: int | None = None
+        pending_t: list[np.ndarray] = []
+        pending_v: list[np.ndarray] = []
+        pending_rows = 0
+        neurons: int | None = None
+        steps = 0
+        miscounted = 0
+        for log_time_ns, msg in self.reader.decoded(topic):
+            bits = _unpack_raster(msg, self.reader.path, log_time_ns)
+            if neurons is None:
+                neurons = int(msg.neuron_count)
+                self._raster_statics(entity, layer, neurons)
+            elif int(msg.neuron_count) != neurons:
+                raise InvalidDataError(
+                    f"{self.reader.path}: {topic} neuron count changes from {neurons} to {msg.neuron_count}"
+                )
+            if int(bits.sum()) != int(msg.spike_count):
+                miscounted += 1
+            starts = int(msg.window_start_ns) + np.arange(int(msg.step_count), dtype=np.int64) * int(msg.step_ns)
+            keep = slice(None) if shown_until_ns is None else starts >= shown_until_ns
+            starts, bits = starts[keep], bits[keep]
+            if len(starts):
+                shown_until_ns = int(starts[-1]) + int(msg.step_ns)
+                values = np.where(bits, np.arange(neurons, dtype=np.float64), np.nan)
+                pending_t.append(starts)
+                pending_v.append(values)
+                pending_rows += len(starts)
+                steps += len(starts)
+            if pending_rows >= SPIKE_ROWS_PER_SEND:
+                self._send(entity, np.concatenate(pending_t), rr.Scalars.columns(scalars=np.concatenate(pending_v)))
+                pending_t, pending_v, pending_rows = [], [], 0
+        if pending_rows:
+            self._send(entity, np.concatenate(pending_t), rr.Scalars.columns(scalars=np.concatenate(pending_v)))
+        self.report.spike_steps[layer] = steps
+        if miscounted:
+            self.report.notes.append(f"{miscounted} {layer} raster(s) whose spike_count disagrees with their bits")
+
+    def _raster_statics(self, entity: str, layer: str, neurons: int) -> None:
+        if layer == "input" and neurons == wk.CANONICAL_FEATURES:
+            taxels = wk.CANONICAL_ROWS * wk.CANONICAL_COLS
+            temps = wk.CANONICAL_TEMPERATURE_CHANNELS
+            colors = (
+                [ent.PRESSURE_SPIKE_COLOR] * taxels
+                + [ent.TEMPERATURE_SPIKE_COLOR] * temps
+                + [ent.ELECTROSTATIC_SPIKE_COLOR] * (neurons - taxels - temps)
+            )
+        else:
+            colors = [ent.HIDDEN_SPIKE_COLOR if layer == "hidden" else ent.PRESSURE_SPIKE_COLOR] * neurons
+        self._static(
+            entity,
+            self.rr.SeriesPoints(
+                names=[f"{layer[0]}{i:03d}" for i in range(neurons)],
+                colors=np.array(colors, dtype=np.uint32),
+                markers=["square"] * neurons,
+                marker_sizes=[1.5] * neurons,
+            ),
+        )
+
+    # -- emotion estimates ---------------------------------------------------------------------
+
+    def _log_emotion(self) -> None:
+        rr = self.rr
+        times, states, probs = [], [], []
+        class_names: list[str] | None = None
+        for log_time_ns, msg in self.reader.decoded(wk.TOPIC_EMOTION):
+            names = [str(n) for n in msg.class_names]
+            if class_names is None:
+                class_names = names
+            elif names != class_names:
+                raise InvalidDataError(f"{self.reader.path}: {wk.TOPIC_EMOTION} class names change at {log_time_ns} ns")
+            p = np.asarray(msg.probabilities, np.float64)
+            if len(p) != len(names):
+                raise InvalidDataError(
+                    f"{self.reader.path}: {wk.TOPIC_EMOTION} has {len(p)} probabilities for {len(names)} classes"
+                )
+            times.append(log_time_ns)
+            states.append(str(msg.class_name))
+            probs.append(p)
+        if not times:
+            return
+        assert class_names is not None
+        t = np.array(times, np.int64)
+        values = list(dict.fromkeys([*sorted(class_names, key=_emotion_order), *states]))
+        self._state_config(ent.EMOTION, values)
+        self._send(ent.EMOTION, t, rr.StateChange.columns(state=states))
+        colors = np.array([ent.EMOTION_COLORS.get(n, ent.OTHER_COLOR) for n in class_names], dtype=np.uint32)
+        self._static(ent.PROBABILITIES, rr.SeriesLines(names=class_names, colors=colors, widths=[2.0] * len(class_names)))
+        self._send(ent.PROBABILITIES, t, rr.Scalars.columns(scalars=np.stack(probs)))
+        self.report.emotion_windows = len(times)
+
+    # -- behaviour commands --------------------------------------------------------------------
+
+    def _log_behaviour(self) -> None:
+        rr = self.rr
+        rows = [(t, msg) for t, msg in self.reader.decoded(wk.TOPIC_BEHAVIOUR)]
+        if not rows:
+            return
+        t = np.array([r[0] for r in rows], np.int64)
+        for entity, fieldname, label in (
+            (ent.GRIP_FORCE, "grip_force_n", "grip force (N)"),
+            (ent.RESPONSE_DELAY, "response_delay_s", "response delay (s)"),
+            (ent.INTENSITY, "interaction_intensity", "interaction intensity (0-1)"),
+        ):
+            values = np.array([float(getattr(m, fieldname)) for _, m in rows], np.float64)
+            self._static(entity, rr.SeriesLines(names=[label], widths=[2.0], interpolation_mode="StepAfter"))
+            self._send(entity, t, rr.Scalars.columns(scalars=values))
+        gestures = [str(m.gesture) for _, m in rows]
+        palette = {g: ent.GESTURE_COLORS[i % len(ent.GESTURE_COLORS)] for i, g in enumerate(dict.fromkeys(gestures))}
+        self._static(
+            ent.GESTURE,
+            rr.StateConfiguration(
+                values=list(palette),
+                labels=[g.replace("_", " ") or "(none)" for g in palette],
+                colors=np.array(list(palette.values()), dtype=np.uint32),
+            ),
+        )
+        self._send(ent.GESTURE, t, rr.StateChange.columns(state=gestures))
+        lines = [event_line(ti - self.plan.start_ns, m) for ti, (_, m) in zip(t.tolist(), rows)]
+        levels = ["WARN" if str(m.emotion) == "stress" else "INFO" for _, m in rows]
+        self._send(ent.EVENTS, t, rr.TextLog.columns(text=lines, level=levels))
+        self.report.decisions = len(rows)
+
+
+def event_line(rel_time_ns: int, msg: Any) -> str:
+    """One readable line per behaviour decision."""
+    return (
+        f"{rel_time_ns / 1e9:8.2f} s  {str(msg.emotion):<9} (conf {float(msg.confidence):.2f})  "
+        f"grip {float(msg.grip_force_n):.2f} N  delay {float(msg.response_delay_s):.2f} s  "
+        f"intensity {float(msg.interaction_intensity):.2f}  gesture: {str(msg.gesture).replace('_', ' ') or '-'}"
+    )
+
+
+def _unpack_raster(msg: Any, path: Path, log_time_ns: int) -> np.ndarray:
+    """(steps, neurons) bool from the step-major, little-endian bit packing of SpikeRaster."""
+    steps, neurons = int(msg.step_count), int(msg.neuron_count)
+    packed = np.asarray(msg.spikes_packed, dtype=np.uint8)
+    need = (steps * neurons + 7) // 8
+    if len(packed) != need:
+        raise InvalidDataError(
+            f"{path}: {msg.layer} raster at {log_time_ns} ns has {len(packed)} bytes, "
+            f"{steps} steps x {neurons} neurons need {need}"
+        )
+    return np.unpackbits(packed, count=steps * neurons, bitorder="little").reshape(steps, neurons).astype(bool)
+
+
+def _robust_max(pressure: np.ndarray) -> float:
+    finite = pressure[np.isfinite(pressure)]
+    return float(np.percentile(finite, 99.9)) if finite.size else 0.0
+
+
+def _names(prefix: str, count: int) -> list[str]:
+    return [f"{prefix}{i:02d}" for i in range(count)]
+
+
+def _emotion_order(name: str) -> tuple[int, str]:
+    return (wk.EMOTIONS.index(name) if name in wk.EMOTIONS else len(wk.EMOTIONS), name)
+
+
+__all__ = ["ViewReport", "export_rrd", "view_session", "recording_id_for", "event_line"]

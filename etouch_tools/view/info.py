@@ -1,0 +1,48 @@
+"""The session panel of the view: metadata, layout, channels, and what the file lacks (markdown)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from etouch_tools import wellknown as wk
+
+
+def info_markdown(path: Path, plan: Any, report: Any) -> str:
+    lines = [f"## {report.session_id or path.stem}", "", f"file `{path.name}`" + (" (truncated)" if report.truncated else "")]
+    missing = report.missing_line()
+    if missing:
+        lines += ["", f"**Missing:** {missing.split(': ', 1)[1]}"]
+    layout = plan.layout
+    if layout is not None:
+        lines += [
+            "",
+            f"skin `{layout.sensor_model}`: {layout.rows}x{layout.cols} taxels ({layout.pressure_unit}), "
+            f"{layout.temperature_count} temperature, {layout.electrostatic_count} electrostatic channels, "
+            f"{layout.sample_rate_hz:g} Hz",
+        ]
+    if report.frames:
+        lines.append(f"{report.frames} frames over {report.duration_s:.2f} s")
+    lines += ["", "| channel | type | messages |", "|---|---|---|"]
+    for topic, (msgtype, count) in sorted(plan.channels.items()):
+        lines.append(f"| `{topic}` | {msgtype.rsplit('/', 1)[-1]} | {count} |")
+    for name in (wk.METADATA_SESSION, wk.METADATA_PROVENANCE, wk.METADATA_LABEL_MAP):
+        values = plan.metadata.get(name)
+        if values:
+            lines += ["", f"**{name}**", ""]
+            lines += [f"- {key}: {_short(value)}" for key, value in sorted(values.items())]
+    others = sorted(set(plan.metadata) - {wk.METADATA_SESSION, wk.METADATA_PROVENANCE, wk.METADATA_LABEL_MAP})
+    if others:
+        lines += ["", "other metadata: " + ", ".join(f"`{n}`" for n in others)]
+    if report.notes:
+        lines += ["", "**Notes**", ""] + [f"- {note}" for note in report.notes]
+    return "\n".join(lines) + "\n"
+
+
+def _short(value: str, limit: int = 120) -> str:
+    try:  # JSON-encoded values read better compact
+        value = json.dumps(json.loads(value), separators=(",", ":")) if value[:1] in "[{" else value
+    except ValueError:
+        pass
+    return value if len(value) <= limit else value[: limit - 1] + "…"
