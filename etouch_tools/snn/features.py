@@ -1,0 +1,222 @@
+"""Preprocessing: any skin layout and frame rate -> the model's 192 features on its step grid.
+
+Per frame: the pressure grid is area-resampled onto 12x12 and channel strips interpolated
+onto 24 channels (`snn.resample`). In time: frames are interpolated onto a fine sub-step grid
+(so 10 Hz and 200 Hz recordings are treated alike) and averaged over each model step (a box
+filter: the noise filtering). Then each modality is normalised with parameters fitted on the
+training split and stored in the model card:
+
+    pressure      clip((p - floor_kpa) / scale_kpa, 0, 1)          0 = no touch
+    temperature   floor + (1 - floor) * clip((T - lo_c) / (hi_c - lo_c), 0, 1)
+    electrostatic floor + (1 - floor) * clip((e - lo) / (hi - lo), 0, 1)
+
+A present temperature or electrostatic channel never falls below `floor` (it always fires a
+little), so silence on those inputs means only one thing: the modality is absent. The model is
+trained with modality dropout (whole modalities silenced at random), so absence is a state it
+has seen, not "cold" or "far".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from etouch_tools import wellknown as wk
+from etouch_tools.errors import InvalidDataError, LayoutMismatchError
+from etouch_tools.session.model import FrameBlock, SkinLayout
+from etouch_tools.snn import resample
+
+N_PRESSURE = wk.CANONICAL_ROWS * wk.CANONICAL_COLS
+N_TEMPERATURE = wk.CANONICAL_TEMPERATURE_CHANNELS
+N_ELECTROSTATIC = wk.CANONICAL_ELECTROSTATIC_CHANNELS
+N_FEATURES = wk.CANONICAL_FEATURES
+PRESSURE = slice(0, N_PRESSURE)
+TEMPERATURE = slice(N_PRESSURE, N_PRESSURE + N_TEMPERATURE)
+ELECTROSTATIC = slice(N_PRESSURE + N_TEMPERATURE, N_FEATURES)
+CANONICAL_FULL_SCALE_KPA = 200.0
+
+
+@dataclass(frozen=True)
+class Normalisation:
+    """Per-modality normalisation, fitted on the training split (`fit`), stored in model.json."""
+
+    pressure_floor_kpa: float
+    pressure_scale_kpa: float
+    temperature_lo_c: float
+    temperature_hi_c: float
+    electrostatic_lo: float
+    electrostatic_hi: float
+    present_floor: float = 0.05
+
+    def to_json(self) -> dict[str, float]:
+        return {k: float(v) for k, v in self.__dict__.items()}
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> Normalisation:
+        return cls(**{k: float(data[k]) for k in cls.__dataclass_fields__})
+
+    @classmethod
+    def fit(cls, raw_steps: list[np.ndarray], *, present_floor: float = 0.05) -> Normalisation:
+        """Fit on raw step features (n, 192) of the training sessions."""
+        if not raw_steps:
+            raise InvalidDataError("no training data to fit the normalisation on")
+        raw = np.concatenate(raw_steps)
+        step_max = raw[:, PRESSURE].max(axis=1)
+        floor = float(np.quantile(raw[:, PRESSURE], 0.5))  # the resting taxel: noise and offset
+        scale = float(np.quantile(step_max, 0.95)) - floor
+        t_lo, t_hi = np.quantile(raw[:, TEMPERATURE], [0.01, 0.99])
+        e_lo, e_hi = np.quantile(raw[:, ELECTROSTATIC], [0.01, 0.99])
+        return cls(
+            pressure_floor_kpa=max(floor, 0.0),
+            pressure_scale_kpa=max(scale, 1e-3),
+            temperature_lo_c=float(t_lo),
+            temperature_hi_c=float(max(t_hi, t_lo + 1e-3)),
+            electrostatic_lo=float(e_lo),
+            electrostatic_hi=float(max(e_hi, e_lo + 1e-3)),
+            present_floor=present_floor,
+        )
+
+    def apply(self, raw: np.ndarray, *, temperature: bool = True, electrostatic: bool = True) -> np.ndarray:
+        """(n, 192) raw step features -> (n, 192) float32 in [0, 1]; absent modalities silent (0)."""
+        out = np.zeros(raw.shape, np.float32)
+        out[:, PRESSURE] = np.clip((raw[:, PRESSURE] - self.pressure_floor_kpa) / self.pressure_scale_kpa, 0.0, 1.0)
+        f = self.present_floor
+        if temperature:
+            x = (raw[:, TEMPERATURE] - self.temperature_lo_c) / (self.temperature_hi_c - self.temperature_lo_c)
+            out[:, TEMPERATURE] = f + (1.0 - f) * np.clip(x, 0.0, 1.0)
+        if electrostatic:
+            x = (raw[:, ELECTROSTATIC] - self.electrostatic_lo) / (self.electrostatic_hi - self.electrostatic_lo)
+            out[:, ELECTROSTATIC] = f + (1.0 - f) * np.clip(x, 0.0, 1.0)
+        return out
+
+
+@dataclass
+class Preprocessor:
+    """Frames of one layout -> features on the model's step grid; stateful across `features` calls."""
+
+    layout: SkinLayout
+    step_ns: int
+    sub_steps: int
+    normalisation: Normalisation | None  # None: raw step features (for fitting)
+    notes: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        lay = self.layout
+        if lay.rows < 1 or lay.cols < 1:
+            raise LayoutMismatchError(f"skin layout {lay.sensor_model!r} has no pressure grid ({lay.rows}x{lay.cols})")
+        if self.step_ns % self.sub_steps:
+            raise InvalidDataError(f"step {self.step_ns} ns is not a multiple of {self.sub_steps} sub-steps")
+        self.has_temperature = lay.temperature_count > 0
+        self.has_electrostatic = lay.electrostatic_count > 0
+        self._pressure_gain = 1.0
+        self._adaptive_pressure = False
+        self._running_max = 0.0
+        self._describe()
+        self._time = resample.TimeResampler(self.step_ns // self.sub_steps)
+        self._pending = np.zeros((0, N_FEATURES), np.float64)
+        self._origin_ns: int | None = None
+        self._steps_done = 0
+
+    def _describe(self) -> None:
+        lay, notes = self.layout, self.notes
+        if (lay.rows, lay.cols) != (wk.CANONICAL_ROWS, wk.CANONICAL_COLS):
+            notes.append(f"resampled pressure {lay.rows}x{lay.cols} -> {wk.CANONICAL_ROWS}x{wk.CANONICAL_COLS} (area-weighted)")
+        for name, count, target in (("temperature", lay.temperature_count, N_TEMPERATURE),
+                                    ("electrostatic", lay.electrostatic_count, N_ELECTROSTATIC)):
+            if count == 0:
+                notes.append(f"no {name} channels: those {target} inputs stay silent (absent modality, seen in training)")
+            elif count != target:
+                notes.append(f"resampled {name} {count} -> {target} channels (linear along the strip)")
+        unit = lay.pressure_unit.strip().lower()
+        if unit not in ("kpa", ""):
+            if lay.pressure_full_scale > 0:
+                self._pressure_gain = CANONICAL_FULL_SCALE_KPA / lay.pressure_full_scale
+                notes.append(f"pressure in {lay.pressure_unit!r}: scaled by the layout's full scale "
+                             f"({lay.pressure_full_scale:g} -> {CANONICAL_FULL_SCALE_KPA:g} kPa)")
+            else:
+                self._adaptive_pressure = True
+                notes.append(f"pressure in {lay.pressure_unit!r} without calibration: normalised per recording "
+                             "(running maximum of the step pressure)")
+        rate = lay.sample_rate_hz
+        if rate and abs(rate - wk.CANONICAL_SAMPLE_RATE_HZ) > 1e-6:
+            notes.append(f"frames at {rate:g} Hz interpolated onto the {self.step_ns // self.sub_steps / 1e6:g} ms sub-step grid")
+
+    def frame_features(self, block: FrameBlock) -> np.ndarray:
+        """(n, 192) float64 per-frame values on the canonical skin (absent modalities 0)."""
+        self.layout.check_block(block)
+        n = len(block)
+        out = np.zeros((n, N_FEATURES), np.float64)
+        out[:, PRESSURE] = resample.resample_grid(block.pressure_kpa).reshape(n, -1)
+        if self.has_temperature:
+            out[:, TEMPERATURE] = resample.resample_channels(block.temperature_c, N_TEMPERATURE)
+        if self.has_electrostatic:
+            out[:, ELECTROSTATIC] = resample.resample_channels(block.electrostatic, N_ELECTROSTATIC)
+        return out
+
+    def raw_features(self, block: FrameBlock) -> tuple[np.ndarray, np.ndarray]:
+        """Frames -> (raw step features (n_steps, 192) float64, step end times (n_steps,) int64 ns)."""
+        if len(block) == 0:
+            return np.zeros((0, N_FEATURES)), np.zeros(0, np.int64)
+        bad = block.nonfinite_rows()
+        if len(bad):
+            raise InvalidDataError(f"{len(bad)} frames hold NaN or infinite values (first at {int(block.log_time_ns[bad[0]])} ns)")
+        if self._origin_ns is None:
+            self._origin_ns = int(block.log_time_ns[0])
+        _, fine = self._time.push(block.log_time_ns, self.frame_features(block))
+        pending = np.concatenate([self._pending, fine]) if len(self._pending) else fine.astype(np.float64)
+        n_steps = len(pending) // self.sub_steps
+        used = n_steps * self.sub_steps
+        steps = pending[:used].reshape(n_steps, self.sub_steps, N_FEATURES).mean(axis=1)
+        self._pending = pending[used:]
+        ends = self._origin_ns + (self._steps_done + 1 + np.arange(n_steps, dtype=np.int64)) * self.step_ns
+        self._steps_done += n_steps
+        steps[:, PRESSURE] *= self._pressure_gain
+        return steps, ends
+
+    def features(self, block: FrameBlock) -> tuple[np.ndarray, np.ndarray]:
+        """Frames -> (features (n_steps, 192) float32 in [0, 1], step end times (n_steps,) int64 ns).
+
+        Only complete steps are returned; the rest waits for the next block (or `flush`)."""
+        raw, ends = self.raw_features(block)
+        return self._normalise(raw), ends
+
+    def flush(self) -> tuple[np.ndarray, np.ndarray]:
+        """The last, partial step if at least half of it was covered (end of a recording)."""
+        if len(self._pending) * 2 < self.sub_steps or self._origin_ns is None:
+            return np.zeros((0, N_FEATURES), np.float32), np.zeros(0, np.int64)
+        raw = self._pending.mean(axis=0, keepdims=True)
+        raw[:, PRESSURE] *= self._pressure_gain
+        self._pending = self._pending[:0]
+        self._steps_done += 1
+        ends = np.array([self._origin_ns + self._steps_done * self.step_ns], np.int64)
+        return self._normalise(raw), ends
+
+    def _normalise(self, raw: np.ndarray) -> np.ndarray:
+        if self.normalisation is None:
+            return raw.astype(np.float32)
+        norm = self.normalisation
+        if self._adaptive_pressure and len(raw):
+            # Uncalibrated units: the running peak of the recording maps to the training scale.
+            peaks = np.maximum.accumulate(np.maximum(raw[:, PRESSURE].max(axis=1), self._running_max))
+            self._running_max = float(peaks[-1])
+            gain = norm.pressure_scale_kpa / np.maximum(peaks, 1e-9)
+            raw = raw.copy()
+            raw[:, PRESSURE] *= gain[:, None]
+        return norm.apply(raw, temperature=self.has_temperature, electrostatic=self.has_electrostatic)
+
+
+def windows_from_steps(features: np.ndarray, steps_per_window: int, *, hop_steps: int | None = None) -> np.ndarray:
+    """(n, 192) step features -> (w, steps_per_window, 192) windows; a short recording is padded
+    with "no touch" (pressure 0, the other modalities holding their last value)."""
+    hop = hop_steps or steps_per_window
+    n = len(features)
+    if n == 0:
+        raise InvalidDataError("no complete model step in the recording")
+    if n < steps_per_window:
+        pad = np.repeat(features[-1:], steps_per_window - n, axis=0)
+        pad[:, PRESSURE] = 0.0
+        return np.concatenate([features, pad])[None]
+    starts = range(0, n - steps_per_window + 1, hop)
+    return np.stack([features[s:s + steps_per_window] for s in starts])

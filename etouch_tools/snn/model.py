@@ -1,0 +1,185 @@
+"""A trained model: weights (safetensors) + card (model.json); inference in numpy or torch.
+
+Loading runs no code: the weights are plain tensors, the card is JSON, and the sha256 of the
+weights file must match the one the card records.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from etouch_tools.errors import ModelError
+from etouch_tools.session.model import SkinLayout
+from etouch_tools.snn import lif
+from etouch_tools.snn.encode import rate_encode
+from etouch_tools.snn.features import N_FEATURES, Normalisation, Preprocessor
+
+WEIGHTS_FILE = "model.safetensors"
+CARD_FILE = "model.json"
+CARD_FORMAT = "etouch-snn/1"
+WEIGHT_SHAPES = {"fc1.weight": (128, N_FEATURES), "fc1.bias": (128,), "fc2.weight": (4, 128), "fc2.bias": (4,)}
+
+
+def default_model_dir() -> Path:
+    return Path(str(resources.files("etouch_tools.snn") / "default_model"))
+
+
+@dataclass
+class InferenceResult:
+    probabilities: np.ndarray  # (B, 4) float32, softmax of the output spike counts
+    input_spikes: np.ndarray  # (B, T, 192) bool
+    hidden_spikes: np.ndarray  # (B, T, 128) bool
+    output_spikes: np.ndarray  # (B, T, 4) bool
+    output_counts: np.ndarray  # (B, 4) int32
+
+
+class SNNModel:
+    """The 192 -> 128 LIF -> 4 LIF classifier with its preprocessing parameters."""
+
+    def __init__(self, arrays: dict[str, np.ndarray], card: dict[str, Any], *, card_bytes: bytes = b"",
+                 weights_sha256: str = "", path: Path | None = None) -> None:
+        for name, shape in WEIGHT_SHAPES.items():
+            if name not in arrays or tuple(arrays[name].shape) != shape:
+                got = None if name not in arrays else tuple(arrays[name].shape)
+                raise ModelError(f"{path or 'model'}: weight {name} is {got}, expected {shape}")
+            if not lif.is_quantised(arrays[name]):
+                raise ModelError(f"{path or 'model'}: weight {name} is not quantised to 2^-{lif.QUANT_BITS}")
+        self.arrays = {k: np.ascontiguousarray(arrays[k], np.float32) for k in WEIGHT_SHAPES}
+        self.card = card
+        self.card_bytes = card_bytes or json.dumps(card, indent=2, sort_keys=True).encode()
+        self.weights_sha256 = weights_sha256
+        self.path = path
+        try:
+            self.model_id = str(card["model_id"])
+            self.class_names = tuple(card["class_names"])
+            self.step_ns = int(card["step_ns"])
+            self.sub_steps = int(card["sub_steps"])
+            self.steps_per_window = int(card["steps_per_window"])
+            self.encoder_seed = int(card["encoder"]["seed"])
+            arch = card["architecture"]
+            self.beta, self.threshold = float(arch["beta"]), float(arch["threshold"])
+            self.normalisation = Normalisation.from_json(card["normalisation"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ModelError(f"{path or 'model'}: model card lacks or mangles {exc}") from None
+        self.window_s = self.step_ns * self.steps_per_window / 1e9
+        self._w64 = {k: v.astype(np.float64) for k, v in self.arrays.items()}
+
+    def preprocessor(self, layout: SkinLayout) -> Preprocessor:
+        """A fresh streaming preprocessor for one recording on `layout` (LayoutMismatchError if unmappable)."""
+        return Preprocessor(layout, self.step_ns, self.sub_steps, self.normalisation)
+
+    def encode(self, windows: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
+        rng = rng if rng is not None else np.random.default_rng(self.encoder_seed)
+        return rate_encode(self._check(windows), rng)
+
+    def infer(self, windows: np.ndarray, rng: np.random.Generator | None = None, *, backend: str = "numpy") -> InferenceResult:
+        """(B, steps_per_window, 192) features in [0, 1] -> spikes and class probabilities.
+
+        rng drives the rate coding (default: a generator seeded with the card's encoder seed);
+        backend "numpy" or "torch" gives the same spikes bit for bit."""
+        spikes = self.encode(windows, rng)
+        if backend == "numpy":
+            hidden, out = self._run_numpy(spikes)
+        elif backend == "torch":
+            hidden, out = self._run_torch(spikes)
+        else:
+            raise ModelError(f"unknown inference backend {backend!r} (numpy or torch)")
+        counts = out.sum(axis=1, dtype=np.int32)
+        return InferenceResult(softmax(counts), spikes, hidden, out, counts)
+
+    def run_spikes(self, spikes: np.ndarray, *, backend: str = "numpy") -> tuple[np.ndarray, np.ndarray]:
+        """(B, T, 192) bool input spikes -> (hidden (B, T, 128), output (B, T, 4)) bool spikes."""
+        return self._run_numpy(spikes) if backend == "numpy" else self._run_torch(spikes)
+
+    def _check(self, windows: np.ndarray) -> np.ndarray:
+        windows = np.asarray(windows, dtype=np.float32)
+        if windows.ndim != 3 or windows.shape[2] != N_FEATURES:
+            raise ModelError(f"windows must be (batch, steps, {N_FEATURES}); got {windows.shape}")
+        return windows
+
+    def _run_numpy(self, spikes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        w = self._w64
+        x = spikes.transpose(1, 0, 2)  # (T, B, 192): the scan runs over the leading axis
+        cur1 = _currents64(x, w["fc1.weight"], w["fc1.bias"])
+        hidden = lif.lif_scan_numpy(cur1, beta=self.beta, threshold=self.threshold)
+        cur2 = _currents64(hidden, w["fc2.weight"], w["fc2.bias"])
+        out = lif.lif_scan_numpy(cur2, beta=self.beta, threshold=self.threshold)
+        return hidden.transpose(1, 0, 2), out.transpose(1, 0, 2)
+
+    def _run_torch(self, spikes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        import torch
+
+        t = {k: torch.from_numpy(v) for k, v in self._w64.items()}
+        with torch.no_grad():
+            x = torch.from_numpy(np.ascontiguousarray(spikes.transpose(1, 0, 2))).to(torch.float64)
+            cur1 = (x @ t["fc1.weight"].T + t["fc1.bias"]).to(torch.float32)
+            hidden = lif.lif_scan_torch(cur1, beta=self.beta, threshold=self.threshold)
+            cur2 = (hidden.to(torch.float64) @ t["fc2.weight"].T + t["fc2.bias"]).to(torch.float32)
+            out = lif.lif_scan_torch(cur2, beta=self.beta, threshold=self.threshold)
+        return hidden.numpy().transpose(1, 0, 2), out.numpy().transpose(1, 0, 2)
+
+
+def _currents64(spikes_tbn: np.ndarray, weight64: np.ndarray, bias64: np.ndarray) -> np.ndarray:
+    t, b, n = spikes_tbn.shape
+    cur = spikes_tbn.reshape(t * b, n).astype(np.float64) @ weight64.T
+    cur += bias64
+    return cur.astype(np.float32).reshape(t, b, -1)
+
+
+def softmax(counts: np.ndarray) -> np.ndarray:
+    z = counts.astype(np.float64)
+    z = np.exp(z - z.max(axis=-1, keepdims=True))
+    return (z / z.sum(axis=-1, keepdims=True)).astype(np.float32)
+
+
+def sha256_file(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def load_model(model_dir: str | Path | None = None) -> SNNModel:
+    """Load a model directory (model.safetensors + model.json); None -> the shipped default."""
+    from safetensors import SafetensorError
+    from safetensors.numpy import load_file
+
+    path = default_model_dir() if model_dir is None else Path(model_dir)
+    card_path, weights_path = path / CARD_FILE, path / WEIGHTS_FILE
+    for p in (card_path, weights_path):
+        if not p.is_file():
+            raise ModelError(f"{path}: not a model directory (no {p.name})")
+    card_bytes = card_path.read_bytes()
+    try:
+        card = json.loads(card_bytes)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ModelError(f"{card_path}: not valid JSON ({exc})") from None
+    if not isinstance(card, dict) or card.get("format") != CARD_FORMAT:
+        raise ModelError(f"{card_path}: not an etouch SNN model card (format {CARD_FORMAT!r} expected)")
+    digest = sha256_file(weights_path)
+    if card.get("weights_sha256") != digest:
+        raise ModelError(f"{weights_path}: sha256 {digest[:12]}... does not match the card's {str(card.get('weights_sha256'))[:12]}...")
+    try:
+        arrays = load_file(str(weights_path))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise ModelError(f"{weights_path}: unreadable weights ({exc})") from None
+    return SNNModel(arrays, card, card_bytes=card_bytes, weights_sha256=digest, path=path)
+
+
+def save_model(model_dir: str | Path, arrays: dict[str, np.ndarray], card: dict[str, Any]) -> SNNModel:
+    """Write model.safetensors and model.json (card completed with the weights' sha256 and id)."""
+    from safetensors.numpy import save_file
+
+    path = Path(model_dir)
+    path.mkdir(parents=True, exist_ok=True)
+    weights_path = path / WEIGHTS_FILE
+    save_file({k: np.ascontiguousarray(arrays[k], np.float32) for k in WEIGHT_SHAPES}, str(weights_path),
+              metadata={"format": CARD_FORMAT})
+    digest = sha256_file(weights_path)
+    card = dict(card, format=CARD_FORMAT, weights_sha256=digest, model_id=card.get("model_id") or f"etouch-snn-{digest[:12]}")
+    (path / CARD_FILE).write_text(json.dumps(card, indent=2, sort_keys=True) + "\n")
+    return load_model(path)
