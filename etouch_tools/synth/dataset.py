@@ -1,0 +1,204 @@
+"""Writing synthetic sessions and whole datasets (one 5-s file per interaction + manifest)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from etouch_tools import wellknown as wk
+from etouch_tools.errors import InvalidDataError
+from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
+from etouch_tools.session.writer import SessionWriter, session_metadata
+from etouch_tools.synth.script import synthesize_session
+from etouch_tools.synth.simulator import GENERATOR_NAME, GENERATOR_VERSION
+from etouch_tools.synth.subject import Subject
+
+SPLITS = (("train", 0.70), ("val", 0.15), ("test", 0.15))
+MANIFEST_COLUMNS = ("file", "label", "subject", "seed", "split", "gesture")
+
+
+def write_session(
+    path: Path | str,
+    block: FrameBlock,
+    labels: list[TouchLabel],
+    *,
+    layout: SkinLayout,
+    seed: int,
+    subject: Subject,
+    session_id: str,
+    script: str = "",
+) -> None:
+    """One session file: layout first, metadata, truth labels, frames."""
+    start_ns = int(block.log_time_ns[0]) if len(block) else 0
+    with SessionWriter(path) as w:
+        w.write_layout(layout, log_time_ns=start_ns)
+        w.write_metadata(
+            wk.METADATA_SESSION,
+            session_metadata(
+                session_id=session_id,
+                source="synthetic",
+                layout=layout,
+                generator=f"{GENERATOR_NAME} {GENERATOR_VERSION}",
+                seed=seed,
+                subject=subject.subject_id,
+                subject_params=subject.as_dict(),
+                script=script,
+            ),
+        )
+        w.write_metadata(wk.METADATA_LABEL_MAP, dict(wk.LABEL_MAP))
+        for label in labels:
+            w.write_label(label)
+        w.write_frames(block)
+
+
+def script_text(script: list[tuple[str, float]]) -> str:
+    return ",".join(f"{name}:{duration_s:g}" for name, duration_s in script)
+
+
+def write_scripted_session(
+    path: Path | str, script: list[tuple[str, float]], *, seed: int, layout: SkinLayout | None = None,
+    subject: Subject | None = None, start_time_ns: int = 0,
+) -> tuple[FrameBlock, list[TouchLabel]]:
+    """Synthesize a scripted session and write it; returns what was written."""
+    layout = layout or SkinLayout.canonical()
+    subject = subject or Subject.from_seed(seed)
+    block, labels = synthesize_session(script, seed=seed, layout=layout, subject=subject, start_time_ns=start_time_ns)
+    write_session(path, block, labels, layout=layout, seed=seed, subject=subject,
+                  session_id=Path(path).stem, script=script_text(script))
+    return block, labels
+
+
+# -- datasets -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Item:
+    """One interaction of a dataset."""
+
+    file: str  # relative to the dataset directory
+    label: str
+    subject: Subject
+    seed: int
+    split: str
+
+
+def subjects_for(seed: int, count: int) -> list[Subject]:
+    """The dataset's people: derived from the dataset seed, so another seed means other people."""
+    states = np.random.SeedSequence([int(seed), 0x5AB7EC75]).generate_state(count, dtype=np.uint32)
+    return [Subject.from_seed(int(s), subject_id=f"d{seed}-s{i:02d}") for i, s in enumerate(states)]
+
+
+def plan_dataset(*, seed: int, per_class: int, subjects: int) -> list[Item]:
+    """Every interaction with its class, subject, session seed and stratified split."""
+    if per_class < 1 or subjects < 1:
+        raise InvalidDataError("a dataset needs at least one interaction per class and one subject")
+    people = subjects_for(seed, subjects)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xDA7A]))
+    items = []
+    for class_id, name in enumerate(wk.EMOTIONS):
+        order = rng.permutation(per_class)
+        n_train = int(round(per_class * SPLITS[0][1]))
+        n_val = int(round(per_class * SPLITS[1][1]))
+        who = rng.integers(0, subjects, per_class)
+        session_seeds = np.random.SeedSequence([int(seed), 1 + class_id]).generate_state(per_class, dtype=np.uint32)
+        for j in range(per_class):
+            rank = int(np.flatnonzero(order == j)[0])
+            split = "train" if rank < n_train else "val" if rank < n_train + n_val else "test"
+            items.append(Item(f"sessions/{name}_{j:04d}.mcap", name, people[int(who[j])], int(session_seeds[j]), split))
+    return items
+
+
+def _make_item(args: tuple[str, Item, float, SkinLayout]) -> tuple[str, str]:
+    out_dir, item, duration_s, layout = args
+    _block, labels = write_scripted_session(
+        Path(out_dir) / item.file, [(item.label, duration_s)], seed=item.seed, layout=layout, subject=item.subject
+    )
+    return item.file, labels[0].gesture
+
+
+def write_dataset(
+    out_dir: Path | str,
+    *,
+    seed: int,
+    per_class: int = 300,
+    subjects: int = 24,
+    duration_s: float = 5.0,
+    layout: SkinLayout | None = None,
+    jobs: int = 1,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict:
+    """Write OUT_DIR/sessions/*.mcap, manifest.csv and dataset.json; returns dataset.json's content."""
+    out = Path(out_dir)
+    layout = layout or SkinLayout.canonical()
+    items = plan_dataset(seed=seed, per_class=per_class, subjects=subjects)
+    (out / "sessions").mkdir(parents=True, exist_ok=True)
+    gestures: dict[str, str] = {}
+    for i, (file, gesture) in enumerate(_run(items, str(out), duration_s, layout, jobs)):
+        gestures[file] = gesture
+        if progress:
+            progress(i + 1, len(items))
+    with open(out / "manifest.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(MANIFEST_COLUMNS)
+        for it in items:
+            writer.writerow([it.file, it.label, it.subject.subject_id, it.seed, it.split, gestures[it.file]])
+    counts = {name: {s: 0 for s, _ in SPLITS} for name in wk.EMOTIONS}
+    for it in items:
+        counts[it.label][it.split] += 1
+    info = {
+        "generator": GENERATOR_NAME,
+        "generator_version": GENERATOR_VERSION,
+        "seed": int(seed),
+        "per_class": per_class,
+        "sessions": len(items),
+        "duration_s": duration_s,
+        "sample_rate_hz": layout.sample_rate_hz,
+        "skin_model": layout.sensor_model,
+        "layout": {"rows": layout.rows, "cols": layout.cols, "temperature": layout.temperature_count,
+                   "electrostatic": layout.electrostatic_count, "taxel_pitch_mm": layout.taxel_pitch_mm},
+        "label_map": dict(wk.LABEL_MAP),
+        "splits": {s: f for s, f in SPLITS},
+        "counts": counts,
+        "subjects": [s.as_dict() for s in subjects_for(seed, subjects)],
+    }
+    (out / "dataset.json").write_text(json.dumps(info, indent=2) + "\n")
+    return info
+
+
+def _run(items: list[Item], out_dir: str, duration_s: float, layout: SkinLayout, jobs: int) -> Iterator[tuple[str, str]]:
+    tasks = [(out_dir, it, duration_s, layout) for it in items]
+    jobs = max(1, min(jobs, os.cpu_count() or 1, len(tasks)))
+    if jobs == 1:
+        yield from map(_make_item, tasks)
+        return
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        yield from pool.map(_make_item, tasks, chunksize=8)
+
+
+def read_manifest(path: Path | str) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+EXAMPLE_SCRIPT = [("neutral", 5.0), ("stress", 5.0), ("comfort", 10.0), ("affection", 10.0)]
+
+
+def write_examples(out_dir: Path | str, *, seed: int = 7) -> list[Path]:
+    """recordings/: one 5-s session per class (<class>.mcap) and one mixed scripted session (mixed.mcap)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i, name in enumerate(wk.EMOTIONS):
+        path = out / f"{name}.mcap"
+        write_scripted_session(path, [(name, 5.0)], seed=seed + i)
+        paths.append(path)
+    mixed = out / "mixed.mcap"
+    write_scripted_session(mixed, EXAMPLE_SCRIPT, seed=seed + len(wk.EMOTIONS))
+    return paths + [mixed]
