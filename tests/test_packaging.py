@@ -12,15 +12,19 @@ import etouch_tools
 
 def test_schemas_are_found_from_any_directory(tmp_path: Path) -> None:
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    code = "from etouch_tools.session import codec; d = codec.msg_dir(); print(d); print(sorted(p.name for p in d.iterdir()))"
+    code = (
+        "import etouch_tools; from etouch_tools.session import codec; d = codec.msg_dir(); "
+        "print(etouch_tools.__file__); print(d); print(sorted(p.name for p in d.iterdir()))"
+    )
     done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, check=True)
-    where, names = done.stdout.splitlines()
+    package_file, where, names = done.stdout.splitlines()
     assert names == str(sorted(f"{n}.msg" for n in (
         "BehaviourCommand", "EmotionEstimate", "SkinLayout", "SpikeRaster", "TactileFrame", "TouchLabel")))
-    package_dir = Path(etouch_tools.__file__).resolve().parent
-    installed_copy = package_dir / "_schemas"
-    # A wheel install carries the .msg files inside the package; an editable one reads the source tree.
-    assert Path(where).is_relative_to(installed_copy) or Path(where).is_relative_to(package_dir.parent / "schemas")
+    package_dir = Path(package_file).resolve().parent
+    if "site-packages" in package_dir.parts:  # a wheel install carries the .msg files inside the package
+        assert Path(where).is_relative_to(package_dir / "_schemas")
+    else:  # an editable install reads the source tree
+        assert Path(where).is_relative_to(package_dir.parent / "schemas")
 
 
 def test_python_dash_m_runs_the_cli() -> None:
