@@ -116,3 +116,37 @@ def _write_annotations(w: SessionWriter, record: Truth, labels: list[TouchLabel]
                    gesture=GESTURE_OF[wk.EMOTIONS[cls]])
         w.write(wk.TOPIC_BEHAVIOUR, log_time_ns=we, **cmd)
         record.behaviour.append((we, cmd))
+
+
+# -- reading an .rrd back (pyarrow only, via rerun.chunk.RrdReader) ----------------------------
+
+
+def rrd_column(path: Path, entity: str, component: str, *, static: bool = False):
+    """(time_ns, frame or None, pyarrow array of the component) over all chunks, in time order."""
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    times, frames, values = [], [], []
+    for chunk in RrdReader(path).stream().filter(content=entity, is_static=static).to_chunks():
+        rb = chunk.to_record_batch()
+        if component not in rb.schema.names:
+            continue
+        values.append(rb.column(component))
+        if not static:
+            times.append(rb.column("time").cast(pa.int64()).to_numpy())
+            frames.append(rb.column("frame").to_numpy() if "frame" in rb.schema.names else None)
+    if not values:
+        return None, None, None
+    column = pa.concat_arrays(values)
+    if static:
+        return None, None, column
+    t = np.concatenate(times)
+    order = np.argsort(t, kind="stable")
+    f = None if any(x is None for x in frames) else np.concatenate(frames)[order]
+    return t[order], f, column.take(pa.array(order))
+
+
+def rrd_static(path: Path, entity: str, component: str) -> list:
+    """The last static value of a component (as Python objects)."""
+    _, _, column = rrd_column(path, entity, component, static=True)
+    return None if column is None else column.to_pylist()[-1]

@@ -60,14 +60,30 @@ def build_blueprint(views: dict[str, bool]) -> Any:
                 name="Behaviour commands",
             )
         )
-        bottom.append(rrb.TextLogView(origin=ent.EVENTS, name="Behaviour decisions"))
+        bottom.append(rrb.TextLogView(origin=ent.EVENTS, name="Behaviour decisions", columns=_log_columns()))
     bottom.append(rrb.TextDocumentView(origin=ent.INFO, name="Session"))
-    rows.append(rrb.Horizontal(*bottom))
+    rows.append(rrb.Horizontal(*bottom, column_shares=[1.0, 1.6, 1.0][-len(bottom):]))
 
+    shares = [1.0] * (len(rows) - 1) + [1.4]
     return rrb.Blueprint(
-        rrb.Vertical(*rows),
+        rrb.Vertical(*rows, row_shares=shares),
         rrb.TimePanel(timeline=ent.TIMELINE_TIME, state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         auto_views=False,
+    )
+
+
+def _log_columns() -> Any:
+    """Time, level and the decision line; the entity path is the same on every line."""
+    import rerun.blueprint as rrb
+    from rerun.blueprint.encodings import TextLogColumn, TimelineColumn
+
+    return rrb.archetypes.TextLogColumns(
+        timeline_columns=[TimelineColumn(ent.TIMELINE_TIME), TimelineColumn(ent.TIMELINE_FRAME, visible=False)],
+        text_log_columns=[
+            TextLogColumn("EntityPath", visible=False),
+            TextLogColumn("LogLevel"),
+            TextLogColumn("Body"),
+        ],
     )

@@ -1,0 +1,177 @@
+"""`etouch-tools view`: session files in the Rerun viewer, or as `.rrd` files with the layout embedded."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_USAGE, app, console, err_console, guarded, warn
+from etouch_tools.errors import EtouchError
+
+DEFAULT_GRPC_URL = "rerun+http://127.0.0.1:9876/proxy"
+
+
+@app.command()
+@guarded
+def view(
+    files: Annotated[list[Path], typer.Argument(help="Session files (.mcap), e.g. NAME.etouch.mcap from classify.", show_default=False)],
+    *,
+    save: Annotated[
+        Path | None,
+        typer.Option("--save", help="Write OUT.rrd (one input), or one NAME.rrd per input into the directory OUT.", show_default=False),
+    ] = None,
+    spawn: Annotated[bool, typer.Option("--spawn", help="Start (or reuse) the native Rerun viewer and stream to it.")] = False,
+    connect: Annotated[
+        str | None,
+        typer.Option("--connect", help=f"Stream to a running viewer at this gRPC URL, e.g. {DEFAULT_GRPC_URL}.", show_default=False),
+    ] = None,
+    serve_web: Annotated[bool, typer.Option("--serve-web", help="Serve a web viewer on this machine until Ctrl-C.")] = False,
+    web_port: Annotated[int, typer.Option("--web-port", help="Port of the web viewer page (with --serve-web).")] = 9090,
+    frames_per_block: Annotated[
+        int, typer.Option("--frames-per-block", min=1, help="Frames read and logged at a time; bounds memory.")
+    ] = 4096,
+) -> None:
+    """Show sessions in the Rerun viewer: pressure heat map, temperature and electrostatic plots, spike
+    rasters, emotion lanes beside the truth, probabilities, behaviour commands and a decision log.
+
+    Without a flag the native viewer is spawned when a display is available; otherwise each file is
+    saved as NAME.rrd beside it. Exit code 1 when a file cannot be read, 3 when a file is truncated.
+    """
+    from etouch_tools.view import export_rrd, view_session
+
+    modes = [m for m, on in (("--save", save is not None), ("--spawn", spawn), ("--connect", connect), ("--serve-web", serve_web)) if on]
+    if len(modes) > 1:
+        err_console.print(f"[bold red]error:[/] choose one of {', '.join(modes)}", highlight=False)
+        raise typer.Exit(EXIT_USAGE)
+    if not modes:
+        if _has_display():
+            spawn = True
+        else:
+            warn("no display: saving each file as NAME.rrd beside it (use --save, --connect or --serve-web to choose)")
+    targets = _save_targets(files, save) if (save is not None or not (spawn or connect or serve_web)) else {}
+
+    code = 0
+    sink = _LiveSink(spawn=spawn, url=connect, serve=serve_web)
+    streams: list[Any] = []  # served recordings stay open while the server runs
+    for path in files:
+        try:
+            if path in targets:
+                report = _with_progress(path, lambda cb, p=path: export_rrd(p, targets[p], frames_per_block=frames_per_block, on_frames=cb))
+            else:
+                report = _with_progress(
+                    path, lambda cb, p=path: view_session(p, sink, frames_per_block=frames_per_block, on_frames=cb, keep_open=serve_web)
+                )
+                streams.append(getattr(report, "stream", None))
+        except EtouchError as exc:
+            err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+            code = EXIT_BAD_INPUT
+            continue
+        _print_report(report)
+        if report.truncated and code != EXIT_BAD_INPUT:
+            code = EXIT_DATA_LOST
+    if serve_web and sink.url:
+        _serve_forever(sink.url, web_port)
+    raise typer.Exit(code)
+
+
+def _has_display() -> bool:
+    if sys.platform in ("darwin", "win32"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _save_targets(files: list[Path], save: Path | None) -> dict[Path, Path]:
+    """Input -> .rrd path. A --save ending in .rrd is one file; anything else is a directory."""
+    if save is not None and save.suffix == ".rrd":
+        if len(files) > 1:
+            err_console.print("[bold red]error:[/] --save OUT.rrd takes one input; give a directory for several", highlight=False)
+            raise typer.Exit(EXIT_USAGE)
+        targets = {files[0]: save}
+    else:
+        if save is not None:
+            save.mkdir(parents=True, exist_ok=True)
+        targets = {f: (save if save is not None else f.parent) / (_stem(f) + ".rrd") for f in files}
+    outs = list(targets.values())
+    if len(set(o.resolve() for o in outs)) < len(outs):
+        err_console.print("[bold red]error:[/] two inputs have the same name; their .rrd files would collide", highlight=False)
+        raise typer.Exit(EXIT_USAGE)
+    inputs = {f.resolve() for f in files if f.exists()}
+    for out in outs:
+        if out.resolve() in inputs:
+            err_console.print(f"[bold red]error:[/] {out}: would overwrite an input file", highlight=False)
+            raise typer.Exit(EXIT_USAGE)
+    return targets
+
+
+def _stem(path: Path) -> str:
+    return path.name[: -len(".mcap")] if path.name.endswith(".mcap") else path.name
+
+
+class _LiveSink:
+    """connect(rec, blueprint) for a live viewer; with --serve-web the first file starts the server."""
+
+    def __init__(self, *, spawn: bool, url: str | None, serve: bool) -> None:
+        self.spawn, self.url, self.serve = spawn, url, serve
+
+    def __call__(self, rec: Any, blueprint: Any) -> None:
+        if self.spawn:
+            rec.spawn(default_blueprint=blueprint)
+        elif self.serve and self.url is None:
+            self.url = rec.serve_grpc(default_blueprint=blueprint)
+        else:
+            rec.connect_grpc(self.url, default_blueprint=blueprint)
+
+
+def _with_progress(path: Path, run: Any) -> Any:
+    """Run an export with a frame progress bar on stderr when it is a terminal."""
+    if not err_console.is_terminal:
+        return run(None)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from etouch_tools.session.reader import SessionReader
+    from etouch_tools import wellknown as wk
+
+    with SessionReader(path) as reader:
+        total = reader.channels().get(wk.TOPIC_FRAME, ("", 0))[1] or None
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=err_console, transient=True) as progress:
+        task = progress.add_task(path.name, total=total)
+        return run(lambda n: progress.advance(task, n))
+
+
+def _print_report(report: Any) -> None:
+    shown = [f"{report.frames} frames ({report.duration_s:.1f} s)"]
+    if report.spike_steps:
+        shown.append("spikes " + ", ".join(f"{k} {v} steps" for k, v in report.spike_steps.items()))
+    if report.emotion_windows:
+        shown.append(f"{report.emotion_windows} emotion windows")
+    if report.decisions:
+        shown.append(f"{report.decisions} behaviour decisions")
+    if report.truth_labels:
+        shown.append(f"{report.truth_labels} truth labels")
+    where = f" -> {report.out_path}" if report.out_path else ""
+    console.print(f"{report.path}{where}: " + ", ".join(shown), highlight=False, soft_wrap=True)
+    missing = report.missing_line()
+    if missing:
+        warn(missing)
+    if report.truncated:
+        warn(f"{report.path}: truncated; the view shows every complete chunk")
+    if report.out_path:
+        console.print(f"  open it with: rerun {report.out_path}", highlight=False, soft_wrap=True)
+
+
+def _serve_forever(grpc_url: str | None, web_port: int) -> None:
+    import rerun as rr
+
+    rr.serve_web_viewer(web_port=web_port, open_browser=_has_display(), connect_to=grpc_url)
+    console.print(f"web viewer: http://localhost:{web_port}/?url={grpc_url}  (Ctrl-C to stop)", highlight=False)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        console.print("stopped")
