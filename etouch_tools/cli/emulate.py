@@ -1,0 +1,103 @@
+"""`etouch-tools emulate`: a software e-skin device on UDP or a serial line, with optional faults."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from etouch_tools.cli._app import app, err_console, guarded
+
+
+@app.command()
+@guarded
+def emulate(
+    *,
+    udp: Annotated[str | None, typer.Option("--udp", help="Send UDP datagrams to HOST:PORT (e.g. 127.0.0.1:5600).", show_default=False)] = None,
+    pty: Annotated[bool, typer.Option("--pty", help="Create a pseudo-terminal and stream serial lines into it; its path is printed first.")] = False,
+    serial_device: Annotated[str | None, typer.Option("--serial", help="Stream serial lines to this existing port (e.g. one end of a null-modem pair).", show_default=False)] = None,
+    baud: Annotated[int, typer.Option("--baud", help="Baud rate for --serial (ignored by pseudo-terminals and USB CDC).")] = 115200,
+    line_format: Annotated[str, typer.Option("--line-format", help="Serial line format: text ($ETSK) or base64 ($ETSB, a UDP packet).")] = "text",
+    duration_s: Annotated[float, typer.Option("--duration", help="Seconds of frames to stream.", min=0.0)] = 10.0,
+    rate_hz: Annotated[float, typer.Option("--rate-hz", help="Frame rate (Hz).", min=0.1)] = 200.0,
+    grid: Annotated[str, typer.Option("--grid", help="Pressure grid ROWSxCOLS (24 temperature and 24 electrostatic channels either way).")] = "12x12",
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the synthetic touch and of the faults.")] = 0,
+    script: Annotated[str, typer.Option("--script", help="Touch classes streamed in a loop, CLASS:SECONDS,...")] = "neutral:5,stress:5,comfort:5,affection:5",
+    loop_s: Annotated[float | None, typer.Option("--loop-s", help="Simulate only this many seconds once and repeat them (for high rates and large grids).", min=0.01, show_default=False)] = None,
+    delay_s: Annotated[float, typer.Option("--delay-s", help="Wait this long before the first frame (s), e.g. for a recorder to open the pty.", min=0.0)] = 0.0,
+    first_sequence: Annotated[int, typer.Option("--first-sequence", help="Sequence number of the first frame.", min=0)] = 0,
+    drop: Annotated[float, typer.Option("--drop", help="Fault: probability that a frame is never sent.", min=0.0, max=1.0)] = 0.0,
+    duplicate: Annotated[float, typer.Option("--duplicate", help="Fault: probability that a frame is sent twice.", min=0.0, max=1.0)] = 0.0,
+    reorder: Annotated[float, typer.Option("--reorder", help="Fault: probability that a frame is sent after the next one.", min=0.0, max=1.0)] = 0.0,
+    malformed: Annotated[float, typer.Option("--malformed", help="Fault: probability that a frame is sent damaged (bad CRC, cut, bad magic).", min=0.0, max=1.0)] = 0.0,
+    pause_at_s: Annotated[float | None, typer.Option("--pause-at-s", help="Fault: the device stalls at this time (s) ...", min=0.0, show_default=False)] = None,
+    pause_s: Annotated[float, typer.Option("--pause-s", help="... for this many seconds (sequence numbers continue without a gap).", min=0.0)] = 0.0,
+    clock_ppm: Annotated[float, typer.Option("--clock-ppm", help="Fault: the device clock runs fast by this many ppm.")] = 0.0,
+    report_json: Annotated[Path | None, typer.Option("--report-json", help="Write what was sent (sequences dropped, damaged, ...) as JSON here.", show_default=False)] = None,
+) -> None:
+    """Stream the synthetic skin like a device, at its real rate: over UDP (--udp) or a serial line (--pty, --serial).
+
+    Exit code 0 when done, 1 when the link cannot be opened.
+    """
+    from etouch_tools.errors import InvalidDataError
+    from etouch_tools.record.emulate import (
+        Emulator, Faults, damage_line, device_layout, fd_sender, line_encoder, open_pty, parse_grid,
+        serial_port_sender, udp_sender,
+    )
+
+    if sum((udp is not None, pty, serial_device is not None)) != 1:
+        raise InvalidDataError("choose exactly one link: --udp HOST:PORT, --pty or --serial DEVICE")
+    rows, cols = parse_grid(grid)
+    layout = device_layout(rows, cols, rate_hz=rate_hz)
+    faults = Faults(drop=drop, duplicate=duplicate, reorder=reorder, malformed=malformed,
+                    pause_at_s=pause_at_s, pause_s=pause_s, clock_ppm=clock_ppm)
+    closers, encode, damage_fn = [], None, None
+    if udp is not None:
+        host, _, port = udp.rpartition(":")
+        if not host or not port.isdigit():
+            raise InvalidDataError(f"--udp {udp!r}: expected HOST:PORT")
+        send, close = udp_sender(host, int(port))
+        closers.append(close)
+        link = f"udp://{host}:{port}"
+    else:
+        encode, damage_fn = line_encoder(line_format), damage_line
+        if pty:
+            import os
+
+            master, slave, path = open_pty()
+            send = fd_sender(master)
+            closers += [lambda: os.close(master), lambda: os.close(slave)]
+            link = path
+            print(f"serial device: {path}", flush=True)  # first line of stdout, for scripts
+        else:
+            send, close = serial_port_sender(serial_device, baud=baud)  # type: ignore[arg-type]
+            closers.append(close)
+            link = str(serial_device)
+    emulator = Emulator(send, layout=layout, duration_s=duration_s, seed=seed, faults=faults, encode=encode,
+                        script=script, loop_s=loop_s, first_sequence=first_sequence, damage_fn=damage_fn)
+    import threading
+    import time
+
+    err_console.print(f"streaming {rows}x{cols} at {rate_hz:g} Hz for {duration_s:g} s to {link}", highlight=False)
+    stop = threading.Event()
+    if delay_s:
+        time.sleep(delay_s)
+    try:
+        report = emulator.run()
+    except KeyboardInterrupt:
+        stop.set()
+        report = emulator.report
+    finally:
+        for close in closers:
+            close()
+    if report_json is not None:
+        report_json.write_text(report.to_json())
+    err_console.print(
+        f"sent {report.packets_sent} packets for {report.frames_acquired} frames: dropped {len(report.dropped)}, "
+        f"duplicated {len(report.duplicated)}, reordered {len(report.reordered)}, malformed {len(report.malformed)}, "
+        f"undelivered {len(report.undelivered)}; worst lateness {report.late_s * 1000:.1f} ms",
+        highlight=False,
+    )
+    sys.stdout.flush()

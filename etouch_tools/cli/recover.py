@@ -1,0 +1,50 @@
+"""`etouch-tools recover`: a valid, indexed file from a truncated or damaged one."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from etouch_tools.cli._app import EXIT_DATA_LOST, app, console, guarded, warn
+
+
+@app.command()
+@guarded
+def recover(
+    file: Annotated[Path, typer.Argument(help="The damaged or truncated session file (only read, never changed).", show_default=False)],
+    *,
+    output: Annotated[Path, typer.Option("-o", "--output", help="Where to write the rebuilt file (must not be the input).", show_default=False)],
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing output file.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON on stdout.")] = False,
+) -> None:
+    """Rebuild a valid, indexed file: every complete chunk kept, damaged chunks skipped and counted.
+
+    Exit code 0 when the input was whole, 3 when data were lost (a cut tail, damaged chunks),
+    1 when nothing could be recovered.
+    """
+    from etouch_tools.recover import recover as run_recover
+
+    report = run_recover(file, output, overwrite=overwrite)
+    if as_json:
+        print(json.dumps({
+            "source": str(report.source), "output": str(report.output), "messages": report.messages,
+            "chunks_kept": report.chunks_kept, "chunks_damaged": report.chunks_damaged, "resyncs": report.resyncs,
+            "bytes_skipped": report.bytes_skipped, "orphan_messages": report.orphan_messages,
+            "metadata": report.metadata, "attachments": report.attachments, "complete": report.complete,
+            "data_lost": report.data_lost, "problems": report.problems,
+        }, indent=2))
+    else:
+        console.print(
+            f"wrote {report.output}: {report.messages_kept} messages ({', '.join(f'{t} {n}' for t, n in report.messages.items()) or 'none'}), "
+            f"{report.chunks_kept} chunks kept, {report.chunks_damaged} damaged chunks skipped",
+            highlight=False, soft_wrap=True,
+        )
+        for problem in report.problems:
+            warn(problem)
+        if not report.data_lost:
+            console.print("the input was whole: nothing lost", highlight=False)
+    if report.data_lost:
+        raise typer.Exit(EXIT_DATA_LOST)

@@ -1,0 +1,308 @@
+"""A software e-skin device: streams the simulator over UDP or a serial line, at its real rate,
+optionally with faults (dropped, duplicated, reordered and malformed packets, a pause, clock drift)."""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from etouch_tools import wellknown as wk
+from etouch_tools.errors import DeviceError, InvalidDataError
+from etouch_tools.record.wire import WireFrame, encode_base64_line, encode_line, encode_packet
+from etouch_tools.session.model import SkinLayout
+
+DEFAULT_SCRIPT = "neutral:5,stress:5,comfort:5,affection:5"
+CLEAN_EDGE_FRAMES = 5  # the first and last frames are never faulted, so every fault is visible
+BOOT_TIME_US = 12_345_678  # the emulated device was switched on this long before it streams
+MAX_CATCH_UP_FRAMES = 256  # frames sent in one go when the emulator falls behind
+
+
+@dataclass
+class Faults:
+    """Per-frame fault probabilities (at most one fault per frame), a pause and clock drift."""
+
+    drop: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0  # the frame is sent after the next one
+    malformed: float = 0.0  # the frame is sent damaged (bad CRC, cut short or bad magic)
+    pause_at_s: float | None = None  # the device stalls (acquires nothing) at this time ...
+    pause_s: float = 0.0  # ... for this long; sequence numbers continue without a gap
+    clock_ppm: float = 0.0  # the device clock runs fast by this much
+
+    def __post_init__(self) -> None:
+        total = self.drop + self.duplicate + self.reorder + self.malformed
+        if min(self.drop, self.duplicate, self.reorder, self.malformed) < 0 or total > 1:
+            raise InvalidDataError("fault probabilities must be >= 0 and sum to at most 1")
+
+
+@dataclass
+class EmulatorReport:
+    """What the emulated device did; a test compares it with what the recorder saw."""
+
+    frames_acquired: int = 0
+    packets_sent: int = 0
+    dropped: list[int] = field(default_factory=list)
+    malformed: list[int] = field(default_factory=list)  # frames that went out damaged (so lost)
+    duplicated: list[int] = field(default_factory=list)
+    reordered: list[int] = field(default_factory=list)
+    undelivered: list[int] = field(default_factory=list)  # the serial buffer was full
+    paused_s: float = 0.0
+    first_sequence: int = 0
+    last_sequence: int = -1
+    rate_hz: float = 0.0
+    late_s: float = 0.0  # how far behind schedule the emulator fell at worst
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self))
+
+
+def parse_grid(text: str) -> tuple[int, int]:
+    try:
+        rows, cols = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise InvalidDataError(f"--grid {text!r}: expected ROWSxCOLS, e.g. 12x12") from None
+    if not (1 <= rows <= 1024 and 1 <= cols <= 1024):
+        raise InvalidDataError(f"--grid {text!r}: rows and cols must be 1..1024")
+    return rows, cols
+
+
+def device_layout(rows: int, cols: int, *, rate_hz: float) -> SkinLayout:
+    """The emulated skin: the canonical one, or a grid of another size with the same channel strips."""
+    if (rows, cols) == (wk.CANONICAL_ROWS, wk.CANONICAL_COLS):
+        base = SkinLayout.canonical(sensor_model="etouch-emulator-12x12")
+    else:
+        base = SkinLayout.canonical(sensor_model=f"etouch-emulator-{rows}x{cols}")
+    from dataclasses import replace
+
+    return replace(base, rows=rows, cols=cols, sample_rate_hz=rate_hz)
+
+
+def frame_source(layout: SkinLayout, *, seed: int, script: str, loop_s: float | None) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Endless (pressure, temperature, electrostatic) rows from the simulator, cycling the script.
+
+    With `loop_s`, only that many seconds are simulated once and then repeated (cheap at high rates).
+    """
+    from etouch_tools.synth import SkinSimulator, parse_script
+
+    sim = SkinSimulator(seed=seed, layout=layout, start_time_ns=0)
+    segments = parse_script(script)
+    if loop_s is not None:
+        blocks, left = [], loop_s
+        for name, seconds in segments * int(1 + loop_s // max(sum(s for _, s in segments), 1e-9)):
+            if left <= 0:
+                break
+            block, _ = sim.generate(name, duration_s=min(seconds, left))
+            blocks.append(block)
+            left -= seconds
+        while True:
+            for block in blocks:
+                yield from zip(block.pressure_kpa, block.temperature_c, block.electrostatic)
+    while True:
+        for name, seconds in segments:
+            block, _ = sim.generate(name, duration_s=seconds)
+            yield from zip(block.pressure_kpa, block.temperature_c, block.electrostatic)
+
+
+class Emulator:
+    """Streams frames to `send(bytes) -> bool` (False: the link refused it)."""
+
+    def __init__(
+        self,
+        send: Callable[[bytes], bool],
+        *,
+        layout: SkinLayout,
+        duration_s: float,
+        seed: int = 0,
+        faults: Faults | None = None,
+        encode: Callable[[WireFrame], bytes] | None = None,
+        script: str = DEFAULT_SCRIPT,
+        loop_s: float | None = None,
+        first_sequence: int = 0,
+        stop: threading.Event | None = None,
+        damage_fn: Callable[[bytes, np.random.Generator], bytes] | None = None,
+    ) -> None:
+        self.send, self.layout, self.duration_s = send, layout, duration_s
+        self.damage_fn = damage_fn or damage
+        self.faults = faults or Faults()
+        self.encode = encode or udp_packet
+        self.rng = np.random.default_rng(seed)
+        self.frames = frame_source(layout, seed=seed, script=script, loop_s=loop_s)
+        self.first_sequence = first_sequence
+        self.stop = stop or threading.Event()
+        self.report = EmulatorReport(first_sequence=first_sequence, rate_hz=layout.sample_rate_hz)
+
+    def total_frames(self) -> int:
+        return int(round(self.duration_s * self.layout.sample_rate_hz))
+
+    def run(self) -> EmulatorReport:
+        rate, total, f = self.layout.sample_rate_hz, self.total_frames(), self.faults
+        pause_frame = None if f.pause_at_s is None else int(f.pause_at_s * rate)
+        held: tuple[int, bytes] | None = None
+        t0 = time.monotonic()
+        for k in range(total):
+            paused = f.pause_s if pause_frame is not None and k >= pause_frame else 0.0
+            acq_s = k / rate + paused
+            if not self._wait(t0 + acq_s):
+                break
+            self.report.late_s = max(self.report.late_s, time.monotonic() - (t0 + acq_s))
+            seq = self.first_sequence + k
+            pressure, temperature, electrostatic = next(self.frames)
+            device_us = BOOT_TIME_US + int(round(acq_s * 1e6 * (1 + f.clock_ppm * 1e-6)))
+            frame = WireFrame(seq, device_us, self.layout.rows, self.layout.cols, rate, pressure, temperature, electrostatic)
+            data = self.encode(frame)
+            self.report.frames_acquired += 1
+            self.report.last_sequence = seq
+            self.report.paused_s = paused
+            fault = self._fault(k, total)
+            if fault == "drop":
+                self.report.dropped.append(seq)
+            elif fault == "malformed":
+                self.report.malformed.append(seq)
+                self._put(seq, self.damage_fn(data, self.rng))
+            elif fault == "reorder" and held is None:
+                self.report.reordered.append(seq)
+                held = (seq, data)
+                continue
+            else:
+                self._put(seq, data)
+                if fault == "duplicate":
+                    self.report.duplicated.append(seq)
+                    self._put(seq, data)
+            if held is not None:
+                self._put(*held)
+                held = None
+        if held is not None:
+            self._put(*held)
+        return self.report
+
+    def _fault(self, k: int, total: int) -> str:
+        if k < CLEAN_EDGE_FRAMES or k >= total - CLEAN_EDGE_FRAMES:
+            return ""
+        r, f = self.rng.random(), self.faults
+        for name, p in (("drop", f.drop), ("duplicate", f.duplicate), ("reorder", f.reorder), ("malformed", f.malformed)):
+            if r < p:
+                return name
+            r -= p
+        return ""
+
+    def _put(self, seq: int, data: bytes) -> None:
+        if self.send(data):
+            self.report.packets_sent += 1
+        else:
+            self.report.undelivered.append(seq)
+
+    def _wait(self, deadline: float) -> bool:
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return True
+            if self.stop.wait(min(left, 0.1)):
+                return False
+
+
+def damage(data: bytes, rng: np.random.Generator) -> bytes:
+    """A malformed copy: one flipped byte (CRC fails), a cut packet, or a wrong magic."""
+    kind = int(rng.integers(3))
+    if kind == 0:
+        pos = int(rng.integers(len(data)))
+        return data[:pos] + bytes([data[pos] ^ 0x5A]) + data[pos + 1 :]
+    if kind == 1:
+        return data[: int(rng.integers(1, len(data)))]
+    return b"XXXX" + data[4:]
+
+
+def udp_packet(frame: WireFrame) -> bytes:
+    return encode_packet(
+        sequence=frame.sequence, device_time_us=frame.device_time_us, pressure_kpa=frame.pressure_kpa,
+        temperature_c=frame.temperature_c, electrostatic=frame.electrostatic, sample_rate_hz=frame.sample_rate_hz,
+    )
+
+
+def damage_line(data: bytes, rng: np.random.Generator) -> bytes:
+    """A malformed serial line that still ends in a newline (so only this line is lost)."""
+    body = damage(data.rstrip(b"\n"), rng).replace(b"\n", b"")
+    return body + b"\n"
+
+
+# -- links ---------------------------------------------------------------------------------------
+
+
+def udp_sender(host: str, port: int) -> tuple[Callable[[bytes], bool], Callable[[], None]]:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 * 1024 * 1024)
+    target = (host, port)
+
+    def send(data: bytes) -> bool:
+        try:
+            sock.sendto(data, target)
+            return True
+        except OSError:  # e.g. ECONNREFUSED from an earlier ICMP: nobody listens yet
+            return False
+
+    return send, sock.close
+
+
+def fd_sender(fd: int, *, timeout_s: float = 0.2) -> Callable[[bytes], bool]:
+    """Write whole lines to a file descriptor (pty master, serial port), giving up on a full buffer."""
+
+    def send(data: bytes) -> bool:
+        view = memoryview(data)
+        deadline = time.monotonic() + timeout_s
+        while view:
+            try:
+                n = os.write(fd, view)
+                view = view[n:]
+            except BlockingIOError:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                select.select([], [fd], [], left)
+            except OSError:
+                return False
+        return True
+
+    return send
+
+
+def open_pty() -> tuple[int, int, str]:
+    """A pseudo-terminal in raw mode: (master fd, slave fd, slave path)."""
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    os.set_blocking(master, False)
+    return master, slave, os.ttyname(slave)
+
+
+def serial_port_sender(device: str, *, baud: int) -> tuple[Callable[[bytes], bool], Callable[[], None]]:
+    import serial
+
+    try:
+        port = serial.Serial(device, baudrate=baud, write_timeout=0.2)
+    except (serial.SerialException, OSError, ValueError) as exc:
+        raise DeviceError(f"{device}: cannot open ({exc})") from None
+
+    def send(data: bytes) -> bool:
+        try:
+            port.write(data)
+            return True
+        except (serial.SerialException, OSError):
+            return False
+
+    return send, port.close
+
+
+def line_encoder(line_format: str) -> Callable[[WireFrame], bytes]:
+    if line_format == "text":
+        return encode_line
+    if line_format == "base64":
+        return lambda frame: encode_base64_line(udp_packet(frame))
+    raise InvalidDataError(f"unknown line format {line_format!r}: use text or base64")

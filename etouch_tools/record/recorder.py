@@ -1,0 +1,373 @@
+"""The recorder loops: live frames (UDP, serial) or the simulator, into session files."""
+
+from __future__ import annotations
+
+import heapq
+import json
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from etouch_tools.errors import DeviceError, InvalidDataError
+from etouch_tools.record.parts import PartWriter, make_session_metadata
+from etouch_tools.record.sources import Arrival, LiveSource
+from etouch_tools.record.stats import RecorderStats
+from etouch_tools.record.wire import WireFrame
+from etouch_tools.session.model import FrameBlock, SkinLayout
+
+POLL_S = 0.1  # longest wait for data; bounds the reaction to Ctrl-C, --duration and flushing
+STATUS_INTERVAL_S = 0.5
+REORDER_FRAMES = 32  # frames held back to put late packets in order before writing
+CLOCK_JUMP_NS = 2_000_000_000  # device time this far from host time: re-anchor the mapping
+DURATION_GRACE_S = 0.5  # after --duration of host time, wait this long for frames still in flight
+
+FrameSink = Callable[[FrameBlock], None]
+
+
+@dataclass
+class Status:
+    """A snapshot for the live status line."""
+
+    elapsed_s: float
+    rate_hz: float
+    frames: int
+    drops: int
+    duplicates: int
+    malformed: int
+    waiting: bool
+    bytes_written: int
+
+
+@dataclass
+class RecordResult:
+    paths: list[Path]
+    frames_written: int
+    duration_s: float
+    stats: dict[str, Any] = field(default_factory=dict)
+    interrupted: bool = False
+
+    @property
+    def frames_lost(self) -> int:
+        return int(self.stats.get("drops", 0))
+
+
+def load_layout(path: Path) -> SkinLayout:
+    """`--layout FILE`: a JSON object of SkinLayout fields, or a session file to copy it from."""
+    if path.suffix == ".mcap":
+        from etouch_tools.session.reader import SessionReader
+
+        with SessionReader(path) as reader:
+            return reader.layout()
+    try:
+        fields = json.loads(path.read_text())
+        for key in ("temperature_names", "electrostatic_names", "taxel_x_mm", "taxel_y_mm"):
+            if key in fields:
+                fields[key] = tuple(fields[key])
+        return SkinLayout(**fields)
+    except FileNotFoundError:
+        raise InvalidDataError(f"{path}: no such layout file") from None
+    except (ValueError, TypeError) as exc:
+        raise InvalidDataError(f"{path}: not a layout (JSON with rows, cols, sample_rate_hz, sensor_model, ...): {exc}") from None
+
+
+def layout_from_frames(frames: list[WireFrame], *, source_kind: str) -> SkinLayout:
+    """A layout from what the device sends: its shape, and its nominal (or measured) rate."""
+    first = frames[0]
+    rate_hz = first.sample_rate_hz
+    if rate_hz <= 0 and len(frames) >= 2:
+        ordered = sorted(frames, key=lambda f: f.sequence)
+        dt_us = np.diff([f.device_time_us for f in ordered]) / np.maximum(np.diff([f.sequence for f in ordered]), 1)
+        rate_hz = float(round(1e6 / np.median(dt_us), 3)) if np.median(dt_us) > 0 else 0.0
+    return SkinLayout(
+        rows=first.rows,
+        cols=first.cols,
+        sample_rate_hz=rate_hz,
+        sensor_model=f"{source_kind}-device-{first.rows}x{first.cols}",
+        temperature_names=tuple(f"T{i:02d}" for i in range(len(first.temperature_c))),
+        electrostatic_names=tuple(f"E{i:02d}" for i in range(len(first.electrostatic))),
+    )
+
+
+def frames_to_block(items: list[tuple[int, WireFrame]]) -> FrameBlock:
+    return FrameBlock(
+        np.array([t for t, _ in items], np.int64),
+        np.array([f.sequence for _, f in items], np.uint64),
+        np.stack([f.pressure_kpa for _, f in items]).astype(np.float32, copy=False),
+        np.stack([f.temperature_c for _, f in items]).astype(np.float32, copy=False),
+        np.stack([f.electrostatic for _, f in items]).astype(np.float32, copy=False),
+    )
+
+
+class LiveRecorder:
+    """Records one live source until stopped, its duration passes, or the device disconnects.
+
+    Log times are the device clock mapped onto host time (anchored at the first frame of each
+    device run), so arrival jitter does not enter the file; drift is measured and reported.
+    """
+
+    def __init__(
+        self,
+        source: LiveSource,
+        output: Path,
+        *,
+        source_kind: str,
+        layout: SkinLayout | None = None,
+        duration_s: float | None = None,
+        wait_s: float | None = None,
+        split_s: float | None = None,
+        max_size_bytes: int | None = None,
+        fsync: bool = False,
+        stop: threading.Event | None = None,
+        on_status: Callable[[Status], None] | None = None,
+        on_frames: FrameSink | None = None,
+        on_part_open: Callable[[Any], None] | None = None,
+        reorder_frames: int = REORDER_FRAMES,
+        session_extra: dict[str, Any] | None = None,
+    ) -> None:
+        self.source, self.output, self.source_kind = source, Path(output), source_kind
+        self.fixed_layout = layout
+        self.duration_s, self.wait_s = duration_s, wait_s
+        self.split_s, self.max_size_bytes, self.fsync = split_s, max_size_bytes, fsync
+        self.stop = stop or threading.Event()
+        self.on_status, self.on_frames, self.on_part_open = on_status, on_frames, on_part_open
+        self.reorder_frames = reorder_frames
+        self.session_extra = session_extra or {}
+        self.stats = RecorderStats()
+        self.clock_jumps = 0
+        self.parts: PartWriter | None = None
+        self._heap: list[tuple[int, int, int, WireFrame]] = []
+        self._run = 0
+        self._resets_seen = 0
+        self._anchor: tuple[int, int] | None = None  # (host ns, device us)
+        self._first_log_ns: int | None = None
+        self._end_log_ns: int | None = None
+        self._first_mono: float | None = None
+        self._done = False
+
+    # -- loop ---------------------------------------------------------------------------------
+
+    def run(self) -> RecordResult:
+        started = time.monotonic()
+        last_status, frames_at_status = started, 0
+        try:
+            while not self.stop.is_set() and not self._done:
+                now = time.monotonic()
+                if self._first_mono is None and self.wait_s is not None and now - started >= self.wait_s:
+                    break
+                if self._first_mono is not None and self.duration_s is not None and now - self._first_mono >= self.duration_s + DURATION_GRACE_S:
+                    break
+                arrivals = self.source.read(POLL_S)
+                for arrival in arrivals:
+                    self._accept(arrival)
+                    if self._done:
+                        break
+                self._emit(keep=0 if not arrivals or self._done else self.reorder_frames)
+                if not arrivals and self.parts is not None:
+                    self.parts.idle()
+                if getattr(self.source, "disconnected", False):
+                    break
+                now = time.monotonic()
+                if self.on_status is not None and now - last_status >= STATUS_INTERVAL_S:
+                    written = self.stats.frames_written
+                    self.on_status(self._status(now - started, (written - frames_at_status) / (now - last_status)))
+                    last_status, frames_at_status = now, written
+        finally:
+            self._emit(keep=0)
+            if self.parts is not None:
+                self.parts.close()
+            self.source.close()
+        if self.stats.frames_received == 0 and self.wait_s is not None and not self.stop.is_set():
+            raise DeviceError(f"{self.source.url}: no frames within {self.wait_s:g} s")
+        return RecordResult(
+            paths=list(self.parts.paths) if self.parts else [],
+            frames_written=self.stats.frames_written,
+            duration_s=self._recorded_s(),
+            stats=self.stats_dict(),
+            interrupted=self.stop.is_set(),
+        )
+
+    def stats_dict(self) -> dict[str, Any]:
+        out = self.stats.as_dict()
+        out.update(clock_jumps=self.clock_jumps, source=self.source.url)
+        return out
+
+    def _status(self, elapsed_s: float, rate_hz: float) -> Status:
+        return Status(
+            elapsed_s, rate_hz, self.stats.frames_written, self.stats.drops, self.stats.duplicates,
+            self.stats.malformed, self._first_mono is None, self.parts.bytes_written() if self.parts else 0,
+        )
+
+    def _recorded_s(self) -> float:
+        if self.parts is None or self._first_log_ns is None:
+            return 0.0
+        return (self._last_log_ns - self._first_log_ns) / 1e9 if hasattr(self, "_last_log_ns") else 0.0
+
+    # -- frames -------------------------------------------------------------------------------
+
+    def _accept(self, arrival: Arrival) -> None:
+        frame = arrival.frame
+        if frame is None:
+            self.stats.bad_packet(arrival.error)
+            return
+        expected = self._layout_key()
+        if expected is not None and frame.shape_key != expected:
+            self.stats.bad_packet("layout mismatch")
+            return
+        if not (np.isfinite(frame.pressure_kpa).all() and np.isfinite(frame.temperature_c).all() and np.isfinite(frame.electrostatic).all()):
+            self.stats.bad_packet("non-finite values")
+            return
+        if self._end_log_ns is not None and self._anchor is not None:
+            if self._anchor[0] + (frame.device_time_us - self._anchor[1]) * 1000 >= self._end_log_ns:
+                self._done = True  # the first frame past --duration ends the recording
+                return
+        if not self.stats.frame(frame.sequence, device_time_us=frame.device_time_us, host_time_ns=arrival.host_time_ns, host_mono_s=arrival.host_mono_s):
+            return
+        if self.stats.sequence_resets != self._resets_seen:
+            self._resets_seen = self.stats.sequence_resets
+            self._run += 1
+            self._anchor = None
+        if self._anchor is None:
+            self._anchor = (arrival.host_time_ns, frame.device_time_us)
+        log_ns = self._anchor[0] + (frame.device_time_us - self._anchor[1]) * 1000
+        if abs(log_ns - arrival.host_time_ns) > CLOCK_JUMP_NS:
+            self.clock_jumps += 1
+            self._anchor = (arrival.host_time_ns, frame.device_time_us)
+            log_ns = arrival.host_time_ns
+        if self._first_log_ns is None:
+            self._first_log_ns, self._first_mono = log_ns, arrival.host_mono_s
+            if self.duration_s is not None:
+                self._end_log_ns = log_ns + int(self.duration_s * 1e9)
+        heapq.heappush(self._heap, (self._run, frame.sequence, log_ns, frame))
+
+    def _layout_key(self) -> tuple[int, int, int, int] | None:
+        layout = self.fixed_layout or (self.parts.layout if self.parts else None)
+        if layout is None:
+            return self._heap[0][3].shape_key if self._heap else None
+        return (layout.rows, layout.cols, layout.temperature_count, layout.electrostatic_count)
+
+    def _emit(self, *, keep: int) -> None:
+        count = len(self._heap) - keep
+        if count <= 0:
+            return
+        if self.parts is None:
+            self._open_parts()
+        items = [heapq.heappop(self._heap) for _ in range(count)]
+        block = frames_to_block([(log_ns, f) for _, _, log_ns, f in items])
+        self.parts.write_frames(block)  # type: ignore[union-attr]
+        self.stats.frames_written += len(block)
+        self._last_log_ns = max(getattr(self, "_last_log_ns", 0), int(block.log_time_ns.max()))
+        if self.on_frames is not None:
+            self.on_frames(block)
+
+    def _open_parts(self) -> None:
+        layout = self.fixed_layout or layout_from_frames([item[3] for item in self._heap], source_kind=self.source_kind)
+        session = make_session_metadata(
+            layout=layout, source=self.source.url, generator="etouch-tools record", seed=None, **self.session_extra
+        )
+        self.parts = PartWriter(
+            self.output, layout, session, split_s=self.split_s, max_size_bytes=self.max_size_bytes,
+            fsync=self.fsync, recorder_info=self.stats_dict, on_part_open=self.on_part_open,
+        )
+
+
+SIM_PIECE_S = 0.05  # the simulator's frames are handed to the writer in pieces this long
+
+
+def script_for_duration(script: list[tuple[str, float]], duration_s: float | None) -> list[tuple[str, float]]:
+    """The script cut to `duration_s` seconds in total (the last segment shortened)."""
+    if duration_s is None:
+        return list(script)
+    out, left = [], duration_s
+    for name, seconds in script:
+        if left <= 0:
+            break
+        out.append((name, min(seconds, left)))
+        left -= seconds
+    return out
+
+
+def record_sim(
+    output: Path,
+    *,
+    script: list[tuple[str, float]],
+    seed: int,
+    layout: SkinLayout | None = None,
+    realtime: bool = True,
+    duration_s: float | None = None,
+    split_s: float | None = None,
+    max_size_bytes: int | None = None,
+    fsync: bool = False,
+    stop: threading.Event | None = None,
+    on_status: Callable[[Status], None] | None = None,
+    on_frames: FrameSink | None = None,
+    on_part_open: Callable[[Any], None] | None = None,
+    start_time_ns: int | None = None,
+) -> RecordResult:
+    """Record a scripted synthetic session, paced in real time unless `realtime` is False."""
+    from etouch_tools.synth import SkinSimulator
+
+    stop = stop or threading.Event()
+    layout = layout or SkinLayout.canonical()
+    start_ns = time.time_ns() if start_time_ns is None else start_time_ns
+    sim = SkinSimulator(seed=seed, layout=layout, start_time_ns=start_ns)
+    plan = script_for_duration(script, duration_s)
+    session = make_session_metadata(
+        layout=layout, source="sim", generator="etouch-tools record --source sim", seed=seed,
+        script=",".join(f"{n}:{s:g}" for n, s in plan), realtime=str(realtime).lower(),
+    )
+    written = {"frames": 0}
+    parts = PartWriter(
+        Path(output), layout, session, split_s=split_s, max_size_bytes=max_size_bytes, fsync=fsync,
+        recorder_info=lambda: {"frames_written": written["frames"], "source": "sim"}, on_part_open=on_part_open,
+    )
+    started_mono = time.monotonic()
+    last_status = started_mono
+    last_ns = start_ns
+    try:
+        for name, seconds in plan:
+            if stop.is_set():
+                break
+            block, label = sim.generate(name, duration_s=seconds)
+            if not len(block):
+                continue
+            piece = max(1, int(round(SIM_PIECE_S * layout.sample_rate_hz)))
+            for i in range(0, len(block), piece):
+                part = block[i : i + piece]
+                if realtime and not _wait_until(started_mono + (int(part.log_time_ns[-1]) - start_ns) / 1e9, stop):
+                    break
+                if i == 0:
+                    parts.write_frames(part[:1])
+                    parts.write_label(label)
+                    part = part[1:]
+                parts.write_frames(part)
+                written["frames"] += len(part) + (1 if i == 0 else 0)
+                last_ns = int(block.log_time_ns[min(i + piece, len(block)) - 1])
+                if on_frames is not None:
+                    on_frames(block[i : i + piece])
+                now = time.monotonic()
+                if on_status is not None and now - last_status >= STATUS_INTERVAL_S:
+                    on_status(Status(now - started_mono, written["frames"] / max(now - started_mono, 1e-9), written["frames"], 0, 0, 0, False, parts.bytes_written()))
+                    last_status = now
+            if stop.is_set():
+                break
+    finally:
+        parts.close()
+    return RecordResult(
+        paths=list(parts.paths), frames_written=written["frames"], duration_s=(last_ns - start_ns) / 1e9,
+        stats={"frames_written": written["frames"], "source": "sim"}, interrupted=stop.is_set(),
+    )
+
+
+def _wait_until(deadline_mono: float, stop: threading.Event) -> bool:
+    """Sleep until the deadline; False when stopped first."""
+    while True:
+        left = deadline_mono - time.monotonic()
+        if left <= 0:
+            return True
+        if stop.wait(min(left, POLL_S)):
+            return False
