@@ -74,6 +74,16 @@ def load_sessions(imported: Path) -> list[Session]:
     return sessions
 
 
+def raw_step_features(model, layout: SkinLayout, block: FrameBlock) -> np.ndarray:
+    """Resampled onto the canonical skin and the model's steps, before normalisation (kPa)."""
+    from etouch_tools.snn import Preprocessor
+
+    prep = Preprocessor(layout, model.step_ns, model.sub_steps, None)
+    feats, _ = prep.raw_features(block)
+    tail, _ = prep.flush()
+    return np.concatenate([feats, tail]) if len(tail) else feats
+
+
 def step_features(model, layout: SkinLayout, block: FrameBlock) -> np.ndarray:
     """The model's input for one recording: (n_steps, 192) in [0, 1], the last partial step included."""
     prep = model.preprocessor(layout)
@@ -117,12 +127,16 @@ SUMMARY_NAMES = (
 )
 
 
-def summary_features(steps: np.ndarray, step_s: float) -> np.ndarray:
-    """12 hand-made numbers of a recording, from the pressure part of the model's input."""
+RAW_CONTACT_KPA = 5.0  # a taxel is touched above this (raw features, kPa after the full-scale gain)
+NORMALISED_CONTACT = 0.05  # the same on the model's normalised input (0-1)
+
+
+def summary_features(steps: np.ndarray, step_s: float, *, contact: float = NORMALISED_CONTACT) -> np.ndarray:
+    """12 hand-made numbers of a recording, from the pressure part of its step features."""
     p = steps[:, : wk.CANONICAL_ROWS * wk.CANONICAL_COLS].astype(np.float64)
     n = len(p)
     load = p.sum(axis=1)
-    area = (p > 0.05).mean(axis=1)
+    area = (p > contact).mean(axis=1)
     d_load = np.abs(np.diff(load)) / step_s if n > 1 else np.zeros(1)
     grid = p.reshape(n, wk.CANONICAL_ROWS, wk.CANONICAL_COLS)
     rr, cc = np.meshgrid(np.arange(wk.CANONICAL_ROWS), np.arange(wk.CANONICAL_COLS), indexing="ij")
@@ -188,18 +202,247 @@ def replace_section(readme: Path, name: str, body: str) -> None:
     readme.write_text(f"{head}{start}\n{body.strip()}\n{end}{tail}", encoding="utf-8")
 
 
+# -- the measurements ----------------------------------------------------------------------------
+
+
+def zero_shot(model, sessions: list[Session], *, seed: int) -> np.ndarray:
+    """The shipped model on each capture: mean class probability over the capture's windows."""
+    from etouch_tools.snn import windows_from_steps
+
+    preds = []
+    for i, s in enumerate(sessions):
+        windows = windows_from_steps(step_features(model, s.layout, s.block), model.steps_per_window)
+        out = model.infer(windows, rng=np.random.default_rng([seed, i]))
+        preds.append(int(np.argmax(out.probabilities.mean(axis=0))))
+    return np.array(preds)
+
+
+def synthetic_reference(model, *, per_class: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Summary features of synthetic sessions (canonical skin, 5 s each), seen through the model's
+    preprocessing: the zero-shot baseline is fitted on the kind of data the shipped model saw."""
+    from etouch_tools.synth import Subject, synthesize_session
+
+    layout = SkinLayout.canonical()
+    xs, ys = [], []
+    for c, name in enumerate(wk.EMOTIONS):
+        for j in range(per_class):
+            session_seed = int(np.random.SeedSequence([seed, c, j]).generate_state(1)[0])
+            block, _ = synthesize_session([(name, 5.0)], seed=session_seed, subject=Subject.from_seed(session_seed))
+            xs.append(summary_features(step_features(model, layout, block), model.step_ns / 1e9))
+            ys.append(c)
+    return np.array(xs), np.array(ys)
+
+
+def grouped_folds(subjects: list[str]) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """Leave one subject (here: recording date) out: (held-out subject, train idx, test idx)."""
+    subj = np.array(subjects)
+    return [(g, np.flatnonzero(subj != g), np.flatnonzero(subj == g)) for g in sorted(set(subjects))]
+
+
+def scored(name: str, y: np.ndarray, pred: np.ndarray, *, seed: int, **extra) -> dict:
+    lo, hi = bootstrap_interval(y, pred, seed=seed)
+    return {"name": name, "balanced_accuracy": balanced_accuracy(y, pred), "ci95": [lo, hi],
+            "accuracy": float(np.mean(y == pred)), "confusion": confusion(y, pred).tolist(),
+            "pred": pred.tolist(), **extra}
+
+
+# -- the section -------------------------------------------------------------------------------
+
+
+def _fmt(r: dict) -> str:
+    lo, hi = r["ci95"]
+    return f"{r['balanced_accuracy']:.2f} ({lo:.2f}-{hi:.2f})"
+
+
+def _confusion_table(m: list[list[int]]) -> list[str]:
+    lines = ["| true \\ predicted | " + " | ".join(wk.EMOTIONS) + " | recall |", "|---|" + "---|" * (len(wk.EMOTIONS) + 1)]
+    for name, row in zip(wk.EMOTIONS, m):
+        total = sum(row)
+        recall = f"{row[wk.EMOTIONS.index(name)] / total:.2f}" if total else "-"
+        lines.append(f"| {name} | " + " | ".join(str(v) for v in row) + f" | {recall} |")
+    return lines
+
+
+def _by_gesture(sessions: list[Session], pred: list[int]) -> list[str]:
+    lines = ["| source gesture | mapped to | captures | " + " | ".join(f"-> {n}" for n in wk.EMOTIONS) + " |",
+             "|---|---|---|" + "---|" * len(wk.EMOTIONS)]
+    for gesture in sorted({s.gesture for s in sessions}, key=str.lower):
+        idx = [i for i, s in enumerate(sessions) if s.gesture == gesture]
+        counts = np.bincount([pred[i] for i in idx], minlength=len(wk.EMOTIONS))
+        lines.append(f"| {gesture} | {sessions[idx[0]].label} | {len(idx)} | "
+                     + " | ".join(f"{c / len(idx):.2f}" for c in counts) + " |")
+    return lines
+
+
+def _verdict_vs_chance(r: dict) -> str:
+    lo, hi = r["ci95"]
+    if lo > CHANCE:
+        return "above chance (the whole 95 % interval is above 0.25)"
+    if hi < CHANCE:
+        return "below chance (the whole 95 % interval is below 0.25)"
+    return "not distinguishable from chance (the 95 % interval contains 0.25)"
+
+
+def render(results: dict, sessions: list[Session], args: argparse.Namespace) -> str:
+    imp = results["import"]
+    dates = sorted({s.subject for s in sessions})
+    map_path = args.data / "label_map.json"
+    label_map = json.loads(map_path.read_text()) if map_path.is_file() else {}
+    per_class = ", ".join(f"{n} {imp['classes'].get(n, 0)}" for n in wk.EMOTIONS)
+    excluded = ", ".join(f"{k} {v}" for k, v in sorted(imp["excluded_by_label"].items())) or "none"
+    zero = results["zero_shot"]
+    models_zs = [r for r in zero if r["name"].startswith("shipped model")]
+    primary = models_zs[0]  # as `import` writes the data by default
+    grouped = results["grouped"]
+    base, trained = grouped[0], grouped[1:]
+    y = np.array([s.y for s in sessions])
+    out = [
+        "## How well does it work on real touch?",
+        "",
+        "_Generated by `python scripts/real_touch_report.py`; every number in this section is measured by "
+        f"that script (seed {results['seed']}, shipped model `{results['model']['model_id']}`, "
+        f"{results['elapsed_s'] / 60:.0f} min on the 2-core development machine). Do not edit by hand._",
+        "",
+        f"**Data.** {imp['imported']} labelled touch captures made by people on a soft, inflatable social "
+        "robot covered with a 19 x 27 pressure grid (public repository mdethmers/Social-Touch-Research; raw "
+        "0-255 counts, about 10 Hz, pressure only: no temperature or electrostatic channels, another grid, "
+        f"rate and sensor than the canonical skin), recorded on {len(dates)} dates ({', '.join(dates)}); "
+        "the source names no participants, so dates stand in for people. Imported with `etouch-tools import`; "
+        f"{imp['excluded']} captures excluded by the label map ({excluded}). Classes after mapping: {per_class}.",
+        "",
+        "**Scoring.** One prediction per capture (class probabilities averaged over the capture's windows). "
+        "Balanced accuracy = mean per-class recall: chance is 0.25 whatever the class sizes. In brackets: "
+        "a 95 % bootstrap interval over captures. Zero-shot = the shipped model (trained on synthetic "
+        "sessions only) applied as is. Dates held out = leave-one-date-out: train on three dates, score "
+        "the fourth, pool the four held-out predictions. The summary-feature baseline is a class-weighted "
+        "logistic regression on 12 numbers per capture (duration, mean/peak/std of the load, contact area, "
+        "peak taxel, load rate of change, centroid speed, load peaks per second, time in contact), scored "
+        "the same way; zero-shot it is fitted on synthetic sessions and sees the model's input, with dates "
+        "held out it is fitted on the other dates.",
+        "",
+        "| evaluation | what is scored | balanced accuracy | accuracy | chance |",
+        "|---|---|---|---|---|",
+    ]
+    for r in zero:
+        bold = "**" if r is primary else ""
+        out.append(f"| zero-shot | {r['name']} | {bold}{_fmt(r)}{bold} | {r['accuracy']:.2f} | {CHANCE:.2f} |")
+    for r in grouped:
+        bold = "**" if r is not base else ""
+        out.append(f"| dates held out | {r['name']} | {bold}{_fmt(r)}{bold} | {r['accuracy']:.2f} | {CHANCE:.2f} |")
+    out += ["", "Per held-out date (balanced accuracy over that date's captures; some dates lack some classes):", ""]
+    out.append("| held-out date | captures | " + " | ".join(r["name"] for r in grouped) + " |")
+    out.append("|---|---|" + "---|" * len(grouped))
+    for fold in results["folds"]:
+        idx = np.array([i for i, s in enumerate(sessions) if s.subject == fold["held_out"]])
+        cells = [f"{balanced_accuracy(y[idx], np.array(r['pred'])[idx]):.2f}" for r in grouped]
+        out.append(f"| {fold['held_out']} | {fold['n_test']} | " + " | ".join(cells) + " |")
+    out += ["", f"Confusion matrix, zero-shot, {primary['name']} (rows: true class after mapping; columns: predicted):", ""]
+    out += _confusion_table(primary["confusion"])
+    best = max(trained, key=lambda r: r["balanced_accuracy"]) if trained else base
+    out += ["", f"Confusion matrix, dates held out, {best['name']}:", ""]
+    out += _confusion_table(best["confusion"])
+    out += ["", f"What the shipped model calls each source gesture (zero-shot, {primary['name']}; share of that gesture's captures):", ""]
+    out += _by_gesture(sessions, primary["pred"])
+    targets = [f"the shipped model scores {r['balanced_accuracy']:.2f} with {r['name'][len('shipped model ('):-1]}: "
+               f"{_verdict_vs_chance(r)}" for r in models_zs]
+    line = "**Against the targets.** Zero-shot, " + "; ".join(targets) + ". "
+    for r in trained:
+        verdict = "at least as good as" if r["balanced_accuracy"] >= base["balanced_accuracy"] else "worse than"
+        line += (f"With dates held out, {r['name']} scores {r['balanced_accuracy']:.2f}: {verdict} the summary-feature "
+                 f"baseline ({base['balanced_accuracy']:.2f}) under the same split. ")
+    out += ["", line.strip()]
+    out += ["", "**What the gesture -> emotion mapping assumes.** The source labels are gestures, not emotions. "
+            "The map (`label_map.json`, fixed from the social-touch literature before any scoring) is: "
+            + ", ".join(f"{k} -> {v if v else 'excluded'}" for k, v in sorted(label_map.items(), key=lambda kv: kv[0].lower()))
+            + ". It assumes that a gesture's usual social meaning is the emotion the toucher felt or meant "
+            "(a punch is stress, a stroke comfort, a hug or a tickle affection, a tap or a grab neutral), "
+            "that this meaning does not depend on the person, the context or the intensity, and that each "
+            "capture holds one gesture. Grab -> neutral is the least certain entry; squeezes are excluded as "
+            "ambiguous. The captures are labelled with the gesture performed, not with what anyone felt, so these "
+            "scores measure how well the model separates the gestures the map assigns to each class, not emotion "
+            "recognition.",
+            "",
+            "Regenerate: `python scripts/real_touch_report.py` (reads `../shared/data/real-dev/`, prints "
+            "'skipped' and changes nothing when it is absent; `--json FILE` keeps every prediction)."]
+    return "\n".join(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the development dataset (import format)")
     parser.add_argument("--work", type=Path, default=None, help="working directory (default: a temporary one)")
     parser.add_argument("--readme", type=Path, default=REPO / "README.md", help="README whose section is rewritten")
     parser.add_argument("--print-only", action="store_true", help="print the section instead of rewriting the README")
+    parser.add_argument("--json", type=Path, default=None, help="also write every measurement as JSON here")
     parser.add_argument("--seed", type=int, default=0, help="seed of every random choice")
+    parser.add_argument("--model", type=Path, default=None, help="model directory for zero-shot (default: the shipped model)")
+    parser.add_argument("--full-scale", type=float, default=255.0,
+                        help="pressure full scale of the raw 0-255 counts (0: normalise per recording)")
+    parser.add_argument("--synthetic-per-class", type=int, default=100, help="synthetic sessions per class for the zero-shot baseline")
     args = parser.parse_args(argv)
     if not args.data.is_dir():
         print(f"skipped: the development data are not at {args.data}", file=sys.stderr)
         return 2
-    raise SystemExit("not finished")
+    import torch
+
+    torch.set_num_threads(1)
+    from etouch_tools.snn import load_model
+
+    started = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="realtouch-") as tmp:
+        work = args.work or Path(tmp)
+        model = load_model(args.model)
+        # Two imports: as `import` writes it by default (raw counts, no full scale: the model
+        # normalises per recording) and with the counts' full scale (255) given.
+        variants = {}
+        for key, full_scale in (("per-recording", None), ("full-scale", args.full_scale)):
+            report = import_dataset(args.data, work / f"imported-{key}", options=ImportOptions(pressure_full_scale=full_scale))
+            if report.problems:
+                raise SystemExit("import problems: " + "; ".join(report.problems))
+            variants[key] = (report, load_sessions(work / f"imported-{key}"))
+        report, sessions = variants["full-scale"]
+        y = np.array([s.y for s in sessions])
+        results: dict = {"import": report.as_dict(), "model": {"model_id": model.model_id,
+                         "weights_sha256": model.weights_sha256}, "seed": args.seed, "full_scale": args.full_scale}
+
+        # 1. zero-shot: the shipped model, and a summary-feature baseline fitted on synthetic
+        #    sessions; both see the model's input (resampled, normalised).
+        step_s = model.step_ns / 1e9
+        syn_x, syn_y = synthetic_reference(model, per_class=args.synthetic_per_class, seed=args.seed)
+        synthetic_baseline = LogisticBaseline().fit(syn_x, syn_y)
+        results["zero_shot"] = []
+        for key, how in (("per-recording", "pressure normalised per recording"),
+                         ("full-scale", f"full scale {args.full_scale:g} counts = 200 kPa")):
+            vs = variants[key][1]
+            zs = zero_shot(model, vs, seed=args.seed)
+            x = np.array([summary_features(step_features(model, s.layout, s.block), step_s) for s in vs])
+            results["zero_shot"].append(scored(f"shipped model ({how})", y, zs, seed=args.seed, variant=key))
+            results["zero_shot"].append(scored(f"summary-feature baseline fitted on synthetic sessions ({how})", y,
+                                               synthetic_baseline.predict(x), seed=args.seed, variant=key))
+
+        # 2. grouped: leave one recording date out, on the full-scale import.
+        raw_x = np.array([summary_features(raw_step_features(model, s.layout, s.block), step_s, contact=RAW_CONTACT_KPA)
+                          for s in sessions])
+        folds = grouped_folds([s.subject for s in sessions])
+        base_pred = np.zeros_like(y)
+        fold_rows = []
+        for held_out, train_idx, test_idx in folds:
+            base_pred[test_idx] = LogisticBaseline().fit(raw_x[train_idx], y[train_idx]).predict(raw_x[test_idx])
+            fold_rows.append({"held_out": held_out, "n_train": len(train_idx), "n_test": len(test_idx)})
+        grouped = [scored("summary-feature baseline", y, base_pred, seed=args.seed)]
+        grouped += train_grouped(work, variants["full-scale"][1], folds, y, args=args)
+        results["grouped"] = grouped
+        results["folds"] = fold_rows
+        results["elapsed_s"] = time.monotonic() - started
+        section = render(results, sessions, args)
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1) + "\n")
+    if args.print_only:
+        print(section)
+    else:
+        replace_section(args.readme, SECTION, section)
+        print(f"rewrote section {SECTION!r} of {args.readme}", file=sys.stderr)
+    return 0
 
 
 if __name__ == "__main__":
