@@ -1,0 +1,142 @@
+"""Screenshots of the real Rerun viewer, with no display: a headless viewer process on localhost.
+
+The viewer renders offscreen (Vulkan; on a machine without a GPU, Mesa's lavapipe from the
+Debian package `mesa-vulkan-drivers`). `HeadlessViewer` starts `rerun --headless` bound to
+127.0.0.1 on a free port, drives it with `rerun.experimental.ViewerClient`, and stops the process
+it started. `ViewerUnavailable` says why a viewer could not run, so tests skip with the reason.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+SETTLE_S = 8.0  # lavapipe needs a few seconds before plots are fully painted
+
+
+class ViewerUnavailable(RuntimeError):
+    """The headless viewer cannot run here (no rerun binary, no Vulkan driver, it crashed)."""
+
+
+@dataclass
+class ViewShot:
+    name: str
+    view_class: str
+    png: bytes
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class HeadlessViewer:
+    """A headless Rerun viewer we started; use as a context manager."""
+
+    def __init__(self, *, window_size: str = "1920x1080", startup_timeout_s: float = 30.0) -> None:
+        exe = shutil.which("rerun")
+        if exe is None:
+            raise ViewerUnavailable("the `rerun` executable (rerun-sdk) is not on PATH")
+        self.port = free_port()
+        self.url = f"rerun+http://127.0.0.1:{self.port}/proxy"
+        # Own config dir with analytics off: the viewer never phones home from a test or script.
+        self._config = tempfile.TemporaryDirectory(prefix="etouch-rerun-")
+        env = {**os.environ, "XDG_CONFIG_HOME": self._config.name, "XDG_DATA_HOME": self._config.name}
+        subprocess.run([exe, "analytics", "disable"], env=env, capture_output=True, timeout=30, check=False)
+        self._log = open(Path(self._config.name) / "viewer.log", "w+b")  # noqa: SIM115 (closed in close())
+        self.process = subprocess.Popen(
+            [exe, "--headless", "--bind", "127.0.0.1", "--port", str(self.port), "--window-size", window_size,
+             "--hide-welcome-screen"],
+            env=env, stdout=self._log, stderr=subprocess.STDOUT,
+        )
+        try:
+            self.client = self._connect(startup_timeout_s)
+        except Exception:
+            self.close()
+            raise
+
+    def _connect(self, timeout_s: float) -> Any:
+        from rerun.experimental import ViewerClient
+
+        deadline = time.monotonic() + timeout_s
+        last = ""
+        while time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                raise ViewerUnavailable(f"the headless viewer exited ({self.process.returncode}): {self._tail()}")
+            try:
+                client = ViewerClient.connect(self.url)
+                client.get_state()
+                return client
+            except Exception as exc:  # noqa: BLE001 - not listening yet
+                last = str(exc)
+                time.sleep(0.3)
+        raise ViewerUnavailable(f"the headless viewer did not answer within {timeout_s:.0f} s: {last or self._tail()}")
+
+    def _tail(self, lines: int = 3) -> str:
+        self._log.flush()
+        self._log.seek(0)
+        text = self._log.read().decode(errors="replace").strip().splitlines()
+        return " | ".join(text[-lines:]) or "no output"
+
+    def wait_for_recording(self, recording_id: str, *, timeout_s: float = 30.0) -> Any:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            state = self.client.get_state()
+            rec = next((r for r in state.recordings if r.store_id.endswith(":" + recording_id)), None)
+            if rec is not None and state.views:
+                return state
+            time.sleep(0.3)
+        raise TimeoutError(f"recording {recording_id} did not reach the viewer within {timeout_s:.0f} s")
+
+    def shots(self, *, time_s: float | None = None, settle_s: float = SETTLE_S) -> tuple[bytes, list[ViewShot]]:
+        """(whole viewer PNG, one PNG per view) at time_s seconds on the `time` timeline."""
+        if time_s is not None:
+            self.client.set_time("time", duration=float(time_s), play_state="paused")
+        time.sleep(settle_s)
+        self.client.take_screenshot()  # throw-away: the first capture may still show toasts
+        time.sleep(1.0)
+        whole = self.client.take_screenshot()
+        views = [
+            ViewShot(v.name, v.view_class, self.client.take_screenshot(v.view_id))
+            for v in self.client.get_state().views
+        ]
+        return whole, views
+
+    def close(self) -> None:
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(timeout=10)
+        self._log.close()
+        self._config.cleanup()
+
+    def __enter__(self) -> HeadlessViewer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def image_stats(png: bytes) -> dict[str, float]:
+    """Grey-level standard deviation and the fraction of coloured pixels (data, not chrome)."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float64) / 255.0
+    hi, lo = rgb.max(axis=2), rgb.min(axis=2)
+    saturation = np.where(hi > 0, (hi - lo) / np.maximum(hi, 1e-9), 0.0)
+    coloured = (saturation > 0.35) & (hi > 0.25)
+    return {"grey_std": float(rgb.mean(axis=2).std() * 255.0), "coloured_fraction": float(coloured.mean())}
