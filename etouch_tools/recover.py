@@ -86,7 +86,7 @@ def recover(source: Path | str, output: Path | str, *, overwrite: bool = False) 
             raise
         finally:
             data.close()
-    if report.messages_kept == 0 and not copier.channels:
+    if report.messages_kept == 0 and not copier.channels and not report.metadata and not report.attachments:
         partial.unlink(missing_ok=True)
         raise CorruptRecordingError(f"{source}: nothing recoverable ({'; '.join(report.problems) or 'no records'})")
     os.replace(partial, output)

@@ -170,15 +170,14 @@ class Emulator:
             elif fault == "reorder" and held is None:
                 self.report.reordered.append(seq)
                 held = (seq, data)
-                continue
             else:
                 self._put(seq, data)
                 if fault == "duplicate":
                     self.report.duplicated.append(seq)
                     self._put(seq, data)
-            if held is not None:
-                self._put(*held)
-                held = None
+                if held is not None:  # a held frame goes out right after the next intact one
+                    self._put(*held)
+                    held = None
         if held is not None:
             self._put(*held)
         return self.report

@@ -60,6 +60,7 @@ class PartWriter:
     _stream: Any = None
     _part_start_ns: int = 0
     _part_frames: int = 0
+    _part_end_ns: int = 0
     _active_label: TouchLabel | None = None
     _last_write_mono: float = 0.0
     _dirty: bool = False
@@ -87,6 +88,7 @@ class PartWriter:
                 continue
             head, block = block[:cut], block[cut:]
             self._writer.write_frames(head)  # type: ignore[union-attr]
+            self._part_end_ns = int(head.log_time_ns[-1]) + self.frame_period_ns
             self.frames_written += len(head)
             self._part_frames += len(head)
             self._dirty = True
@@ -94,11 +96,24 @@ class PartWriter:
             if self.max_size_bytes is not None and self._stream.tell() >= self.max_size_bytes:
                 self._close_part()
 
-    def write_label(self, label: TouchLabel) -> None:
-        """A truth label; repeated (clipped to the part's start) in every later part it overlaps."""
+    def begin_label(self, label: TouchLabel) -> None:
+        """A truth label starts; it is written when it ends (`end_label`) or its part closes,
+        clipped to the frames actually in that part, so an interrupted segment is not over-stated."""
+        self.end_label()
         self._active_label = label
-        if self._writer is not None:
-            self._writer.write_label(replace(label, start_time_ns=max(label.start_time_ns, self._part_start_ns)))
+
+    def end_label(self, end_time_ns: int | None = None) -> None:
+        label, self._active_label = self._active_label, None
+        if label is not None:
+            self._write_label_clipped(label, label.end_time_ns if end_time_ns is None else end_time_ns)
+
+    def _write_label_clipped(self, label: TouchLabel, end_time_ns: int) -> None:
+        if self._writer is None or self._part_frames == 0:
+            return
+        start = max(label.start_time_ns, self._part_start_ns)
+        end = min(end_time_ns, label.end_time_ns, self._part_end_ns)
+        if end > start:
+            self._writer.write_label(replace(label, start_time_ns=start, end_time_ns=end))
 
     def write(self, topic: str, *, log_time_ns: int, **fields: Any) -> None:
         """A derived message (emotion, behaviour, spikes) into the current part."""
@@ -136,15 +151,19 @@ class PartWriter:
         self._writer.write_metadata(wk.METADATA_SESSION, meta)
         self._writer.write_metadata(wk.METADATA_LABEL_MAP, wk.LABEL_MAP)
         self._writer.write_layout(self.layout, log_time_ns=start_ns)
-        if self._active_label is not None and self._active_label.end_time_ns > start_ns:
-            self.write_label(self._active_label)
         if self.on_part_open is not None:
             self.on_part_open(self._writer)
         self._writer.flush()
 
+    @property
+    def frame_period_ns(self) -> int:
+        return int(round(1e9 / self.layout.sample_rate_hz)) if self.layout.sample_rate_hz > 0 else 0
+
     def _close_part(self) -> None:
         if self._writer is None:
             return
+        if self._active_label is not None:  # the part of a running segment that this part holds
+            self._write_label_clipped(self._active_label, self._part_end_ns)
         info = dict(self.recorder_info())
         info.update(part_frames=self._part_frames)
         self._writer.write_metadata(wk.METADATA_RECORDER, info)

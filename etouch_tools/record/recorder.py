@@ -341,21 +341,21 @@ def record_sim(
                 if realtime and not _wait_until(started_mono + (int(part.log_time_ns[-1]) - start_ns) / 1e9, stop):
                     break
                 if i == 0:
-                    parts.write_frames(part[:1])
-                    parts.write_label(label)
-                    part = part[1:]
+                    parts.begin_label(label)
                 parts.write_frames(part)
-                written["frames"] += len(part) + (1 if i == 0 else 0)
-                last_ns = int(block.log_time_ns[min(i + piece, len(block)) - 1])
+                written["frames"] += len(part)
+                last_ns = int(part.log_time_ns[-1])
                 if on_frames is not None:
-                    on_frames(block[i : i + piece])
+                    on_frames(part)
                 now = time.monotonic()
                 if on_status is not None and now - last_status >= STATUS_INTERVAL_S:
                     on_status(Status(now - started_mono, written["frames"] / max(now - started_mono, 1e-9), written["frames"], 0, 0, 0, False, parts.bytes_written()))
                     last_status = now
             if stop.is_set():
                 break
+            parts.end_label()
     finally:
+        parts.end_label(last_ns + parts.frame_period_ns)
         parts.close()
     return RecordResult(
         paths=list(parts.paths), frames_written=written["frames"], duration_s=(last_ns - start_ns) / 1e9,

@@ -124,7 +124,7 @@ def encode_line(frame: WireFrame) -> bytes:
     """One `$ETSK` text line (with its newline)."""
     head = (
         f"ETSK,{frame.sequence},{frame.device_time_us},{frame.rows},{frame.cols},"
-        f"{len(frame.temperature_c)},{len(frame.electrostatic)},{frame.sample_rate_hz:g}"
+        f"{len(frame.temperature_c)},{len(frame.electrostatic)},{frame.sample_rate_hz:.9g}"
     )
     values = np.concatenate([frame.pressure_kpa.ravel(), frame.temperature_c, frame.electrostatic])
     body = (head + "," + ",".join(f"{v:.9g}" for v in values.tolist())).encode()
@@ -156,7 +156,7 @@ def decode_line(line: bytes) -> WireFrame | None:
             raise MalformedPacket("crc mismatch")
         fields = body.split(b",")
         seq, dev_us, rows, cols, nt, ne = (int(f) for f in fields[1:7])
-        rate = float(fields[7])
+        rate = float(np.float32(fields[7]))
         values = np.array(fields[8:], dtype=np.float32)
     except ValueError as exc:
         if isinstance(exc, MalformedPacket):
