@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import queue
 from collections.abc import Callable, Iterable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -55,15 +56,7 @@ _worker: dict = {}
 
 
 def _init_worker(model_dir: str | None, options: ClassifyOptions, progress_queue) -> None:
-    import numpy  # noqa: F401 - fail early in the worker, not per file
-
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
-    from etouch_tools.snn import load_model
+    from etouch_tools.snn import load_model  # numpy inference: no torch in the workers
 
     _worker.update(model=load_model(model_dir), options=options, queue=progress_queue)
 
@@ -97,6 +90,8 @@ def run_batch(
                 on_done(report)
         return reports
     ctx = mp.get_context("spawn")  # no fork of a process holding threads (rich, BLAS)
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")  # inherited by the workers: one core each, --jobs is the parallelism
     progress_queue = ctx.Queue()
     reports: dict[int, FileReport] = {}
     with ProcessPoolExecutor(max_workers=min(jobs, len(pairs)), mp_context=ctx, initializer=_init_worker,
