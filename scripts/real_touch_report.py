@@ -58,6 +58,7 @@ class Session:
     gesture: str
     layout: SkinLayout
     block: FrameBlock
+    path: Path
 
     @property
     def y(self) -> int:
@@ -70,7 +71,7 @@ def load_sessions(imported: Path) -> list[Session]:
     for row in rows:
         with SessionReader(imported / row["file"]) as reader:
             sessions.append(Session(row["file"], row["label"], row["subject"], row.get("gesture", row["source_label"]),
-                                    reader.layout(), reader.read_frames()))
+                                    reader.layout(), reader.read_frames(), imported / row["file"]))
     return sessions
 
 
@@ -205,15 +206,22 @@ def replace_section(readme: Path, name: str, body: str) -> None:
 # -- the measurements ----------------------------------------------------------------------------
 
 
-def zero_shot(model, sessions: list[Session], *, seed: int) -> np.ndarray:
-    """The shipped model on each capture: mean class probability over the capture's windows."""
-    from etouch_tools.snn import windows_from_steps
+def classify_predictions(model, sessions: list[Session], out_dir: Path, *, seed: int) -> np.ndarray:
+    """Each capture through `classify` (the user's path: NAME.etouch.mcap with emotion estimates
+    every quarter window); the prediction is the class of the mean estimated probabilities."""
+    from etouch_tools.classify.core import ClassifyOptions, classify_file
 
+    out_dir.mkdir(parents=True, exist_ok=True)
     preds = []
-    for i, s in enumerate(sessions):
-        windows = windows_from_steps(step_features(model, s.layout, s.block), model.steps_per_window)
-        out = model.infer(windows, rng=np.random.default_rng([seed, i]))
-        preds.append(int(np.argmax(out.probabilities.mean(axis=0))))
+    for s in sessions:
+        dst = out_dir / (s.path.stem + ".etouch.mcap")
+        classify_file(s.path, dst, model, ClassifyOptions(seed=seed))
+        with SessionReader(dst) as reader:
+            probs = [np.asarray(msg.probabilities, np.float64) for _, msg in reader.decoded(wk.TOPIC_EMOTION)]
+        dst.unlink()
+        if not probs:
+            raise SystemExit(f"{s.path}: classify wrote no emotion estimate")
+        preds.append(int(np.argmax(np.mean(probs, axis=0))))
     return np.array(preds)
 
 
@@ -237,6 +245,54 @@ def grouped_folds(subjects: list[str]) -> list[tuple[str, np.ndarray, np.ndarray
     """Leave one subject (here: recording date) out: (held-out subject, train idx, test idx)."""
     subj = np.array(subjects)
     return [(g, np.flatnonzero(subj != g), np.flatnonzero(subj == g)) for g in sorted(set(subjects))]
+
+
+def fold_manifest(fold_dir: Path, sessions: list[Session], train_idx: np.ndarray, test_idx: np.ndarray, *,
+                  seed: int, val_fraction: float = 0.15) -> None:
+    """A dataset directory for one fold: the held-out date is `test`; of the other dates a
+    stratified `val_fraction` (for early stopping) is `val`, the rest `train`."""
+    from etouch_tools.ingest import write_manifest
+
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0xF01D]))
+    split = {int(i): "test" for i in test_idx}
+    y = np.array([s.y for s in sessions])
+    for c in range(len(wk.EMOTIONS)):
+        idx = rng.permutation(train_idx[y[train_idx] == c])
+        n_val = int(round(len(idx) * val_fraction))
+        split.update({int(i): "val" for i in idx[:n_val]})
+        split.update({int(i): "train" for i in idx[n_val:]})
+    fold_dir.mkdir(parents=True, exist_ok=True)
+    rows = [{"file": os.path.relpath(s.path, fold_dir), "label": s.label, "subject": s.subject,
+             "split": split[i], "gesture": s.gesture} for i, s in enumerate(sessions)]
+    write_manifest(fold_dir / "manifest.csv", rows, ["file", "label", "subject", "split", "gesture"])
+
+
+def train_grouped(work: Path, sessions: list[Session], folds, y: np.ndarray, *, args: argparse.Namespace) -> list[dict]:
+    """The pipeline trained on real data, one model per held-out date: from scratch, and
+    fine-tuned from the shipped model (`train --init`); each held-out date classified by its model."""
+    from etouch_tools.snn import default_model_dir
+    from etouch_tools.snn.training import TrainConfig, train
+
+    out = []
+    variants = [("SNN trained on the other dates (from scratch)", None),
+                ("SNN fine-tuned from the shipped model on the other dates (--init)", args.model or default_model_dir())]
+    for name, init in variants:
+        pred = np.zeros_like(y)
+        runs = []
+        for held_out, train_idx, test_idx in folds:
+            fold_dir = work / f"fold-{held_out}"
+            fold_manifest(fold_dir, sessions, train_idx, test_idx, seed=args.seed)
+            cfg = TrainConfig(seed=args.seed, split="manifest", encoder_seed=args.seed,
+                              **({"epochs": args.epochs} if args.epochs else {}))
+            started = time.monotonic()
+            model, report = train(fold_dir, cfg, out_dir=fold_dir / ("model-init" if init else "model"), init=init)
+            pred[test_idx] = classify_predictions(model, [sessions[i] for i in test_idx], fold_dir / "classified", seed=args.seed)
+            runs.append({"held_out": held_out, "epochs_run": len(report["history"]),
+                         "best_epoch": model.card["training"]["best_epoch"], "seconds": time.monotonic() - started})
+            print(f"{name}: held out {held_out}: balanced accuracy "
+                  f"{balanced_accuracy(y[test_idx], pred[test_idx]):.2f} ({runs[-1]['seconds']:.0f} s)", file=sys.stderr)
+        out.append(scored(name, y, pred, seed=args.seed, runs=runs))
+    return out
 
 
 def scored(name: str, y: np.ndarray, pred: np.ndarray, *, seed: int, **extra) -> dict:
@@ -378,6 +434,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model", type=Path, default=None, help="model directory for zero-shot (default: the shipped model)")
     parser.add_argument("--full-scale", type=float, default=255.0,
                         help="pressure full scale of the raw 0-255 counts (0: normalise per recording)")
+    parser.add_argument("--epochs", type=int, default=0, help="training epochs per fold (0: train's default, early stopping)")
     parser.add_argument("--synthetic-per-class", type=int, default=100, help="synthetic sessions per class for the zero-shot baseline")
     args = parser.parse_args(argv)
     if not args.data.is_dir():
@@ -414,7 +471,7 @@ def main(argv: list[str] | None = None) -> int:
         for key, how in (("per-recording", "pressure normalised per recording"),
                          ("full-scale", f"full scale {args.full_scale:g} counts = 200 kPa")):
             vs = variants[key][1]
-            zs = zero_shot(model, vs, seed=args.seed)
+            zs = classify_predictions(model, vs, work / "classified", seed=args.seed)
             x = np.array([summary_features(step_features(model, s.layout, s.block), step_s) for s in vs])
             results["zero_shot"].append(scored(f"shipped model ({how})", y, zs, seed=args.seed, variant=key))
             results["zero_shot"].append(scored(f"summary-feature baseline fitted on synthetic sessions ({how})", y,
