@@ -247,6 +247,33 @@ def test_missing_manifest_and_missing_columns(tmp_path: Path) -> None:
     assert result.exit_code == 1 and "lacks column(s) subject" in result.stderr
 
 
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [(["--rate-hz", "0"], "--rate-hz must be a positive number"),
+     (["--rate-hz", "nan"], "--rate-hz must be a positive number"),
+     (["--pressure-full-scale", "-1"], "--pressure-full-scale must be a positive number"),
+     (["--grid", "19by27"], "is not ROWSxCOLS")],
+)
+def test_bad_options_are_one_line(tmp_path: Path, args: list[str], words: str) -> None:
+    save_npz(tmp_path / "src" / "a.npz")
+    save_manifest(tmp_path / "src", [{"file": "a.npz", "label": "neutral", "subject": "x"}])
+    result = runner.invoke(app, ["import", str(tmp_path / "src"), "-o", str(tmp_path / "out"), *args])
+    assert result.exit_code == 1 and words in result.stderr and "Traceback" not in result.output
+
+
+def test_bad_meta_is_one_problem(tmp_path: Path) -> None:
+    src = tmp_path / "src"
+    save_npz(src / "a.npz", meta=json.dumps({"sample_rate_hz": "fast"}))
+    save_npz(src / "b.npz", meta="{not json")
+    save_npz(src / "c.npz", meta=json.dumps({"pressure_full_scale": 255, "sensor": "s"}))
+    save_manifest(src, [{"file": f, "label": "neutral", "subject": "x"} for f in ("a.npz", "b.npz", "c.npz")])
+    report = import_dataset(src, tmp_path / "out")
+    assert report.imported == 1 and len(report.problems) == 2
+    assert "meta sample_rate_hz is 'fast'" in report.problems[0] and "meta is not a JSON string" in report.problems[1]
+    _, layout, _, _ = read_session(tmp_path / "out" / "sessions" / "c.mcap")
+    assert layout.pressure_full_scale == 255 and layout.sensor_model == "s"
+
+
 def test_output_onto_the_dataset_is_refused(tmp_path: Path) -> None:
     save_npz(tmp_path / "a.npz")
     save_manifest(tmp_path, [{"file": "a.npz", "label": "neutral", "subject": "x"}])

@@ -95,8 +95,9 @@ def import_dataset(
     """
     dataset_dir, out_dir = Path(dataset_dir), Path(out_dir)
     options = options or ImportOptions()
-    if options.rate_hz is not None and not options.rate_hz > 0:
-        raise InvalidDataError(f"--rate-hz must be positive; got {options.rate_hz}")
+    for name, value in (("--rate-hz", options.rate_hz), ("--pressure-full-scale", options.pressure_full_scale)):
+        if value is not None and not (np.isfinite(value) and value > 0):
+            raise InvalidDataError(f"{name} must be a positive number; got {value}")
     columns, rows = read_manifest(dataset_dir / MANIFEST_NAME)
     map_path = find_label_map(dataset_dir, label_map)
     labels = LabelMap.load(map_path) if map_path else LabelMap()
@@ -173,19 +174,32 @@ def capture_layout(capture: Capture, *, dataset_name: str, options: ImportOption
     """The foreign skin as the capture describes it; pressure stays in its own unit."""
     meta = capture.meta
     _, rows, cols = capture.pressure.shape
+    rate_hz = options.rate_hz or _meta_number(capture, "sample_rate_hz") or _rate_from_times(capture.time_s)
     return SkinLayout(
         rows=rows,
         cols=cols,
-        sample_rate_hz=float(options.rate_hz or meta.get("sample_rate_hz") or _rate_from_times(capture.time_s)),
+        sample_rate_hz=float(rate_hz),
         sensor_model=str(meta.get("sensor_model") or meta.get("sensor") or dataset_name),
-        taxel_pitch_mm=float(meta.get("taxel_pitch_mm", 0.0)),  # 0: unknown
+        taxel_pitch_mm=_meta_number(capture, "taxel_pitch_mm"),  # 0: unknown
         temperature_names=capture.temperature_names,
         electrostatic_names=capture.electrostatic_names,
         pressure_unit=str(options.pressure_unit or meta.get("pressure_unit") or "raw"),
-        pressure_full_scale=float(options.pressure_full_scale or meta.get("pressure_full_scale") or 0.0),
+        pressure_full_scale=float(options.pressure_full_scale or _meta_number(capture, "pressure_full_scale")),
         temperature_unit=str(meta.get("temperature_unit", "degC")),
         electrostatic_unit=str(meta.get("electrostatic_unit", "1")),
     )
+
+
+def _meta_number(capture: Capture, key: str) -> float:
+    """A non-negative number from the capture's meta; 0 when absent."""
+    value = capture.meta.get(key, 0.0)
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise InvalidDataError(f"{capture.path}: meta {key} is {value!r}, not a number") from None
+    if not (np.isfinite(number) and number >= 0):
+        raise InvalidDataError(f"{capture.path}: meta {key} is {value!r}; it must be a finite number >= 0")
+    return number
 
 
 def _rate_from_times(time_s: np.ndarray) -> float:
