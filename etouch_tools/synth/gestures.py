@@ -250,21 +250,21 @@ def _stress(rng, s, p, t0, avail):
     g = rng.choice(["grab", "squeeze", "pokes", "slap"], p=[0.3, 0.25, 0.25, 0.2])
     ap, rt = _u(rng, 0.04, 0.15), _u(rng, 0.06, 0.2)
     if g == "grab":
-        return "sudden grab", _hold(rng, s, p, t0, avail, dur_range=(0.6, 2.5), peak=75, peak_sigma=0.35, kind="grip",
+        return "sudden grab", _hold(rng, s, p, t0, avail, dur_range=(0.5, 2.5), peak=42, peak_sigma=0.45, kind="grip",
                                     fingers=int(rng.integers(2, 5)), rise_range=(0.012, 0.05), approach_s=ap,
-                                    retreat_s=rt, tremor=_u(rng, 0.08, 0.22), wobble=_u(rng, 0.15, 0.4))
+                                    retreat_s=rt, tremor=_u(rng, 0.08, 0.22), wobble=_u(rng, 0.3, 0.7))
     if g == "squeeze":
-        return "hard squeeze", _hold(rng, s, p, t0, avail, dur_range=(1.0, 3.0), peak=80, peak_sigma=0.35, kind="grip",
+        return "hard squeeze", _hold(rng, s, p, t0, avail, dur_range=(0.8, 3.0), peak=42, peak_sigma=0.45, kind="grip",
                                      fingers=int(rng.integers(2, 5)), rise_range=(0.02, 0.08), approach_s=ap,
                                      retreat_s=rt, tremor=_u(rng, 0.05, 0.18), pulse=(_u(rng, 1.0, 3.5), _u(rng, 0.3, 0.7)),
-                                     wobble=_u(rng, 0.2, 0.5))
+                                     wobble=_u(rng, 0.3, 0.7))
     if g == "pokes":
         return "rapid pokes", _taps(rng, s, p, t0, avail, n=int(rng.integers(4, 11)), mean_gap_s=_u(rng, 0.18, 0.4),
-                                    cv=_u(rng, 0.4, 0.8), dur_s=_u(rng, 0.05, 0.12), peak=60, peak_sigma=0.4, kind="tip",
+                                    cv=_u(rng, 0.4, 0.8), dur_s=_u(rng, 0.05, 0.12), peak=35, peak_sigma=0.45, kind="tip",
                                     fingers=int(rng.integers(1, 3)), rise_s=0.015, approach_s=ap, retreat_s=rt,
                                     same_spot=False, spot_jitter_mm=0.0, tremor=0.1)
     return "slap", _taps(rng, s, p, t0, avail, n=int(rng.integers(1, 4)), mean_gap_s=_u(rng, 0.4, 0.9),
-                         cv=_u(rng, 0.4, 0.8), dur_s=_u(rng, 0.08, 0.18), peak=45, peak_sigma=0.4, kind="palm",
+                         cv=_u(rng, 0.4, 0.8), dur_s=_u(rng, 0.08, 0.18), peak=32, peak_sigma=0.4, kind="palm",
                          fingers=4, rise_s=0.008, approach_s=ap * 0.7, retreat_s=rt, same_spot=False,
                          spot_jitter_mm=0.0)
 
@@ -274,11 +274,11 @@ def _neutral(rng, s, p, t0, avail):
     ap, rt = _u(rng, 0.12, 0.3), _u(rng, 0.12, 0.3)
     if g == "taps":
         return "regular taps", _taps(rng, s, p, t0, avail, n=int(rng.integers(2, 6)), mean_gap_s=_u(rng, 0.4, 0.8),
-                                     cv=_u(rng, 0.04, 0.12), dur_s=_u(rng, 0.08, 0.2), peak=28, peak_sigma=0.3,
+                                     cv=_u(rng, 0.04, 0.12), dur_s=_u(rng, 0.08, 0.25), peak=25, peak_sigma=0.4,
                                      kind="tip", fingers=1, rise_s=0.04, approach_s=ap, retreat_s=rt, same_spot=True,
                                      spot_jitter_mm=1.5)
     if g == "press":
-        return "press", _hold(rng, s, p, t0, avail, dur_range=(0.3, 0.9), peak=30, peak_sigma=0.3, kind="tip",
+        return "press", _hold(rng, s, p, t0, avail, dur_range=(0.3, 1.5), peak=25, peak_sigma=0.4, kind="tip",
                               fingers=int(rng.integers(1, 3)), rise_range=(0.06, 0.15), approach_s=ap, retreat_s=rt)
     if g == "touch":
         return "brief touch", _hold(rng, s, p, t0, avail, dur_range=(0.2, 0.6), peak=18, peak_sigma=0.3, kind="flat",
@@ -293,34 +293,34 @@ def _neutral(rng, s, p, t0, avail):
 
 def _comfort(rng, s, p, t0, avail):
     g = rng.choice(["slow stroke", "gentle hold", "gentle press"], p=[0.6, 0.25, 0.15])
-    ap, rt = _u(rng, 0.3, 0.8), _u(rng, 0.3, 0.8)
+    ap, rt = _u(rng, 0.5, 1.2), _u(rng, 0.5, 1.2)
     if g == "slow stroke":
-        kind = rng.choice(["tip", "flat"], p=[0.4, 0.6])
-        return "slow stroke", _hold(rng, s, p, t0, avail, dur_range=(2.5, 4.5), peak=8, peak_sigma=0.35, kind=str(kind),
+        kind = rng.choice(["tip", "flat", "palm"], p=[0.25, 0.4, 0.35])
+        return "slow stroke", _hold(rng, s, p, t0, avail, dur_range=(2.5, 4.5), peak=9, peak_sigma=0.4, kind=str(kind),
                                     fingers=int(rng.integers(1, 5)), rise_range=(0.2, 0.5), approach_s=ap,
                                     retreat_s=rt, speed=_u(rng, 15, 50), span=_u(rng, 25, 60), wobble=0.05)
     if g == "gentle hold":
-        kind = rng.choice(["flat", "palm"], p=[0.6, 0.4])
-        return "gentle hold", _hold(rng, s, p, t0, avail, dur_range=(2.5, 4.5), peak=7, peak_sigma=0.35,
+        kind = rng.choice(["flat", "palm"], p=[0.5, 0.5])
+        return "gentle hold", _hold(rng, s, p, t0, avail, dur_range=(2.5, 4.5), peak=8, peak_sigma=0.4,
                                     kind=str(kind), fingers=int(rng.integers(2, 5)), rise_range=(0.25, 0.6),
                                     approach_s=ap, retreat_s=rt, wobble=0.05)
-    return "gentle press", _hold(rng, s, p, t0, avail, dur_range=(1.5, 3.5), peak=10, peak_sigma=0.3, kind="tip",
+    return "gentle press", _hold(rng, s, p, t0, avail, dur_range=(1.5, 3.5), peak=10, peak_sigma=0.4, kind="tip",
                                  fingers=int(rng.integers(1, 3)), rise_range=(0.2, 0.5), approach_s=ap, retreat_s=rt,
                                  wobble=0.05)
 
 
 def _affection(rng, s, p, t0, avail):
     g = rng.choice(["pats", "warm hold", "caress", "hold and pat"], p=[0.35, 0.3, 0.2, 0.15])
-    ap, rt = _u(rng, 0.25, 0.6), _u(rng, 0.25, 0.6)
+    ap, rt = _u(rng, 0.35, 0.8), _u(rng, 0.35, 0.8)
     if g == "pats":
         return "rhythmic pats", _taps(rng, s, p, t0, avail, n=int(rng.integers(5, 12)), mean_gap_s=_u(rng, 0.35, 0.65),
-                                      cv=_u(rng, 0.04, 0.12), dur_s=_u(rng, 0.12, 0.25), peak=14, peak_sigma=0.3,
+                                      cv=_u(rng, 0.04, 0.12), dur_s=_u(rng, 0.12, 0.25), peak=14, peak_sigma=0.4,
                                       kind=str(rng.choice(["flat", "palm"])), fingers=int(rng.integers(3, 5)),
-                                      rise_s=0.05, approach_s=ap * 0.5, retreat_s=rt * 0.5, same_spot=True,
+                                      rise_s=0.05, approach_s=ap, retreat_s=rt, same_spot=True,
                                       spot_jitter_mm=3.0)
     if g == "warm hold":
         return "warm hold", _hold(rng, s, p, t0, avail, dur_range=(2.5, 4.5), peak=10, peak_sigma=0.35,
-                                  kind=str(rng.choice(["palm", "flat"], p=[0.7, 0.3])), fingers=int(rng.integers(3, 5)),
+                                  kind=str(rng.choice(["palm", "flat"], p=[0.5, 0.5])), fingers=int(rng.integers(3, 5)),
                                   rise_range=(0.2, 0.5), approach_s=ap, retreat_s=rt, wobble=0.05)
     if g == "caress":
         return "caress", _hold(rng, s, p, t0, avail, dur_range=(2.0, 4.5), peak=10, peak_sigma=0.35,
@@ -332,7 +332,7 @@ def _affection(rng, s, p, t0, avail):
     start = hold[-1].t_end_s + 0.05 if hold else t0
     pats = _taps(rng, s, p, start, t0 + avail - start, n=int(rng.integers(3, 7)), mean_gap_s=_u(rng, 0.35, 0.6),
                  cv=_u(rng, 0.04, 0.12), dur_s=_u(rng, 0.12, 0.22), peak=13, peak_sigma=0.3, kind="palm", fingers=4,
-                 rise_s=0.05, approach_s=0.1, retreat_s=0.15, same_spot=True, spot_jitter_mm=3.0)
+                 rise_s=0.05, approach_s=ap, retreat_s=rt, same_spot=True, spot_jitter_mm=3.0)
     return "hold and pat", hold + pats
 
 

@@ -32,9 +32,9 @@ DEFAULT_FULL_SCALE_KPA = 200.0
 PRESSURE_ADC_BITS = 12
 TEMPERATURE_STEP_C = 1.0 / 64.0  # typical digital skin-temperature sensor resolution
 ELECTROSTATIC_ADC_BITS = 10
-HEAT_RATE_PER_S = 0.2  # 1/s, relaxation towards the hand's temperature under full contact
+HEAT_RATE_PER_S = 0.8  # 1/s, relaxation towards the hand's temperature under full contact
 COOL_RATE_PER_S = 0.06  # 1/s, relaxation back to the resting skin temperature
-CONTACT_KPA = 2.0  # pressure at which a taxel counts as ~63 % in thermal contact
+CONTACT_KPA = 1.0  # pressure at which a taxel counts as ~63 % in thermal contact
 CHUNK_FRAMES = 64  # frames per footprint evaluation (one bounding box per chunk)
 
 

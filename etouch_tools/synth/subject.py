@@ -34,11 +34,11 @@ class Subject:
             subject_id=subject_id or f"subj-{int(seed) & 0xFFFFFFFF:08x}",
             seed=int(seed),
             hand_scale=float(rng.uniform(0.82, 1.22)),
-            force_scale=float(np.exp(rng.normal(0.0, 0.22))),
+            force_scale=float(np.exp(rng.normal(0.0, 0.3))),
             tempo_scale=float(np.exp(rng.normal(0.0, 0.15))),
             jitter_scale=float(rng.uniform(0.7, 1.4)),
             finger_temperature_c=finger_c,
-            palm_temperature_c=finger_c + float(rng.uniform(0.8, 2.2)),
+            palm_temperature_c=finger_c + float(rng.uniform(1.5, 3.0)),
             approach_scale=float(np.exp(rng.normal(0.0, 0.2))),
         )
 
