@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -68,7 +69,8 @@ def emulate(
 
             master, slave, path = open_pty()
             send = fd_sender(master)
-            closers += [lambda: os.close(master), lambda: os.close(slave)]
+            # let the reader drain the last lines: closing a pty master discards what is unread
+            closers += [lambda: time.sleep(1.0), lambda: os.close(master), lambda: os.close(slave)]
             link = path
             print(f"serial device: {path}", flush=True)  # first line of stdout, for scripts
         else:
@@ -78,7 +80,6 @@ def emulate(
     emulator = Emulator(send, layout=layout, duration_s=duration_s, seed=seed, faults=faults, encode=encode,
                         script=script, loop_s=loop_s, first_sequence=first_sequence, damage_fn=damage_fn)
     import threading
-    import time
 
     err_console.print(f"streaming {rows}x{cols} at {rate_hz:g} Hz for {duration_s:g} s to {link}", highlight=False)
     stop = threading.Event()

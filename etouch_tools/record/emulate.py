@@ -249,8 +249,10 @@ def udp_sender(host: str, port: int) -> tuple[Callable[[bytes], bool], Callable[
     return send, sock.close
 
 
-def fd_sender(fd: int, *, timeout_s: float = 0.2) -> Callable[[bytes], bool]:
-    """Write whole lines to a file descriptor (pty master, serial port), giving up on a full buffer."""
+def fd_sender(fd: int, *, timeout_s: float = 1.0) -> Callable[[bytes], bool]:
+    """Write whole lines to a file descriptor (pty master): a line nobody reads within `timeout_s`
+    is not sent (as a device with a full buffer); a line once started is always finished, so
+    the framing of the next one survives."""
 
     def send(data: bytes) -> bool:
         view = memoryview(data)
@@ -261,9 +263,9 @@ def fd_sender(fd: int, *, timeout_s: float = 0.2) -> Callable[[bytes], bool]:
                 view = view[n:]
             except BlockingIOError:
                 left = deadline - time.monotonic()
-                if left <= 0:
+                if left <= 0 and len(view) == len(data):
                     return False
-                select.select([], [fd], [], left)
+                select.select([], [fd], [], max(left, 0.05))
             except OSError:
                 return False
         return True

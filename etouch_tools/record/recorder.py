@@ -152,6 +152,9 @@ class LiveRecorder:
     # -- loop ---------------------------------------------------------------------------------
 
     def run(self) -> RecordResult:
+        from etouch_tools.session import codec
+
+        codec.typestore()  # built now, not while the first frames wait in the socket buffer
         started = time.monotonic()
         last_status, frames_at_status = started, 0
         try:
