@@ -187,7 +187,7 @@ def read_manifest(path: Path | str) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-EXAMPLE_SCRIPT = [("neutral", 5.0), ("stress", 5.0), ("comfort", 10.0), ("affection", 10.0)]
+EXAMPLE_SCRIPT = [("neutral", 5.0), ("stress", 5.0), ("comfort", 5.0), ("affection", 5.0)]
 
 
 def write_examples(out_dir: Path | str, *, seed: int = 7) -> list[Path]:
