@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from etouch_tools.cli import app
 from etouch_tools.view import recording_id_for
-from etouch_tools.view.screenshot import HeadlessViewer, ViewerUnavailable, image_stats
+from etouch_tools.view.screenshot import HeadlessViewer, ViewerUnavailable, image_stats, painted
 from view_sessions import write_view_session
 
 pytest.importorskip("PIL", reason="Pillow (the dev extra, via matplotlib) decodes the screenshots")
@@ -22,9 +22,6 @@ DATA_VIEWS = {
     "Interaction intensity",
 }
 TEXT_VIEWS = {"Session", "Behaviour decisions"}
-# Measured on empty views (same blueprint, no data): coloured fraction 0.0 for plots, lanes and the
-# heat map; grey std 3.2 for the session text, 13.1 for the log (its header). With data: >= 0.028
-# coloured (step plots), std >= 37 (text).
 
 
 @pytest.fixture(scope="module")
@@ -51,8 +48,31 @@ def test_connect_streams_to_the_viewer_and_every_view_paints(viewer, tmp_path):
     assert image_stats(whole)["coloured_fraction"] > 0.02
     assert {s.name for s in shots} == names
     for shot in shots:
-        stats = image_stats(shot.png)
-        if shot.name in TEXT_VIEWS:
-            assert stats["grey_std"] > 20, (shot.name, stats)
-        else:  # series colours, heat map, lanes, log levels: an empty view is grey chrome only
-            assert stats["coloured_fraction"] > 0.01, (shot.name, stats)
+        assert painted(shot), (shot.name, shot.view_class, image_stats(shot.png))
+    assert {s.view_class for s in shots if s.name in TEXT_VIEWS} == {"TextLog", "TextDocument"}
+
+
+@pytest.mark.slow
+def test_the_paint_check_fails_on_empty_views(viewer, tmp_path):
+    """The same blueprint with no data in it: every view must count as not painted."""
+    import rerun as rr
+
+    from etouch_tools.view import entities as ent
+    from etouch_tools.view.blueprint import build_blueprint
+
+    views = dict.fromkeys(("frames", "temperature", "electrostatic", "input_spikes", "hidden_spikes", "emotion",
+                           "truth", "behaviour"), True)
+    rec = rr.RecordingStream(ent.APP_ID, recording_id="empty-views")
+    rec.save(tmp_path / "empty.rrd", default_blueprint=build_blueprint(views))
+    rec.send_columns("/elsewhere", indexes=[rr.TimeColumn("time", duration=[0.0, 4.0])],
+                     columns=rr.Scalars.columns(scalars=[0.0, 1.0]))
+    rec.flush()
+    rec.disconnect()
+    viewer.client.open(str(tmp_path / "empty.rrd"))
+    viewer.wait_for_recording("empty-views")
+    # one view of each kind (each capture is a full offscreen paint, ~2 s)
+    sample = {"Pressure (kPa)", "Input spikes (neuron)", "Emotion: truth, estimate, gesture", "Grip force (N)",
+              "Behaviour decisions", "Session"}
+    _, shots = viewer.shots(time_s=2.0, names=sample)
+    assert {s.name for s in shots} == sample
+    assert [s.name for s in shots if painted(s)] == []

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-SETTLE_S = 8.0  # lavapipe needs a few seconds before plots are fully painted
+SETTLE_S = 3.0  # lavapipe paints a frame in ~1.5 s at 1920x1080; let a few frames pass
 
 
 class ViewerUnavailable(RuntimeError):
@@ -96,8 +96,13 @@ class HeadlessViewer:
             time.sleep(0.3)
         raise TimeoutError(f"recording {recording_id} did not reach the viewer within {timeout_s:.0f} s")
 
-    def shots(self, *, time_s: float | None = None, settle_s: float = SETTLE_S) -> tuple[bytes, list[ViewShot]]:
-        """(whole viewer PNG, one PNG per view) at time_s seconds on the `time` timeline."""
+    def shots(
+        self, *, time_s: float | None = None, settle_s: float = SETTLE_S, names: set[str] | None = None
+    ) -> tuple[bytes, list[ViewShot]]:
+        """(whole viewer PNG, one PNG per view, or per named view) at time_s seconds on `time`.
+
+        Each view capture is a full offscreen paint (~2 s on lavapipe).
+        """
         if time_s is not None:
             self.client.set_time("time", duration=float(time_s), play_state="paused")
         time.sleep(settle_s)
@@ -107,6 +112,7 @@ class HeadlessViewer:
         views = [
             ViewShot(v.name, v.view_class, self.client.take_screenshot(v.view_id))
             for v in self.client.get_state().views
+            if names is None or v.name in names
         ]
         return whole, views
 
@@ -140,3 +146,19 @@ def image_stats(png: bytes) -> dict[str, float]:
     saturation = np.where(hi > 0, (hi - lo) / np.maximum(hi, 1e-9), 0.0)
     coloured = (saturation > 0.35) & (hi > 0.25)
     return {"grey_std": float(rgb.mean(axis=2).std() * 255.0), "coloured_fraction": float(coloured.mean())}
+
+
+# Measured on empty views (same blueprint, no data): coloured fraction 0.0 for plots, lanes and the
+# heat map; grey std 3.2 for a text document, 13.1 for a text log (its header). With data: >= 0.028
+# coloured (step plots), std >= 37 (text).
+TEXT_VIEW_CLASSES = ("TextLog", "TextDocument")
+MIN_COLOURED_FRACTION = 0.01
+MIN_TEXT_GREY_STD = 20.0
+
+
+def painted(shot: ViewShot) -> bool:
+    """Whether a view shows data: colour for plots, lanes and heat maps; contrast for text views."""
+    stats = image_stats(shot.png)
+    if shot.view_class in TEXT_VIEW_CLASSES:
+        return stats["grey_std"] > MIN_TEXT_GREY_STD
+    return stats["coloured_fraction"] > MIN_COLOURED_FRACTION

@@ -1,0 +1,52 @@
+"""`etouch-tools demo`: the whole chain on built-in defaults, in one command."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from etouch_tools.cli._app import EXIT_OK, app, console, guarded, warn
+
+DEMO_SCRIPT = "neutral:5,comfort:5,affection:5,stress:5"
+DEMO_SEED = 7
+
+
+@app.command()
+@guarded
+def demo(
+    *,
+    out: Annotated[Path, typer.Option("--out", help="Directory for the demo files (created if missing).")] = Path("etouch-demo"),
+    script: Annotated[str, typer.Option("--script", help="Touch script: class:seconds,... (stress, neutral, comfort, affection).")] = DEMO_SCRIPT,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the synthetic session (recorded in its metadata).")] = DEMO_SEED,
+    open_viewer: Annotated[
+        bool | None,
+        typer.Option("--open/--no-open", help="Open the Rerun viewer on the result; default: when a display is available.", show_default=False),
+    ] = None,
+) -> None:
+    """Record a scripted synthetic session, classify it with the shipped SNN model, and save the Rerun
+    view (opening it when a display is available). Prints what it made and how to open it.
+    """
+    from etouch_tools.cli.view import _has_display
+    from etouch_tools.view.demo import run_demo
+
+    result = run_demo(out, script=script, seed=seed, progress=lambda msg: console.print(f"[dim]{msg}[/]", highlight=False))
+    console.print(f"[bold]demo[/] ({script}, seed {seed}) in {out}/:", highlight=False)
+    for path, what in result.files:
+        console.print(f"  {path}  ({path.stat().st_size / 1e6:.2f} MB)  {what}", highlight=False, soft_wrap=True)
+    console.print(result.summary, highlight=False, soft_wrap=True)
+    console.print(f"open the view with:  rerun {result.rrd}", highlight=False, soft_wrap=True)
+    console.print(f"or stream it:        etouch-tools view {result.classified}", highlight=False, soft_wrap=True)
+    if open_viewer is None:
+        open_viewer = _has_display()
+    if open_viewer:
+        exe = shutil.which("rerun")
+        if exe is None:
+            warn("the `rerun` executable is not on PATH; open the .rrd file with the Rerun viewer yourself")
+        else:
+            subprocess.Popen([exe, str(result.rrd)], start_new_session=True)  # noqa: S603 - our own file
+            console.print("opened the Rerun viewer", highlight=False)
+    raise typer.Exit(EXIT_OK)
