@@ -166,7 +166,10 @@ class LogisticBaseline:
 
     def fit(self, x: np.ndarray, y: np.ndarray) -> LogisticBaseline:
         x = np.log1p(np.maximum(x, 0.0))  # heavy-tailed loads: log scale before standardising
-        self.mean, self.std = x.mean(axis=0), x.std(axis=0) + 1e-9
+        self.mean, std = x.mean(axis=0), x.std(axis=0)
+        # A feature constant in training (synthetic sessions all last 5 s) carries nothing: its
+        # weight stays 0, and a unit scale keeps unseen values from blowing up.
+        self.std = np.where(std > 1e-6, std, 1.0)
         z = np.c_[(x - self.mean) / self.std, np.ones(len(x))]
         k = len(wk.EMOTIONS)
         counts = np.bincount(y, minlength=k).astype(np.float64)
@@ -179,10 +182,13 @@ class LogisticBaseline:
             self.w -= self.lr * grad
         return self
 
-    def predict(self, x: np.ndarray) -> np.ndarray:
+    def predict_proba(self, x: np.ndarray) -> np.ndarray:
         x = np.log1p(np.maximum(x, 0.0))
         z = np.c_[(x - self.mean) / self.std, np.ones(len(x))]
-        return np.argmax(z @ self.w, axis=1)
+        return _softmax(z @ self.w)
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        return np.argmax(self.predict_proba(x), axis=1)
 
 
 def _softmax(a: np.ndarray) -> np.ndarray:
@@ -225,9 +231,18 @@ def classify_predictions(model, sessions: list[Session], out_dir: Path, *, seed:
     return np.array(preds)
 
 
+def window_summaries(model, steps: np.ndarray) -> np.ndarray:
+    """Summary features of each of a recording's model windows (short ones padded as the model does)."""
+    from etouch_tools.snn import windows_from_steps
+
+    windows = windows_from_steps(steps, model.steps_per_window)
+    return np.array([summary_features(w, model.step_ns / 1e9) for w in windows])
+
+
 def synthetic_reference(model, *, per_class: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Summary features of synthetic sessions (canonical skin, 5 s each), seen through the model's
-    preprocessing: the zero-shot baseline is fitted on the kind of data the shipped model saw."""
+    """Window summaries of synthetic sessions (canonical skin, 5 s each) through the model's
+    preprocessing: the zero-shot baseline is fitted on the kind of data the shipped model saw,
+    one row per model window."""
     from etouch_tools.synth import Subject, synthesize_session
 
     layout = SkinLayout.canonical()
@@ -236,9 +251,16 @@ def synthetic_reference(model, *, per_class: int, seed: int) -> tuple[np.ndarray
         for j in range(per_class):
             session_seed = int(np.random.SeedSequence([seed, c, j]).generate_state(1)[0])
             block, _ = synthesize_session([(name, 5.0)], seed=session_seed, subject=Subject.from_seed(session_seed))
-            xs.append(summary_features(step_features(model, layout, block), model.step_ns / 1e9))
-            ys.append(c)
-    return np.array(xs), np.array(ys)
+            rows = window_summaries(model, step_features(model, layout, block))
+            xs.append(rows)
+            ys += [c] * len(rows)
+    return np.concatenate(xs), np.array(ys)
+
+
+def windowed_baseline_predictions(model, baseline: LogisticBaseline, sessions: list[Session]) -> np.ndarray:
+    """Like the model: class probabilities per window, averaged over the capture."""
+    return np.array([int(np.argmax(baseline.predict_proba(window_summaries(model, step_features(model, s.layout, s.block)))
+                                   .mean(axis=0))) for s in sessions])
 
 
 def grouped_folds(subjects: list[str]) -> list[tuple[str, np.ndarray, np.ndarray]]:
@@ -373,8 +395,10 @@ def render(results: dict, sessions: list[Session], args: argparse.Namespace) -> 
         "the fourth, pool the four held-out predictions. The summary-feature baseline is a class-weighted "
         "logistic regression on 12 numbers per capture (duration, mean/peak/std of the load, contact area, "
         "peak taxel, load rate of change, centroid speed, load peaks per second, time in contact), scored "
-        "the same way; zero-shot it is fitted on synthetic sessions and sees the model's input, with dates "
-        "held out it is fitted on the other dates.",
+        "the same way. Zero-shot it is fitted on synthetic sessions (the kind of data the shipped model was "
+        "trained on) and, like the model, sees the model's input one 5-s window at a time, its window "
+        "probabilities averaged over the capture; with dates held out it is fitted on the other dates' "
+        "whole captures (so it also knows each capture's duration, which the SNN's windows do not show).",
         "",
         "| evaluation | what is scored | balanced accuracy | accuracy | chance |",
         "|---|---|---|---|---|",
@@ -472,10 +496,10 @@ def main(argv: list[str] | None = None) -> int:
                          ("full-scale", f"full scale {args.full_scale:g} counts = 200 kPa")):
             vs = variants[key][1]
             zs = classify_predictions(model, vs, work / "classified", seed=args.seed)
-            x = np.array([summary_features(step_features(model, s.layout, s.block), step_s) for s in vs])
             results["zero_shot"].append(scored(f"shipped model ({how})", y, zs, seed=args.seed, variant=key))
             results["zero_shot"].append(scored(f"summary-feature baseline fitted on synthetic sessions ({how})", y,
-                                               synthetic_baseline.predict(x), seed=args.seed, variant=key))
+                                               windowed_baseline_predictions(model, synthetic_baseline, vs),
+                                               seed=args.seed, variant=key))
 
         # 2. grouped: leave one recording date out, on the full-scale import.
         raw_x = np.array([summary_features(raw_step_features(model, s.layout, s.block), step_s, contact=RAW_CONTACT_KPA)
