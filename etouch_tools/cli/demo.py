@@ -22,6 +22,10 @@ def demo(
     out: Annotated[Path, typer.Option("--out", help="Directory for the demo files (created if missing).")] = Path("etouch-demo"),
     script: Annotated[str, typer.Option("--script", help="Touch script: class:seconds,... (stress, neutral, comfort, affection).")] = DEMO_SCRIPT,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the synthetic session (recorded in its metadata).")] = DEMO_SEED,
+    model: Annotated[
+        Path | None,
+        typer.Option("--model", help="Model directory (model.json + model.safetensors); default: the shipped model.", show_default=False),
+    ] = None,
     open_viewer: Annotated[
         bool | None,
         typer.Option("--open/--no-open", help="Open the Rerun viewer on the result; default: when a display is available.", show_default=False),
@@ -33,7 +37,7 @@ def demo(
     from etouch_tools.cli.view import _has_display
     from etouch_tools.view.demo import run_demo
 
-    result = run_demo(out, script=script, seed=seed, progress=lambda msg: console.print(f"[dim]{msg}[/]", highlight=False))
+    result = run_demo(out, script=script, seed=seed, model_dir=model, progress=lambda msg: console.print(f"[dim]{msg}[/]", highlight=False, soft_wrap=True))
     console.print(f"[bold]demo[/] ({script}, seed {seed}) in {out}/:", highlight=False)
     for path, what in result.files:
         console.print(f"  {path}  ({path.stat().st_size / 1e6:.2f} MB)  {what}", highlight=False, soft_wrap=True)
