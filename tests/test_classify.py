@@ -21,6 +21,7 @@ from etouch_tools.classify.core import ClassifyOptions, classify_file, default_o
 from etouch_tools.classify.report import truth_agreement
 from etouch_tools.classify.windows import Windower, pack_spikes, unpack_spikes
 from etouch_tools.cli import app
+from etouch_tools.session import codec
 from etouch_tools.session.model import SkinLayout, TouchLabel
 from etouch_tools.session.reader import SessionReader
 from etouch_tools.session.writer import SessionWriter, session_metadata
@@ -434,3 +435,20 @@ def test_truth_agreement_excludes_one_window_after_each_change() -> None:
     gap = [TouchLabel("comfort", 0, 10 * S)]
     agree3, measured3 = truth_agreement(t, ids, hop_ns=S, window_ns=5 * S, labels=gap, class_names=wk.EMOTIONS)
     assert measured3 == pytest.approx(5.0) and agree3 == 1.0
+
+
+def test_nan_frames_fail_the_file_and_leave_nothing(tmp_path: Path, random_model_dir: Path) -> None:
+    block, labels = synthesize_session("comfort:6", seed=2)
+    block.pressure_kpa[700, 3, 4] = np.nan
+    path = tmp_path / "nan.mcap"
+    layout = SkinLayout.canonical()
+    with SessionWriter(path) as w:
+        w.write_layout(layout, log_time_ns=0)
+        buf, size = codec.encode_frames(block, frame_id="skin")  # the writer refuses NaN; a foreign tool may not
+        for i, t in enumerate(block.log_time_ns.tolist()):
+            w.write_raw(wk.TOPIC_FRAME, bytes(buf[i * size:(i + 1) * size]), log_time_ns=t)
+    result = runner.invoke(app, ["classify", str(path), "--model", str(random_model_dir)])
+    assert result.exit_code == 1
+    line = one_error_line(result.output)
+    assert "NaN" in line and "nan.mcap" in line
+    assert not default_output(path).exists() and not list(tmp_path.glob(".*tmp"))

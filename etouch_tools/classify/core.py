@@ -167,12 +167,13 @@ class _Run:
         return self.duration_s
 
     def messages(self) -> Iterator[DerivedMessage]:
-        for block in self.reader.iter_frame_blocks(frames_per_block=self.options.frames_per_block):
+        # the preprocessor checks for NaN itself: the reader need not scan the frames twice
+        for block in self.reader.iter_frame_blocks(frames_per_block=self.options.frames_per_block, check_finite=False):
             if self.first_frame_ns is None:
                 self.first_frame_ns = int(block.log_time_ns[0])
             self.last_frame_ns = int(block.log_time_ns[-1])
             self.frames += len(block)
-            feats, ends = self.prep.features(block)
+            feats, ends = self._features(block)
             for batch in self.windower.push(feats, ends):
                 yield from self._infer(batch)
             if self.progress:
@@ -182,6 +183,13 @@ class _Run:
             yield from self._infer(batch)
         for batch in self.windower.finish():
             yield from self._infer(batch)
+
+    def _features(self, block):
+        try:
+            return self.prep.features(block)
+        except EtouchError as exc:
+            name = str(self.reader.path)
+            raise type(exc)(str(exc) if name in str(exc) else f"{name}: {exc}") from None
 
     def _infer(self, batch: WindowBatch) -> Iterator[DerivedMessage]:
         out = self.model.infer(batch.features, rng=self.rng)

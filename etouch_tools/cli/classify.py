@@ -8,7 +8,9 @@ from typing import Annotated
 
 import typer
 
-from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_OK, app, console, err_console, guarded, warn
+from etouch_tools.cli._app import (
+    EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_INTERRUPTED, EXIT_OK, app, console, err_console, fail, guarded, warn,
+)
 
 
 @app.command()
@@ -46,7 +48,10 @@ def classify(
     for note in p.notes:
         warn(note)
     total = _total_frames(files)
-    reports = _run_with_progress(list(zip(files, outs)), model_dir=model, options=options, jobs=jobs, model=loaded, total=total)
+    try:
+        reports = _run_with_progress(list(zip(files, outs)), model_dir=model, options=options, jobs=jobs, model=loaded, total=total)
+    except KeyboardInterrupt:
+        fail("interrupted: files finished so far are kept, the one in progress was not written", code=EXIT_INTERRUPTED)
     _print_table(reports)
     if report is not None:
         report.write_text(json.dumps([r.to_json() for r in reports], indent=2) + "\n")
