@@ -452,3 +452,33 @@ def test_nan_frames_fail_the_file_and_leave_nothing(tmp_path: Path, random_model
     line = one_error_line(result.output)
     assert "NaN" in line and "nan.mcap" in line
     assert not default_output(path).exists() and not list(tmp_path.glob(".*tmp"))
+
+
+def test_foreign_annotations_mixed_into_frame_chunks_are_replaced(tmp_path: Path, random_model_dir: Path) -> None:
+    """Another tool wrote emotion messages into the same chunks as the frames: those chunks are
+    opened, the old estimates dropped, every other message kept."""
+    block, labels = synthesize_session("stress:8,comfort:8", seed=4)
+    path = tmp_path / "foreign.mcap"
+    layout = SkinLayout.canonical()
+    with SessionWriter(path) as w:
+        w.write_layout(layout, log_time_ns=int(block.log_time_ns[0]))
+        for label in labels:
+            w.write_label(label)
+        for i in range(0, len(block), 200):
+            part = block[i:i + 200]
+            w.write_frames(part)
+            t = int(part.log_time_ns[-1])
+            w.write(wk.TOPIC_EMOTION, log_time_ns=t, window_start_ns=max(0, t - 10**9), window_end_ns=t, class_name="neutral",
+                    class_id=1, confidence=1.0, class_names=list(wk.EMOTIONS),
+                    probabilities=np.array([0, 1, 0, 0], np.float32), model_id="someone-else")
+    out = tmp_path / "foreign.etouch.mcap"
+    result = runner.invoke(app, ["classify", str(path), "--model", str(random_model_dir)])
+    assert result.exit_code == 0, result.output
+    src, dst = raw_messages(path), raw_messages(out)
+    for topic in (wk.TOPIC_FRAME, wk.TOPIC_LAYOUT, wk.TOPIC_LABEL_TRUTH):
+        assert dst[topic] == src[topic]
+    with SessionReader(out) as r:
+        ids = {m.model_id for _, m in r.decoded(wk.TOPIC_EMOTION)}
+        model_id = r.metadata_json(wk.METADATA_PROVENANCE)["model_id"]
+    assert ids == {model_id}
+    assert len(dst[wk.TOPIC_EMOTION]) == len(dst[wk.TOPIC_BEHAVIOUR]) != len(src[wk.TOPIC_EMOTION])
