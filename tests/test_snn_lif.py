@@ -28,7 +28,7 @@ def test_card(**over) -> dict:
         "model_id": "test", "class_names": ["stress", "neutral", "comfort", "affection"],
         "step_ns": 125_000_000, "sub_steps": 25, "steps_per_window": 40, "encoder": {"seed": 7},
         "architecture": {"beta": lif.BETA, "threshold": lif.THRESHOLD},
-        "normalisation": {"pressure_floor_kpa": 0.0, "pressure_scale_kpa": 50.0, "temperature_lo_c": 25.0,
+        "normalisation": {"pressure_floor_kpa": 0.0, "pressure_scale_kpa": 50.0, "pressure_knee_kpa": 2.0, "temperature_lo_c": 25.0,
                           "temperature_hi_c": 36.0, "electrostatic_lo": 0.0, "electrostatic_hi": 1.0,
                           "present_floor": 0.05},
     }

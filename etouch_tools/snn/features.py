@@ -6,8 +6,12 @@ onto 24 channels (`snn.resample`). In time: frames are interpolated onto a fine 
 filter: the noise filtering). Then each modality is normalised with parameters fitted on the
 training split and stored in the model card:
 
-    pressure      clip((p - floor_kpa) / scale_kpa, 0, 1)          0 = no touch
-    temperature   floor + (1 - floor) * clip((T - lo_c) / (hi_c - lo_c), 0, 1)
+    pressure      clip((p - floor_kpa) / scale_kpa, 0, 1)      (knee_kpa = 0, the default: linear)
+                  clip(log1p((p - floor_kpa) / knee_kpa) / log1p(scale_kpa / knee_kpa), 0, 1)
+                  (knee_kpa > 0: compressive); 0 = no touch
+    temperature   floor + (1 - floor) * clip((dT - lo_c) / (hi_c - lo_c), 0, 1), where dT is
+                  the warming over the recording's resting temperature (a leaky minimum per pad
+                  that follows cooling at once and warming with a 60 s time constant)
     electrostatic floor + (1 - floor) * clip((e - lo) / (hi - lo), 0, 1)
 
 A present temperature or electrostatic channel never falls below `floor` (it always fires a
@@ -36,6 +40,7 @@ PRESSURE = slice(0, N_PRESSURE)
 TEMPERATURE = slice(N_PRESSURE, N_PRESSURE + N_TEMPERATURE)
 ELECTROSTATIC = slice(N_PRESSURE + N_TEMPERATURE, N_FEATURES)
 CANONICAL_FULL_SCALE_KPA = 200.0
+TEMPERATURE_BASELINE_S = 60.0  # the resting temperature follows warming this slowly
 
 
 @dataclass(frozen=True)
@@ -44,6 +49,7 @@ class Normalisation:
 
     pressure_floor_kpa: float
     pressure_scale_kpa: float
+    pressure_knee_kpa: float
     temperature_lo_c: float
     temperature_hi_c: float
     electrostatic_lo: float
@@ -58,19 +64,20 @@ class Normalisation:
         return cls(**{k: float(data[k]) for k in cls.__dataclass_fields__})
 
     @classmethod
-    def fit(cls, raw_steps: list[np.ndarray], *, present_floor: float = 0.05) -> Normalisation:
+    def fit(cls, raw_steps: list[np.ndarray], *, present_floor: float = 0.05, knee_kpa: float = 0.0) -> Normalisation:
         """Fit on raw step features (n, 192) of the training sessions."""
         if not raw_steps:
             raise InvalidDataError("no training data to fit the normalisation on")
         raw = np.concatenate(raw_steps)
         step_max = raw[:, PRESSURE].max(axis=1)
         floor = float(np.quantile(raw[:, PRESSURE], 0.5))  # the resting taxel: noise and offset
-        scale = float(np.quantile(step_max, 0.95)) - floor
+        scale = float(np.quantile(step_max, 0.99)) - floor
         t_lo, t_hi = np.quantile(raw[:, TEMPERATURE], [0.01, 0.99])
         e_lo, e_hi = np.quantile(raw[:, ELECTROSTATIC], [0.01, 0.99])
         return cls(
             pressure_floor_kpa=max(floor, 0.0),
             pressure_scale_kpa=max(scale, 1e-3),
+            pressure_knee_kpa=float(knee_kpa),
             temperature_lo_c=float(t_lo),
             temperature_hi_c=float(max(t_hi, t_lo + 1e-3)),
             electrostatic_lo=float(e_lo),
@@ -79,16 +86,21 @@ class Normalisation:
         )
 
     def apply(self, raw: np.ndarray, *, temperature: bool = True, electrostatic: bool = True) -> np.ndarray:
-        """(n, 192) raw step features -> (n, 192) float32 in [0, 1]; absent modalities silent (0)."""
+        """(..., 192) raw step features -> float32 in [0, 1]; absent modalities silent (0)."""
         out = np.zeros(raw.shape, np.float32)
-        out[:, PRESSURE] = np.clip((raw[:, PRESSURE] - self.pressure_floor_kpa) / self.pressure_scale_kpa, 0.0, 1.0)
+        knee = self.pressure_knee_kpa
+        p = np.maximum(raw[..., PRESSURE] - self.pressure_floor_kpa, 0.0)
+        if knee > 0:
+            out[..., PRESSURE] = np.minimum(np.log1p(p / knee) / np.log1p(self.pressure_scale_kpa / knee), 1.0)
+        else:  # linear
+            out[..., PRESSURE] = np.minimum(p / self.pressure_scale_kpa, 1.0)
         f = self.present_floor
         if temperature:
-            x = (raw[:, TEMPERATURE] - self.temperature_lo_c) / (self.temperature_hi_c - self.temperature_lo_c)
-            out[:, TEMPERATURE] = f + (1.0 - f) * np.clip(x, 0.0, 1.0)
+            x = (raw[..., TEMPERATURE] - self.temperature_lo_c) / (self.temperature_hi_c - self.temperature_lo_c)
+            out[..., TEMPERATURE] = f + (1.0 - f) * np.clip(x, 0.0, 1.0)
         if electrostatic:
-            x = (raw[:, ELECTROSTATIC] - self.electrostatic_lo) / (self.electrostatic_hi - self.electrostatic_lo)
-            out[:, ELECTROSTATIC] = f + (1.0 - f) * np.clip(x, 0.0, 1.0)
+            x = (raw[..., ELECTROSTATIC] - self.electrostatic_lo) / (self.electrostatic_hi - self.electrostatic_lo)
+            out[..., ELECTROSTATIC] = f + (1.0 - f) * np.clip(x, 0.0, 1.0)
         return out
 
 
@@ -118,6 +130,7 @@ class Preprocessor:
         self._pending = np.zeros((0, N_FEATURES), np.float64)
         self._origin_ns: int | None = None
         self._steps_done = 0
+        self._temp_base: np.ndarray | None = None
 
     def _describe(self) -> None:
         lay, notes = self.layout, self.notes
@@ -173,7 +186,20 @@ class Preprocessor:
         ends = self._origin_ns + (self._steps_done + 1 + np.arange(n_steps, dtype=np.int64)) * self.step_ns
         self._steps_done += n_steps
         steps[:, PRESSURE] *= self._pressure_gain
+        self._warming(steps)
         return steps, ends
+
+    def _warming(self, steps: np.ndarray) -> None:
+        """Temperature columns -> warming over the resting temperature (a leaky minimum), in place."""
+        if not self.has_temperature or not len(steps):
+            return
+        follow = min(1.0, self.step_ns / 1e9 / TEMPERATURE_BASELINE_S)
+        base = steps[0, TEMPERATURE].copy() if self._temp_base is None else self._temp_base
+        for k in range(len(steps)):
+            t = steps[k, TEMPERATURE].copy()
+            base = np.minimum(t, base + (t - base) * follow)
+            steps[k, TEMPERATURE] = t - base
+        self._temp_base = base
 
     def features(self, block: FrameBlock) -> tuple[np.ndarray, np.ndarray]:
         """Frames -> (features (n_steps, 192) float32 in [0, 1], step end times (n_steps,) int64 ns).
@@ -188,6 +214,7 @@ class Preprocessor:
             return np.zeros((0, N_FEATURES), np.float32), np.zeros(0, np.int64)
         raw = self._pending.mean(axis=0, keepdims=True)
         raw[:, PRESSURE] *= self._pressure_gain
+        self._warming(raw)
         self._pending = self._pending[:0]
         self._steps_done += 1
         ends = np.array([self._origin_ns + self._steps_done * self.step_ns], np.int64)

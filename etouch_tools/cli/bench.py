@@ -1,0 +1,49 @@
+"""`etouch-tools bench`: SNN vs CNN-1D latency, throughput, training time and energy proxy."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from etouch_tools.cli._app import app, console, guarded
+
+
+@app.command()
+@guarded
+def bench(
+    *,
+    model_dir: Annotated[Path | None, typer.Option("--model", help="Model directory; default: the shipped model.")] = None,
+    calls: Annotated[int, typer.Option(min=10, help="Timed batch-1 calls of the numpy SNN and the CNN (the torch SNN gets a quarter).")] = 2000,
+    rounds: Annotated[int, typer.Option(min=1, help="Rounds; the implementations take turns in each.")] = 5,
+    seed: Annotated[int, typer.Option(help="Seed of the sample windows and the rate coding.")] = 0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of the table.")] = False,
+) -> None:
+    """Side by side in one run, one thread: window latency (batch 1, encoding included) p50/p99 of the
+    SNN (numpy and torch paths) and a CNN-1D on the same input, throughput at batch 256, training
+    time per epoch, and synaptic operations vs MACs with a 45 nm energy estimate."""
+    from etouch_tools.snn import load_model
+    from etouch_tools.snn.bench import run, table_rows
+
+    model = load_model(model_dir)
+    result = run(model, calls=calls, rounds=rounds, seed=seed)
+    result["model_id"] = model.model_id
+    if as_json:
+        print(json.dumps(result, indent=2))
+        return
+    print_table(result)
+
+
+def print_table(r: dict) -> None:
+    w = r["window"]
+    t = Table(title=f"{r['model_id']}: one {w['window_s']:g}-s window = {w['steps']} steps x {w['step_ms']:g} ms x 192 inputs; "
+                    f"threads torch {r['threads']['torch']}, blas {r['threads']['blas']}; medians")
+    for col in ("measure", "SNN numpy", "SNN torch", "CNN-1D", "SNN advantage"):
+        t.add_column(col, justify="left" if col == "measure" else "right")
+    for row in table_rows(r):
+        t.add_row(*row)
+    console.print(t)
+    console.print(f"energy: {r['energy_model']}")

@@ -1,0 +1,111 @@
+"""`etouch-tools evaluate`: score a model on labelled sessions."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.table import Table
+
+from etouch_tools.cli._app import EXIT_DATA_LOST, app, console, err_console, guarded, is_interactive, warn
+
+
+@app.command()
+@guarded
+def evaluate(
+    data_dir: Annotated[Path, typer.Argument(help="Dataset directory (manifest.csv + sessions, or labelled .mcap files).", show_default=False)],
+    *,
+    model_dir: Annotated[Path | None, typer.Option("--model", help="Model directory; default: the model shipped in the package.")] = None,
+    split: Annotated[str, typer.Option(help="test, val, train (from the manifest / the model's training split) or all.")] = "test",
+    seed: Annotated[int | None, typer.Option(help="Rate-coding seed; default: the model's encoder seed.")] = None,
+    by_column: Annotated[str | None, typer.Option(help="Break results down by this manifest column (e.g. gesture).")] = None,
+    plot: Annotated[Path | None, typer.Option(help="Draw the confusion matrix to this PNG file.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of tables.")] = False,
+) -> None:
+    """Per-class accuracy, precision, recall and F1, macro-F1, balanced accuracy and the confusion
+    matrix, beside the paper's figures and a summary-feature baseline scored on the same sessions.
+
+    Exit code 3 if some sessions could not be used (each is named on stderr).
+    """
+    from rich.progress import Progress
+
+    from etouch_tools.snn import load_model
+    from etouch_tools.snn.evaluation import evaluate as run
+
+    model = load_model(model_dir)
+    with Progress(console=err_console, disable=not is_interactive() or as_json, transient=True) as progress:
+        task = progress.add_task("reading sessions", total=None)
+        report = run(model, data_dir, split=split, seed=seed, by_column=by_column,
+                     progress=lambda done, total: progress.update(task, completed=done, total=total))
+    for line in report["skipped"]:
+        warn(f"skipped {line}")
+    if plot:
+        draw_confusion(report, plot)
+    if as_json:
+        print(json.dumps(report, indent=2))
+    else:
+        print_report(report)
+        if plot:
+            console.print(f"confusion matrix drawn to {plot}")
+    if report["skipped"]:
+        raise typer.Exit(EXIT_DATA_LOST)
+
+
+def print_report(r: dict[str, Any]) -> None:
+    console.print(f"[bold]{r['model_id']}[/] on {r['data_dir']} ({r['split']}, {r['sessions']} sessions, encoder seed {r['encoder_seed']})")
+    for note in r["notes"]:
+        console.print(f"  note: {note}")
+    base = r["baseline"]
+    t = Table(title="per class (accuracy = recall: share of the class classified right)")
+    for col in ("class", "n", "precision", "recall", "F1", "accuracy", "paper accuracy", "baseline F1"):
+        t.add_column(col, justify="right" if col != "class" else "left")
+    for name, s in r["per_class"].items():
+        t.add_row(name, str(s["support"]), f"{s['precision']:.3f}", f"{s['recall']:.3f}", f"{s['f1']:.3f}",
+                  f"{s['accuracy']:.3f}", f"{r['paper']['per_class_accuracy'][name]:.2f}", f"{base['per_class'][name]['f1']:.3f}")
+    console.print(t)
+    lo, hi = r["paper"]["f1_range"]
+    console.print(f"accuracy {r['accuracy']:.3f}  balanced accuracy {r['balanced_accuracy']:.3f}  macro-F1 {r['macro_f1']:.3f}  "
+                  f"(paper: F1 {lo:.2f}-{hi:.2f}; chance {r['chance']:.2f})")
+    console.print(f"baseline (logistic regression on mean/peak pressure, contact area, duration; {base['protocol']}): "
+                  f"accuracy {base['accuracy']:.3f}  balanced {base['balanced_accuracy']:.3f}  macro-F1 {base['macro_f1']:.3f}")
+    c = Table(title="confusion (rows: true, columns: predicted)")
+    c.add_column("")
+    for name in r["class_names"]:
+        c.add_column(name, justify="right")
+    for name, row in zip(r["class_names"], r["confusion"]):
+        c.add_row(name, *(str(v) for v in row))
+    console.print(c)
+    if "by_column" in r:
+        b = Table(title=f"by {r['by_column']['column']}")
+        for col in ("value", "label", "n", "accuracy", *r["class_names"]):
+            b.add_column(col, justify="left" if col in ("value", "label") else "right")
+        for value, g in r["by_column"]["groups"].items():
+            b.add_row(value or "(empty)", g["label"], str(g["n"]), f"{g['accuracy']:.3f}", *(str(g["predicted"][k]) for k in r["class_names"]))
+        console.print(b)
+
+
+def draw_confusion(r: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    m = np.array(r["confusion"], float)
+    share = m / np.maximum(m.sum(axis=1, keepdims=True), 1)
+    fig, ax = plt.subplots(figsize=(5, 4.2), dpi=120)
+    ax.imshow(share, cmap="Blues", vmin=0, vmax=1)
+    names = r["class_names"]
+    ax.set_xticks(range(len(names)), names, rotation=30)
+    ax.set_yticks(range(len(names)), names)
+    for i in range(len(names)):
+        for j in range(len(names)):
+            ax.text(j, i, f"{int(m[i, j])}", ha="center", va="center", color="white" if share[i, j] > 0.5 else "black")
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("true")
+    ax.set_title(f"{r['model_id']} · {r['split']} · macro-F1 {r['macro_f1']:.2f}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

@@ -1,0 +1,178 @@
+"""Labelled sessions for training and evaluation: a manifest (file,label,subject,...) or a directory.
+
+The manifest format is shared by `synth dataset` and `import`: `file` relative to the
+manifest's directory, `label` a class name, `subject` who touched; more columns are kept
+(`split`, `gesture`, ...). A directory without a manifest is read as labelled sessions: each
+file's truth label (`/etouch/label/truth`) is its label.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from etouch_tools import wellknown as wk
+from etouch_tools.errors import EtouchError, InvalidDataError
+from etouch_tools.session.reader import SessionReader
+from etouch_tools.snn.features import N_FEATURES, Preprocessor
+
+MANIFEST = "manifest.csv"
+SPLIT_NAMES = ("train", "val", "test")
+SPLIT_FRACTIONS = (0.70, 0.15, 0.15)
+
+
+@dataclass
+class Item:
+    """One labelled session and its raw step features."""
+
+    file: str  # as the manifest names it
+    path: Path
+    label: str
+    subject: str
+    columns: dict[str, str]
+    raw: np.ndarray = field(default_factory=lambda: np.zeros((0, N_FEATURES)))  # (n_steps, 192) float64
+    has_temperature: bool = True
+    has_electrostatic: bool = True
+    notes: tuple[str, ...] = ()
+
+
+@dataclass
+class Dataset:
+    root: Path
+    items: list[Item]
+    manifest_sha256: str
+    columns: list[str]
+    skipped: list[str] = field(default_factory=list)  # one line per session that could not be used
+
+    def labels(self) -> np.ndarray:
+        return np.array([wk.EMOTIONS.index(it.label) for it in self.items])
+
+
+def read_manifest(root: Path) -> tuple[list[str], list[dict[str, str]], str]:
+    path = root / MANIFEST
+    data = path.read_bytes()
+    try:
+        rows = list(csv.DictReader(data.decode("utf-8-sig").splitlines()))
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise InvalidDataError(f"{path}: not a readable CSV manifest ({exc})") from None
+    columns = list(rows[0].keys()) if rows else []
+    for need in ("file", "label"):
+        if need not in columns:
+            raise InvalidDataError(f"{path}: manifest has no {need!r} column (columns: {', '.join(columns) or 'none'})")
+    return columns, rows, hashlib.sha256(data).hexdigest()
+
+
+def load_dataset(root: Path | str, *, step_ns: int, sub_steps: int,
+                 progress: Callable[[int, int], None] | None = None) -> Dataset:
+    """Read every labelled session of a dataset directory into raw step features."""
+    root = Path(root)
+    if not root.is_dir():
+        raise InvalidDataError(f"{root}: not a directory")
+    if (root / MANIFEST).is_file():
+        columns, rows, digest = read_manifest(root)
+    else:
+        columns, rows, digest = ["file", "label", "subject"], _rows_from_sessions(root), ""
+        if not rows:
+            raise InvalidDataError(f"{root}: no {MANIFEST} and no labelled .mcap sessions")
+    items, skipped = [], []
+    for i, row in enumerate(rows):
+        file, label = (row.get("file") or "").strip(), (row.get("label") or "").strip()
+        where = f"{root / MANIFEST}: row {i + 2} ({file or 'no file'})"
+        if label not in wk.EMOTIONS:
+            skipped.append(f"{where}: label {label!r} is not one of {', '.join(wk.EMOTIONS)}")
+            continue
+        path = root / file
+        try:
+            item = _load_item(path, step_ns=step_ns, sub_steps=sub_steps)
+        except (EtouchError, OSError) as exc:
+            skipped.append(f"{where}: {exc}")
+            continue
+        item.file, item.label = file, label
+        item.subject = (row.get("subject") or "").strip() or f"?{i}"
+        item.columns = {k: (v or "") for k, v in row.items() if k is not None}
+        items.append(item)
+        if progress:
+            progress(i + 1, len(rows))
+    if not items:
+        raise InvalidDataError(f"{root}: no usable labelled session" + (f" ({skipped[0]})" if skipped else ""))
+    return Dataset(root, items, digest, columns, skipped)
+
+
+def _rows_from_sessions(root: Path) -> list[dict[str, str]]:
+    rows = []
+    for path in sorted(root.rglob("*.mcap")):
+        try:
+            with SessionReader(path) as reader:
+                labels = reader.labels()
+        except EtouchError:
+            labels = []
+        name = labels[0].class_name if labels else ""
+        rows.append({"file": str(path.relative_to(root)), "label": name, "subject": ""})
+    return rows
+
+
+def _load_item(path: Path, *, step_ns: int, sub_steps: int) -> Item:
+    if not path.is_file():
+        raise InvalidDataError(f"{path}: no such session file")
+    with SessionReader(path) as reader:
+        layout = reader.layout()
+        block = reader.read_frames()
+    prep = Preprocessor(layout, step_ns, sub_steps, None)
+    raw, _ = prep.raw_features(block)
+    last, _ = prep.flush()
+    raw = np.concatenate([raw, last.astype(np.float64)]) if len(last) else raw
+    if len(raw) == 0:
+        raise InvalidDataError(f"{path}: shorter than one model step")
+    return Item(str(path), path, "", "", {}, raw, prep.has_temperature, prep.has_electrostatic, tuple(prep.notes))
+
+
+def assign_splits(ds: Dataset, *, mode: str, seed: int) -> dict[str, list[int]]:
+    """Indices per split. mode: manifest (the manifest's split column, else stratified),
+    stratified (70/15/15 per class), subject (whole subjects held out, 70/15/15 of sessions)."""
+    n = len(ds.items)
+    if mode == "manifest":
+        if "split" in ds.columns and all(it.columns.get("split") in SPLIT_NAMES for it in ds.items):
+            return {s: [i for i, it in enumerate(ds.items) if it.columns["split"] == s] for s in SPLIT_NAMES}
+        mode = "stratified"
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5B11]))
+    out: dict[str, list[int]] = {s: [] for s in SPLIT_NAMES}
+    if mode == "stratified":
+        labels = ds.labels()
+        for c in range(len(wk.EMOTIONS)):
+            idx = rng.permutation(np.flatnonzero(labels == c))
+            n_train = int(round(len(idx) * SPLIT_FRACTIONS[0]))
+            n_val = int(round(len(idx) * SPLIT_FRACTIONS[1]))
+            out["train"] += idx[:n_train].tolist()
+            out["val"] += idx[n_train:n_train + n_val].tolist()
+            out["test"] += idx[n_train + n_val:].tolist()
+    elif mode == "subject":
+        subjects = sorted({it.subject for it in ds.items})
+        if len(subjects) < 3:
+            raise InvalidDataError(f"{ds.root}: --split subject needs at least 3 subjects; the manifest has {len(subjects)}")
+        order = [subjects[i] for i in rng.permutation(len(subjects))]
+        sizes = {s: sum(1 for it in ds.items if it.subject == s) for s in subjects}
+        # val and test each take whole subjects until they hold about 15 % of the sessions.
+        chosen: dict[str, str] = {}
+        for split, frac in (("test", SPLIT_FRACTIONS[2]), ("val", SPLIT_FRACTIONS[1])):
+            total = 0
+            for s in order:
+                if s in chosen:
+                    continue
+                if total and total + sizes[s] / 2 > frac * n:
+                    break
+                chosen[s] = split
+                total += sizes[s]
+                if total >= frac * n:
+                    break
+        for i, it in enumerate(ds.items):
+            out[chosen.get(it.subject, "train")].append(i)
+        if not out["train"]:
+            raise InvalidDataError(f"{ds.root}: too few subjects for a train/val/test split by subject")
+    else:
+        raise InvalidDataError(f"unknown split mode {mode!r} (manifest, stratified or subject)")
+    return {s: sorted(v) for s, v in out.items()}

@@ -1,0 +1,102 @@
+"""Scoring a model on labelled sessions, beside the paper's figures and a summary-feature baseline."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from etouch_tools import wellknown as wk
+from etouch_tools.errors import InvalidDataError
+from etouch_tools.snn import metrics
+from etouch_tools.snn.dataset import Dataset, assign_splits, load_dataset
+from etouch_tools.snn.features import Normalisation
+from etouch_tools.snn.model import SNNModel
+from etouch_tools.snn.training import make_windows, session_predictions
+
+EVAL_SPLITS = ("test", "val", "train", "all")
+
+
+def evaluate(model: SNNModel, data_dir: Path | str, *, split: str = "test", seed: int | None = None,
+             by_column: str | None = None, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Scores of `model` on one split of a dataset (session level: mean window probabilities)."""
+    if split not in EVAL_SPLITS:
+        raise InvalidDataError(f"unknown split {split!r} (one of {', '.join(EVAL_SPLITS)})")
+    ds = load_dataset(data_dir, step_ns=model.step_ns, sub_steps=model.sub_steps, progress=progress)
+    splits = _splits(model, ds)
+    idx = list(range(len(ds.items))) if split == "all" else splits[split]
+    if not idx:
+        raise InvalidDataError(f"{data_dir}: the {split} split is empty (use --split all for sessions without a split)")
+    if by_column and by_column not in ds.columns:
+        raise InvalidDataError(f"{data_dir}: manifest has no column {by_column!r} (columns: {', '.join(ds.columns)})")
+    seed = model.encoder_seed if seed is None else seed
+    windows = make_windows(ds, idx, model.normalisation, model.steps_per_window)
+    probs = session_predictions(model, windows, len(idx), seed=seed)
+    y_true, y_pred = ds.labels()[idx], probs.argmax(1)
+    report = metrics.scores(y_true, y_pred)
+    report.update({
+        "model_id": model.model_id, "weights_sha256": model.weights_sha256, "data_dir": str(data_dir),
+        "split": split, "encoder_seed": seed, "sessions": len(idx), "skipped": ds.skipped,
+        "chance": 1.0 / len(wk.EMOTIONS),
+        "paper": {"per_class_accuracy": metrics.PAPER_ACCURACY, "f1_range": list(metrics.PAPER_F1_RANGE)},
+        "notes": sorted({n for i in idx for n in ds.items[i].notes}),
+    })
+    report["baseline"] = _baseline(ds, splits, idx, split, model.step_ns / 1e9)
+    if by_column:
+        report["by_column"] = {"column": by_column, "groups": _by_column(ds, idx, y_pred, by_column)}
+    return report
+
+
+def _splits(model: SNNModel, ds: Dataset) -> dict[str, list[int]]:
+    """The split the model was trained with when this is its training data; else the manifest's."""
+    data = model.card.get("data") or {}
+    training = (model.card.get("training") or {}).get("config") or {}
+    if ds.manifest_sha256 and data.get("manifest_sha256") == ds.manifest_sha256:
+        return assign_splits(ds, mode=training.get("split", "manifest"), seed=int(training.get("seed", 0)))
+    return assign_splits(ds, mode="manifest", seed=0)
+
+
+def _baseline(ds: Dataset, splits: dict[str, list[int]], idx: list[int], split: str, step_s: float) -> dict[str, Any]:
+    """Summary-feature logistic regression: fit on the train split and score the same sessions;
+    for `all` (or when evaluating train), 5-fold cross-validation grouped by subject."""
+    labels = ds.labels()
+    norm = Normalisation.fit([ds.items[i].raw for i in (splits["train"] or idx)])
+
+    def feats(ii: list[int]) -> np.ndarray:
+        return np.stack([metrics.summary_features(ds.items[i].raw, step_s=step_s, floor_kpa=norm.pressure_floor_kpa) for i in ii])
+
+    if split in ("test", "val") and splits["train"]:
+        clf = metrics.LogisticBaseline().fit(feats(splits["train"]), labels[splits["train"]])
+        out = metrics.scores(labels[idx], clf.predict(feats(idx)))
+        out["protocol"] = "fit on the train split, scored on the same sessions as the model"
+        return out
+    subjects = sorted({ds.items[i].subject for i in idx})
+    group_of = {s: k % 5 for k, s in enumerate(np.random.default_rng(0).permutation(subjects))} if len(subjects) >= 5 else None
+    fold = np.array([group_of[ds.items[i].subject] if group_of else k % 5 for k, i in enumerate(idx)])
+    pred = np.zeros(len(idx), int)
+    x, y = feats(idx), labels[idx]
+    for f in range(5):
+        test = fold == f
+        if test.any() and (~test).any():
+            pred[test] = metrics.LogisticBaseline().fit(x[~test], y[~test]).predict(x[test])
+    out = metrics.scores(y, pred)
+    out["protocol"] = "5-fold cross-validation on the evaluated sessions" + (" grouped by subject" if group_of else "")
+    return out
+
+
+def _by_column(ds: Dataset, idx: list[int], y_pred: np.ndarray, column: str) -> dict[str, Any]:
+    groups: dict[str, dict[str, Any]] = {}
+    for k, i in enumerate(idx):
+        it = ds.items[i]
+        g = groups.setdefault(it.columns.get(column, ""), {"n": 0, "correct": 0, "label": it.label,
+                                                            "predicted": {c: 0 for c in wk.EMOTIONS}})
+        g["n"] += 1
+        g["correct"] += int(y_pred[k] == wk.EMOTIONS.index(it.label))
+        g["predicted"][wk.EMOTIONS[y_pred[k]]] += 1
+        if g["label"] != it.label:
+            g["label"] = "mixed"
+    for g in groups.values():
+        g["accuracy"] = g["correct"] / g["n"]
+    return dict(sorted(groups.items()))

@@ -1,0 +1,248 @@
+"""Training the SNN: surrogate-gradient BPTT with cross-entropy on output spike counts, Adam.
+
+Deterministic for a seed (one torch thread, numpy generators for augmentation and encoding).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from etouch_tools import __version__
+from etouch_tools import wellknown as wk
+from etouch_tools.errors import InvalidDataError, ModelError
+from etouch_tools.snn import lif, metrics
+from etouch_tools.snn.dataset import SPLIT_NAMES, Dataset, assign_splits, load_dataset
+from etouch_tools.snn.encode import rate_encode
+from etouch_tools.snn.features import ELECTROSTATIC, PRESSURE, TEMPERATURE, Normalisation, windows_from_steps
+from etouch_tools.snn.model import SNNModel, load_model, save_model
+
+
+@dataclass
+class TrainConfig:
+    step_ms: float = 125.0  # model step; features are box averages over it
+    sub_steps: int = 25  # interpolation points per step (5 ms at 125 ms)
+    steps_per_window: int = 40  # 40 x 125 ms = one 5-s window
+    epochs: int = 120
+    batch_size: int = 32
+    lr: float = 1e-3
+    patience: int = 20  # epochs without a better validation score before stopping
+    seed: int = 0
+    noise_std: float = 0.01  # additive Gaussian noise on normalised features (augmentation)
+    pressure_gain_jitter: float = 0.1  # pressure scaled by U(1 - j, 1 + j) per window (augmentation)
+    modality_dropout: float = 0.25  # chance per window to silence temperature, and independently electrostatic
+    encoder_seed: int = 0  # rate-coding seed used at inference and for validation
+    split: str = "manifest"  # manifest | stratified | subject
+    pressure_knee_kpa: float = 0.0  # 0: linear pressure; > 0: log1p(p / knee) compression (was worse on synth data)
+
+    @property
+    def step_ns(self) -> int:
+        return int(round(self.step_ms * 1e6))
+
+
+@dataclass
+class Windows:
+    x: np.ndarray  # (W, T, 192) float32 normalised features
+    y: np.ndarray  # (W,) class ids
+    session: np.ndarray  # (W,) index into the split's sessions
+    present: np.ndarray  # (W, 2) bool: temperature, electrostatic present
+
+
+def make_windows(ds: Dataset, indices: list[int], norm: Normalisation | None, steps: int, *, hop: int | None = None) -> Windows:
+    """Windows of the sessions; normalised, or raw (float32) when norm is None."""
+    xs, ys, ss, ps = [], [], [], []
+    for k, i in enumerate(indices):
+        it = ds.items[i]
+        if norm is None:
+            feats = it.raw.astype(np.float32)
+        else:
+            feats = norm.apply(it.raw, temperature=it.has_temperature, electrostatic=it.has_electrostatic)
+        w = windows_from_steps(feats, steps, hop_steps=hop)
+        xs.append(w)
+        ys += [wk.EMOTIONS.index(it.label)] * len(w)
+        ss += [k] * len(w)
+        ps += [(it.has_temperature, it.has_electrostatic)] * len(w)
+    if not xs:
+        return Windows(np.zeros((0, steps, 192), np.float32), np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2), bool))
+    return Windows(np.concatenate(xs), np.array(ys), np.array(ss), np.array(ps, bool).reshape(-1, 2))
+
+
+def augment(raw: np.ndarray, present: np.ndarray, cfg: TrainConfig, rng: np.random.Generator, norm: Normalisation) -> np.ndarray:
+    """Raw windows -> normalised with pressure gain jitter, noise and modality dropout."""
+    raw = raw.copy()
+    b = len(raw)
+    gain = rng.uniform(1 - cfg.pressure_gain_jitter, 1 + cfg.pressure_gain_jitter, (b, 1, 1)).astype(np.float32)
+    floor_kpa = np.float32(norm.pressure_floor_kpa)
+    raw[:, :, PRESSURE] = (raw[:, :, PRESSURE] - floor_kpa) * gain + floor_kpa
+    x = norm.apply(raw)
+    floor = norm.present_floor
+    x += rng.normal(0.0, cfg.noise_std, x.shape).astype(np.float32)
+    np.clip(x[:, :, PRESSURE], 0.0, 1.0, out=x[:, :, PRESSURE])
+    for col, block in ((0, TEMPERATURE), (1, ELECTROSTATIC)):
+        keep = present[:, col] & (rng.random(b) >= cfg.modality_dropout)
+        x[:, :, block] = np.where(keep[:, None, None], np.clip(x[:, :, block], floor, 1.0), 0.0)
+    return x
+
+
+def session_predictions(model: SNNModel, w: Windows, n_sessions: int, *, seed: int) -> np.ndarray:
+    """Mean window probabilities per session (rate coding seeded) -> (n_sessions, 4)."""
+    probs = np.zeros((n_sessions, len(wk.EMOTIONS)))
+    counts = np.zeros(n_sessions)
+    rng = np.random.default_rng(seed)
+    for start in range(0, len(w.x), 256):
+        out = model.infer(w.x[start:start + 256], rng=rng)
+        np.add.at(probs, w.session[start:start + 256], out.probabilities)
+        np.add.at(counts, w.session[start:start + 256], 1)
+    return probs / np.maximum(counts, 1)[:, None]
+
+
+def make_card(cfg: TrainConfig, norm: Normalisation, **extra: Any) -> dict[str, Any]:
+    return {
+        "model_id": "",
+        "class_names": list(wk.EMOTIONS),
+        "label_map": dict(wk.LABEL_MAP),
+        "architecture": {"inputs": 192, "hidden": 128, "outputs": 4, "neuron": "LIF", "beta": lif.BETA,
+                         "threshold": lif.THRESHOLD, "reset": "zero", "surrogate": "atan",
+                         "surrogate_alpha": lif.SURROGATE_ALPHA, "weight_quantum": f"2^-{lif.QUANT_BITS}"},
+        "lif_semantics": lif.SEMANTICS,
+        "inputs": {"0-143": "pressure 12x12 row-major: clip((p - floor) / scale, 0, 1) (knee 0; else log1p compression)",
+                   "144-167": "temperature 24 pads: warming dT over the resting temperature, "
+                              "floor + (1 - floor) * clip((dT - lo) / (hi - lo), 0, 1); 0 = absent",
+                   "168-191": "electrostatic 24 electrodes: floor + (1 - floor) * clip((e - lo) / (hi - lo), 0, 1); 0 = absent"},
+        "step_ns": cfg.step_ns,
+        "sub_steps": cfg.sub_steps,
+        "steps_per_window": cfg.steps_per_window,
+        "window_s": cfg.step_ns * cfg.steps_per_window / 1e9,
+        "preprocessing": "frames -> canonical skin (area resampling / strip interpolation) -> linear interpolation "
+                         "onto step/sub_steps -> mean over each step (box filter) -> per-modality normalisation",
+        "encoder": {"kind": "rate", "rule": "spike iff U[0,1) < feature, per input per step",
+                    "generator": "numpy PCG64 (np.random.default_rng)", "seed": cfg.encoder_seed},
+        "normalisation": norm.to_json(),
+        "modality_dropout": cfg.modality_dropout,
+        "tool_version": __version__,
+        **extra,
+    }
+
+
+def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: Path | str | None = None,
+          on_load: Callable[[int, int], None] | None = None,
+          on_epoch: Callable[[dict[str, Any]], None] | None = None, command: str = "") -> tuple[SNNModel, dict[str, Any]]:
+    """Train on a dataset directory and write the model; returns (model, report)."""
+    import torch
+    import torch.nn.functional as F
+
+    from etouch_tools.snn.network import SpikingNet
+
+    torch.set_num_threads(1)
+    t_start = time.perf_counter()
+    base = load_model(init) if init is not None else None
+    if base is not None and base.step_ns != cfg.step_ns:
+        cfg.step_ms, cfg.sub_steps, cfg.steps_per_window = base.step_ns / 1e6, base.sub_steps, base.steps_per_window
+    ds = load_dataset(data_dir, step_ns=cfg.step_ns, sub_steps=cfg.sub_steps, progress=on_load)
+    split = assign_splits(ds, mode=cfg.split, seed=cfg.seed)
+    if not split["train"] or not split["val"]:
+        raise InvalidDataError(f"{data_dir}: the split leaves no training or no validation sessions")
+    norm = Normalisation.fit([ds.items[i].raw for i in split["train"]], knee_kpa=cfg.pressure_knee_kpa)
+    T = cfg.steps_per_window
+    tr = make_windows(ds, split["train"], None, T, hop=max(1, T // 2))
+    va = make_windows(ds, split["val"], norm, T)
+    te = make_windows(ds, split["test"], norm, T)
+
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x7EA1]))
+    net = SpikingNet()
+    if base is not None:
+        net.load_arrays(base.arrays)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    card_base = make_card(cfg, norm)
+    best: dict[str, Any] = {"score": (-1.0, -np.inf), "arrays": net.arrays(), "epoch": 0}
+    history = []
+    epoch_s = []
+    stale = 0
+    for epoch in range(1, cfg.epochs + 1):
+        t0 = time.perf_counter()
+        net.train()
+        order = rng.permutation(len(tr.x))
+        loss_sum = correct = 0.0
+        for start in range(0, len(order), cfg.batch_size):
+            idx = order[start:start + cfg.batch_size]
+            xb = augment(tr.x[idx], tr.present[idx], cfg, rng, norm)
+            spikes = rate_encode(xb, rng).transpose(1, 0, 2).astype(np.float32)
+            counts, _ = net(torch.from_numpy(np.ascontiguousarray(spikes)))
+            target = torch.from_numpy(tr.y[idx])
+            loss = F.cross_entropy(counts, target)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            loss_sum += float(loss.detach()) * len(idx)
+            correct += float((counts.argmax(1) == target).sum())
+        epoch_s.append(time.perf_counter() - t0)
+        arrays = net.arrays()
+        model = SNNModel(arrays, card_base)
+        val_probs = session_predictions(model, va, len(split["val"]), seed=cfg.encoder_seed)
+        y_val = ds.labels()[split["val"]]
+        val_acc = float((val_probs.argmax(1) == y_val).mean())
+        val_loss = float(-np.log(np.maximum(val_probs[np.arange(len(y_val)), y_val], 1e-9)).mean())
+        row = {"epoch": epoch, "loss": loss_sum / len(order), "train_acc": correct / len(order),
+               "val_acc": val_acc, "val_loss": val_loss, "seconds": epoch_s[-1]}
+        history.append(row)
+        if (val_acc, -val_loss) > best["score"]:
+            best = {"score": (val_acc, -val_loss), "arrays": arrays, "epoch": epoch}
+            stale = 0
+        else:
+            stale += 1
+        if on_epoch:
+            on_epoch(row)
+        if stale >= cfg.patience:
+            break
+
+    model = SNNModel(best["arrays"], card_base)
+    evaluation = {}
+    for name, w in (("val", va), ("test", te)):
+        if len(split[name]):
+            probs = session_predictions(model, w, len(split[name]), seed=cfg.encoder_seed)
+            evaluation[name] = metrics.scores(ds.labels()[split[name]], probs.argmax(1))
+    evaluation["baseline_test"] = baseline_scores(ds, split["train"], split["test"], norm, cfg.step_ns / 1e9) if split["test"] else None
+    card = dict(card_base)
+    card["training"] = {
+        "config": asdict(cfg), "optimizer": "Adam", "loss": "cross-entropy on output spike counts",
+        "epochs_run": len(history), "best_epoch": best["epoch"], "history": history,
+        "seconds": round(time.perf_counter() - t_start, 2),
+        "median_epoch_s": float(np.median(epoch_s)), "init_model": None if base is None else base.model_id,
+        "command": command,
+    }
+    card["data"] = {
+        "dir": Path(data_dir).name, "manifest_sha256": ds.manifest_sha256, "sessions": len(ds.items),
+        "skipped": len(ds.skipped), "split_mode": cfg.split,
+        "split_counts": {s: len(split[s]) for s in SPLIT_NAMES},
+        "split_subjects": {s: sorted({ds.items[i].subject for i in split[s]}) for s in SPLIT_NAMES} if cfg.split == "subject" else None,
+        "train_windows": int(len(tr.x)),
+    }
+    card["metrics"] = {k: _brief(v) for k, v in evaluation.items() if v}
+    saved = save_model(out_dir, best["arrays"], card)
+    return saved, {"evaluation": evaluation, "history": history, "split": split, "skipped": ds.skipped}
+
+
+def baseline_scores(ds: Dataset, train_idx: list[int], eval_idx: list[int], norm: Normalisation, step_s: float) -> dict[str, Any]:
+    """Fit the summary-feature logistic regression on train_idx, score it on eval_idx."""
+    def feats(idx: list[int]) -> np.ndarray:
+        return np.stack([metrics.summary_features(ds.items[i].raw, step_s=step_s, floor_kpa=norm.pressure_floor_kpa) for i in idx])
+
+    labels = ds.labels()
+    clf = metrics.LogisticBaseline().fit(feats(train_idx), labels[train_idx])
+    return metrics.scores(labels[eval_idx], clf.predict(feats(eval_idx)))
+
+
+def _brief(s: dict[str, Any]) -> dict[str, Any]:
+    return {"accuracy": s["accuracy"], "balanced_accuracy": s["balanced_accuracy"], "macro_f1": s["macro_f1"],
+            "per_class_f1": {k: v["f1"] for k, v in s["per_class"].items()}, "confusion": s["confusion"], "n": s["n"]}
+
+
+def check_compatible(model: SNNModel) -> None:
+    if model.class_names != wk.EMOTIONS:
+        raise ModelError(f"{model.path}: classes {model.class_names} differ from {wk.EMOTIONS}")
