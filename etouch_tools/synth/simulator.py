@@ -36,6 +36,7 @@ HEAT_RATE_PER_S = 0.8  # 1/s, relaxation towards the hand's temperature under fu
 COOL_RATE_PER_S = 0.06  # 1/s, relaxation back to the resting skin temperature
 CONTACT_KPA = 1.0  # pressure at which a taxel counts as ~63 % in thermal contact
 CHUNK_FRAMES = 64  # frames per footprint evaluation (one bounding box per chunk)
+SENSOR_CHUNK_FRAMES = 128  # frames per sensor-model pass (temporaries stay in cache)
 
 
 class SkinSimulator:
@@ -80,6 +81,7 @@ class SkinSimulator:
             y = (yy.ravel() + 0.5) * pitch
         self.pitch_mm = pitch
         self.taxel_x_mm, self.taxel_y_mm = x, y
+        self._taxel_x32, self._taxel_y32 = x.astype(np.float32), y.astype(np.float32)
         self.patch = Patch(float(x.max() + pitch / 2), float(y.max() + pitch / 2))
         self._temp_groups = _groups(n, lay.temperature_count)
         self._elec_groups = _groups(n, lay.electrostatic_count)
@@ -199,15 +201,19 @@ class SkinSimulator:
             )
             if not len(idx):
                 continue
-            tx, ty = self.taxel_x_mm[idx][None, :], self.taxel_y_mm[idx][None, :]
-            dome = np.zeros((f1 - f0, len(idx)))
+            # float32 from here: the big (frames x taxels) arrays
+            tx, ty = self._taxel_x32[idx][None, :], self._taxel_y32[idx][None, :]
+            bx, by, inv = bx.astype(np.float32), by.astype(np.float32), (1.0 / size[:, None]).astype(np.float32)
+            dome = np.zeros((f1 - f0, len(idx)), np.float32)
             for j in range(len(a)):
                 ex, ey = tx - bx[:, j : j + 1], ty - by[:, j : j + 1]
-                u = (ex * cos + ey * sin) / (a[j] * size[:, None])
-                v = (ey * cos - ex * sin) / (b[j] * size[:, None])
-                dome += weight[j] * np.sqrt(np.maximum(1.0 - u * u - v * v, 0.0))
-            local = force[:, None] * dome
-            pressure[f0:f1, idx] += local.astype(np.float32)
+                u = (ex * np.float32(cos / a[j]) + ey * np.float32(sin / a[j])) * inv
+                v = (ey * np.float32(cos / b[j]) - ex * np.float32(sin / b[j])) * inv
+                q = np.float32(1.0) - u * u - v * v
+                np.maximum(q, np.float32(0.0), out=q)
+                dome += np.float32(weight[j]) * np.sqrt(q)
+            local = force.astype(np.float32)[:, None] * dome
+            pressure[f0:f1, idx] += local
             if cover.shape[1]:
                 touched = (1.0 - np.exp(-local / CONTACT_KPA)) @ self._temp_groups[idx]
                 cover[f0:f1] += touched
@@ -232,23 +238,35 @@ class SkinSimulator:
     # -- sensor --------------------------------------------------------------------------------
 
     def _pressure_sensor(self, pressure: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+        """True pressure (n, taxels) -> what the ADC reports, in cache-sized runs of frames."""
+        for f0 in range(0, len(t_s), SENSOR_CHUNK_FRAMES):  # in place: the true pressure is not needed after
+            f1 = min(f0 + SENSOR_CHUNK_FRAMES, len(t_s))
+            pressure[f0:f1] = self._pressure_chunk(pressure[f0:f1], t_s[f0:f1])
+        return pressure
+
+    def _pressure_chunk(self, pressure: np.ndarray, t_s: np.ndarray) -> np.ndarray:
         lay = self.layout
         grid = pressure.reshape(-1, lay.rows, lay.cols)
-        leak = np.zeros_like(grid)
-        leak[:, 1:, :] += grid[:, :-1, :]
-        leak[:, :-1, :] += grid[:, 1:, :]
-        leak[:, :, 1:] += grid[:, :, :-1]
-        leak[:, :, :-1] += grid[:, :, 1:]
-        out = (grid + np.float32(self.crosstalk) * leak).reshape(len(t_s), -1)
+        out = grid.copy()
+        ct = np.float32(self.crosstalk)
+        out[:, 1:, :] += ct * grid[:, :-1, :]
+        out[:, :-1, :] += ct * grid[:, 1:, :]
+        out[:, :, 1:] += ct * grid[:, :, :-1]
+        out[:, :, :-1] += ct * grid[:, :, 1:]
+        out = out.reshape(len(t_s), -1)
         amp, freq, ph = self._drift[:, 0], self._drift[:, 1], self._drift[:, 2]
         drift = (amp[None, :] * np.sin(2 * np.pi * freq[None, :] * t_s[:, None] + ph[None, :])).sum(axis=1)
         out += self.offset_kpa[None, :] + drift.astype(np.float32)[:, None] * self._drift_gain[None, :]
         noise = self._noise_rng.standard_normal(out.shape, dtype=np.float32)
-        out += noise * (self.noise_kpa[None, :] + np.float32(0.02) * out)
+        noise *= self.noise_kpa[None, :] + np.float32(0.02) * out  # signal-dependent part
+        out += noise
         out[:, self.dead_taxels] = 0.0
         out[:, self.stuck_taxels] = self.stuck_kpa[None, :]
         step = np.float32(self.pressure_step_kpa)
-        return np.clip(np.round(out / step) * step, 0.0, np.float32(self.full_scale_kpa)).astype(np.float32)
+        out *= np.float32(1.0) / step
+        np.round(out, out=out)
+        out *= step
+        return np.clip(out, 0.0, np.float32(self.full_scale_kpa), out=out)
 
     def _temperature_sensor(self, cover: np.ndarray, cover_temp: np.ndarray, t_s: np.ndarray) -> np.ndarray:
         n, k = cover.shape
