@@ -482,3 +482,19 @@ def test_foreign_annotations_mixed_into_frame_chunks_are_replaced(tmp_path: Path
         model_id = r.metadata_json(wk.METADATA_PROVENANCE)["model_id"]
     assert ids == {model_id}
     assert len(dst[wk.TOPIC_EMOTION]) == len(dst[wk.TOPIC_BEHAVIOUR]) != len(src[wk.TOPIC_EMOTION])
+
+
+def test_window_and_hop_options(tmp_path: Path, scripted: Path, random_model_dir: Path) -> None:
+    out = tmp_path / "w.etouch.mcap"
+    result = runner.invoke(app, ["classify", str(scripted), "-o", str(out), "--model", str(random_model_dir),
+                                 "--window-s", "2.5", "--hop-s", "0.6"])
+    assert result.exit_code == 0, result.output
+    assert "differs from the 5 s the model was trained on" in result.output
+    assert "hop rounded to 0.625 s" in result.output
+    with SessionReader(out) as r:
+        rasters = [m for _, m in r.decoded(wk.TOPIC_INPUT_SPIKES)]
+        times = np.array([t for t, _ in r.decoded(wk.TOPIC_EMOTION)])
+        prov = r.metadata_json(wk.METADATA_PROVENANCE)
+    assert {m.step_count for m in rasters} == {20} and {len(m.spikes_packed) for m in rasters} == {20 * 192 // 8}
+    assert (np.diff(times) == 625_000_000).all()
+    assert (prov["window_steps"], prov["hop_steps"]) == (20, 5)
