@@ -22,7 +22,7 @@ from etouch_tools.session.model import FrameBlock, SkinLayout
 from etouch_tools.session.reader import SessionReader
 from etouch_tools.view import entities as ent
 
-SPIKE_ROWS_PER_SEND = 8192  # steps per send_columns call: ~12 MiB of float64 for 192 neurons
+SPIKE_ROWS_PER_SEND = 4096  # steps per send_columns call: ~6 MiB of float64 for 192 neurons
 FRAMES_PER_BLOCK = 4096  # ~20 s of canonical frames, ~3 MiB decoded
 
 # What a missing channel means for the view, for the one-line "missing" message.
