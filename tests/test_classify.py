@@ -498,3 +498,22 @@ def test_window_and_hop_options(tmp_path: Path, scripted: Path, random_model_dir
     assert {m.step_count for m in rasters} == {20} and {len(m.spikes_packed) for m in rasters} == {20 * 192 // 8}
     assert (np.diff(times) == 625_000_000).all()
     assert (prov["window_steps"], prov["hop_steps"]) == (20, 5)
+
+
+def test_foreign_layout_is_resampled_and_said_so(tmp_path: Path, random_model_dir: Path) -> None:
+    layout = SkinLayout(rows=8, cols=16, sample_rate_hz=100.0, sensor_model="vendor-8x16",
+                        temperature_names=tuple(f"T{i}" for i in range(6)), electrostatic_names=())
+    block, labels = synthesize_session("affection:12", seed=8, layout=layout)
+    path = tmp_path / "vendor.mcap"
+    with SessionWriter(path) as w:
+        w.write_layout(layout, log_time_ns=int(block.log_time_ns[0]))
+        w.write_frames(block)
+    report = tmp_path / "r.json"
+    result = runner.invoke(app, ["classify", str(path), "--model", str(random_model_dir), "--report", str(report)])
+    assert result.exit_code == 0, result.output
+    row = json.loads(report.read_text())[0]
+    notes = " ".join(row["notes"])
+    assert "8x16 -> 12x12" in notes and "no electrostatic channels" in notes
+    assert row["windows"] == int((12 - 5) / 1.25) + 1 and row["truth_agreement"] is None  # 5-s window, 1.25-s hop
+    with SessionReader(default_output(path)) as r:
+        assert "8x16" in r.metadata_json(wk.METADATA_PROVENANCE)["preprocessing_notes"][0]
