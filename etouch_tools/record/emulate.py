@@ -3,6 +3,7 @@ optionally with faults (dropped, duplicated, reordered and malformed packets, a 
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import select
@@ -59,6 +60,7 @@ class EmulatorReport:
     last_sequence: int = -1
     rate_hz: float = 0.0
     late_s: float = 0.0  # how far behind schedule the emulator fell at worst
+    send_wall_s: float = 0.0  # from the first frame to the last send
 
     def to_json(self) -> str:
         return json.dumps(asdict(self))
@@ -134,7 +136,9 @@ class Emulator:
         self.faults = faults or Faults()
         self.encode = encode or udp_packet
         self.rng = np.random.default_rng(seed)
-        self.frames = frame_source(layout, seed=seed, script=script, loop_s=loop_s)
+        frames = frame_source(layout, seed=seed, script=script, loop_s=loop_s)
+        first = next(frames)  # simulate the first stretch now, not on the clock
+        self.frames = itertools.chain([first], frames)
         self.first_sequence = first_sequence
         self.stop = stop or threading.Event()
         self.report = EmulatorReport(first_sequence=first_sequence, rate_hz=layout.sample_rate_hz)
@@ -180,6 +184,7 @@ class Emulator:
                     held = None
         if held is not None:
             self._put(*held)
+        self.report.send_wall_s = time.monotonic() - t0
         return self.report
 
     def _fault(self, k: int, total: int) -> str:

@@ -23,6 +23,8 @@ from etouch_tools.session.model import FrameBlock, SkinLayout
 POLL_S = 0.1  # longest wait for data; bounds the reaction to Ctrl-C, --duration and flushing
 STATUS_INTERVAL_S = 0.5
 REORDER_FRAMES = 32  # frames held back to put late packets in order before writing
+EMIT_BATCH = 64  # frames written in one go (per-call costs dominate single frames) ...
+EMIT_INTERVAL_S = 0.05  # ... or at least this often
 CLOCK_JUMP_NS = 2_000_000_000  # device time this far from host time: re-anchor the mapping
 DURATION_GRACE_S = 0.5  # after --duration of host time, wait this long for frames still in flight
 
@@ -148,6 +150,7 @@ class LiveRecorder:
         self._end_log_ns: int | None = None
         self._first_mono: float | None = None
         self._done = False
+        self._last_emit_s = 0.0
 
     # -- loop ---------------------------------------------------------------------------------
 
@@ -169,7 +172,10 @@ class LiveRecorder:
                     self._accept(arrival)
                     if self._done:
                         break
-                self._emit(keep=0 if not arrivals or self._done else self.reorder_frames)
+                if not arrivals or self._done:
+                    self._emit(keep=0)
+                elif len(self._heap) >= self.reorder_frames + EMIT_BATCH or time.monotonic() - self._last_emit_s >= EMIT_INTERVAL_S:
+                    self._emit(keep=self.reorder_frames)
                 if not arrivals and self.parts is not None:
                     self.parts.idle()
                 if getattr(self.source, "disconnected", False):
@@ -254,6 +260,7 @@ class LiveRecorder:
         return (layout.rows, layout.cols, layout.temperature_count, layout.electrostatic_count)
 
     def _emit(self, *, keep: int) -> None:
+        self._last_emit_s = time.monotonic()
         count = len(self._heap) - keep
         if count <= 0:
             return
