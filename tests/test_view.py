@@ -65,6 +65,11 @@ def test_pressure_is_bit_exact_with_both_timelines(annotated):
     fmt = rrd_static(rrd, ent.PRESSURE, "DepthImage:format")
     assert (fmt[0]["width"], fmt[0]["height"]) == (12, 12)
     assert rrd_static(rrd, ent.PRESSURE, "DepthImage:colormap") is not None
+    top = float(np.percentile(block.pressure_kpa, 99.0))  # one block: the session's 99th percentile
+    assert report.pressure_range_kpa == pytest.approx(top)
+    assert rrd_static(rrd, ent.PRESSURE, "DepthImage:depth_range")[0] == pytest.approx([0.0, top])
+    # one static value only: the viewer kept the first of two (measured with the headless viewer)
+    assert len(rrd_column(rrd, ent.PRESSURE, "DepthImage:depth_range", static=True)[2]) == 1
 
 
 def test_temperature_and_electrostatic_series_are_named(annotated):

@@ -47,6 +47,7 @@ class ViewReport:
     emotion_windows: int = 0
     decisions: int = 0
     truth_labels: int = 0
+    pressure_range_kpa: float = 0.0  # top of the heat map's colour scale
     truncated: bool = False
     missing: list[str] = field(default_factory=list)  # topics the view would show but the file lacks
     notes: list[str] = field(default_factory=list)
@@ -287,16 +288,18 @@ class _Exporter:
             self.report.notes.append(f"{nonfinite} frame(s) hold NaN or infinite values (shown as gaps)")
         full_scale = layout.pressure_full_scale if layout is not None else 0.0
         top = range_kpa if range_kpa > 0 else (full_scale or 1.0)
+        # logged once, after the pass that measures it (a second static value was not applied by the viewer)
         self._static(ent.PRESSURE, rr.DepthImage.from_fields(depth_range=[0.0, top]))
         unit = layout.pressure_unit if layout is not None else "kPa"
-        self.report.notes.append(f"pressure colour scale 0-{top:.3g} {unit} (99.9th percentile of the session)")
+        self.report.pressure_range_kpa = top
+        self.report.notes.append(f"pressure colour scale 0-{top:.3g} {unit} (the highest 99th percentile of a block)")
 
     def _frame_statics(self, block: FrameBlock, layout: SkinLayout | None) -> None:
         rr = self.rr
         fmt = rr.components.ImageFormat(width=block.cols, height=block.rows, channel_datatype="F32")
         self._static(
             ent.PRESSURE,
-            rr.DepthImage.from_fields(format=fmt, colormap=ent.PRESSURE_COLORMAP, meter=1.0, depth_range=[0.0, 1.0]),
+            rr.DepthImage.from_fields(format=fmt, colormap=ent.PRESSURE_COLORMAP, meter=1.0),
         )
         k, m = block.temperature_c.shape[1], block.electrostatic.shape[1]
         t_names = list(layout.temperature_names) if layout and layout.temperature_count == k else _names("T", k)
@@ -494,8 +497,9 @@ def _unpack_raster(msg: Any, path: Path, log_time_ns: int) -> np.ndarray:
 
 
 def _robust_max(pressure: np.ndarray) -> float:
+    """99th percentile: one stuck or spiking taxel must not set the scale for the whole grid."""
     finite = pressure[np.isfinite(pressure)]
-    return float(np.percentile(finite, 99.9)) if finite.size else 0.0
+    return float(np.percentile(finite, 99.0)) if finite.size else 0.0
 
 
 def _names(prefix: str, count: int) -> list[str]:
