@@ -292,31 +292,53 @@ def fold_manifest(fold_dir: Path, sessions: list[Session], train_idx: np.ndarray
     write_manifest(fold_dir / "manifest.csv", rows, ["file", "label", "subject", "split", "gesture"])
 
 
+def capture_duration_s(s: Session) -> float:
+    t = s.block.log_time_ns
+    period = np.median(np.diff(t)) if len(t) > 1 else 0
+    return float(t[-1] - t[0] + period) / 1e9
+
+
+def fitted_window(sessions: list[Session], train_idx: np.ndarray, steps_per_window: int) -> dict:
+    """Training settings whose window spans the median training capture (labels unused), keeping
+    the steps per window; step a multiple of 5 ms, sub-steps of 5 ms."""
+    median_s = float(np.median([capture_duration_s(sessions[i]) for i in train_idx]))
+    step_ms = max(5.0, 5.0 * round(median_s * 1000 / steps_per_window / 5.0))
+    return {"step_ms": step_ms, "sub_steps": int(step_ms // 5), "steps_per_window": steps_per_window}
+
+
 def train_grouped(work: Path, sessions: list[Session], folds, y: np.ndarray, *, args: argparse.Namespace) -> list[dict]:
-    """The pipeline trained on real data, one model per held-out date: from scratch, and
-    fine-tuned from the shipped model (`train --init`); each held-out date classified by its model."""
+    """The pipeline trained on real data, one model per held-out date, each held-out date
+    classified by its model: from scratch with `train`'s defaults, from scratch with the window
+    fitted to the training captures' median length, and fine-tuned from the shipped model (`--init`)."""
     from etouch_tools.snn import default_model_dir
     from etouch_tools.snn.training import TrainConfig, train
 
     out = []
-    variants = [("SNN trained on the other dates (from scratch)", None),
-                ("SNN fine-tuned from the shipped model on the other dates (--init)", args.model or default_model_dir())]
-    for name, init in variants:
+    defaults = TrainConfig()
+    variants = [
+        (f"SNN trained on the other dates (from scratch, train's defaults: {defaults.step_ns * defaults.steps_per_window / 1e9:g}-s windows)",
+         None, "defaults"),
+        ("SNN trained on the other dates (from scratch, window = median training capture length)", None, "fitted"),
+        ("SNN fine-tuned from the shipped model on the other dates (--init, the shipped model's window)",
+         args.model or default_model_dir(), "init"),
+    ]
+    for name, init, key in variants:
         pred = np.zeros_like(y)
         runs = []
         for held_out, train_idx, test_idx in folds:
             fold_dir = work / f"fold-{held_out}"
             fold_manifest(fold_dir, sessions, train_idx, test_idx, seed=args.seed)
-            cfg = TrainConfig(seed=args.seed, split="manifest", encoder_seed=args.seed,
+            settings = fitted_window(sessions, train_idx, defaults.steps_per_window) if key == "fitted" else {}
+            cfg = TrainConfig(seed=args.seed, split="manifest", encoder_seed=args.seed, **settings,
                               **({"epochs": args.epochs} if args.epochs else {}))
             started = time.monotonic()
-            model, report = train(fold_dir, cfg, out_dir=fold_dir / ("model-init" if init else "model"), init=init)
+            model, report = train(fold_dir, cfg, out_dir=fold_dir / f"model-{key}", init=init)
             pred[test_idx] = classify_predictions(model, [sessions[i] for i in test_idx], fold_dir / "classified", seed=args.seed)
-            runs.append({"held_out": held_out, "epochs_run": len(report["history"]),
+            runs.append({"held_out": held_out, "epochs_run": len(report["history"]), "window_s": model.window_s,
                          "best_epoch": model.card["training"]["best_epoch"], "seconds": time.monotonic() - started})
             print(f"{name}: held out {held_out}: balanced accuracy "
                   f"{balanced_accuracy(y[test_idx], pred[test_idx]):.2f} ({runs[-1]['seconds']:.0f} s)", file=sys.stderr)
-        out.append(scored(name, y, pred, seed=args.seed, runs=runs))
+        out.append(scored(name, y, pred, seed=args.seed, runs=runs, variant=key))
     return out
 
 
@@ -424,6 +446,13 @@ def render(results: dict, sessions: list[Session], args: argparse.Namespace) -> 
         idx = np.array([i for i, s in enumerate(sessions) if s.subject == fold["held_out"]])
         cells = [f"{balanced_accuracy(y[idx], np.array(r['pred'])[idx]):.2f}" for r in grouped]
         out.append(f"| {fold['held_out']} | {fold['n_test']} | " + " | ".join(cells) + " |")
+    for r in trained:
+        if r.get("variant") == "fitted":
+            windows = ", ".join(f"{run['held_out']}: {run['window_s']:g} s" for run in r["runs"])
+            out += ["", f"Windows fitted to the training captures' median length (per held-out date): {windows}."]
+    epochs = ", ".join(f"{r['variant']}: {', '.join(str(run['epochs_run']) for run in r['runs'])}" for r in trained)
+    if trained:
+        out += ["", f"Epochs run per fold (early stopping on a stratified validation part of the training dates): {epochs}."]
     out += ["", f"Confusion matrix, zero-shot, {primary['name']} (rows: true class after mapping; columns: predicted):", ""]
     out += _confusion_table(primary["confusion"])
     best = max(trained, key=lambda r: r["balanced_accuracy"]) if trained else base

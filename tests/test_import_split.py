@@ -80,3 +80,13 @@ def test_train_split_subject_on_imported_sessions(imported: Path, tmp_path: Path
     assert train and val and test
     assert not (train & val) and not (train & test) and not (val & test)
     assert train | val | test == {f"person{i}" for i in range(7)}
+
+    # evaluate reads the imported manifest too, and breaks results down by any of its columns.
+    result = CliRunner().invoke(app, ["evaluate", str(imported), "--model", str(tmp_path / "model"), "--split", "all",
+                                      "--by-column", "source_label", "--json"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert 0.0 <= report["balanced_accuracy"] <= 1.0
+    groups = report["by_column"]["groups"]
+    assert report["by_column"]["column"] == "source_label" and set(groups) == set(wk.EMOTIONS)
+    assert sum(g["n"] for g in groups.values()) == report["n"] == 7 * 4 * 2
