@@ -44,7 +44,9 @@ def record(
     fsync: Annotated[bool, typer.Option("--fsync", help="fsync at every flush (once a second): survives power loss, not only a killed process.")] = False,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing output file.")] = False,
     view: Annotated[bool, typer.Option("--view", help="Also stream the session live into a Rerun viewer (a viewer failure never stops recording).")] = False,
-    classify: Annotated[bool, typer.Option("--classify", help="Also run the SNN live and write the emotion and behaviour channels.")] = False,
+    view_to: Annotated[str, typer.Option("--view-to", help="With --view: spawn (the native viewer), a rerun+http://HOST:PORT/proxy URL, or OUT.rrd to save the live stream.")] = "spawn",
+    classify: Annotated[bool, typer.Option("--classify", help="Also run the SNN live and write the spike, emotion and behaviour channels.")] = False,
+    model_dir: Annotated[str | None, typer.Option("--model", help="With --classify: a model directory (default: the shipped model).", show_default=False)] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the final summary as JSON on stdout.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No status line.")] = False,
 ) -> None:
@@ -63,7 +65,7 @@ def record(
     _check_output(output, overwrite=overwrite, split=split_s is not None or max_size_bytes is not None)
     layout = load_layout(layout_file) if layout_file else None
     stop = threading.Event()
-    sinks = _live_sinks(view=view, classify=classify)
+    sinks = _live_sinks(view=view, view_to=view_to, classify=classify, model_dir=model_dir, lossless_view=spec.kind == "sim" and fast)
     with _stop_on_signals(stop), _status_line(enabled=not quiet and not as_json and is_interactive()) as on_status:
         if spec.kind == "sim":
             from etouch_tools.synth import parse_script
@@ -71,13 +73,13 @@ def record(
             result = record_sim(
                 output, script=parse_script(script), seed=seed, layout=layout, realtime=not fast, duration_s=duration_s,
                 split_s=split_s, max_size_bytes=max_size_bytes, fsync=fsync, stop=stop, on_status=on_status,
-                on_frames=sinks.on_frames, on_part_open=sinks.on_part_open,
+                on_frames=sinks.on_frames, on_part_open=sinks.on_part_open, on_finish=sinks.on_finish,
             )
         else:
             recorder = LiveRecorder(
                 open_source(spec), output, source_kind=spec.kind, layout=layout, duration_s=duration_s, wait_s=wait_s,
                 split_s=split_s, max_size_bytes=max_size_bytes, fsync=fsync, stop=stop, on_status=on_status,
-                on_frames=sinks.on_frames, on_part_open=sinks.on_part_open,
+                on_frames=sinks.on_frames, on_part_open=sinks.on_part_open, on_finish=sinks.on_finish,
             )
             result = recorder.run()
     sinks.close()
@@ -113,6 +115,10 @@ class _Sinks:
         for c in self.consumers:
             c.on_part_open(writer)
 
+    def on_finish(self) -> None:
+        for c in self.consumers:
+            c.finish()
+
     def close(self) -> None:
         for c in self.consumers:
             c.close()
@@ -124,16 +130,21 @@ class _Sinks:
         return out
 
 
-def _live_sinks(*, view: bool, classify: bool) -> _Sinks:
+def _live_sinks(*, view: bool, view_to: str, classify: bool, model_dir: str | None, lossless_view: bool) -> _Sinks:
     consumers: list[Any] = []
+    classifier = None
     if classify:
         from etouch_tools.record.live import LiveClassifier
 
-        consumers.append(LiveClassifier())
+        classifier = LiveClassifier(model_dir=model_dir)
+        consumers.append(classifier)
     if view:
         from etouch_tools.record.live import LiveViewer
 
-        consumers.append(LiveViewer())
+        viewer = LiveViewer(target=view_to, with_emotion=classify, wait_when_full_s=5.0 if lossless_view else 0.0)
+        consumers.append(viewer)
+        if classifier is not None:
+            classifier.listeners.append(viewer)
     return _Sinks(consumers)
 
 

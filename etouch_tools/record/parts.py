@@ -54,6 +54,7 @@ class PartWriter:
     fsync: bool = False
     recorder_info: Callable[[], dict[str, Any]] = dict
     on_part_open: Callable[[SessionWriter], None] | None = None
+    on_finish: Callable[[], None] | None = None  # last words into the last part (e.g. the classifier's tail)
     paths: list[Path] = field(default_factory=list)
     frames_written: int = 0
     _writer: SessionWriter | None = None
@@ -127,6 +128,8 @@ class PartWriter:
             self._dirty = False
 
     def close(self) -> None:
+        if self.on_finish is not None and self._writer is not None:
+            self.on_finish()
         self._close_part()
 
     # -- parts --------------------------------------------------------------------------------

@@ -128,6 +128,7 @@ class LiveRecorder:
         on_status: Callable[[Status], None] | None = None,
         on_frames: FrameSink | None = None,
         on_part_open: Callable[[Any], None] | None = None,
+        on_finish: Callable[[], None] | None = None,
         reorder_frames: int = REORDER_FRAMES,
         session_extra: dict[str, Any] | None = None,
     ) -> None:
@@ -137,6 +138,7 @@ class LiveRecorder:
         self.split_s, self.max_size_bytes, self.fsync = split_s, max_size_bytes, fsync
         self.stop = stop or threading.Event()
         self.on_status, self.on_frames, self.on_part_open = on_status, on_frames, on_part_open
+        self.on_finish = on_finish
         self.reorder_frames = reorder_frames
         self.session_extra = session_extra or {}
         self.stats = RecorderStats()
@@ -281,7 +283,7 @@ class LiveRecorder:
         )
         self.parts = PartWriter(
             self.output, layout, session, split_s=self.split_s, max_size_bytes=self.max_size_bytes,
-            fsync=self.fsync, recorder_info=self.stats_dict, on_part_open=self.on_part_open,
+            fsync=self.fsync, recorder_info=self.stats_dict, on_part_open=self.on_part_open, on_finish=self.on_finish,
         )
 
 
@@ -316,6 +318,7 @@ def record_sim(
     on_status: Callable[[Status], None] | None = None,
     on_frames: FrameSink | None = None,
     on_part_open: Callable[[Any], None] | None = None,
+    on_finish: Callable[[], None] | None = None,
     start_time_ns: int | None = None,
 ) -> RecordResult:
     """Record a scripted synthetic session, paced in real time unless `realtime` is False."""
@@ -334,6 +337,7 @@ def record_sim(
     parts = PartWriter(
         Path(output), layout, session, split_s=split_s, max_size_bytes=max_size_bytes, fsync=fsync,
         recorder_info=lambda: {"frames_written": written["frames"], "source": "sim"}, on_part_open=on_part_open,
+        on_finish=on_finish,
     )
     started_mono = time.monotonic()
     last_status = started_mono

@@ -1,0 +1,305 @@
+"""Live consumers of a recording: the SNN classifier (`--classify`) and the Rerun viewer (`--view`).
+
+Both get every block of frames after it is written. Neither can stop the recording: an error
+disables the consumer with one warning, and the viewer runs in its own thread behind a bounded
+queue, so a slow or dead viewer costs blocks on screen, never frames in the file.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from etouch_tools import wellknown as wk
+from etouch_tools.session.model import FrameBlock, SkinLayout
+
+VIEW_QUEUE_BLOCKS = 256  # ~13 s of 50-ms blocks buffered for the viewer before blocks are skipped
+
+
+def _warn(message: str) -> None:
+    from etouch_tools.cli._app import warn
+
+    warn(message)
+
+
+class LiveClassifier:
+    """Runs the SNN on the incoming frames and writes spikes, emotion and behaviour channels.
+
+    The same pipeline as `classify` (preprocessor, windows, `model.infer`, behaviour generator),
+    fed block by block, with one window per inference so decisions come out with the data.
+    """
+
+    def __init__(self, *, model_dir: str | None = None, seed: int | None = None) -> None:
+        from etouch_tools.classify.core import ClassifyOptions, plan
+        from etouch_tools.snn import load_model
+
+        try:
+            import torch
+
+            torch.set_num_threads(1)
+        except ImportError:
+            pass
+        self.model = load_model(model_dir)
+        self.options = ClassifyOptions(seed=seed, batch_windows=1)
+        self.plan = plan(self.model, self.options)
+        self.run: Any = None
+        self.writer: Any = None
+        self.listeners: list[Any] = []  # e.g. the live viewer, told of every emotion decision
+        self.windows = 0
+        self.counts: dict[str, int] = {}
+        self.failed: str | None = None
+
+    def on_part_open(self, writer: Any) -> None:
+        self.writer = writer
+        if self.failed:
+            return
+        try:
+            if self.run is None:
+                self._start(writer.layout)
+            writer.write_metadata(wk.METADATA_PROVENANCE, self._provenance())
+            writer.write_attachment("model_card.json", bytes(self.model.card_bytes), media_type="application/json",
+                                    log_time_ns=time.time_ns())
+        except Exception as exc:  # noqa: BLE001 - never stops the recording
+            self._fail(exc)
+
+    def _start(self, layout: SkinLayout) -> None:
+        from etouch_tools.classify.core import _Run
+
+        prep = self.model.preprocessor(layout)
+        for note in prep.notes:
+            _warn(f"--classify: {note}")
+        self.run = _Run(self.model, self.plan, self.options, prep, reader=None, progress=None)
+
+    def _provenance(self) -> dict[str, Any]:
+        from etouch_tools import __version__
+
+        p = self.plan
+        return {
+            "model_id": self.model.model_id, "model_sha256": self.model.weights_sha256, "encoder_seed": p.seed,
+            "window_s": p.window_ns / 1e9, "hop_s": p.hop_ns / 1e9, "window_steps": p.window_steps,
+            "hop_steps": p.hop_steps, "step_ns": p.step_ns, "tool": "etouch-tools record --classify",
+            "tool_version": __version__, "preprocessing_notes": list(self.run.prep.notes) if self.run else [],
+        }
+
+    def on_frames(self, block: FrameBlock) -> None:
+        if self.failed or self.run is None or self.writer is None:
+            return
+        try:
+            feats, ends = self.run.prep.features(block)
+            for batch in self.run.windower.push(feats, ends):
+                self._write(batch)
+        except Exception as exc:  # noqa: BLE001
+            self._fail(exc)
+
+    def _write(self, batch: Any) -> None:
+        decided = len(self.run.class_ids)
+        emotions = []
+        for msg in self.run._infer(batch):
+            self.writer.write_raw(msg.topic, msg.data, log_time_ns=msg.log_time_ns)
+            if msg.topic == wk.TOPIC_EMOTION:
+                emotions.append(msg)
+        for msg, class_id in zip(emotions, self.run.class_ids[decided:]):
+            name = self.run._class_names[class_id]
+            self.windows += 1
+            self.counts[name] = self.counts.get(name, 0) + 1
+            for listener in self.listeners:
+                listener.on_emotion(msg.log_time_ns, name, msg.data)
+
+    def _fail(self, exc: Exception) -> None:
+        self.failed = f"{type(exc).__name__}: {exc}"
+        _warn(f"--classify stopped ({self.failed}); recording goes on without emotion channels")
+
+    def finish(self) -> None:
+        """The tail, as `classify` does it: the preprocessor's last step, then the last windows."""
+        if self.failed or self.run is None or self.writer is None:
+            return
+        try:
+            feats, ends = self.run.prep.flush()
+            for batch in self.run.windower.push(feats, ends):
+                self._write(batch)
+            for batch in self.run.windower.finish():
+                self._write(batch)
+        except Exception as exc:  # noqa: BLE001
+            self._fail(exc)
+
+    def close(self) -> None:
+        pass
+
+    def summary(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"classified_windows": self.windows, "emotion_windows_by_class": dict(self.counts)}
+        if self.failed:
+            out["classify_error"] = self.failed
+        return out
+
+
+class LiveViewer:
+    """Streams frames (and live emotion estimates) into Rerun.
+
+    `target`: "spawn" (start or reuse the native viewer), a `rerun+http://...` URL of a running
+    viewer, or a path ending in `.rrd` to save the live stream to.
+    """
+
+    def __init__(self, *, target: str = "spawn", with_emotion: bool = False, wait_when_full_s: float = 0.0) -> None:
+        """`wait_when_full_s` > 0 (simulator with --fast only: no device is waiting) makes a full
+        queue wait that long before a block is skipped."""
+        self.target, self.with_emotion = target, with_emotion
+        self.wait_when_full_s = wait_when_full_s
+        self._queue: queue.Queue = queue.Queue(maxsize=VIEW_QUEUE_BLOCKS)
+        self._thread = threading.Thread(target=self._work, name="etouch-live-viewer", daemon=True)
+        self.layout: SkinLayout | None = None
+        self.blocks_sent = 0
+        self.blocks_skipped = 0
+        self.failed: str | None = None
+        self._start_ns: int | None = None
+        self._frames = 0
+        self._thread.start()
+
+    # -- called by the recorder (never blocks) -------------------------------------------------
+
+    def on_part_open(self, writer: Any) -> None:
+        self.layout = writer.layout
+
+    def on_frames(self, block: FrameBlock) -> None:
+        self._put(("frames", block))
+
+    def on_emotion(self, log_time_ns: int, class_name: str, data: bytes) -> None:
+        self._put(("emotion", (log_time_ns, class_name, data)))
+
+    def _put(self, item: Any) -> None:
+        if self.failed:
+            return
+        try:
+            if self.wait_when_full_s > 0:
+                self._queue.put(item, timeout=self.wait_when_full_s)
+            else:
+                self._queue.put_nowait(item)
+        except queue.Full:
+            self.blocks_skipped += 1
+
+    def finish(self) -> None:
+        pass
+
+    def close(self) -> None:
+        self._queue.put(None)
+        self._thread.join(timeout=30)
+
+    def summary(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"view_blocks_sent": self.blocks_sent, "view_blocks_skipped": self.blocks_skipped}
+        if self.failed:
+            out["view_error"] = self.failed
+        return out
+
+    # -- the viewer thread ---------------------------------------------------------------------
+
+    def _work(self) -> None:
+        rec = None
+        while True:
+            item = self._queue.get()
+            if item is None:
+                break
+            if self.failed:
+                continue
+            try:
+                if rec is None:
+                    rec = self._connect()
+                kind, payload = item
+                if kind == "frames":
+                    self._send_frames(rec, payload)
+                else:
+                    self._send_emotion(rec, *payload)
+                self.blocks_sent += 1
+            except Exception as exc:  # noqa: BLE001 - a viewer failure never stops the recording
+                self.failed = f"{type(exc).__name__}: {exc}"
+                _warn(f"--view stopped ({self.failed}); recording goes on")
+        if rec is not None:
+            try:
+                rec.flush(timeout_sec=1.0)  # a viewer that is not there must not hold up the end
+            except Exception:  # noqa: BLE001
+                pass
+            try:
+                rec.disconnect()
+            except Exception:  # noqa: BLE001
+                pass
+
+    def _connect(self) -> Any:
+        import rerun as rr
+
+        from etouch_tools.view import entities as ent
+        from etouch_tools.view.blueprint import build_blueprint
+
+        layout = self.layout
+        views = {
+            "frames": True,
+            "temperature": layout is None or layout.temperature_count > 0,
+            "electrostatic": layout is None or layout.electrostatic_count > 0,
+            "emotion": self.with_emotion,
+        }
+        rec = rr.RecordingStream(ent.APP_ID, recording_id=str(uuid.uuid4()))
+        blueprint = build_blueprint(views)
+        if self.target == "spawn":
+            rec.spawn(default_blueprint=blueprint)
+        elif self.target.endswith(".rrd"):
+            rec.save(Path(self.target), default_blueprint=blueprint)
+        else:
+            rec.connect_grpc(self.target, default_blueprint=blueprint)
+        rec.send_recording_name("live recording")
+        if self.with_emotion:
+            names = list(wk.EMOTIONS)
+            colors = np.array([ent.EMOTION_COLORS.get(n, ent.OTHER_COLOR) for n in names], dtype=np.uint32)
+            rec.log(ent.PROBABILITIES, rr.SeriesLines(names=names, colors=colors, widths=[2.0] * len(names)), static=True)
+        return rec
+
+    def _indexes(self, times_ns: np.ndarray, frames: np.ndarray | None) -> list[Any]:
+        import rerun as rr
+
+        from etouch_tools.view import entities as ent
+
+        rel = (np.asarray(times_ns, np.int64) - (self._start_ns or 0)).astype("timedelta64[ns]")
+        cols = [rr.TimeColumn(ent.TIMELINE_TIME, duration=rel)]
+        if frames is not None:
+            cols.append(rr.TimeColumn(ent.TIMELINE_FRAME, sequence=frames))
+        return cols
+
+    def _send_frames(self, rec: Any, block: FrameBlock) -> None:
+        import rerun as rr
+
+        from etouch_tools.view import entities as ent
+
+        n = len(block)
+        if self._start_ns is None:
+            self._start_ns = int(block.log_time_ns[0])
+            fmt = rr.components.ImageFormat(width=block.cols, height=block.rows, channel_datatype="F32")
+            top = self.layout.pressure_full_scale if self.layout and self.layout.pressure_full_scale > 0 else 100.0
+            rec.log(ent.PRESSURE, rr.DepthImage.from_fields(format=fmt, colormap=ent.PRESSURE_COLORMAP, meter=1.0,
+                                                            depth_range=[0.0, top]), static=True)
+            for entity, names in ((ent.TEMPERATURE, self.layout.temperature_names if self.layout else ()),
+                                  (ent.ELECTROSTATIC, self.layout.electrostatic_names if self.layout else ())):
+                if names:
+                    rec.log(entity, rr.SeriesLines(names=list(names), widths=[1.0] * len(names)), static=True)
+        frames = np.arange(self._frames, self._frames + n, dtype=np.int64)
+        self._frames += n
+        idx = self._indexes(block.log_time_ns, frames)
+        pressure = np.ascontiguousarray(block.pressure_kpa, dtype=np.float32).reshape(n, -1)
+        rec.send_columns(ent.PRESSURE, indexes=idx, columns=rr.DepthImage.columns(buffer=pressure.view(np.uint8)))
+        if block.temperature_c.shape[1]:
+            rec.send_columns(ent.TEMPERATURE, indexes=idx, columns=rr.Scalars.columns(scalars=block.temperature_c))
+        if block.electrostatic.shape[1]:
+            rec.send_columns(ent.ELECTROSTATIC, indexes=idx, columns=rr.Scalars.columns(scalars=block.electrostatic))
+
+    def _send_emotion(self, rec: Any, log_time_ns: int, class_name: str, data: bytes) -> None:
+        import rerun as rr
+
+        from etouch_tools.session import codec
+        from etouch_tools.view import entities as ent
+
+        msg = codec.decode(wk.MSG_EMOTION_ESTIMATE, data)
+        idx = self._indexes(np.array([log_time_ns], np.int64), None)
+        rec.send_columns(ent.EMOTION, indexes=idx, columns=rr.StateChange.columns(state=[class_name]))
+        rec.send_columns(ent.PROBABILITIES, indexes=idx,
+                         columns=rr.Scalars.columns(scalars=np.asarray(msg.probabilities, np.float64)[None, :]))

@@ -1,0 +1,103 @@
+"""`record --classify` (the SNN live) and `record --view` (Rerun live): same results as offline,
+and a viewer failure never stops the recording."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from etouch_tools import wellknown as wk
+from etouch_tools.cli import app
+from etouch_tools.session.model import SkinLayout
+from etouch_tools.session.reader import SessionReader
+from tests.test_live_udp import CLI, ENV, finish, free_udp_port, run_emulator, start_recorder, wait_until_bound
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory) -> Path:
+    """A real model directory with seeded random weights (the mechanics need no trained net)."""
+    from etouch_tools.snn.features import Normalisation, Preprocessor
+    from etouch_tools.snn.lif import BETA, THRESHOLD, quantise
+    from etouch_tools.snn.model import save_model
+    from etouch_tools.synth import synthesize_session
+
+    rng = np.random.default_rng(11)
+    block, _ = synthesize_session("neutral:5,stress:5", seed=1)
+    raw, _ = Preprocessor(SkinLayout.canonical(), 125_000_000, 25, None).raw_features(block)
+    card = {
+        "model_id": "", "class_names": list(wk.EMOTIONS), "step_ns": 125_000_000, "sub_steps": 25,
+        "steps_per_window": 40, "encoder": {"seed": 7}, "architecture": {"beta": BETA, "threshold": THRESHOLD},
+        "normalisation": Normalisation.fit([raw]).to_json(),
+    }
+    arrays = {
+        "fc1.weight": quantise(rng.normal(0, 0.4, (128, 192))), "fc1.bias": quantise(rng.normal(0.05, 0.05, 128)),
+        "fc2.weight": quantise(rng.normal(0, 0.6, (4, 128))), "fc2.bias": quantise(np.full(4, 0.1)),
+    }
+    out = tmp_path_factory.mktemp("model") / "random_model"
+    save_model(out, arrays, card)
+    return out
+
+
+def raw(path: Path, topic: str) -> list[tuple[int, bytes]]:
+    with SessionReader(path) as r:
+        return [(m.log_time_ns, bytes(m.data)) for m in r.iter_raw([topic])]
+
+
+def test_live_classify_equals_offline_classify_bit_for_bit(tmp_path, model_dir) -> None:
+    live = tmp_path / "live.mcap"
+    res = runner.invoke(app, ["record", "--source", "sim", "--script", "neutral:6,stress:6,comfort:6.3", "--fast",
+                              "--seed", "2", "--classify", "--model", str(model_dir), "-o", str(live), "--json"])
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    offline = tmp_path / "offline.mcap"
+    res = runner.invoke(app, ["classify", str(live), "--model", str(model_dir), "-o", str(offline)])
+    assert res.exit_code == 0, res.output
+    for topic in wk.ANNOTATED_TOPICS:
+        ours, theirs = raw(live, topic), raw(offline, topic)
+        assert len(ours) == 11 and ours == theirs, topic
+    assert summary["classified_windows"] == 11
+    with SessionReader(live) as r:
+        assert r.metadata()[wk.METADATA_PROVENANCE]["tool"] == "etouch-tools record --classify"
+        assert "model_card.json" in r.attachments()
+
+
+def test_live_view_saves_every_frame_and_udp_classify_writes_channels(tmp_path, model_dir) -> None:
+    from tests.view_sessions import rrd_column
+
+    port, out, rrd = free_udp_port(), tmp_path / "udp.mcap", tmp_path / "live.rrd"
+    rec = start_recorder(out, f"udp://127.0.0.1:{port}", "--duration", "7", "--classify", "--model", str(model_dir),
+                         "--view", "--view-to", str(rrd))
+    wait_until_bound(port, rec)
+    em = run_emulator("--udp", f"127.0.0.1:{port}", "--duration", "6", "--report-json", str(tmp_path / "em.json"))
+    code, summary, err = finish(rec)
+    assert code == 0, err
+    assert summary["frames"] == em["frames_acquired"] == 1200
+    with SessionReader(out) as r:
+        counts = {t: n for t, (_type, n) in r.channels().items()}
+    assert counts[wk.TOPIC_EMOTION] == counts[wk.TOPIC_BEHAVIOUR] == summary["classified_windows"] >= 1
+    times, frames, pressure = rrd_column(rrd, "/skin/pressure", "DepthImage:buffer")
+    assert len(times) == 1200 and (frames == np.arange(1200)).all()
+    _t, _f, probs = rrd_column(rrd, "/emotion/probabilities", "Scalars:scalars")
+    assert len(probs) == summary["classified_windows"]
+
+
+@pytest.mark.parametrize("target", ["rerun+http://127.0.0.1:9/proxy", "/nonexistent-dir/sub/live.rrd"])
+def test_a_failing_viewer_never_stops_the_recording(tmp_path, target) -> None:
+    port, out = free_udp_port(), tmp_path / "v.mcap"
+    rec = start_recorder(out, f"udp://127.0.0.1:{port}", "--duration", "2.5", "--view", "--view-to", target)
+    wait_until_bound(port, rec)
+    em = run_emulator("--udp", f"127.0.0.1:{port}", "--duration", "2", "--report-json", str(tmp_path / "em.json"))
+    code, summary, err = finish(rec)
+    assert code == 0, err
+    assert summary["frames"] == em["frames_acquired"] == 400
+    with SessionReader(out) as r:
+        assert not r.truncated and len(r.read_frames()) == 400
+    if target.endswith(".rrd"):
+        assert "view_error" in summary and "--view stopped" in err
