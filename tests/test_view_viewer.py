@@ -76,3 +76,39 @@ def test_the_paint_check_fails_on_empty_views(viewer, tmp_path):
     _, shots = viewer.shots(time_s=2.0, names=sample)
     assert {s.name for s in shots} == sample
     assert [s.name for s in shots if painted(s)] == []
+
+
+@pytest.mark.slow
+def test_serve_web_serves_the_page_and_the_recording(viewer, tmp_path):
+    """A real `view --serve-web` process: the web page answers and a viewer receives the recording."""
+    import os
+    import subprocess
+    import sys
+    import time
+    import urllib.request
+
+    from etouch_tools.view.screenshot import free_port
+
+    path = tmp_path / "served.etouch.mcap"
+    write_view_session(path, segments=(("affection", 1.0),), seed=2)
+    web_port, grpc_port = free_port(), free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "etouch_tools", "view", str(path), "--serve-web", "--web-port", str(web_port),
+         "--grpc-port", str(grpc_port)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, "DISPLAY": ""},
+    )
+    try:
+        lines = []
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not any(line.startswith("gRPC:") for line in lines):
+            lines.append(proc.stdout.readline())
+            assert proc.poll() is None, "".join(lines)
+        assert any(line.startswith("web viewer: http://localhost:") for line in lines), "".join(lines)
+        with urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=10) as page:
+            assert page.status == 200 and b"<html" in page.read().lower()
+        viewer.client.open(f"rerun+http://127.0.0.1:{grpc_port}/proxy")
+        state = viewer.wait_for_recording(recording_id_for(path, path.stem))
+        assert {v.name for v in state.views} >= {"Pressure (kPa)", "Emotion: truth, estimate, gesture"}
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)

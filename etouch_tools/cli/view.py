@@ -32,6 +32,7 @@ def view(
     ] = None,
     serve_web: Annotated[bool, typer.Option("--serve-web", help="Serve a web viewer on this machine until Ctrl-C.")] = False,
     web_port: Annotated[int, typer.Option("--web-port", help="Port of the web viewer page (with --serve-web).")] = 9090,
+    grpc_port: Annotated[int, typer.Option("--grpc-port", help="Port of the gRPC server the web viewer reads (with --serve-web).")] = 9876,
     frames_per_block: Annotated[
         int, typer.Option("--frames-per-block", min=1, help="Frames read and logged at a time; bounds memory.")
     ] = 4096,
@@ -56,7 +57,7 @@ def view(
     targets = _save_targets(files, save) if (save is not None or not (spawn or connect or serve_web)) else {}
 
     code = 0
-    sink = _LiveSink(spawn=spawn, url=connect, serve=serve_web)
+    sink = _LiveSink(spawn=spawn, url=connect, serve=serve_web, grpc_port=grpc_port)
     streams: list[Any] = []  # served recordings stay open while the server runs
     for path in files:
         try:
@@ -66,7 +67,7 @@ def view(
                 report = _with_progress(
                     path, lambda cb, p=path: view_session(p, sink, frames_per_block=frames_per_block, on_frames=cb, keep_open=serve_web)
                 )
-                streams.append(getattr(report, "stream", None))
+                streams.append(report.stream)
         except EtouchError as exc:
             err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
             code = EXIT_BAD_INPUT
@@ -115,14 +116,14 @@ def _stem(path: Path) -> str:
 class _LiveSink:
     """connect(rec, blueprint) for a live viewer; with --serve-web the first file starts the server."""
 
-    def __init__(self, *, spawn: bool, url: str | None, serve: bool) -> None:
-        self.spawn, self.url, self.serve = spawn, url, serve
+    def __init__(self, *, spawn: bool, url: str | None, serve: bool, grpc_port: int) -> None:
+        self.spawn, self.url, self.serve, self.grpc_port = spawn, url, serve, grpc_port
 
     def __call__(self, rec: Any, blueprint: Any) -> None:
         if self.spawn:
             rec.spawn(default_blueprint=blueprint)
         elif self.serve and self.url is None:
-            self.url = rec.serve_grpc(default_blueprint=blueprint)
+            self.url = rec.serve_grpc(grpc_port=self.grpc_port, default_blueprint=blueprint)
         else:
             rec.connect_grpc(self.url, default_blueprint=blueprint)
 
@@ -165,11 +166,14 @@ def _print_report(report: Any) -> None:
         console.print(f"  open it with: rerun {report.out_path}", highlight=False, soft_wrap=True)
 
 
-def _serve_forever(grpc_url: str | None, web_port: int) -> None:
+def _serve_forever(grpc_url: str, web_port: int) -> None:
+    from urllib.parse import quote
+
     import rerun as rr
 
     rr.serve_web_viewer(web_port=web_port, open_browser=_has_display(), connect_to=grpc_url)
-    console.print(f"web viewer: http://localhost:{web_port}/?url={grpc_url}  (Ctrl-C to stop)", highlight=False)
+    console.print(f"web viewer: http://localhost:{web_port}/?url={quote(grpc_url, safe='')}", highlight=False, soft_wrap=True)
+    console.print(f"gRPC: {grpc_url} (rerun --connect {grpc_url}); Ctrl-C to stop", highlight=False, soft_wrap=True)
     try:
         while True:
             time.sleep(3600)

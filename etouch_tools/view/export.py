@@ -52,6 +52,7 @@ class ViewReport:
     missing: list[str] = field(default_factory=list)  # topics the view would show but the file lacks
     notes: list[str] = field(default_factory=list)
     out_path: Path | None = None
+    stream: Any = field(default=None, repr=False)  # the open RecordingStream, with keep_open
 
     def missing_line(self) -> str | None:
         """One line naming what the file lacks, or None when it has everything the view shows."""
@@ -108,7 +109,7 @@ def view_session(
     """Log one session file to a new RecordingStream; `connect(rec, blueprint)` picks the sink.
 
     Returns the report; with keep_open the stream is flushed but not disconnected (for a server
-    that must keep serving it) and is available as `report.stream`.
+    that must keep serving it) and is returned as `report.stream`.
     """
     import rerun as rr
 
@@ -130,7 +131,7 @@ def view_session(
             if not keep_open:
                 rec.disconnect()
         if keep_open:
-            report.stream = rec  # type: ignore[attr-defined]
+            report.stream = rec
         return report
 
 
