@@ -37,12 +37,14 @@ def view(
         int, typer.Option("--frames-per-block", min=1, help="Frames read and logged at a time; bounds memory.")
     ] = 4096,
 ) -> None:
-    """Show sessions in the Rerun viewer: pressure heat map, temperature and electrostatic plots, spike
-    rasters, emotion lanes beside the truth, probabilities, behaviour commands and a decision log.
+    """Show sessions in the Rerun viewer, laid out and ready to read.
 
-    Without a flag the native viewer is spawned when a display is available; otherwise each file is
-    saved as NAME.rrd beside it. Exit code 1 when a file cannot be read, 3 when a file is truncated.
-    """
+    Views: pressure heat map, temperature and electrostatic plots, input and hidden spike rasters, emotion lanes beside the truth, class probabilities, behaviour step plots and a decision log.
+
+    Without a flag the native viewer is spawned when there is a display; otherwise each file is saved as NAME.rrd beside it.
+
+    Exit code 1 when a file cannot be read (the others are still shown), 2 for conflicting options, 3 when a file is truncated.
+    """  # noqa: E501 - typer keeps line breaks: one line per paragraph
     from etouch_tools.view import export_rrd, view_session
 
     modes = [m for m, on in (("--save", save is not None), ("--spawn", spawn), ("--connect", connect), ("--serve-web", serve_web)) if on]

@@ -63,7 +63,8 @@ class ViewReport:
         if wk.TOPIC_FRAME in self.missing:
             parts.append(f"no tactile frames ({wk.TOPIC_FRAME})")
         if len(annotated) == len(wk.ANNOTATED_TOPICS):
-            parts.append(f"no annotated channels ({', '.join(annotated)}); run `etouch-tools classify {self.path}`")
+            hint = "" if wk.TOPIC_FRAME in self.missing else f"; run `etouch-tools classify {self.path}`"
+            parts.append(f"no annotated channels ({', '.join(annotated)}){hint}")
         elif annotated:
             parts.append("missing " + ", ".join(f"{_ANNOTATED_WHAT[t]} ({t})" for t in annotated))
         return f"{self.path}: " + "; ".join(parts)
