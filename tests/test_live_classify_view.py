@@ -4,7 +4,6 @@ and a viewer failure never stops the recording."""
 from __future__ import annotations
 
 import json
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +14,7 @@ from etouch_tools import wellknown as wk
 from etouch_tools.cli import app
 from etouch_tools.session.model import SkinLayout
 from etouch_tools.session.reader import SessionReader
-from tests.test_live_udp import CLI, ENV, finish, free_udp_port, run_emulator, start_recorder, wait_until_bound
+from tests.test_live_udp import finish, free_udp_port, run_emulator, start_recorder, wait_until_bound
 
 runner = CliRunner()
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from etouch_tools.record.emulate import device_layout, frame_source
+from etouch_tools.record.emulate import frame_source
 from etouch_tools.session.reader import SessionReader
 
 CLI = [sys.executable, "-m", "etouch_tools"]
@@ -135,7 +135,7 @@ def test_sigkill_then_recover_loses_at_most_about_a_second(tmp_path) -> None:
     emulator = subprocess.Popen([*CLI, "emulate", "--udp", f"127.0.0.1:{port}", "--duration", "8"], stderr=subprocess.DEVNULL, env=ENV)
     try:
         deadline = time.monotonic() + 30
-        while (not out.exists() or out.stat().st_size < 200_000) and time.monotonic() < deadline:
+        while (not out.exists() or out.stat().st_size < 120_000) and time.monotonic() < deadline:
             time.sleep(0.1)  # until a few seconds are on disk
         time.sleep(0.7)  # kill between flushes
         killed_ns = time.time_ns()

@@ -79,16 +79,12 @@ def emulate(
             link = str(serial_device)
     emulator = Emulator(send, layout=layout, duration_s=duration_s, seed=seed, faults=faults, encode=encode,
                         script=script, loop_s=loop_s, first_sequence=first_sequence, damage_fn=damage_fn)
-    import threading
-
     err_console.print(f"streaming {rows}x{cols} at {rate_hz:g} Hz for {duration_s:g} s to {link}", highlight=False)
-    stop = threading.Event()
     if delay_s:
         time.sleep(delay_s)
     try:
         report = emulator.run()
-    except KeyboardInterrupt:
-        stop.set()
+    except KeyboardInterrupt:  # Ctrl-C: report what was sent so far
         report = emulator.report
     finally:
         for close in closers:

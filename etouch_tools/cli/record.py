@@ -84,8 +84,10 @@ def record(
             result = recorder.run()
     sinks.close()
     _report(result, as_json=as_json, sinks=sinks)
+    if not result.paths and result.interrupted:
+        fail("interrupted before the first frame; nothing was written", code=EXIT_INTERRUPTED)
     if not result.paths:
-        fail("interrupted before the first frame; nothing was written", code=EXIT_INTERRUPTED) if result.interrupted else fail("no frames were recorded")
+        fail(f"no frames were recorded from {source}")
     if result.frames_lost:
         raise typer.Exit(EXIT_DATA_LOST)
 

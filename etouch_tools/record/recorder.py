@@ -149,6 +149,7 @@ class LiveRecorder:
         self._resets_seen = 0
         self._anchor: tuple[int, int] | None = None  # (host ns, device us)
         self._first_log_ns: int | None = None
+        self._last_log_ns = 0
         self._end_log_ns: int | None = None
         self._first_mono: float | None = None
         self._done = False
@@ -214,9 +215,9 @@ class LiveRecorder:
         )
 
     def _recorded_s(self) -> float:
-        if self.parts is None or self._first_log_ns is None:
+        if self.parts is None or self._first_log_ns is None or not self._last_log_ns:
             return 0.0
-        return (self._last_log_ns - self._first_log_ns) / 1e9 if hasattr(self, "_last_log_ns") else 0.0
+        return (self._last_log_ns - self._first_log_ns) / 1e9
 
     # -- frames -------------------------------------------------------------------------------
 
@@ -272,7 +273,7 @@ class LiveRecorder:
         block = frames_to_block([(log_ns, f) for _, _, log_ns, f in items])
         self.parts.write_frames(block)  # type: ignore[union-attr]
         self.stats.frames_written += len(block)
-        self._last_log_ns = max(getattr(self, "_last_log_ns", 0), int(block.log_time_ns.max()))
+        self._last_log_ns = max(self._last_log_ns, int(block.log_time_ns.max()))
         if self.on_frames is not None:
             self.on_frames(block)
 
