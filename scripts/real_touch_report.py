@@ -292,6 +292,29 @@ def fold_manifest(fold_dir: Path, sessions: list[Session], train_idx: np.ndarray
     write_manifest(fold_dir / "manifest.csv", rows, ["file", "label", "subject", "split", "gesture"])
 
 
+def evaluate_baseline_predictions(imported: Path, folds, y: np.ndarray) -> np.ndarray:
+    """The baseline `evaluate` prints (etouch_tools.snn.metrics: mean/peak pressure, contact area,
+    contact duration on train's default steps), fitted per fold on the other dates."""
+    from etouch_tools.snn import Normalisation, metrics
+    from etouch_tools.snn.dataset import load_dataset
+    from etouch_tools.snn.training import TrainConfig
+
+    cfg = TrainConfig()
+    ds = load_dataset(imported, step_ns=cfg.step_ns, sub_steps=cfg.sub_steps)
+    if len(ds.items) != len(y) or ds.skipped:
+        raise SystemExit(f"{imported}: load_dataset skipped sessions: {ds.skipped[:1]}")
+    pred = np.zeros_like(y)
+    for _, train_idx, test_idx in folds:
+        norm = Normalisation.fit([ds.items[i].raw for i in train_idx])
+
+        def feats(idx):
+            return np.stack([metrics.summary_features(ds.items[i].raw, step_s=cfg.step_ns / 1e9,
+                                                      floor_kpa=norm.pressure_floor_kpa) for i in idx])
+
+        pred[test_idx] = metrics.LogisticBaseline().fit(feats(train_idx), y[train_idx]).predict(feats(test_idx))
+    return pred
+
+
 def capture_duration_s(s: Session) -> float:
     t = s.block.log_time_ns
     period = np.median(np.diff(t)) if len(t) > 1 else 0
@@ -397,7 +420,9 @@ def render(results: dict, sessions: list[Session], args: argparse.Namespace) -> 
     models_zs = [r for r in zero if r["name"].startswith("shipped model")]
     primary = models_zs[0]  # as `import` writes the data by default
     grouped = results["grouped"]
-    base, trained = grouped[0], grouped[1:]
+    baselines = [r for r in grouped if "baseline" in r["name"]]
+    trained = [r for r in grouped if "baseline" not in r["name"]]
+    base = baselines[0]
     y = np.array([s.y for s in sessions])
     f = results["facts"]
     n_dates = len(dates)
@@ -437,7 +462,7 @@ def render(results: dict, sessions: list[Session], args: argparse.Namespace) -> 
         bold = "**" if r is primary else ""
         out.append(f"| zero-shot | {r['name']} | {bold}{_fmt(r)}{bold} | {r['accuracy']:.2f} | {CHANCE:.2f} |")
     for r in grouped:
-        bold = "**" if r is not base else ""
+        bold = "**" if r in trained else ""
         out.append(f"| dates held out | {r['name']} | {bold}{_fmt(r)}{bold} | {r['accuracy']:.2f} | {CHANCE:.2f} |")
     out += ["", "Per held-out date (balanced accuracy over that date's captures; some dates lack some classes):", ""]
     out.append("| held-out date | captures | " + " | ".join(r["name"] for r in grouped) + " |")
@@ -464,9 +489,10 @@ def render(results: dict, sessions: list[Session], args: argparse.Namespace) -> 
                f"{_verdict_vs_chance(r)}" for r in models_zs]
     line = "**Against the targets.** Zero-shot, " + "; ".join(targets) + ". "
     for r in trained:
-        verdict = "at least as good as" if r["balanced_accuracy"] >= base["balanced_accuracy"] else "worse than"
-        line += (f"With dates held out, {r['name']} scores {r['balanced_accuracy']:.2f}: {verdict} the summary-feature "
-                 f"baseline ({base['balanced_accuracy']:.2f}) under the same split. ")
+        versus = [f"{'at least as good as' if r['balanced_accuracy'] >= b['balanced_accuracy'] else 'worse than'} "
+                  f"the {b['name']} ({b['balanced_accuracy']:.2f})" for b in baselines]
+        line += (f"With dates held out, the {r['name']} scores {r['balanced_accuracy']:.2f}: "
+                 + " and ".join(versus) + ", under the same split. ")
     out += ["", line.strip()]
     out += ["", "**What the gesture -> emotion mapping assumes.** The source labels are gestures, not emotions. "
             "The map (`label_map.json`, fixed from the social-touch literature before any scoring) is: "
@@ -557,7 +583,9 @@ def main(argv: list[str] | None = None) -> int:
         for held_out, train_idx, test_idx in folds:
             base_pred[test_idx] = LogisticBaseline().fit(raw_x[train_idx], y[train_idx]).predict(raw_x[test_idx])
             fold_rows.append({"held_out": held_out, "n_train": len(train_idx), "n_test": len(test_idx)})
-        grouped = [scored("summary-feature baseline", y, base_pred, seed=args.seed)]
+        grouped = [scored(f"summary-feature baseline ({len(SUMMARY_NAMES)} features)", y, base_pred, seed=args.seed),
+                   scored("`evaluate`'s summary-feature baseline (4 features)", y,
+                          evaluate_baseline_predictions(work / "imported-full-scale", folds, y), seed=args.seed)]
         grouped += train_grouped(work, variants["full-scale"][1], folds, y, args=args)
         results["grouped"] = grouped
         results["folds"] = fold_rows
