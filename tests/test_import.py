@@ -238,6 +238,19 @@ def test_bad_captures_one_line_each_rest_imported(tmp_path: Path) -> None:
     assert not list((tmp_path / "out" / "sessions").glob("*.part"))
 
 
+def test_malformed_manifest_row_is_one_problem(tmp_path: Path) -> None:
+    src = tmp_path / "src"
+    save_npz(src / "a.npz")
+    save_npz(src / "b.npz", seed=1)
+    (src / "manifest.csv").write_text("file,label,subject\na.npz,neutral,x\n\nbroken.npz,neutral\nb.npz,stress,y\nb.npz,stress,y\n")
+    report = import_dataset(src, tmp_path / "out")
+    assert report.imported == 2
+    assert report.problems == [
+        f"{src / 'manifest.csv'}: line 4 has a different number of cells than the header",
+        f"{src / 'manifest.csv'}: line 6: b.npz is listed twice; imported once",
+    ]
+
+
 def test_missing_manifest_and_missing_columns(tmp_path: Path) -> None:
     (tmp_path / "src").mkdir()
     result = runner.invoke(app, ["import", str(tmp_path / "src"), "-o", str(tmp_path / "out")])

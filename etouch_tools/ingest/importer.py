@@ -98,21 +98,23 @@ def import_dataset(
     for name, value in (("--rate-hz", options.rate_hz), ("--pressure-full-scale", options.pressure_full_scale)):
         if value is not None and not (np.isfinite(value) and value > 0):
             raise InvalidDataError(f"{name} must be a positive number; got {value}")
-    columns, rows = read_manifest(dataset_dir / MANIFEST_NAME)
+    manifest_problems: list[str] = []
+    lines: list[int] = []
+    columns, rows = read_manifest(dataset_dir / MANIFEST_NAME, problems=manifest_problems, lines=lines)
     map_path = find_label_map(dataset_dir, label_map)
     labels = LabelMap.load(map_path) if map_path else LabelMap()
     if out_dir.resolve() == dataset_dir.resolve():
         raise InvalidDataError(f"{out_dir}: the output directory is the dataset itself; choose another")
     (out_dir / SESSIONS_DIR).mkdir(parents=True, exist_ok=True)
 
-    report = ImportReport(str(dataset_dir), str(out_dir), label_map_path=str(map_path or ""))
+    report = ImportReport(str(dataset_dir), str(out_dir), label_map_path=str(map_path or ""), problems=manifest_problems)
     out_rows: list[dict[str, str]] = []
     used_names: set[str] = set()
     seen_files: set[str] = set()
     for index, row in enumerate(rows):
         if on_capture:
             on_capture(index, len(rows))
-        where = f"{dataset_dir / MANIFEST_NAME}: line {index + 2}"
+        where = f"{dataset_dir / MANIFEST_NAME}: line {lines[index]}"
         name = row["file"]
         if not name:
             report.problems.append(f"{where}: empty file name")

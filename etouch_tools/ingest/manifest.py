@@ -17,8 +17,12 @@ REQUIRED_COLUMNS = ("file", "label", "subject")
 STANDARD_COLUMNS = ("file", "label", "subject", "seed", "split")
 
 
-def read_manifest(path: Path | str) -> tuple[list[str], list[dict[str, str]]]:
-    """(column names, one dict per row). Raises InvalidDataError for a missing or malformed file."""
+def read_manifest(
+    path: Path | str, *, problems: list[str] | None = None, lines: list[int] | None = None
+) -> tuple[list[str], list[dict[str, str]]]:
+    """(column names, one dict per row). Raises InvalidDataError for a missing or malformed file;
+    with `problems`, a row with the wrong number of cells is one line there and is skipped.
+    `lines` receives the file line number of each row returned."""
     path = Path(path)
     try:
         with path.open(newline="", encoding="utf-8-sig") as f:
@@ -26,10 +30,17 @@ def read_manifest(path: Path | str) -> tuple[list[str], list[dict[str, str]]]:
             columns = [c.strip() for c in reader.fieldnames or []]
             reader.fieldnames = columns
             rows = []
-            for line, row in enumerate(reader, start=2):
+            for row in reader:
+                line = reader.line_num
                 if None in row or any(v is None for v in row.values()):
-                    raise InvalidDataError(f"{path}: line {line} has a different number of columns than the header")
+                    message = f"{path}: line {line} has a different number of cells than the header"
+                    if problems is None:
+                        raise InvalidDataError(message)
+                    problems.append(message)
+                    continue
                 rows.append({k: v.strip() for k, v in row.items()})
+                if lines is not None:
+                    lines.append(line)
     except FileNotFoundError:
         raise InvalidDataError(f"{path}: no manifest (expected a manifest.csv with columns file,label,subject)") from None
     except (UnicodeDecodeError, csv.Error) as exc:
