@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from etouch_tools.errors import ModelError
-from etouch_tools.snn import lif
+from etouch_tools.snn import lif, lif_numba
 from etouch_tools.snn.model import SNNModel, load_model, save_model
 from etouch_tools.snn.network import SpikingNet
 
@@ -44,24 +44,28 @@ def test_numpy_and_torch_paths_give_identical_spikes(gain: float) -> None:
     model = SNNModel(random_arrays(1, gain=gain), test_card())
     windows = np.random.default_rng(2).random((16, 40, 192), dtype=np.float32)
     a = model.infer(windows, rng=np.random.default_rng(3), backend="numpy")
-    b = model.infer(windows, rng=np.random.default_rng(3), backend="torch")
     assert a.hidden_spikes.any() and not a.hidden_spikes.all()  # the test would see a difference
-    np.testing.assert_array_equal(a.input_spikes, b.input_spikes)
-    np.testing.assert_array_equal(a.hidden_spikes, b.hidden_spikes)
-    np.testing.assert_array_equal(a.output_spikes, b.output_spikes)
-    np.testing.assert_array_equal(a.probabilities, b.probabilities)
+    assert a.output_spikes.any()
+    backends = ["torch"] + (["numba"] if lif_numba.available() else [])
+    for backend in backends:
+        b = model.infer(windows, rng=np.random.default_rng(3), backend=backend)
+        np.testing.assert_array_equal(a.input_spikes, b.input_spikes)
+        np.testing.assert_array_equal(a.hidden_spikes, b.hidden_spikes)
+        np.testing.assert_array_equal(a.output_spikes, b.output_spikes)
+        np.testing.assert_array_equal(a.probabilities, b.probabilities)
 
 
 def test_currents_are_exact_whatever_the_summation_order() -> None:
-    w = random_arrays(4, gain=5.0)["fc1.weight"].astype(np.float64)
-    x = (np.random.default_rng(5).random((64, 192)) < 0.5).astype(np.float64)
+    w = random_arrays(4, gain=5.0)["fc1.weight"]
+    x = (np.random.default_rng(5).random((64, 192)) < 0.5).astype(np.float32)
     forward = x @ w.T
     perm = np.random.default_rng(6).permutation(192)
     permuted = x[:, perm] @ w[:, perm].T
-    # Pairwise-free sequential sum in reverse order, in Python floats (float64).
-    manual = np.array([[sum(float(w[j, i]) for i in reversed(range(192)) if x[r, i]) for j in range(8)] for r in range(4)])
+    torch_sum = (torch.from_numpy(x) @ torch.from_numpy(w).T).numpy()
+    exact = x.astype(np.float64) @ w.astype(np.float64).T  # float64 of these values is exact too
     np.testing.assert_array_equal(forward, permuted)
-    np.testing.assert_array_equal(forward[:4, :8], manual)
+    np.testing.assert_array_equal(forward, torch_sum)
+    np.testing.assert_array_equal(forward.astype(np.float64), exact)
 
 
 def test_quantise_is_idempotent_and_bounded() -> None:
@@ -69,8 +73,8 @@ def test_quantise_is_idempotent_and_bounded() -> None:
     q = lif.quantise(w)
     assert lif.is_quantised(q) and not lif.is_quantised(w)
     np.testing.assert_array_equal(lif.quantise(q), q)
-    limit = 8 - 2.0**-20
-    assert np.abs(q.astype(np.float64) - np.clip(w, -limit, limit)).max() <= 2.0**-21
+    limit = 8 - 2.0**-12
+    assert np.abs(q.astype(np.float64) - np.clip(w, -limit, limit)).max() <= 2.0**-13
 
 
 def test_lif_scan_matches_its_definition() -> None:
@@ -140,3 +144,15 @@ def test_tampered_weights_are_refused(tmp_path) -> None:
         load_model(tmp_path / "m")
     with pytest.raises(ModelError, match="not a model directory"):
         load_model(tmp_path / "nothing")
+
+
+def test_fused_numpy_network_equals_layer_by_layer_scans() -> None:
+    arrays = random_arrays(12, gain=3.0)
+    x = np.random.default_rng(13).random((30, 5, 192)) < 0.3
+    w1, b1, w2, b2 = (arrays[k] for k in ("fc1.weight", "fc1.bias", "fc2.weight", "fc2.bias"))
+    hidden = lif.lif_scan_numpy(lif.currents_numpy(x, np.ascontiguousarray(w1.T), b1))
+    out = lif.lif_scan_numpy(lif.currents_numpy(hidden, np.ascontiguousarray(w2.T), b2))
+    fused_hidden, fused_out = lif.network_numpy(x, np.ascontiguousarray(w1.T), b1, np.ascontiguousarray(w2.T), b2)
+    assert out.any() and hidden.any()
+    np.testing.assert_array_equal(fused_hidden, hidden)
+    np.testing.assert_array_equal(fused_out, out)

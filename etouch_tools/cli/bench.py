@@ -26,7 +26,7 @@ def bench(
     SNN (numpy and torch paths) and a CNN-1D on the same input, throughput at batch 256, training
     time per epoch, and synaptic operations vs MACs with a 45 nm energy estimate."""
     from etouch_tools.snn import load_model
-    from etouch_tools.snn.bench import run, table_rows
+    from etouch_tools.snn.bench import run
 
     model = load_model(model_dir)
     result = run(model, calls=calls, rounds=rounds, seed=seed)
@@ -38,11 +38,13 @@ def bench(
 
 
 def print_table(r: dict) -> None:
+    from etouch_tools.snn.bench import TABLE_HEADER, table_rows
+
     w = r["window"]
     t = Table(title=f"{r['model_id']}: one {w['window_s']:g}-s window = {w['steps']} steps x {w['step_ms']:g} ms x 192 inputs; "
                     f"threads torch {r['threads']['torch']}, blas {r['threads']['blas']}; medians")
-    for col in ("measure", "SNN numpy", "SNN torch", "CNN-1D", "SNN advantage"):
-        t.add_column(col, justify="left" if col == "measure" else "right")
+    for col in TABLE_HEADER:
+        t.add_column(col.format(backend=r["snn_backend"]), justify="left" if col == "measure" else "right")
     for row in table_rows(r):
         t.add_row(*row)
     console.print(t)

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from etouch_tools.snn import lif_numba
 from etouch_tools.snn.model import SNNModel
 
 MAC_PJ = 4.6  # 32-bit float multiply-accumulate, 45 nm (Horowitz, ISSCC 2014)
@@ -79,35 +80,39 @@ def run(model: SNNModel, *, calls: int = 2000, rounds: int = 5, batch: int = 256
     cnn = CNN1D().eval()
     rng = np.random.default_rng(seed)
 
-    def snn_np() -> Any:
-        return model.infer(one, rng=rng, backend="numpy")
-
-    def snn_torch() -> Any:
-        return model.infer(one, rng=rng, backend="torch")
-
+    fast = "numba" if lif_numba.available() else "numpy"
     one_t = torch.from_numpy(one)
 
     def cnn_fn() -> Any:
         with torch.no_grad():
             return torch.softmax(cnn(one_t), dim=1)
 
-    # Latency: the three take turns in every round, so load on the shared box hits them alike.
-    lat: dict[str, list[np.ndarray]] = {"snn_numpy": [], "snn_torch": [], "cnn": []}
+    impls: dict[str, Callable[[], Any]] = {
+        "snn": lambda: model.infer(one, rng=rng, backend=fast),
+        "snn_numpy": lambda: model.infer(one, rng=rng, backend="numpy"),
+        "snn_torch": lambda: model.infer(one, rng=rng, backend="torch"),
+        "cnn": cnn_fn,
+    }
+    # Latency: the implementations take turns in every round, so load on the shared box hits them alike.
+    lat: dict[str, list[np.ndarray]] = {k: [] for k in impls}
     per_round = max(1, calls // rounds)
     for _ in range(rounds):
-        lat["snn_numpy"].append(_timed(snn_np, calls=per_round))
-        lat["snn_torch"].append(_timed(snn_torch, calls=max(1, per_round // 4)))
-        lat["cnn"].append(_timed(cnn_fn, calls=per_round))
+        for name, fn in impls.items():
+            lat[name].append(_timed(fn, calls=per_round if name != "snn_torch" else max(1, per_round // 4)))
     lat_all = {k: np.concatenate(v) for k, v in lat.items()}
 
     # Throughput at batch 256 (windows per second, median of rounds).
     big = windows[rng.integers(0, len(windows), batch)]
     big_t = torch.from_numpy(big)
-    thr: dict[str, list[float]] = {"snn_numpy": [], "snn_torch": [], "cnn": []}
+    batch_impls: dict[str, Callable[[], Any]] = {
+        "snn": lambda: model.infer(big, rng=rng, backend=fast),
+        "snn_numpy": lambda: model.infer(big, rng=rng, backend="numpy"),
+        "snn_torch": lambda: model.infer(big, rng=rng, backend="torch"),
+        "cnn": lambda: _no_grad(cnn, big_t),
+    }
+    thr: dict[str, list[float]] = {k: [] for k in batch_impls}
     for _ in range(rounds):
-        for name, fn in (("snn_numpy", lambda: model.infer(big, rng=rng, backend="numpy")),
-                         ("snn_torch", lambda: model.infer(big, rng=rng, backend="torch")),
-                         ("cnn", lambda: _no_grad(cnn, big_t))):
+        for name, fn in batch_impls.items():
             thr[name].append(batch / (float(np.median(_timed(fn, calls=3, warmup=1))) / 1e3))
 
     # Training time per epoch of `train_windows` windows at batch 32 (real windows, tiled).
@@ -135,14 +140,18 @@ def run(model: SNNModel, *, calls: int = 2000, rounds: int = 5, batch: int = 256
     return {
         "threads": {"torch": torch.get_num_threads(), "blas": blas},
         "window": {"steps": T, "step_ms": model.step_ns / 1e6, "window_s": model.window_s, "features": 192},
-        "snn_window_latency_ms_p50": q("snn_numpy", 50),
-        "snn_window_latency_ms_p99": q("snn_numpy", 99),
+        "snn_backend": fast,
+        "snn_window_latency_ms_p50": q("snn", 50),
+        "snn_window_latency_ms_p99": q("snn", 99),
+        "snn_numpy_window_latency_ms_p50": q("snn_numpy", 50),
+        "snn_numpy_window_latency_ms_p99": q("snn_numpy", 99),
         "snn_torch_window_latency_ms_p50": q("snn_torch", 50),
         "snn_torch_window_latency_ms_p99": q("snn_torch", 99),
         "cnn_window_latency_ms_p50": q("cnn", 50),
         "cnn_window_latency_ms_p99": q("cnn", 99),
         "latency_calls": {k: int(len(v)) for k, v in lat_all.items()},
-        "snn_throughput_windows_per_s": float(np.median(thr["snn_numpy"])),
+        "snn_throughput_windows_per_s": float(np.median(thr["snn"])),
+        "snn_numpy_throughput_windows_per_s": float(np.median(thr["snn_numpy"])),
         "snn_torch_throughput_windows_per_s": float(np.median(thr["snn_torch"])),
         "cnn_throughput_windows_per_s": float(np.median(thr["cnn"])),
         "throughput_batch": batch,
@@ -203,25 +212,31 @@ def _train_epoch_cnn(net: Any, x: np.ndarray, y: np.ndarray, batch: int = 32) ->
     return time.perf_counter() - t0
 
 
-def table_rows(r: dict[str, Any]) -> list[tuple[str, str, str, str, str]]:
-    """(measure, SNN numpy, SNN torch, CNN-1D, CNN / SNN numpy) rows for printing."""
+def table_rows(r: dict[str, Any]) -> list[tuple[str, ...]]:
+    """(measure, SNN fast, SNN numpy, SNN torch, CNN-1D, CNN / SNN fast) rows; ratios > 1 favour the SNN."""
     def ratio(a: float, b: float) -> str:
         return f"{a / b:.2f}x" if b else "-"
 
+    def lat(p: int) -> tuple[str, ...]:
+        k = f"window_latency_ms_p{p}"
+        return (f"window latency p{p}, batch 1, ms", f"{r['snn_' + k]:.3f}", f"{r['snn_numpy_' + k]:.3f}",
+                f"{r['snn_torch_' + k]:.3f}", f"{r['cnn_' + k]:.3f}", ratio(r["cnn_" + k], r["snn_" + k]))
+
     return [
-        ("window latency p50, batch 1, ms", f"{r['snn_window_latency_ms_p50']:.3f}", f"{r['snn_torch_window_latency_ms_p50']:.3f}",
-         f"{r['cnn_window_latency_ms_p50']:.3f}", ratio(r["cnn_window_latency_ms_p50"], r["snn_window_latency_ms_p50"])),
-        ("window latency p99, batch 1, ms", f"{r['snn_window_latency_ms_p99']:.3f}", f"{r['snn_torch_window_latency_ms_p99']:.3f}",
-         f"{r['cnn_window_latency_ms_p99']:.3f}", ratio(r["cnn_window_latency_ms_p99"], r["snn_window_latency_ms_p99"])),
+        lat(50),
+        lat(99),
         (f"throughput, batch {r['throughput_batch']}, windows/s", f"{r['snn_throughput_windows_per_s']:.0f}",
-         f"{r['snn_torch_throughput_windows_per_s']:.0f}", f"{r['cnn_throughput_windows_per_s']:.0f}",
-         ratio(r["snn_throughput_windows_per_s"], r["cnn_throughput_windows_per_s"])),
-        (f"training epoch ({r['train_epoch_windows']} windows, batch 32), s", f"{r['snn_train_epoch_s']:.2f}", "(same)",
+         f"{r['snn_numpy_throughput_windows_per_s']:.0f}", f"{r['snn_torch_throughput_windows_per_s']:.0f}",
+         f"{r['cnn_throughput_windows_per_s']:.0f}", ratio(r["snn_throughput_windows_per_s"], r["cnn_throughput_windows_per_s"])),
+        (f"training epoch ({r['train_epoch_windows']} windows, batch 32), s", "", "", f"{r['snn_train_epoch_s']:.2f}",
          f"{r['cnn_train_epoch_s']:.2f}", ratio(r["cnn_train_epoch_s"], r["snn_train_epoch_s"])),
-        ("ops per window (SOPs | MACs)", f"{r['snn_sops_per_window']:.0f} SOPs", f"{r['snn_dense_macs_per_window']} dense MACs",
+        ("ops per window", f"{r['snn_sops_per_window']:.0f} SOPs", "", f"{r['snn_dense_macs_per_window']} dense MACs",
          f"{r['cnn_macs_per_window']} MACs", ratio(r["cnn_macs_per_window"], r["snn_sops_per_window"])),
-        ("compute energy per window (estimate), uJ", f"{r['snn_energy_uj_per_window_estimate']:.3f}", "",
+        ("compute energy per window (estimate), uJ", f"{r['snn_energy_uj_per_window_estimate']:.3f}", "", "",
          f"{r['cnn_energy_uj_per_window_estimate']:.3f}",
          ratio(r["cnn_energy_uj_per_window_estimate"], r["snn_energy_uj_per_window_estimate"])),
-        ("parameters", str(r["snn_params"]), "", str(r["cnn_params"]), ratio(r["cnn_params"], r["snn_params"])),
+        ("parameters", str(r["snn_params"]), "", "", str(r["cnn_params"]), ratio(r["cnn_params"], r["snn_params"])),
     ]
+
+
+TABLE_HEADER = ("measure", "SNN {backend}", "SNN numpy", "SNN torch", "CNN-1D", "SNN advantage")

@@ -12,10 +12,11 @@ Reset-to-zero makes the order of reset and threshold unambiguous: it equals snnT
 Training uses the ATan surrogate dS/dh = (alpha/2) / (1 + (pi*alpha/2 * (h - threshold))^2)
 with the reset detached (no gradient through the reset mask).
 
-Bit-exact numpy/torch agreement: the weights are quantised to multiples of 2^-20 with
-|w| < 8 (`quantise`), and at inference the currents are computed in float64, where every such
-sum of up to 2^24 terms is exact whatever the summation order of the BLAS; the float64 result is
-then rounded once to float32. The scan is the same sequence of float32 operations in both paths.
+Bit-exact numpy/torch agreement: the weights and biases are quantised to multiples of 2^-12
+with |w| < 8 (`quantise`). The inputs are binary, so every partial sum of a current is a multiple
+of 2^-12 below 193 * 8 < 2^12 in magnitude: 23 significant bits, exactly representable in float32.
+So the float32 GEMM is exact whatever the BLAS's summation order or FMA use, and numpy and torch
+give the same currents; the scan is the same sequence of float32 operations in both paths.
 """
 
 from __future__ import annotations
@@ -28,11 +29,11 @@ import numpy as np
 BETA = 0.9
 THRESHOLD = 1.0
 SURROGATE_ALPHA = 2.0
-QUANT_BITS = 20  # weights are integer multiples of 2^-QUANT_BITS
+QUANT_BITS = 12  # weights are integer multiples of 2^-QUANT_BITS
 WEIGHT_LIMIT = 8.0
 
 SEMANTICS = {
-    "current": "I[t] = W @ x[t] + b (inference: float64 sum of 2^-20-quantised float32 weights, exact, then rounded to float32)",
+    "current": "I[t] = W @ x[t] + b in float32; W, b multiples of 2^-12 with |w| < 8, x binary: every sum is exact",
     "integrate": "h[t] = beta * v[t-1] + I[t] (float32 multiply, then float32 add; v[-1] = 0)",
     "fire": "s[t] = 1 if h[t] > threshold else 0",
     "reset": "v[t] = 0 if s[t] else h[t] (reset to zero, same step; = snnTorch Leaky(reset_mechanism='zero'), either reset_delay)",
@@ -42,8 +43,8 @@ SEMANTICS = {
 
 
 def quantise(weights: np.ndarray) -> np.ndarray:
-    """Round to multiples of 2^-20 within (-8, 8): exactly representable in float32, and float64
-    sums of them are exact, so every GEMM order gives the same currents."""
+    """Round to multiples of 2^-12 within (-8, 8): with binary inputs every current sum is then
+    exact in float32, so any GEMM order gives the same currents."""
     scale = float(2**QUANT_BITS)
     limit = WEIGHT_LIMIT - 1.0 / scale
     q = np.round(np.clip(np.asarray(weights, np.float64), -limit, limit) * scale) / scale
@@ -58,28 +59,66 @@ def is_quantised(weights: np.ndarray) -> bool:
 # -- numpy -------------------------------------------------------------------------------------
 
 
-def currents_numpy(spikes: np.ndarray, weight: np.ndarray, bias: np.ndarray) -> np.ndarray:
-    """(..., n_in) binary spikes -> (..., n_out) float32 currents, exact in float64 then rounded."""
-    flat = spikes.reshape(-1, spikes.shape[-1]).astype(np.float64)
-    cur = flat @ weight.astype(np.float64).T
-    cur += bias.astype(np.float64)
-    return cur.astype(np.float32).reshape(*spikes.shape[:-1], weight.shape[0])
+def currents_numpy(spikes: np.ndarray, weight_t: np.ndarray, bias: np.ndarray) -> np.ndarray:
+    """(..., n_in) binary spikes, (n_in, n_out) quantised weights -> (..., n_out) float32 currents (exact)."""
+    flat = spikes.reshape(-1, spikes.shape[-1]).astype(np.float32)
+    cur = flat @ weight_t
+    cur += bias
+    return cur.reshape(*spikes.shape[:-1], weight_t.shape[1])
 
 
 def lif_scan_numpy(current: np.ndarray, *, beta: float = BETA, threshold: float = THRESHOLD) -> np.ndarray:
     """(T, B, N) float32 currents -> (T, B, N) bool spikes (the semantics in the module docstring)."""
     current = np.ascontiguousarray(current, dtype=np.float32)
-    steps = current.shape[0]
     spikes = np.empty(current.shape, dtype=bool)
     v = np.zeros(current.shape[1:], np.float32)
-    b = np.float32(beta)
-    th = np.float32(threshold)
-    for t in range(steps):
-        np.multiply(v, b, out=v)
-        np.add(v, current[t], out=v)
-        np.greater(v, th, out=spikes[t])
-        np.copyto(v, np.float32(0.0), where=spikes[t])
+    b, th, zero = np.float32(beta), np.float32(threshold), np.float32(0.0)
+    mul, add, greater, copyto = np.multiply, np.add, np.greater, np.copyto  # local names: this loop is the latency
+    for c, s in zip(current, spikes):
+        mul(v, b, out=v)
+        add(v, c, out=v)
+        greater(v, th, out=s)
+        copyto(v, zero, where=s)
     return spikes
+
+
+def network_numpy(spikes_tbn: np.ndarray, w1_t: np.ndarray, b1: np.ndarray, w2_t: np.ndarray, b2: np.ndarray, *,
+                  beta: float = BETA, threshold: float = THRESHOLD) -> tuple[np.ndarray, np.ndarray]:
+    """Both layers in one time loop: (T, B, n_in) bool -> (hidden (T, B, H), output (T, B, O)) bool.
+
+    Each neuron sees the same float32 operations as in `lif_scan_numpy` layer by layer, but the
+    loop makes five numpy calls per step for both layers instead of eight (per-call overhead is
+    the batch-1 latency). The state vector is [output O | hidden H | one]: the output layer runs
+    one step behind the hidden layer; the reset multiplies by keep = (h <= threshold); and the
+    output current comes from the hidden keep mask in one matmul,
+    W2 @ (1 - keep) + b2 = [-W2 | b2 + W2 @ 1] @ [keep | 1], exact (multiples of 2^-12, see `quantise`).
+    The "one" unit gets no current, so it never fires and its keep stays 1.
+    """
+    steps, batch, _ = spikes_tbn.shape
+    n_out, n_hid = w2_t.shape[1], w1_t.shape[1]
+    n = n_out + n_hid + 1
+    cur = np.zeros((steps + 1, batch, n), np.float32)
+    cur[:steps, :, n_out:n_out + n_hid] = currents_numpy(spikes_tbn, w1_t, b1)
+    w2_keep = np.concatenate([-w2_t, (b2 + w2_t.sum(axis=0, dtype=np.float32))[None]]).astype(np.float32)
+    keep = np.empty((steps + 1, batch, n), np.float32)
+    v = np.zeros((batch, n), np.float32)
+    b = np.full((batch, n), beta, np.float32)  # arrays, not scalars, and positional `out`:
+    th = np.full((batch, n), threshold, np.float32)  # both save per-call overhead
+    mul, add, less_equal, matmul = np.multiply, np.add, np.less_equal, np.matmul
+    mul(v, b, v)
+    add(v, cur[0], v)
+    less_equal(v, th, keep[0])
+    mul(v, keep[0], v)
+    for t in range(1, steps + 1):
+        c = cur[t]
+        matmul(keep[t - 1, :, n_out:], w2_keep, c[:, :n_out])  # output-layer current for its step t - 1
+        mul(v, b, v)
+        add(v, c, v)
+        less_equal(v, th, keep[t])
+        mul(v, keep[t], v)
+    hidden = keep[:steps, :, n_out:n_out + n_hid] == 0
+    out = keep[1:, :, :n_out] == 0
+    return hidden, out
 
 
 # -- torch -------------------------------------------------------------------------------------

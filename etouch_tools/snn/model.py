@@ -17,7 +17,7 @@ import numpy as np
 
 from etouch_tools.errors import ModelError
 from etouch_tools.session.model import SkinLayout
-from etouch_tools.snn import lif
+from etouch_tools.snn import lif, lif_numba
 from etouch_tools.snn.encode import rate_encode
 from etouch_tools.snn.features import N_FEATURES, Normalisation, Preprocessor
 
@@ -69,7 +69,8 @@ class SNNModel:
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelError(f"{path or 'model'}: model card lacks or mangles {exc}") from None
         self.window_s = self.step_ns * self.steps_per_window / 1e9
-        self._w64 = {k: v.astype(np.float64) for k, v in self.arrays.items()}
+        # Transposed once: (n_in, n_out) for the row-major GEMMs of both paths.
+        self._wt = {k: np.ascontiguousarray(v.T) if v.ndim == 2 else v for k, v in self.arrays.items()}
 
     def preprocessor(self, layout: SkinLayout) -> Preprocessor:
         """A fresh streaming preprocessor for one recording on `layout` (LayoutMismatchError if unmappable)."""
@@ -79,24 +80,31 @@ class SNNModel:
         rng = rng if rng is not None else np.random.default_rng(self.encoder_seed)
         return rate_encode(self._check(windows), rng)
 
-    def infer(self, windows: np.ndarray, rng: np.random.Generator | None = None, *, backend: str = "numpy") -> InferenceResult:
+    def infer(self, windows: np.ndarray, rng: np.random.Generator | None = None, *, backend: str = "auto") -> InferenceResult:
         """(B, steps_per_window, 192) features in [0, 1] -> spikes and class probabilities.
 
-        rng drives the rate coding (default: a generator seeded with the card's encoder seed);
-        backend "numpy" or "torch" gives the same spikes bit for bit."""
+        rng drives the rate coding (default: a generator seeded with the card's encoder seed).
+        backend: "numpy", "torch", "numba" (compiled loop) or "auto" (numba when installed, else
+        numpy); all give the same spikes bit for bit (tests/test_snn_lif.py)."""
         spikes = self.encode(windows, rng)
-        if backend == "numpy":
-            hidden, out = self._run_numpy(spikes)
-        elif backend == "torch":
-            hidden, out = self._run_torch(spikes)
-        else:
-            raise ModelError(f"unknown inference backend {backend!r} (numpy or torch)")
+        hidden, out = self.run_spikes(spikes, backend=backend)
         counts = out.sum(axis=1, dtype=np.int32)
         return InferenceResult(softmax(counts), spikes, hidden, out, counts)
 
-    def run_spikes(self, spikes: np.ndarray, *, backend: str = "numpy") -> tuple[np.ndarray, np.ndarray]:
+    def run_spikes(self, spikes: np.ndarray, *, backend: str = "auto") -> tuple[np.ndarray, np.ndarray]:
         """(B, T, 192) bool input spikes -> (hidden (B, T, 128), output (B, T, 4)) bool spikes."""
-        return self._run_numpy(spikes) if backend == "numpy" else self._run_torch(spikes)
+        if backend == "auto":
+            backend = "numba" if lif_numba.available() else "numpy"
+        if backend == "numpy":
+            return self._run_numpy(spikes)
+        if backend == "numba":
+            w = self._wt
+            hidden, out = lif_numba.network_numba(spikes.transpose(1, 0, 2), w["fc1.weight"], w["fc1.bias"], w["fc2.weight"],
+                                                  w["fc2.bias"], beta=self.beta, threshold=self.threshold)
+            return hidden.transpose(1, 0, 2), out.transpose(1, 0, 2)
+        if backend == "torch":
+            return self._run_torch(spikes)
+        raise ModelError(f"unknown inference backend {backend!r} (auto, numba, numpy or torch)")
 
     def _check(self, windows: np.ndarray) -> np.ndarray:
         windows = np.asarray(windows, dtype=np.float32)
@@ -105,32 +113,23 @@ class SNNModel:
         return windows
 
     def _run_numpy(self, spikes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        w = self._w64
+        w = self._wt
         x = spikes.transpose(1, 0, 2)  # (T, B, 192): the scan runs over the leading axis
-        cur1 = _currents64(x, w["fc1.weight"], w["fc1.bias"])
-        hidden = lif.lif_scan_numpy(cur1, beta=self.beta, threshold=self.threshold)
-        cur2 = _currents64(hidden, w["fc2.weight"], w["fc2.bias"])
-        out = lif.lif_scan_numpy(cur2, beta=self.beta, threshold=self.threshold)
+        hidden, out = lif.network_numpy(x, w["fc1.weight"], w["fc1.bias"], w["fc2.weight"], w["fc2.bias"],
+                                        beta=self.beta, threshold=self.threshold)
         return hidden.transpose(1, 0, 2), out.transpose(1, 0, 2)
 
     def _run_torch(self, spikes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         import torch
 
-        t = {k: torch.from_numpy(v) for k, v in self._w64.items()}
+        t = {k: torch.from_numpy(v) for k, v in self._wt.items()}
         with torch.no_grad():
-            x = torch.from_numpy(np.ascontiguousarray(spikes.transpose(1, 0, 2))).to(torch.float64)
-            cur1 = (x @ t["fc1.weight"].T + t["fc1.bias"]).to(torch.float32)
+            x = torch.from_numpy(np.ascontiguousarray(spikes.transpose(1, 0, 2))).to(torch.float32)
+            cur1 = x @ t["fc1.weight"] + t["fc1.bias"]
             hidden = lif.lif_scan_torch(cur1, beta=self.beta, threshold=self.threshold)
-            cur2 = (hidden.to(torch.float64) @ t["fc2.weight"].T + t["fc2.bias"]).to(torch.float32)
+            cur2 = hidden.to(torch.float32) @ t["fc2.weight"] + t["fc2.bias"]
             out = lif.lif_scan_torch(cur2, beta=self.beta, threshold=self.threshold)
         return hidden.numpy().transpose(1, 0, 2), out.numpy().transpose(1, 0, 2)
-
-
-def _currents64(spikes_tbn: np.ndarray, weight64: np.ndarray, bias64: np.ndarray) -> np.ndarray:
-    t, b, n = spikes_tbn.shape
-    cur = spikes_tbn.reshape(t * b, n).astype(np.float64) @ weight64.T
-    cur += bias64
-    return cur.astype(np.float32).reshape(t, b, -1)
 
 
 def softmax(counts: np.ndarray) -> np.ndarray:
@@ -179,6 +178,7 @@ def save_model(model_dir: str | Path, arrays: dict[str, np.ndarray], card: dict[
     weights_path = path / WEIGHTS_FILE
     save_file({k: np.ascontiguousarray(arrays[k], np.float32) for k in WEIGHT_SHAPES}, str(weights_path),
               metadata={"format": CARD_FORMAT})
+    weights_path.chmod(0o644)  # safetensors writes 0600; a model is meant to be shared
     digest = sha256_file(weights_path)
     card = dict(card, format=CARD_FORMAT, weights_sha256=digest, model_id=card.get("model_id") or f"etouch-snn-{digest[:12]}")
     (path / CARD_FILE).write_text(json.dumps(card, indent=2, sort_keys=True) + "\n")

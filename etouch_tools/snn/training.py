@@ -223,6 +223,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
         "split_subjects": {s: sorted({ds.items[i].subject for i in split[s]}) for s in SPLIT_NAMES} if cfg.split == "subject" else None,
         "train_windows": int(len(tr.x)),
     }
+    card["data"]["dataset"] = _dataset_info(Path(data_dir))
     card["metrics"] = {k: _brief(v) for k, v in evaluation.items() if v}
     saved = save_model(out_dir, best["arrays"], card)
     return saved, {"evaluation": evaluation, "history": history, "split": split, "skipped": ds.skipped}
@@ -236,6 +237,18 @@ def baseline_scores(ds: Dataset, train_idx: list[int], eval_idx: list[int], norm
     labels = ds.labels()
     clf = metrics.LogisticBaseline().fit(feats(train_idx), labels[train_idx])
     return metrics.scores(labels[eval_idx], clf.predict(feats(eval_idx)))
+
+
+def _dataset_info(data_dir: Path) -> dict[str, Any] | None:
+    """What made the data (synth's dataset.json), so the card says how to regenerate it."""
+    import json
+
+    try:
+        info = json.loads((data_dir / "dataset.json").read_text())
+    except (OSError, ValueError):
+        return None
+    keys = ("generator", "generator_version", "seed", "per_class", "sessions", "duration_s", "sample_rate_hz", "skin_model")
+    return {k: info[k] for k in keys if k in info} if isinstance(info, dict) else None
 
 
 def _brief(s: dict[str, Any]) -> dict[str, Any]:
