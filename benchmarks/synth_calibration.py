@@ -62,7 +62,7 @@ def make(seed: int, per_class: int, jobs: int):
     return y, np.stack([o[1] for o in out]), np.stack([o[2] for o in out]), [o[3] for o in out], split
 
 
-def normalise(train_steps: np.ndarray, *steps_sets: np.ndarray) -> list[np.ndarray]:
+def normalise(train_steps: np.ndarray, *steps_sets: np.ndarray, gamma: float = 1.0) -> list[np.ndarray]:
     """As the model's preprocessing: pressure over a floor/scale, temperature and proximity min-max."""
     flat = train_steps.reshape(-1, train_steps.shape[-1])
     p, t, e = slice(0, 144), slice(144, 168), slice(168, 192)
@@ -73,14 +73,24 @@ def normalise(train_steps: np.ndarray, *steps_sets: np.ndarray) -> list[np.ndarr
     out = []
     for s in steps_sets:
         x = np.empty_like(s)
-        x[..., p] = np.clip((s[..., p] - floor) / scale, 0, 1)
+        x[..., p] = np.clip((s[..., p] - floor) / scale, 0, 1) ** gamma
         x[..., t] = 0.05 + 0.95 * np.clip((s[..., t] - t_lo) / (t_hi - t_lo), 0, 1)
         x[..., e] = 0.05 + 0.95 * np.clip((s[..., e] - e_lo) / (e_hi - e_lo), 0, 1)
         out.append(x)
     return out
 
 
-def train_summary(xtr, ytr, tests, epochs=400):
+def global_features(x: np.ndarray) -> np.ndarray:
+    """Per step: whole-skin values a position-blind reader sees; per session: their distribution."""
+    p, t, e = x[..., :144], x[..., 144:168], x[..., 168:]
+    touching = (p > 0.05).sum(-1)
+    per_step = np.stack([p.sum(-1), touching, p.max(-1), t.mean(-1), t.max(-1), e.mean(-1), e.max(-1),
+                         e.max(-1) * (touching == 0)], axis=-1)
+    q = np.quantile(per_step, [0.25, 0.75], axis=1)
+    return np.concatenate([per_step.mean(1), per_step.std(1), per_step.max(1), q[0], q[1]], axis=1).astype(np.float32)
+
+
+def train_summary(xtr, ytr, tests, epochs=400, confusion=None):
     import torch
 
     mu, sd = xtr.mean(0), xtr.std(0) + 1e-6
@@ -93,7 +103,12 @@ def train_summary(xtr, ytr, tests, epochs=400):
         torch.nn.functional.cross_entropy(net(x), y).backward()
         opt.step()
     with torch.no_grad():
-        return [float((net(torch.tensor((xt - mu) / sd)).argmax(1).numpy() == yt).mean()) for xt, yt in tests]
+        preds = [net(torch.tensor((xt - mu) / sd)).argmax(1).numpy() for xt, _ in tests]
+    if confusion is not None:
+        conf = np.zeros((4, 4), int)
+        np.add.at(conf, (tests[-1][1], preds[-1]), 1)
+        confusion.append(conf)
+    return [float((p == yt).mean()) for p, (_, yt) in zip(preds, tests)]
 
 
 def train_snn(xtr, ytr, tests, epochs, seed=0):
@@ -134,6 +149,7 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=40)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--gamma", type=float, default=1.0, help="pressure compression x**gamma after normalising")
     args = ap.parse_args()
     import torch
 
@@ -154,8 +170,9 @@ def main() -> None:
     tr = split == "train"
     te = split == "test"
     tests_summ = [(summ[te], y[te]), (summ2, y2)]
-    acc_summary = train_summary(summ[tr], y[tr], tests_summ)
-    xtr, xte, x2 = normalise(steps[tr], steps[tr], steps[te], steps2)
+    summary_conf: list = []
+    acc_summary = train_summary(summ[tr], y[tr], tests_summ, confusion=summary_conf)
+    xtr, xte, x2 = normalise(steps[tr], steps[tr], steps[te], steps2, gamma=args.gamma)
     t1 = time.perf_counter()
     acc_snn, confs = train_snn(xtr, y[tr], [(xte, y[te]), (x2, y2)], args.epochs)
     print(f"\nSNN trained {args.epochs} epochs in {time.perf_counter() - t1:.1f} s")
@@ -165,9 +182,16 @@ def main() -> None:
     rich = [np.concatenate([x.mean(1), x.std(1), x.max(1)], axis=1) for x in (xtr, xte, x2)]
     acc_rich = train_summary(rich[0], y[tr], [(rich[1], y[te]), (rich[2], y2)], epochs=300)
     print(f"| MLP 576->32->4 | per-channel mean, sd, max of the 192 normalised steps | {acc_rich[0]:.1%} | {acc_rich[1]:.1%} |")
+    glob = [global_features(x) for x in (xtr, xte, x2)]
+    acc_glob = train_summary(glob[0], y[tr], [(glob[1], y[te]), (glob[2], y2)], epochs=400)
+    print(f"| MLP 40->32->4 | distributions over steps of 8 whole-skin values (pressure, temperature, proximity) | {acc_glob[0]:.1%} | {acc_glob[1]:.1%} |")
     print("\nSNN confusion on unseen subjects (rows true, cols predicted):", ", ".join(wk.EMOTIONS))
     for c, name in enumerate(wk.EMOTIONS):
         row = confs[1][c]
+        print(f"  {name:<9} {row}  recall {row[c] / max(row.sum(), 1):.0%}")
+    print("summary-MLP confusion on unseen subjects:")
+    for c, name in enumerate(wk.EMOTIONS):
+        row = summary_conf[0][c]
         print(f"  {name:<9} {row}  recall {row[c] / max(row.sum(), 1):.0%}")
 
 

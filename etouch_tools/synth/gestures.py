@@ -50,6 +50,8 @@ class Contact:
     temperature_c: float = 33.0  # skin temperature of the touching hand part
     approach_s: float = 0.3  # proximity rises over this before contact
     retreat_s: float = 0.3  # and falls over this after release
+    hover_s: float = 0.0  # the hand lingers near the skin this long before and after touching
+    hover_level: float = 0.0  # proximity while it lingers (0-1)
 
     @property
     def t_end_s(self) -> float:
@@ -204,7 +206,7 @@ def _wobble(rng: np.random.Generator, amp: float, k: int = 3) -> np.ndarray:
 
 
 def _taps(rng, subject, patch, t0, avail, *, n, mean_gap_s, cv, dur_s, peak, peak_sigma, kind, fingers,
-          rise_s, approach_s, retreat_s, same_spot, spot_jitter_mm, tremor=0.0) -> list[Contact]:
+          rise_s, approach_s, retreat_s, same_spot, spot_jitter_mm, tremor=0.0, hover=(0.0, 0.0)) -> list[Contact]:
     """A train of short contacts (taps, pokes, pats)."""
     spot = patch.point(rng)
     gaps = _intervals(rng, n - 1, mean_gap_s / subject.tempo_scale, cv * subject.jitter_scale)
@@ -220,12 +222,14 @@ def _taps(rng, subject, patch, t0, avail, *, n, mean_gap_s, cv, dur_s, peak, pea
         out.append(_contact(rng, subject, patch, kind=kind, fingers=fingers, t_on=float(t), hold_s=max(d - rise, 0.0),
                             rise_s=rise, fall_s=fall, peak_kpa=_lognormal(rng, peak, peak_sigma),
                             approach_s=approach_s, retreat_s=retreat_s, at=at,
-                            tremor_hz=float(rng.uniform(8, 12)), tremor_amp=tremor))
+                            tremor_hz=float(rng.uniform(8, 12)), tremor_amp=tremor,
+                            hover_s=hover[0], hover_level=hover[1]))
     return out
 
 
 def _hold(rng, subject, patch, t0, avail, *, dur_range, peak, peak_sigma, kind, fingers, rise_range,
-          approach_s, retreat_s, speed=0.0, span=0.0, tremor=0.0, pulse=(0.0, 0.0), wobble=0.0) -> list[Contact]:
+          approach_s, retreat_s, speed=0.0, span=0.0, tremor=0.0, pulse=(0.0, 0.0), wobble=0.0,
+          hover=(0.0, 0.0)) -> list[Contact]:
     """One sustained contact (press, hold, grab, stroke) fitting in the time available."""
     rise = float(rng.uniform(*rise_range))
     fall = rise * float(rng.uniform(0.8, 1.6))
@@ -238,7 +242,8 @@ def _hold(rng, subject, patch, t0, avail, *, dur_range, peak, peak_sigma, kind, 
                  speed_mm_s=speed * subject.tempo_scale, span_mm=span_mm,
                  tremor_hz=float(rng.uniform(7, 12)), tremor_amp=tremor,
                  pulse_hz=pulse[0] * subject.tempo_scale, pulse_depth=pulse[1],
-                 wobble=_wobble(rng, wobble * subject.jitter_scale) if wobble else np.zeros((0, 3)))
+                 wobble=_wobble(rng, wobble * subject.jitter_scale) if wobble else np.zeros((0, 3)),
+                 hover_s=hover[0] * subject.approach_scale, hover_level=hover[1])
     return [c]
 
 
@@ -250,21 +255,21 @@ def _stress(rng, s, p, t0, avail):
     g = rng.choice(["grab", "squeeze", "pokes", "slap"], p=[0.3, 0.25, 0.25, 0.2])
     ap, rt = _u(rng, 0.04, 0.15), _u(rng, 0.06, 0.2)
     if g == "grab":
-        return "sudden grab", _hold(rng, s, p, t0, avail, dur_range=(0.5, 2.5), peak=42, peak_sigma=0.45, kind="grip",
+        return "sudden grab", _hold(rng, s, p, t0, avail, dur_range=(0.5, 2.5), peak=42, peak_sigma=0.55, kind="grip",
                                     fingers=int(rng.integers(2, 5)), rise_range=(0.012, 0.05), approach_s=ap,
                                     retreat_s=rt, tremor=_u(rng, 0.08, 0.22), wobble=_u(rng, 0.3, 0.7))
     if g == "squeeze":
-        return "hard squeeze", _hold(rng, s, p, t0, avail, dur_range=(0.8, 3.0), peak=42, peak_sigma=0.45, kind="grip",
+        return "hard squeeze", _hold(rng, s, p, t0, avail, dur_range=(0.8, 3.0), peak=42, peak_sigma=0.55, kind="grip",
                                      fingers=int(rng.integers(2, 5)), rise_range=(0.02, 0.08), approach_s=ap,
                                      retreat_s=rt, tremor=_u(rng, 0.05, 0.18), pulse=(_u(rng, 1.0, 3.5), _u(rng, 0.3, 0.7)),
                                      wobble=_u(rng, 0.3, 0.7))
     if g == "pokes":
         return "rapid pokes", _taps(rng, s, p, t0, avail, n=int(rng.integers(4, 11)), mean_gap_s=_u(rng, 0.18, 0.4),
-                                    cv=_u(rng, 0.4, 0.8), dur_s=_u(rng, 0.05, 0.12), peak=35, peak_sigma=0.45, kind="tip",
+                                    cv=_u(rng, 0.4, 0.8), dur_s=_u(rng, 0.05, 0.12), peak=35, peak_sigma=0.55, kind="tip",
                                     fingers=int(rng.integers(1, 3)), rise_s=0.015, approach_s=ap, retreat_s=rt,
                                     same_spot=False, spot_jitter_mm=0.0, tremor=0.1)
     return "slap", _taps(rng, s, p, t0, avail, n=int(rng.integers(1, 4)), mean_gap_s=_u(rng, 0.4, 0.9),
-                         cv=_u(rng, 0.4, 0.8), dur_s=_u(rng, 0.08, 0.18), peak=32, peak_sigma=0.4, kind="palm",
+                         cv=_u(rng, 0.4, 0.8), dur_s=_u(rng, 0.08, 0.18), peak=32, peak_sigma=0.50, kind="palm",
                          fingers=4, rise_s=0.008, approach_s=ap * 0.7, retreat_s=rt, same_spot=False,
                          spot_jitter_mm=0.0)
 
@@ -274,69 +279,75 @@ def _neutral(rng, s, p, t0, avail):
     ap, rt = _u(rng, 0.12, 0.3), _u(rng, 0.12, 0.3)
     if g == "taps":
         return "regular taps", _taps(rng, s, p, t0, avail, n=int(rng.integers(2, 6)), mean_gap_s=_u(rng, 0.4, 0.8),
-                                     cv=_u(rng, 0.04, 0.12), dur_s=_u(rng, 0.08, 0.25), peak=25, peak_sigma=0.4,
+                                     cv=_u(rng, 0.04, 0.12), dur_s=_u(rng, 0.08, 0.25), peak=25, peak_sigma=0.50,
                                      kind="tip", fingers=1, rise_s=0.04, approach_s=ap, retreat_s=rt, same_spot=True,
                                      spot_jitter_mm=1.5)
     if g == "press":
-        return "press", _hold(rng, s, p, t0, avail, dur_range=(0.3, 1.5), peak=25, peak_sigma=0.4, kind="tip",
+        return "press", _hold(rng, s, p, t0, avail, dur_range=(0.3, 1.5), peak=25, peak_sigma=0.50, kind="tip",
                               fingers=int(rng.integers(1, 3)), rise_range=(0.06, 0.15), approach_s=ap, retreat_s=rt)
     if g == "touch":
-        return "brief touch", _hold(rng, s, p, t0, avail, dur_range=(0.2, 0.6), peak=18, peak_sigma=0.3, kind="flat",
+        return "brief touch", _hold(rng, s, p, t0, avail, dur_range=(0.2, 0.6), peak=18, peak_sigma=0.40, kind="flat",
                                     fingers=int(rng.integers(1, 4)), rise_range=(0.05, 0.12), approach_s=ap,
                                     retreat_s=rt)
     span = _u(rng, 25, 45)
     speed = _u(rng, 100, 200)
     return "brief stroke", _hold(rng, s, p, t0, avail, dur_range=(span / speed, 1.8 * span / speed), peak=18,
-                                 peak_sigma=0.3, kind="tip", fingers=int(rng.integers(1, 3)), rise_range=(0.04, 0.1),
+                                 peak_sigma=0.40, kind="tip", fingers=int(rng.integers(1, 3)), rise_range=(0.04, 0.1),
                                  approach_s=ap, retreat_s=rt, speed=speed, span=span)
 
 
 def _comfort(rng, s, p, t0, avail):
     g = rng.choice(["slow stroke", "gentle hold", "gentle press"], p=[0.6, 0.25, 0.15])
     ap, rt = _u(rng, 0.5, 1.2), _u(rng, 0.5, 1.2)
+    hov = (_u(rng, 0.2, 0.8), _u(rng, 0.25, 0.55))  # a gentle hand hesitates near the skin
     if g == "slow stroke":
         kind = rng.choice(["tip", "flat", "palm"], p=[0.25, 0.4, 0.35])
-        return "slow stroke", _hold(rng, s, p, t0, avail, dur_range=(2.5, 4.5), peak=9, peak_sigma=0.4, kind=str(kind),
+        return "slow stroke", _hold(rng, s, p, t0, avail, dur_range=(2.5, 4.5), peak=9, peak_sigma=0.50, kind=str(kind),
                                     fingers=int(rng.integers(1, 5)), rise_range=(0.2, 0.5), approach_s=ap,
-                                    retreat_s=rt, speed=_u(rng, 15, 50), span=_u(rng, 25, 60), wobble=0.05)
+                                    retreat_s=rt, hover=hov, speed=_u(rng, 15, 50), span=_u(rng, 25, 60), wobble=0.05)
     if g == "gentle hold":
-        kind = rng.choice(["flat", "palm"], p=[0.5, 0.5])
-        return "gentle hold", _hold(rng, s, p, t0, avail, dur_range=(2.5, 4.5), peak=8, peak_sigma=0.4,
+        kind = rng.choice(["flat", "palm"], p=[0.6, 0.4])
+        return "gentle hold", _hold(rng, s, p, t0, avail, dur_range=(2.5, 4.5), peak=8, peak_sigma=0.50,
                                     kind=str(kind), fingers=int(rng.integers(2, 5)), rise_range=(0.25, 0.6),
-                                    approach_s=ap, retreat_s=rt, wobble=0.05)
-    return "gentle press", _hold(rng, s, p, t0, avail, dur_range=(1.5, 3.5), peak=10, peak_sigma=0.4, kind="tip",
-                                 fingers=int(rng.integers(1, 3)), rise_range=(0.2, 0.5), approach_s=ap, retreat_s=rt,
+                                    approach_s=ap, retreat_s=rt, hover=hov, wobble=0.05)
+    return "gentle press", _hold(rng, s, p, t0, avail, dur_range=(1.5, 3.5), peak=10, peak_sigma=0.50, kind="tip",
+                                 fingers=int(rng.integers(1, 3)), rise_range=(0.2, 0.5), approach_s=ap, retreat_s=rt, hover=hov,
                                  wobble=0.05)
 
 
 def _affection(rng, s, p, t0, avail):
     g = rng.choice(["pats", "warm hold", "caress", "hold and pat"], p=[0.35, 0.3, 0.2, 0.15])
     ap, rt = _u(rng, 0.35, 0.8), _u(rng, 0.35, 0.8)
+    hov = (_u(rng, 0.15, 0.6), _u(rng, 0.35, 0.7))  # and stays close between pats
     if g == "pats":
         return "rhythmic pats", _taps(rng, s, p, t0, avail, n=int(rng.integers(5, 12)), mean_gap_s=_u(rng, 0.35, 0.65),
-                                      cv=_u(rng, 0.04, 0.12), dur_s=_u(rng, 0.12, 0.25), peak=14, peak_sigma=0.4,
+                                      cv=_u(rng, 0.04, 0.12), dur_s=_u(rng, 0.12, 0.25), peak=14, peak_sigma=0.50,
                                       kind=str(rng.choice(["flat", "palm"])), fingers=int(rng.integers(3, 5)),
-                                      rise_s=0.05, approach_s=ap, retreat_s=rt, same_spot=True,
+                                      rise_s=0.05, approach_s=ap, retreat_s=rt, hover=hov, same_spot=True,
                                       spot_jitter_mm=3.0)
     if g == "warm hold":
-        return "warm hold", _hold(rng, s, p, t0, avail, dur_range=(2.5, 4.5), peak=10, peak_sigma=0.35,
-                                  kind=str(rng.choice(["palm", "flat"], p=[0.5, 0.5])), fingers=int(rng.integers(3, 5)),
-                                  rise_range=(0.2, 0.5), approach_s=ap, retreat_s=rt, wobble=0.05)
+        return "warm hold", _hold(rng, s, p, t0, avail, dur_range=(2.5, 4.5), peak=10, peak_sigma=0.45,
+                                  kind=str(rng.choice(["palm", "flat"], p=[0.7, 0.3])), fingers=int(rng.integers(3, 5)),
+                                  rise_range=(0.2, 0.5), approach_s=ap, retreat_s=rt, hover=hov, wobble=0.05)
     if g == "caress":
-        return "caress", _hold(rng, s, p, t0, avail, dur_range=(2.0, 4.5), peak=10, peak_sigma=0.35,
+        return "caress", _hold(rng, s, p, t0, avail, dur_range=(2.0, 4.5), peak=10, peak_sigma=0.45,
                                kind=str(rng.choice(["palm", "flat"])), fingers=int(rng.integers(2, 5)),
-                               rise_range=(0.2, 0.5), approach_s=ap, retreat_s=rt, speed=_u(rng, 25, 70),
+                               rise_range=(0.2, 0.5), approach_s=ap, retreat_s=rt, hover=hov, speed=_u(rng, 25, 70),
                                span=_u(rng, 25, 60), wobble=0.05)
-    hold = _hold(rng, s, p, t0, avail * 0.55, dur_range=(1.2, 2.2), peak=10, peak_sigma=0.3, kind="palm",
-                 fingers=4, rise_range=(0.2, 0.4), approach_s=ap, retreat_s=0.1)
+    hold = _hold(rng, s, p, t0, avail * 0.55, dur_range=(1.2, 2.2), peak=10, peak_sigma=0.40, kind="palm",
+                 fingers=4, rise_range=(0.2, 0.4), approach_s=ap, retreat_s=0.1, hover=(hov[0], 0.0))
     start = hold[-1].t_end_s + 0.05 if hold else t0
     pats = _taps(rng, s, p, start, t0 + avail - start, n=int(rng.integers(3, 7)), mean_gap_s=_u(rng, 0.35, 0.6),
-                 cv=_u(rng, 0.04, 0.12), dur_s=_u(rng, 0.12, 0.22), peak=13, peak_sigma=0.3, kind="palm", fingers=4,
-                 rise_s=0.05, approach_s=ap, retreat_s=rt, same_spot=True, spot_jitter_mm=3.0)
+                 cv=_u(rng, 0.04, 0.12), dur_s=_u(rng, 0.12, 0.22), peak=13, peak_sigma=0.40, kind="palm", fingers=4,
+                 rise_s=0.05, approach_s=ap, retreat_s=rt, hover=hov, same_spot=True, spot_jitter_mm=3.0)
     return "hold and pat", hold + pats
 
 
 PROGRAMS = {"stress": _stress, "neutral": _neutral, "comfort": _comfort, "affection": _affection}
+
+# Hand temperature shift (degC: mean, sd) with the emotion: stress constricts the skin's vessels
+# (colder fingers), closeness and relaxation dilate them (warmer hands).
+HAND_WARMTH_C = {"stress": (-1.0, 0.5), "neutral": (0.0, 0.4), "comfort": (0.3, 0.4), "affection": (0.9, 0.4)}
 
 
 def sample_interaction(
@@ -347,6 +358,7 @@ def sample_interaction(
     Returns the gesture text (distinct gestures, in order) and the contacts.
     """
     program = PROGRAMS[class_name]
+    warmth_c = float(rng.normal(*HAND_WARMTH_C[class_name]))
     end = t0_s + duration_s
     t = t0_s + float(rng.uniform(0.15, 0.8))
     names: list[str] = []
@@ -357,6 +369,8 @@ def sample_interaction(
             break
         if name not in names:
             names.append(name)
+        for c in got:
+            c.temperature_c += warmth_c
         contacts += got
         t = max(c.t_end_s for c in got) + float(rng.uniform(0.2, 0.9))
     return ", ".join(names) or "no touch", contacts

@@ -32,7 +32,7 @@ DEFAULT_FULL_SCALE_KPA = 200.0
 PRESSURE_ADC_BITS = 12
 TEMPERATURE_STEP_C = 1.0 / 64.0  # typical digital skin-temperature sensor resolution
 ELECTROSTATIC_ADC_BITS = 10
-HEAT_RATE_PER_S = 0.8  # 1/s, relaxation towards the hand's temperature under full contact
+HEAT_RATE_PER_S = 1.2  # 1/s, relaxation towards the hand's temperature under full contact
 COOL_RATE_PER_S = 0.06  # 1/s, relaxation back to the resting skin temperature
 CONTACT_KPA = 1.0  # pressure at which a taxel counts as ~63 % in thermal contact
 CHUNK_FRAMES = 64  # frames per footprint evaluation (one bounding box per chunk)
@@ -97,10 +97,10 @@ class SkinSimulator:
         self._drift_gain = rng.uniform(0.5, 1.5, n).astype(np.float32)
         self._drift = np.column_stack([rng.uniform(0.2, 0.8, 2), 1.0 / rng.uniform(20, 120, 2), rng.uniform(0, 2 * np.pi, 2)])
         bad = rng.permutation(n)
-        n_dead, n_stuck = int(rng.binomial(n, 0.006)), int(rng.binomial(n, 0.004))
+        n_dead, n_stuck = int(rng.binomial(n, 0.006)), int(rng.binomial(n, 0.002))
         self.dead_taxels = np.sort(bad[:n_dead])
         self.stuck_taxels = np.sort(bad[n_dead : n_dead + n_stuck])
-        self.stuck_kpa = rng.uniform(3.0, 0.3 * self.full_scale_kpa, n_stuck).astype(np.float32)
+        self.stuck_kpa = rng.uniform(3.0, 0.12 * self.full_scale_kpa, n_stuck).astype(np.float32)
         k, m = lay.temperature_count, lay.electrostatic_count
         self.rest_temperature_c = float(rng.uniform(30.0, 32.0))
         self._temp_offset_c = rng.normal(0.0, 0.15, k)
@@ -224,12 +224,16 @@ class SkinSimulator:
         if not far.shape[1]:
             return
         ta, tr = max(c.approach_s, 0.02) / 2.5, max(c.retreat_s, 0.02) / 2.5
-        lo, hi = np.searchsorted(t_s, [c.t_on_s - 6 * ta, c.t_end_s + 6 * tr])
+        lo, hi = np.searchsorted(t_s, [c.t_on_s - c.hover_s - 6 * ta, c.t_end_s + c.hover_s + 6 * tr])
         if hi <= lo:
             return
         t = t_s[lo:hi]
-        near = np.where(t < c.t_on_s, np.exp(-(c.t_on_s - t) / ta), 1.0)
-        near = np.where(t > c.t_end_s, np.exp(-(t - c.t_end_s) / tr), near)
+        # before: the approach ramp, on top of a plateau while the hand lingers; after: the same, mirrored
+        before = np.maximum(np.exp(-(c.t_on_s - t) / ta),
+                            c.hover_level * np.exp(-np.maximum(c.t_on_s - c.hover_s - t, 0.0) / ta))
+        after = np.maximum(np.exp(-(t - c.t_end_s) / tr),
+                           c.hover_level * np.exp(-np.maximum(t - c.t_end_s - c.hover_s, 0.0) / tr))
+        near = np.where(t < c.t_on_s, before, np.where(t > c.t_end_s, after, 1.0))
         cx, cy = c.centre(np.clip(t, c.t_on_s, c.t_end_s))
         sigma = 0.6 * c.reach_mm + 8.0  # mm: the field reaches past the footprint
         d2 = (self.electrode_x_mm[None, :] - cx[:, None]) ** 2 + (self.electrode_y_mm[None, :] - cy[:, None]) ** 2

@@ -29,16 +29,16 @@ class Subject:
     def from_seed(cls, seed: int, *, subject_id: str | None = None) -> Subject:
         """A random person; the same seed gives the same person."""
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5B1EC7]))
-        finger_c = float(rng.uniform(30.5, 34.0))
+        finger_c = float(rng.uniform(30.5, 33.5))
         return cls(
             subject_id=subject_id or f"subj-{int(seed) & 0xFFFFFFFF:08x}",
             seed=int(seed),
-            hand_scale=float(rng.uniform(0.82, 1.22)),
-            force_scale=float(np.exp(rng.normal(0.0, 0.3))),
+            hand_scale=float(rng.uniform(0.75, 1.3)),
+            force_scale=float(np.exp(rng.normal(0.0, 0.35))),
             tempo_scale=float(np.exp(rng.normal(0.0, 0.15))),
             jitter_scale=float(rng.uniform(0.7, 1.4)),
             finger_temperature_c=finger_c,
-            palm_temperature_c=finger_c + float(rng.uniform(1.5, 3.0)),
+            palm_temperature_c=finger_c + float(rng.uniform(1.2, 2.5)),
             approach_scale=float(np.exp(rng.normal(0.0, 0.2))),
         )
 
