@@ -14,29 +14,46 @@ import sys
 import tempfile
 from pathlib import Path
 
-from etouch_tools.view.demo import run_demo
+from etouch_tools.view.demo import DEMO_SCRIPT, DEMO_SEED, run_demo
 from etouch_tools.view.screenshot import HeadlessViewer, painted
 
-SCRIPT = "neutral:5,comfort:5,affection:5,stress:5"
+
+
+def firmest_touch_s(session: Path) -> float:
+    """Seconds since the start of the frame with the largest total load in the middle half of the
+    last labelled segment."""
+    import numpy as np
+
+    from etouch_tools.session.reader import SessionReader
+
+    with SessionReader(session) as reader:
+        block, last = reader.read_frames(), max(reader.labels(), key=lambda lb: lb.start_time_ns)
+    quarter = (last.end_time_ns - last.start_time_ns) // 4
+    inside = (block.log_time_ns >= last.start_time_ns + quarter) & (block.log_time_ns < last.end_time_ns - quarter)
+    load = np.where(inside, block.pressure_kpa.sum(axis=(1, 2)), -np.inf)
+    return float(block.log_time_ns[int(np.argmax(load))] - block.log_time_ns[0]) / 1e9
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=Path("docs/screenshot.png"), help="PNG to write")
     parser.add_argument("--model", type=Path, default=None, help="model directory (default: the shipped model)")
-    parser.add_argument("--script", default=SCRIPT, help="touch script class:seconds,...")
-    parser.add_argument("--seed", type=int, default=7, help="seed of the synthetic session")
-    parser.add_argument("--time-s", type=float, default=13.0, help="time cursor, seconds since the session start")
+    parser.add_argument("--script", default=DEMO_SCRIPT, help="touch script class:seconds,...")
+    parser.add_argument("--seed", type=int, default=DEMO_SEED, help="seed of the synthetic session")
+    parser.add_argument("--time-s", type=float, default=None,
+                        help="time cursor, seconds since the session start (default: the firmest touch mid last segment)")
     parser.add_argument("--window-size", default="1920x1080", help="viewer size in logical points")
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory(prefix="etouch-shot-") as tmp:
         result = run_demo(tmp, script=args.script, seed=args.seed, model_dir=args.model, progress=print)
         print(result.summary)
+        time_s = args.time_s if args.time_s is not None else firmest_touch_s(result.session)
+        print(f"time cursor at {time_s:.2f} s")
         with HeadlessViewer(window_size=args.window_size) as viewer:
             viewer.client.open(str(result.rrd.resolve()))
             viewer.wait_for_recording(result.view.recording_id)
-            whole, views = viewer.shots(time_s=args.time_s)
+            whole, views = viewer.shots(time_s=time_s)
     blank = [v.name for v in views if not painted(v)]
     if blank:
         print(f"error: views did not paint: {', '.join(blank)}", file=sys.stderr)

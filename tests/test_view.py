@@ -143,8 +143,10 @@ def test_behaviour_steps_gesture_and_event_log(annotated):
     _, _, level = rrd_column(rrd, ent.EVENTS, "TextLog:level")
     lines = [x[0] for x in text.to_pylist()]
     assert len(lines) == len(truth.behaviour)
-    for line, lvl, (_, cmd) in zip(lines, level.to_pylist(), truth.behaviour):
-        assert line.startswith(cmd["emotion"]) and f"grip {cmd['grip_force_n']:.2f} N" in line
+    start = truth.block.log_time_ns[0]
+    for line, lvl, (t, cmd) in zip(lines, level.to_pylist(), truth.behaviour):
+        assert line.split()[:3] == [f"{(t - start) / 1e9:.2f}", "s", cmd["emotion"]]
+        assert f"grip {cmd['grip_force_n']:.2f} N" in line
         assert cmd["gesture"].replace("_", " ") in line
         assert lvl[0] == ("WARN" if cmd["emotion"] == "stress" else "INFO")
 

@@ -40,7 +40,7 @@ def test_demo_makes_a_classified_session_and_its_view(tmp_path, model_args):
         counts = {t: c for t, (_, c) in r.channels().items()}
         seed = r.metadata_json(wk.METADATA_SESSION)["seed"]
     assert all(counts.get(t, 0) > 0 for t in wk.ANNOTATED_TOPICS)
-    assert counts[wk.TOPIC_FRAME] == 4000 and counts[wk.TOPIC_LABEL_TRUTH] == 4 and int(seed) == 7
+    assert counts[wk.TOPIC_FRAME] == 8000 and counts[wk.TOPIC_LABEL_TRUTH] == 4 and int(seed) == 7
     t, _, states = rrd_column(out / "demo.rrd", ent.EMOTION, "StateChange:state")
     assert len(t) == counts[wk.TOPIC_EMOTION]
     assert {s[0] for s in states.to_pylist()} <= set(wk.EMOTIONS)
@@ -52,3 +52,10 @@ def test_demo_rejects_a_bad_script_in_one_line(tmp_path):
     result = CliRunner().invoke(app, ["demo", "--out", str(tmp_path), "--no-open", "--script", "joy:5"])
     assert result.exit_code == 1
     assert len(result.stderr.strip().splitlines()) == 1 and not (tmp_path / "demo.mcap").exists()
+
+
+def test_cli_defaults_match_the_library():
+    from etouch_tools.cli import demo as cli_demo
+    from etouch_tools.view import demo as lib_demo
+
+    assert (cli_demo.DEMO_SCRIPT, cli_demo.DEMO_SEED) == (lib_demo.DEMO_SCRIPT, lib_demo.DEMO_SEED)

@@ -11,7 +11,8 @@ import typer
 
 from etouch_tools.cli._app import EXIT_OK, app, console, guarded, warn
 
-DEMO_SCRIPT = "neutral:5,comfort:5,affection:5,stress:5"
+# Plain values (not imported from the library) so `--help` stays fast; tests check they agree.
+DEMO_SCRIPT = "neutral:10,comfort:10,affection:10,stress:10"
 DEMO_SEED = 7
 
 

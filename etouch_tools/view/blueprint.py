@@ -75,12 +75,13 @@ def build_blueprint(views: dict[str, bool]) -> Any:
 
 
 def _log_columns() -> Any:
-    """Time, level and the decision line; the entity path is the same on every line."""
+    """Level and the decision line (which starts with its time: the viewer's time column is too
+    narrow to read); the entity path is the same on every line."""
     import rerun.blueprint as rrb
     from rerun.blueprint.encodings import TextLogColumn, TimelineColumn
 
     return rrb.archetypes.TextLogColumns(
-        timeline_columns=[TimelineColumn(ent.TIMELINE_TIME), TimelineColumn(ent.TIMELINE_FRAME, visible=False)],
+        timeline_columns=[TimelineColumn(ent.TIMELINE_TIME, visible=False), TimelineColumn(ent.TIMELINE_FRAME, visible=False)],
         text_log_columns=[
             TextLogColumn("EntityPath", visible=False),
             TextLogColumn("LogLevel"),

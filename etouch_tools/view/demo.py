@@ -11,6 +11,9 @@ from pathlib import Path
 
 from etouch_tools.view.export import ViewReport, export_rrd
 
+DEMO_SCRIPT = "neutral:10,comfort:10,affection:10,stress:10"  # segments twice the model's 5-s window
+DEMO_SEED = 7
+
 
 @dataclass
 class DemoResult:

@@ -470,16 +470,16 @@ class _Exporter:
             ),
         )
         self._send(ent.GESTURE, t, rr.StateChange.columns(state=gestures))
-        lines = [event_line(m) for _, m in rows]
+        lines = [event_line(ti - self.plan.start_ns, m) for ti, (_, m) in zip(t.tolist(), rows)]
         levels = ["WARN" if str(m.emotion) == "stress" else "INFO" for _, m in rows]
         self._send(ent.EVENTS, t, rr.TextLog.columns(text=lines, level=levels))
         self.report.decisions = len(rows)
 
 
-def event_line(msg: Any) -> str:
-    """One readable line per behaviour decision (the log view shows its time beside it)."""
+def event_line(rel_time_ns: int, msg: Any) -> str:
+    """One readable line per behaviour decision, starting with its time since the session start."""
     return (
-        f"{str(msg.emotion):<9} (conf {float(msg.confidence):.2f})  "
+        f"{rel_time_ns / 1e9:7.2f} s  {str(msg.emotion):<9} (conf {float(msg.confidence):.2f})  "
         f"grip {float(msg.grip_force_n):.2f} N  delay {float(msg.response_delay_s):.2f} s  "
         f"intensity {float(msg.interaction_intensity):.2f}  gesture: {str(msg.gesture).replace('_', ' ') or '-'}"
     )
