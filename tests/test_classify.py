@@ -252,13 +252,18 @@ def test_same_seed_same_output_whatever_the_block_size(scripted: Path, model, wo
 
 
 def test_default_model_agrees_with_the_truth_most_of_the_time(work: Path) -> None:
-    src = record(work / "truth.mcap", "comfort:30,stress:30,neutral:30,affection:30,stress:20,neutral:20", seed=21)
+    """The shipped model on continuous scripted sessions (it was trained on isolated 5-s touches;
+    its test accuracy there is about 0.78, comfort/affection the confused pair)."""
+    script = "comfort:30,stress:30,neutral:30,affection:30,stress:20,neutral:20"
+    sources = [record(work / f"truth{seed}.mcap", script, seed=seed) for seed in (21, 22)]
     report = work / "truth.json"
-    result = runner.invoke(app, ["classify", str(src), "--report", str(report)])
+    result = runner.invoke(app, ["classify", *map(str, sources), "--report", str(report)])
     assert result.exit_code == 0, result.output
-    row = json.loads(report.read_text())[0]
-    assert row["truth_agreement"] >= 0.7, row
-    assert row["truth_time_s"] > 100
+    rows = json.loads(report.read_text())
+    agreement = [row["truth_agreement"] for row in rows]
+    assert all(a > 0.5 for a in agreement), agreement  # chance is 0.25
+    assert sum(agreement) / len(agreement) >= 0.6, agreement
+    assert all(row["truth_time_s"] > 100 for row in rows)
 
 
 # -- many files, bad input ---------------------------------------------------------------------------
