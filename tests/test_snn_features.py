@@ -119,3 +119,20 @@ def test_short_recordings_are_padded_with_no_touch() -> None:
     assert w.shape == (1, 40, 192)
     assert (w[0, 10:, PRESSURE] == 0).all() and (w[0, 10:, TEMPERATURE] == 0.5).all()
     assert windows_from_steps(np.zeros((100, 192), np.float32), 40, hop_steps=20).shape == (4, 40, 192)
+
+
+def test_uncalibrated_pressure_is_scaled_per_recording_and_calibrated_by_full_scale() -> None:
+    base = dict(rows=12, cols=12, sample_rate_hz=200.0, sensor_model="adc", temperature_names=(), electrostatic_names=())
+    block = frames(SkinLayout(**base), 3.0, 200.0)
+    block.pressure_kpa[:] *= 40.0  # counts, not kPa
+    raw_p = Preprocessor(SkinLayout(**base, pressure_unit="raw"), STEP_NS, 25, None, uncalibrated_peak_kpa=30.0)
+    steps, _ = raw_p.raw_features(block)
+    assert steps[:, PRESSURE].max() == pytest.approx(30.0) and any("per recording" in n for n in raw_p.notes)
+    # Streaming gives the same result (the gain follows the running peak, causally).
+    p2 = Preprocessor(SkinLayout(**base, pressure_unit="raw"), STEP_NS, 25, None, uncalibrated_peak_kpa=30.0)
+    parts = np.concatenate([p2.raw_features(block[a:b])[0] for a, b in ((0, 100), (100, 600))])
+    np.testing.assert_allclose(parts, steps, rtol=1e-6)
+    cal = Preprocessor(SkinLayout(**base, pressure_unit="raw", pressure_full_scale=4000.0), STEP_NS, 25, None)
+    cal_steps, _ = cal.raw_features(block)
+    kpa, _ = Preprocessor(SkinLayout(**base), STEP_NS, 25, None).raw_features(block)
+    np.testing.assert_allclose(cal_steps[:, PRESSURE], kpa[:, PRESSURE] * 200.0 / 4000.0, rtol=1e-6)

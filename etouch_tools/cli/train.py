@@ -31,6 +31,7 @@ def train(
     noise_std: Annotated[float, typer.Option(min=0.0, help="Std of Gaussian noise added to normalised features in training.")] = 0.01,
     gain_jitter: Annotated[float, typer.Option(min=0.0, max=0.9, help="Pressure scaled by U(1-j, 1+j) per training window.")] = 0.1,
     encoder_seed: Annotated[int, typer.Option(help="Rate-coding seed stored in the model (used at inference and for validation).")] = 0,
+    splice_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance a training window is cut across two same-class sessions (touch already under way).")] = 0.5,
     pressure_knee_kpa: Annotated[float, typer.Option(min=0.0, help="0: linear pressure normalisation; > 0: log1p(p / knee) compression.")] = 0.0,
 ) -> None:
     """Train the 192-128-4 LIF network (surrogate-gradient BPTT, cross-entropy, Adam) and write the model.
@@ -46,7 +47,7 @@ def train(
     cfg = TrainConfig(step_ms=step_ms, steps_per_window=steps_per_window, epochs=epochs, batch_size=batch_size, lr=lr,
                       patience=patience, seed=seed, noise_std=noise_std, pressure_gain_jitter=gain_jitter,
                       modality_dropout=modality_dropout, encoder_seed=encoder_seed, split=split,
-                      pressure_knee_kpa=pressure_knee_kpa)
+                      pressure_knee_kpa=pressure_knee_kpa, splice_prob=splice_prob)
     command = "etouch-tools train " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if len(sys.argv) > 2 else ""
     progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                         TimeElapsedColumn(), console=err_console, disable=not is_interactive(), transient=False)

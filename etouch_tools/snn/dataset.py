@@ -67,9 +67,10 @@ def read_manifest(root: Path) -> tuple[list[str], list[dict[str, str]], str]:
     return columns, rows, hashlib.sha256(data).hexdigest()
 
 
-def load_dataset(root: Path | str, *, step_ns: int, sub_steps: int,
+def load_dataset(root: Path | str, *, step_ns: int, sub_steps: int, uncalibrated_peak_kpa: float = 0.0,
                  progress: Callable[[int, int], None] | None = None) -> Dataset:
-    """Read every labelled session of a dataset directory into raw step features."""
+    """Read every labelled session of a dataset directory into raw step features (kPa; sessions
+    in uncalibrated units are scaled per recording so their peak is `uncalibrated_peak_kpa`)."""
     root = Path(root)
     if not root.is_dir():
         raise InvalidDataError(f"{root}: not a directory")
@@ -88,7 +89,7 @@ def load_dataset(root: Path | str, *, step_ns: int, sub_steps: int,
             continue
         path = root / file
         try:
-            item = _load_item(path, step_ns=step_ns, sub_steps=sub_steps)
+            item = _load_item(path, step_ns=step_ns, sub_steps=sub_steps, peak_kpa=uncalibrated_peak_kpa)
         except (EtouchError, OSError) as exc:
             skipped.append(f"{where}: {exc}")
             continue
@@ -116,13 +117,13 @@ def _rows_from_sessions(root: Path) -> list[dict[str, str]]:
     return rows
 
 
-def _load_item(path: Path, *, step_ns: int, sub_steps: int) -> Item:
+def _load_item(path: Path, *, step_ns: int, sub_steps: int, peak_kpa: float) -> Item:
     if not path.is_file():
         raise InvalidDataError(f"{path}: no such session file")
     with SessionReader(path) as reader:
         layout = reader.layout()
         block = reader.read_frames()
-    prep = Preprocessor(layout, step_ns, sub_steps, None)
+    prep = Preprocessor(layout, step_ns, sub_steps, None, uncalibrated_peak_kpa=peak_kpa)
     raw, _ = prep.raw_features(block)
     last, _ = prep.flush()
     raw = np.concatenate([raw, last.astype(np.float64)]) if len(last) else raw

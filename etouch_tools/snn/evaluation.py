@@ -24,7 +24,8 @@ def evaluate(model: SNNModel, data_dir: Path | str, *, split: str = "test", seed
     """Scores of `model` on one split of a dataset (session level: mean window probabilities)."""
     if split not in EVAL_SPLITS:
         raise InvalidDataError(f"unknown split {split!r} (one of {', '.join(EVAL_SPLITS)})")
-    ds = load_dataset(data_dir, step_ns=model.step_ns, sub_steps=model.sub_steps, progress=progress)
+    ds = load_dataset(data_dir, step_ns=model.step_ns, sub_steps=model.sub_steps,
+                      uncalibrated_peak_kpa=model.normalisation.pressure_typical_peak_kpa, progress=progress)
     splits = _splits(model, ds)
     idx = list(range(len(ds.items))) if split == "all" else splits[split]
     if not idx:

@@ -22,7 +22,7 @@ has seen, not "cold" or "far".
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -40,6 +40,7 @@ PRESSURE = slice(0, N_PRESSURE)
 TEMPERATURE = slice(N_PRESSURE, N_PRESSURE + N_TEMPERATURE)
 ELECTROSTATIC = slice(N_PRESSURE + N_TEMPERATURE, N_FEATURES)
 CANONICAL_FULL_SCALE_KPA = 200.0
+DEFAULT_UNCALIBRATED_PEAK_KPA = 36.0  # median session peak of the synthetic training data
 TEMPERATURE_BASELINE_S = 60.0  # the resting temperature follows warming this slowly
 
 
@@ -55,19 +56,22 @@ class Normalisation:
     electrostatic_lo: float
     electrostatic_hi: float
     present_floor: float = 0.05
+    pressure_typical_peak_kpa: float = 0.0  # median peak step pressure of a training session (0: unknown)
 
     def to_json(self) -> dict[str, float]:
         return {k: float(v) for k, v in self.__dict__.items()}
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> Normalisation:
-        return cls(**{k: float(data[k]) for k in cls.__dataclass_fields__})
+        fields = cls.__dataclass_fields__
+        return cls(**{k: float(data[k]) for k in fields if k in data or fields[k].default is MISSING})
 
     @classmethod
     def fit(cls, raw_steps: list[np.ndarray], *, present_floor: float = 0.05, knee_kpa: float = 0.0) -> Normalisation:
-        """Fit on raw step features (n, 192) of the training sessions."""
+        """Fit on raw step features (n, 192) of the training sessions (one array per session)."""
         if not raw_steps:
             raise InvalidDataError("no training data to fit the normalisation on")
+        typical_peak = float(np.median([r[:, PRESSURE].max() for r in raw_steps]))
         raw = np.concatenate(raw_steps)
         step_max = raw[:, PRESSURE].max(axis=1)
         floor = float(np.quantile(raw[:, PRESSURE], 0.5))  # the resting taxel: noise and offset
@@ -83,6 +87,7 @@ class Normalisation:
             electrostatic_lo=float(e_lo),
             electrostatic_hi=float(max(e_hi, e_lo + 1e-3)),
             present_floor=present_floor,
+            pressure_typical_peak_kpa=typical_peak,
         )
 
     def apply(self, raw: np.ndarray, *, temperature: bool = True, electrostatic: bool = True) -> np.ndarray:
@@ -113,6 +118,7 @@ class Preprocessor:
     sub_steps: int
     normalisation: Normalisation | None  # None: raw step features (for fitting)
     notes: list[str] = field(default_factory=list)
+    uncalibrated_peak_kpa: float = 0.0  # uncalibrated units: a recording's peak maps to this (0: the model's)
 
     def __post_init__(self) -> None:
         lay = self.layout
@@ -125,6 +131,8 @@ class Preprocessor:
         self._pressure_gain = 1.0
         self._adaptive_pressure = False
         self._running_max = 0.0
+        norm_peak = self.normalisation.pressure_typical_peak_kpa if self.normalisation else 0.0
+        self._reference_kpa = self.uncalibrated_peak_kpa or norm_peak or DEFAULT_UNCALIBRATED_PEAK_KPA
         self._describe()
         self._time = resample.TimeResampler(self.step_ns // self.sub_steps)
         self._pending = np.zeros((0, N_FEATURES), np.float64)
@@ -151,7 +159,7 @@ class Preprocessor:
             else:
                 self._adaptive_pressure = True
                 notes.append(f"pressure in {lay.pressure_unit!r} without calibration: normalised per recording "
-                             "(running maximum of the step pressure)")
+                             f"(its running peak step pressure maps to {self._reference_kpa:.0f} kPa, a typical touch's peak)")
         rate = lay.sample_rate_hz
         if rate and abs(rate - wk.CANONICAL_SAMPLE_RATE_HZ) > 1e-6:
             notes.append(f"frames at {rate:g} Hz interpolated onto the {self.step_ns // self.sub_steps / 1e6:g} ms sub-step grid")
@@ -185,9 +193,19 @@ class Preprocessor:
         self._pending = pending[used:]
         ends = self._origin_ns + (self._steps_done + 1 + np.arange(n_steps, dtype=np.int64)) * self.step_ns
         self._steps_done += n_steps
-        steps[:, PRESSURE] *= self._pressure_gain
-        self._warming(steps)
+        self._calibrate(steps)
         return steps, ends
+
+    def _calibrate(self, steps: np.ndarray) -> None:
+        """Pressure to kPa (layout full scale, or per recording when uncalibrated); warming. In place."""
+        steps[:, PRESSURE] *= self._pressure_gain
+        if self._adaptive_pressure and len(steps):
+            # The running peak of the recording maps to the peak of a typical training interaction
+            # (not to the top of the scale: that would make every touch a grab). Causal: streams.
+            peaks = np.maximum.accumulate(np.maximum(steps[:, PRESSURE].max(axis=1), self._running_max))
+            self._running_max = float(peaks[-1])
+            steps[:, PRESSURE] *= (self._reference_kpa / np.maximum(peaks, 1e-9))[:, None]
+        self._warming(steps)
 
     def _warming(self, steps: np.ndarray) -> None:
         """Temperature columns -> warming over the resting temperature (a leaky minimum), in place."""
@@ -213,8 +231,7 @@ class Preprocessor:
         if len(self._pending) * 2 < self.sub_steps or self._origin_ns is None:
             return np.zeros((0, N_FEATURES), np.float32), np.zeros(0, np.int64)
         raw = self._pending.mean(axis=0, keepdims=True)
-        raw[:, PRESSURE] *= self._pressure_gain
-        self._warming(raw)
+        self._calibrate(raw)
         self._pending = self._pending[:0]
         self._steps_done += 1
         ends = np.array([self._origin_ns + self._steps_done * self.step_ns], np.int64)
@@ -224,13 +241,6 @@ class Preprocessor:
         if self.normalisation is None:
             return raw.astype(np.float32)
         norm = self.normalisation
-        if self._adaptive_pressure and len(raw):
-            # Uncalibrated units: the running peak of the recording maps to the training scale.
-            peaks = np.maximum.accumulate(np.maximum(raw[:, PRESSURE].max(axis=1), self._running_max))
-            self._running_max = float(peaks[-1])
-            gain = norm.pressure_scale_kpa / np.maximum(peaks, 1e-9)
-            raw = raw.copy()
-            raw[:, PRESSURE] *= gain[:, None]
         return norm.apply(raw, temperature=self.has_temperature, electrostatic=self.has_electrostatic)
 
 

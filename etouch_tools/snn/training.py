@@ -36,6 +36,7 @@ class TrainConfig:
     noise_std: float = 0.01  # additive Gaussian noise on normalised features (augmentation)
     pressure_gain_jitter: float = 0.1  # pressure scaled by U(1 - j, 1 + j) per window (augmentation)
     modality_dropout: float = 0.25  # chance per window to silence temperature, and independently electrostatic
+    splice_prob: float = 0.5  # chance a training window is a random crop across two same-class sessions
     encoder_seed: int = 0  # rate-coding seed used at inference and for validation
     split: str = "manifest"  # manifest | stratified | subject
     pressure_knee_kpa: float = 0.0  # 0: linear pressure; > 0: log1p(p / knee) compression (was worse on synth data)
@@ -87,6 +88,29 @@ def augment(raw: np.ndarray, present: np.ndarray, cfg: TrainConfig, rng: np.rand
         keep = present[:, col] & (rng.random(b) >= cfg.modality_dropout)
         x[:, :, block] = np.where(keep[:, None, None], np.clip(x[:, :, block], floor, 1.0), 0.0)
     return x
+
+
+class Splicer:
+    """Training windows cut at random offsets across two sessions of the same class, so the
+    network sees touch that started before the window and goes on after it (as in a long
+    session classified with a sliding window), not only interactions that start at rest."""
+
+    def __init__(self, ds: Dataset, indices: list[int], steps: int) -> None:
+        self.steps = steps
+        self.by_class: dict[int, list[Any]] = {}
+        for i in indices:
+            it = ds.items[i]
+            self.by_class.setdefault(wk.EMOTIONS.index(it.label), []).append(
+                (it.raw.astype(np.float32), (it.has_temperature, it.has_electrostatic)))
+
+    def window(self, label: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        pool = self.by_class[label]
+        (a, pa), (b, pb) = (pool[int(k)] for k in rng.integers(0, len(pool), 2))
+        seq = np.concatenate([a, b])
+        if len(seq) < self.steps:
+            seq = windows_from_steps(seq, self.steps)[0]
+        start = int(rng.integers(0, len(seq) - self.steps + 1))
+        return seq[start:start + self.steps], np.array([pa[0] and pb[0], pa[1] and pb[1]])
 
 
 def session_predictions(model: SNNModel, w: Windows, n_sessions: int, *, seed: int) -> np.ndarray:
@@ -143,7 +167,8 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     base = load_model(init) if init is not None else None
     if base is not None and base.step_ns != cfg.step_ns:
         cfg.step_ms, cfg.sub_steps, cfg.steps_per_window = base.step_ns / 1e6, base.sub_steps, base.steps_per_window
-    ds = load_dataset(data_dir, step_ns=cfg.step_ns, sub_steps=cfg.sub_steps, progress=on_load)
+    peak = base.normalisation.pressure_typical_peak_kpa if base is not None else 0.0
+    ds = load_dataset(data_dir, step_ns=cfg.step_ns, sub_steps=cfg.sub_steps, uncalibrated_peak_kpa=peak, progress=on_load)
     split = assign_splits(ds, mode=cfg.split, seed=cfg.seed)
     if not split["train"] or not split["val"]:
         raise InvalidDataError(f"{data_dir}: the split leaves no training or no validation sessions")
@@ -153,6 +178,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     va = make_windows(ds, split["val"], norm, T)
     te = make_windows(ds, split["test"], norm, T)
 
+    splicer = Splicer(ds, split["train"], T)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x7EA1]))
     net = SpikingNet()
@@ -171,7 +197,10 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
         loss_sum = correct = 0.0
         for start in range(0, len(order), cfg.batch_size):
             idx = order[start:start + cfg.batch_size]
-            xb = augment(tr.x[idx], tr.present[idx], cfg, rng, norm)
+            raw, present = tr.x[idx].copy(), tr.present[idx].copy()
+            for k in np.flatnonzero(rng.random(len(idx)) < cfg.splice_prob):
+                raw[k], present[k] = splicer.window(int(tr.y[idx[k]]), rng)
+            xb = augment(raw, present, cfg, rng, norm)
             spikes = rate_encode(xb, rng).transpose(1, 0, 2).astype(np.float32)
             counts, _ = net(torch.from_numpy(np.ascontiguousarray(spikes)))
             target = torch.from_numpy(tr.y[idx])
