@@ -84,11 +84,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=3.0, help="stream length per run (s)")
     ap.add_argument("--repeats", type=int, default=3, help="runs per configuration (medians reported)")
+    ap.add_argument("--skins", nargs="*", default=list(SKINS), help=f"subset of {list(SKINS)}")
     args = ap.parse_args()
     rows, best = [], {}
     with tempfile.TemporaryDirectory() as tmp_dir:
         tmp = Path(tmp_dir)
         for name, (grid, rates) in SKINS.items():
+            if name not in args.skins:
+                continue
             for rate in rates:
                 runs = [one_run(grid, rate, args.seconds, tmp) for _ in range(args.repeats)]
                 med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
@@ -97,14 +100,16 @@ def main() -> None:
                     best[name] = max(best.get(name, 0), rate)
                 rows.append((name, rate, med, ok, sum(r["drops"] for r in runs)))
                 print(f"  {name} {rate} Hz: {med}", file=sys.stderr, flush=True)
-    print(f"\nrecorder over loopback UDP, {args.seconds:g} s per run, median of {args.repeats}; CPU = recorder process (user+sys)")
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    print(f"\nrecorder over loopback UDP, {args.seconds:g} s per run, median of {args.repeats}; CPU = recorder process "
+          f"(user+sys, steady state); {os.cpu_count()} cores, load average at the end {load}")
     print(f"| skin | target Hz | sent Hz | sent/target | written/sent | drops (all runs) | recorder CPU share | CPU us/frame | file MB/s | zero drops |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for name, rate, m, ok, all_drops in rows:
         print(f"| {name} | {rate} | {m['sent_hz']:.0f} | {m['sent_hz'] / rate:.2f} | {m['written']:.4f} | {all_drops} | "
               f"{m['cpu_share'] * 100:.1f} % | {m['cpu_per_frame_us']:.0f} | {m['mb_s']:.2f} | {'yes' if ok else 'no'} |")
     print()
-    for name in SKINS:
+    for name in args.skins:
         print(f"highest sustained rate, {name}: {best.get(name, 0)} Hz" + ("  (target >= 1000 Hz)" if name == "64x64" else ""))
 
 

@@ -35,7 +35,7 @@ def test_pty_round_trip(tmp_path, line_format, faults) -> None:
     import json
 
     em = json.loads(report.read_text())
-    lost = set(em["dropped"]) | set(em["malformed"])
+    lost = set(em["dropped"]) | set(em["malformed"]) | set(em["undelivered"])  # undelivered: the pty was full
     frames, meta, layout = read_frames(out)
     assert frames.sequence.tolist() == [s for s in range(em["frames_acquired"]) if s not in lost]
     assert summary["stats"]["drops"] == len(lost) and summary["stats"]["malformed"] == len(em["malformed"])

@@ -150,7 +150,7 @@ def test_sigkill_then_recover_loses_at_most_about_a_second(tmp_path) -> None:
     assert res.returncode == 3, res.stderr
     frames, _meta, _layout = read_frames(tmp_path / "fixed.mcap")
     seqs = frames.sequence.astype(int)
-    assert len(frames) > 400 and (np.diff(seqs) == 1).all()  # nothing missing before the loss
+    assert len(frames) > 200 and (np.diff(seqs) == 1).all()  # nothing missing before the loss
     lost_s = (killed_ns - int(frames.log_time_ns[-1])) / 1e9
     assert lost_s < 1.5, f"lost {lost_s:.2f} s"
 

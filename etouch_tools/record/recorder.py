@@ -169,6 +169,7 @@ class LiveRecorder:
                 if self._first_mono is None and self.wait_s is not None and now - started >= self.wait_s:
                     break
                 if self._first_mono is not None and self.duration_s is not None and now - self._first_mono >= self.duration_s + DURATION_GRACE_S:
+                    self._drain()  # frames already received but not yet parsed still belong in
                     break
                 arrivals = self.source.read(POLL_S)
                 for arrival in arrivals:
@@ -203,9 +204,23 @@ class LiveRecorder:
             interrupted=self.stop.is_set(),
         )
 
+    def _drain(self, limit_s: float = 30.0) -> None:
+        """Accept what the source already holds (a backlog at high rates), up to `limit_s`."""
+        deadline = time.monotonic() + limit_s
+        while not self._done and not self.stop.is_set() and time.monotonic() < deadline:
+            arrivals = self.source.read(0.0)
+            if not arrivals:
+                return
+            for arrival in arrivals:
+                self._accept(arrival)
+                if self._done:
+                    break
+            if len(self._heap) >= self.reorder_frames + EMIT_BATCH:
+                self._emit(keep=self.reorder_frames)
+
     def stats_dict(self) -> dict[str, Any]:
         out = self.stats.as_dict()
-        out.update(clock_jumps=self.clock_jumps, source=self.source.url)
+        out.update(clock_jumps=self.clock_jumps, host_overflow=getattr(self.source, "overflowed", 0), source=self.source.url)
         return out
 
     def _status(self, elapsed_s: float, rate_hz: float) -> Status:

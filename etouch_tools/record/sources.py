@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import select
 import socket
+import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Protocol
 from urllib.parse import parse_qs, urlparse
@@ -12,8 +14,10 @@ from urllib.parse import parse_qs, urlparse
 from etouch_tools.errors import DeviceError
 from etouch_tools.record.wire import MalformedPacket, WireFrame, decode_line, decode_packet
 
-RECV_BUFFER_BYTES = 8 * 1024 * 1024  # absorbs a few hundred ms of a 64x64 skin at 1 kHz
+RECV_BUFFER_BYTES = 8 * 1024 * 1024  # the kernel caps it at net.core.rmem_max
+MAX_PENDING_BYTES = 256 * 1024 * 1024  # received, not yet parsed: ~15 s of a 64x64 skin at 1 kHz
 MAX_BATCH = 2048
+POLL_S = 0.1
 MAX_LINE_BYTES = 1 << 20
 
 
@@ -75,9 +79,14 @@ def open_source(spec: SourceSpec) -> LiveSource:
 
 
 class UdpSource:
-    """Frames from UDP datagrams, one frame per datagram (see `wire`)."""
+    """Frames from UDP datagrams, one frame per datagram (see `wire`).
 
-    def __init__(self, host: str, port: int) -> None:
+    A thread only receives (the kernel releases the GIL while the writer compresses, writes or
+    fsyncs), so stalls of the writing side are absorbed in memory instead of overflowing the
+    socket buffer; parsing happens in `read`, on the caller's thread.
+    """
+
+    def __init__(self, host: str, port: int, *, max_pending_bytes: int = MAX_PENDING_BYTES) -> None:
         self.url = f"udp://{host}:{port}"
         try:
             self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -87,22 +96,51 @@ class UdpSource:
             raise DeviceError(f"{self.url}: cannot listen ({exc.strerror or exc})") from None
         self._sock.setblocking(False)
         self.port = self._sock.getsockname()[1]
+        self.max_pending_bytes = max_pending_bytes
+        self.overflowed = 0  # datagrams dropped because the writing side fell this far behind
+        self._pending: deque[tuple[bytes | None, str, int, float]] = deque()
+        self._pending_bytes = 0
+        self._ready = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._receive, name="etouch-udp-receive", daemon=True)
+        self._thread.start()
+
+    def _receive(self) -> None:
+        recv, pending = self._sock.recv, self._pending
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self._sock], [], [], POLL_S)
+            if not ready:
+                continue
+            for _ in range(MAX_BATCH):
+                try:
+                    data = recv(65536)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError as exc:  # e.g. ICMP errors surfacing on a UDP socket; not fatal
+                    pending.append((None, f"socket error ({exc})", time.time_ns(), time.monotonic()))
+                    break
+                if self._pending_bytes + len(data) > self.max_pending_bytes:
+                    self.overflowed += 1
+                    continue
+                self._pending_bytes += len(data)
+                pending.append((data, "", time.time_ns(), time.monotonic()))
+            self._ready.set()
 
     def read(self, timeout_s: float) -> list[Arrival]:
-        ready, _, _ = select.select([self._sock], [], [], timeout_s)
+        if not self._pending:
+            self._ready.wait(timeout_s)
+        self._ready.clear()
         out: list[Arrival] = []
-        if not ready:
-            return out
-        recv = self._sock.recv
-        for _ in range(MAX_BATCH):
+        pending = self._pending
+        for _ in range(4 * MAX_BATCH):
             try:
-                data = recv(65536)
-            except (BlockingIOError, InterruptedError):
+                data, error, now_ns, now_s = pending.popleft()
+            except IndexError:
                 break
-            except OSError as exc:  # e.g. ICMP errors surfacing on a UDP socket; not fatal
-                out.append(Arrival(None, f"socket error ({exc})", time.time_ns(), time.monotonic()))
-                break
-            now_ns, now_s = time.time_ns(), time.monotonic()
+            if data is None:
+                out.append(Arrival(None, error, now_ns, now_s))
+                continue
+            self._pending_bytes -= len(data)
             try:
                 out.append(Arrival(decode_packet(data), "", now_ns, now_s))
             except MalformedPacket as exc:
@@ -110,6 +148,8 @@ class UdpSource:
         return out
 
     def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
         self._sock.close()
 
 
