@@ -266,6 +266,67 @@ def windowed_baseline_predictions(model, baseline: LogisticBaseline, sessions: l
                                    .mean(axis=0))) for s in sessions])
 
 
+def model_predict(model, layout: SkinLayout, block: FrameBlock, *, rng: np.random.Generator) -> int:
+    """The model's own path (preprocessing, windows with short recordings padded, inference),
+    class of the mean window probabilities."""
+    from etouch_tools.snn import windows_from_steps
+
+    windows = windows_from_steps(step_features(model, layout, block), model.steps_per_window)
+    return int(np.argmax(model.infer(windows, rng=rng).probabilities.mean(axis=0)))
+
+
+def gap_analysis(model, *, per_class: int, seed: int, grid: tuple[int, int], rate_hz: float, cut_s: float) -> list[dict]:
+    """Where synthetic touch stops being recognised: the shipped model on fresh synthetic sessions,
+    changed step by step towards the development set (cumulative)."""
+    from etouch_tools.synth import Subject, SkinSimulator
+
+    rows, cols = grid
+    canonical = SkinLayout.canonical()
+    side_mm = canonical.rows * canonical.taxel_pitch_mm  # the same patch of skin, sampled differently
+    yy, xx = np.mgrid[0:rows, 0:cols]
+    foreign = SkinLayout(rows=rows, cols=cols, sample_rate_hz=canonical.sample_rate_hz, sensor_model="sim-foreign",
+                         taxel_pitch_mm=side_mm / max(rows, cols),
+                         taxel_x_mm=tuple(((xx.ravel() + 0.5) * side_mm / cols).tolist()),
+                         taxel_y_mm=tuple(((yy.ravel() + 0.5) * side_mm / rows).tolist()))
+    pressure_only = SkinLayout(**{**canonical.__dict__, "temperature_names": (), "electrostatic_names": ()})
+    decimate = max(1, int(round(canonical.sample_rate_hz / rate_hz)))
+    steps = [
+        ("as trained: canonical 12 x 12 skin, all modalities, "
+         f"{canonical.sample_rate_hz:g} Hz, {SYNTHETIC_DURATION_S:g} s", canonical, {}),
+        ("pressure only (no temperature, no electrostatic channels)", pressure_only, {}),
+        (f"+ a {rows} x {cols} grid over the same patch, resampled", foreign, {}),
+        (f"+ {canonical.sample_rate_hz / decimate:g} Hz (every {decimate}th frame)", foreign, {"decimate": decimate}),
+        ("+ raw units, normalised per recording", foreign, {"decimate": decimate, "raw": True}),
+        (f"+ cut to {cut_s:.2f} s (the development captures' median length)", foreign,
+         {"decimate": decimate, "raw": True, "cut_s": cut_s}),
+    ]
+    out = []
+    for name, layout, change in steps:
+        y, pred = [], []
+        rng = np.random.default_rng([seed, 0x6A9])
+        for c, label in enumerate(wk.EMOTIONS):
+            for j in range(per_class):
+                session_seed = int(np.random.SeedSequence([seed, 0x6A9, c, j]).generate_state(1)[0])
+                sim = SkinSimulator(seed=session_seed, subject=Subject.from_seed(session_seed), layout=layout)
+                block, _ = sim.generate(label, duration_s=SYNTHETIC_DURATION_S)
+                used = layout
+                if change.get("decimate", 1) > 1:
+                    block = block[:: change["decimate"]]
+                    used = SkinLayout(**{**used.__dict__, "sample_rate_hz": canonical.sample_rate_hz / change["decimate"]})
+                if change.get("raw"):
+                    used = SkinLayout(**{**used.__dict__, "pressure_unit": "raw", "pressure_full_scale": 0.0})
+                if "cut_s" in change:
+                    keep = block.log_time_ns < block.log_time_ns[0] + int(change["cut_s"] * 1e9)
+                    block = block[: max(1, int(keep.sum()))]
+                y.append(c)
+                pred.append(model_predict(model, used, block, rng=rng))
+        y_arr, pred_arr = np.array(y), np.array(pred)
+        out.append({"name": name, "balanced_accuracy": balanced_accuracy(y_arr, pred_arr),
+                    "ci95": list(bootstrap_interval(y_arr, pred_arr, seed=seed)),
+                    "confusion": confusion(y_arr, pred_arr).tolist()})
+    return out
+
+
 def grouped_folds(subjects: list[str]) -> list[tuple[str, np.ndarray, np.ndarray]]:
     """Leave one subject (here: recording date) out: (held-out subject, train idx, test idx)."""
     subj = np.array(subjects)
@@ -403,10 +464,10 @@ def _by_gesture(sessions: list[Session], pred: list[int]) -> list[str]:
 def _verdict_vs_chance(r: dict) -> str:
     lo, hi = r["ci95"]
     if lo > CHANCE:
-        return f"above chance (the whole {CI_PERCENT:g} % interval is above {CHANCE:.2f})"
+        return f"above chance (the {CI_PERCENT:g} % interval starts at {lo:.3f} > {CHANCE:.2f})"
     if hi < CHANCE:
-        return f"below chance (the whole {CI_PERCENT:g} % interval is below {CHANCE:.2f})"
-    return f"not distinguishable from chance (the {CI_PERCENT:g} % interval contains {CHANCE:.2f})"
+        return f"below chance (the {CI_PERCENT:g} % interval ends at {hi:.3f} < {CHANCE:.2f})"
+    return f"not distinguishable from chance (the {CI_PERCENT:g} % interval {lo:.3f}-{hi:.3f} contains {CHANCE:.2f})"
 
 
 def render(results: dict, sessions: list[Session], args: argparse.Namespace) -> str:
@@ -485,6 +546,16 @@ def render(results: dict, sessions: list[Session], args: argparse.Namespace) -> 
     out += _confusion_table(best["confusion"])
     out += ["", f"What the shipped model calls each source gesture (zero-shot, {primary['name']}; share of that gesture's captures):", ""]
     out += _by_gesture(sessions, primary["pred"])
+    if results.get("gap"):
+        out += ["", "**Where the gap opens.** The shipped model on fresh synthetic sessions (the kind it was trained on), "
+                "changed one step at a time towards the development set (each row keeps the changes above it; "
+                f"{args.gap_per_class} sessions per class per row; balanced accuracy):", "",
+                "| synthetic sessions | balanced accuracy |", "|---|---|"]
+        out += [f"| {g['name']} | {_fmt(g)} |" for g in results["gap"]]
+        out += ["", f"The development captures are short: median {f['median_capture_s']:.2f} s, and "
+                f"{100 * f['shorter_than_window']:.0f} % of them are shorter than the model's {f['window_s']:g}-s "
+                "window, so the model sees one brief touch followed by no touch (the padding `classify` uses for "
+                "short recordings), where its training data held a whole window of continuous interaction."]
     targets = [f"the shipped model scores {r['balanced_accuracy']:.2f} with {r['name'][len('shipped model ('):-1]}: "
                f"{_verdict_vs_chance(r)}" for r in models_zs]
     line = "**Against the targets.** Zero-shot, " + "; ".join(targets) + ". "
@@ -522,6 +593,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--full-scale", type=float, default=255.0,
                         help="pressure full scale of the raw 0-255 counts (0: normalise per recording)")
     parser.add_argument("--epochs", type=int, default=0, help="training epochs per fold (0: train's default, early stopping)")
+    parser.add_argument("--gap-per-class", type=int, default=50, help="synthetic sessions per class per step of the gap analysis")
     parser.add_argument("--synthetic-per-class", type=int, default=100, help="synthetic sessions per class for the zero-shot baseline")
     args = parser.parse_args(argv)
     if not args.data.is_dir():
@@ -573,6 +645,13 @@ def main(argv: list[str] | None = None) -> int:
             results["zero_shot"].append(scored(f"summary-feature baseline fitted on synthetic sessions ({how})", y,
                                                windowed_baseline_predictions(model, synthetic_baseline, vs),
                                                seed=args.seed, variant=key))
+
+        # 1b. where the synthetic -> real gap opens, on fresh synthetic sessions.
+        median_s = float(np.median([capture_duration_s(s) for s in sessions]))
+        results["facts"]["median_capture_s"] = median_s
+        results["facts"]["shorter_than_window"] = float(np.mean([capture_duration_s(s) < model.window_s for s in sessions]))
+        results["gap"] = gap_analysis(model, per_class=args.gap_per_class, seed=args.seed, grid=(
+            sessions[0].layout.rows, sessions[0].layout.cols), rate_hz=results["facts"]["rate_hz"], cut_s=median_s)
 
         # 2. grouped: leave one recording date out, on the full-scale import.
         raw_x = np.array([summary_features(raw_step_features(model, s.layout, s.block), step_s, contact=RAW_CONTACT_KPA)
