@@ -21,7 +21,7 @@ runner = CliRunner()
 
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory) -> Path:
-    """A real model directory with seeded random weights (the mechanics need no trained net)."""
+    """A real model directory with seeded random weights (the mechanics need no trained net), 1-s windows."""
     from etouch_tools.snn.features import Normalisation, Preprocessor
     from etouch_tools.snn.lif import BETA, THRESHOLD, quantise
     from etouch_tools.snn.model import save_model
@@ -32,7 +32,7 @@ def model_dir(tmp_path_factory) -> Path:
     raw, _ = Preprocessor(SkinLayout.canonical(), 125_000_000, 25, None).raw_features(block)
     card = {
         "model_id": "", "class_names": list(wk.EMOTIONS), "step_ns": 125_000_000, "sub_steps": 25,
-        "steps_per_window": 40, "encoder": {"seed": 7}, "architecture": {"beta": BETA, "threshold": THRESHOLD},
+        "steps_per_window": 8, "encoder": {"seed": 7}, "architecture": {"beta": BETA, "threshold": THRESHOLD},
         "normalisation": Normalisation.fit([raw]).to_json(),
     }
     arrays = {
@@ -51,7 +51,7 @@ def raw(path: Path, topic: str) -> list[tuple[int, bytes]]:
 
 def test_live_classify_equals_offline_classify_bit_for_bit(tmp_path, model_dir) -> None:
     live = tmp_path / "live.mcap"
-    res = runner.invoke(app, ["record", "--source", "sim", "--script", "neutral:6,stress:6,comfort:6.3", "--fast",
+    res = runner.invoke(app, ["record", "--source", "sim", "--script", "neutral:2,stress:2,comfort:2.3", "--fast",
                               "--seed", "2", "--classify", "--model", str(model_dir), "-o", str(live), "--json"])
     assert res.exit_code == 0, res.output
     summary = json.loads(res.stdout)
@@ -60,8 +60,8 @@ def test_live_classify_equals_offline_classify_bit_for_bit(tmp_path, model_dir) 
     assert res.exit_code == 0, res.output
     for topic in wk.ANNOTATED_TOPICS:
         ours, theirs = raw(live, topic), raw(offline, topic)
-        assert len(ours) == 11 and ours == theirs, topic
-    assert summary["classified_windows"] == 11
+        assert len(ours) == 22 and ours == theirs, topic  # (6.3 s - 1 s window) / 0.25 s hop + 1
+    assert summary["classified_windows"] == 22
     with SessionReader(live) as r:
         assert r.metadata()[wk.METADATA_PROVENANCE]["tool"] == "etouch-tools record --classify"
         assert "model_card.json" in r.attachments()
@@ -71,18 +71,18 @@ def test_live_view_saves_every_frame_and_udp_classify_writes_channels(tmp_path, 
     from tests.view_sessions import rrd_column
 
     port, out, rrd = free_udp_port(), tmp_path / "udp.mcap", tmp_path / "live.rrd"
-    rec = start_recorder(out, f"udp://127.0.0.1:{port}", "--duration", "7", "--classify", "--model", str(model_dir),
+    rec = start_recorder(out, f"udp://127.0.0.1:{port}", "--duration", "3.5", "--classify", "--model", str(model_dir),
                          "--view", "--view-to", str(rrd))
     wait_until_bound(port, rec)
-    em = run_emulator("--udp", f"127.0.0.1:{port}", "--duration", "6", "--report-json", str(tmp_path / "em.json"))
+    em = run_emulator("--udp", f"127.0.0.1:{port}", "--duration", "3", "--report-json", str(tmp_path / "em.json"))
     code, summary, err = finish(rec)
     assert code == 0, err
-    assert summary["frames"] == em["frames_acquired"] == 1200
+    assert summary["frames"] == em["frames_acquired"] == 600
     with SessionReader(out) as r:
         counts = {t: n for t, (_type, n) in r.channels().items()}
-    assert counts[wk.TOPIC_EMOTION] == counts[wk.TOPIC_BEHAVIOUR] == summary["classified_windows"] >= 1
+    assert counts[wk.TOPIC_EMOTION] == counts[wk.TOPIC_BEHAVIOUR] == summary["classified_windows"] == 9  # (3 s - 1) / 0.25 + 1
     times, frames, pressure = rrd_column(rrd, "/skin/pressure", "DepthImage:buffer")
-    assert len(times) == 1200 and (frames == np.arange(1200)).all()
+    assert len(times) == 600 and (frames == np.arange(600)).all()
     _t, _f, probs = rrd_column(rrd, "/emotion/probabilities", "Scalars:scalars")
     assert len(probs) == summary["classified_windows"]
 
