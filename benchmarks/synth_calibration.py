@@ -4,7 +4,8 @@ Generates a training dataset (seed A) and a test dataset of unseen subjects (see
 memory, then trains
   - "summary": an MLP on 4 summary features per session (mean and peak pressure, contact
     area, contact duration) — what the task must NOT be solvable with;
-  - "snn": the project's 192 -> 128 -> 4 LIF network on rate-coded 50-ms steps (5-s window);
+  - "snn": the project's 192 -> 128 -> 4 LIF network on rate-coded 50-ms steps (5-s window;
+    prediction = most output spikes over 5 encodings, ties broken at random);
 and prints per-class statistics and accuracies (same-seed test split and unseen subjects).
 
     python benchmarks/synth_calibration.py [--per-class 300] [--epochs 40]
@@ -133,9 +134,12 @@ def train_snn(xtr, ytr, tests, epochs, seed=0):
     accs, confs = [], []
     with torch.no_grad():
         for xt, yt in tests:
-            spikes = (rng.random(xt.shape, dtype=np.float32) < xt).astype(np.float32)
-            counts, _ = net(torch.from_numpy(spikes).transpose(0, 1))
-            pred = counts.argmax(1).numpy()
+            total = np.zeros((len(xt), 4))
+            for _ in range(5):  # five encodings: fewer tied spike counts
+                spikes = (rng.random(xt.shape, dtype=np.float32) < xt).astype(np.float32)
+                counts, _ = net(torch.from_numpy(spikes).transpose(0, 1))
+                total += counts.numpy()
+            pred = (total + rng.random(total.shape) * 1e-3).argmax(1)  # random tie-break, not the lowest class id
             accs.append(float((pred == yt).mean()))
             conf = np.zeros((4, 4), int)
             np.add.at(conf, (yt, pred), 1)
@@ -174,8 +178,8 @@ def main() -> None:
     acc_summary = train_summary(summ[tr], y[tr], tests_summ, confusion=summary_conf)
     xtr, xte, x2 = normalise(steps[tr], steps[tr], steps[te], steps2, gamma=args.gamma)
     t1 = time.perf_counter()
-    acc_snn, confs = train_snn(xtr, y[tr], [(xte, y[te]), (x2, y2)], args.epochs)
-    print(f"\nSNN trained {args.epochs} epochs in {time.perf_counter() - t1:.1f} s")
+    acc_snn, confs = train_snn(xtr, y[tr], [(xte, y[te]), (x2, y2), (xtr, y[tr])], args.epochs)
+    print(f"\nSNN trained {args.epochs} epochs in {time.perf_counter() - t1:.1f} s; training accuracy {acc_snn[2]:.1%}")
     print("\n| classifier | input | test split (seen subjects) | unseen subjects (other seed) |\n|---|---|---|---|")
     print(f"| MLP 4->32->4 | mean/peak pressure, contact area, contact duration | {acc_summary[0]:.1%} | {acc_summary[1]:.1%} |")
     print(f"| SNN 192->128->4 | rate-coded 50-ms steps, 5-s window | {acc_snn[0]:.1%} | {acc_snn[1]:.1%} |")

@@ -90,7 +90,8 @@ def test_subject_changes_the_touch():
 def test_class_force_area_duration_make_sense():
     peak = {c: np.mean([b.pressure_kpa.max() for b in _sessions(c)]) for c in wk.EMOTIONS}
     contact_s = {c: np.mean([_touched(b).any(1).mean() * 5 for b in _sessions(c)]) for c in wk.EMOTIONS}
-    area = {c: np.mean([_touched(b).sum(1)[_touched(b).any(1)].mean() for b in _sessions(c)]) for c in wk.EMOTIONS}
+    area = {c: np.mean([_touched(b).sum(1)[_touched(b).any(1)].mean() for b in _sessions(c) if _touched(b).any()])
+            for c in wk.EMOTIONS}
     assert peak["stress"] > 1.5 * peak["comfort"]
     assert peak["stress"] > peak["neutral"] > peak["comfort"]
     assert contact_s["neutral"] < contact_s["comfort"]  # brief vs sustained

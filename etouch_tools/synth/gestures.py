@@ -275,16 +275,17 @@ def _stress(rng, s, p, t0, avail):
 
 
 def _neutral(rng, s, p, t0, avail):
-    g = rng.choice(["taps", "press", "touch", "brief stroke"], p=[0.35, 0.3, 0.15, 0.2])
+    g = rng.choice(["taps", "press", "touch", "brief stroke"], p=[0.3, 0.3, 0.2, 0.2])
     ap, rt = _u(rng, 0.12, 0.3), _u(rng, 0.12, 0.3)
     if g == "taps":
         return "regular taps", _taps(rng, s, p, t0, avail, n=int(rng.integers(2, 6)), mean_gap_s=_u(rng, 0.4, 0.8),
                                      cv=_u(rng, 0.04, 0.12), dur_s=_u(rng, 0.08, 0.25), peak=25, peak_sigma=0.50,
-                                     kind="tip", fingers=1, rise_s=0.04, approach_s=ap, retreat_s=rt, same_spot=True,
+                                     kind="tip", fingers=int(rng.integers(1, 3)), rise_s=0.04, approach_s=ap,
+                                     retreat_s=rt, same_spot=True,
                                      spot_jitter_mm=1.5)
     if g == "press":
         return "press", _hold(rng, s, p, t0, avail, dur_range=(0.3, 1.5), peak=25, peak_sigma=0.50, kind="tip",
-                              fingers=int(rng.integers(1, 3)), rise_range=(0.06, 0.15), approach_s=ap, retreat_s=rt)
+                              fingers=int(rng.integers(1, 4)), rise_range=(0.06, 0.15), approach_s=ap, retreat_s=rt)
     if g == "touch":
         return "brief touch", _hold(rng, s, p, t0, avail, dur_range=(0.2, 0.6), peak=18, peak_sigma=0.40, kind="flat",
                                     fingers=int(rng.integers(1, 4)), rise_range=(0.05, 0.12), approach_s=ap,
@@ -301,12 +302,12 @@ def _comfort(rng, s, p, t0, avail):
     ap, rt = _u(rng, 0.5, 1.2), _u(rng, 0.5, 1.2)
     hov = (_u(rng, 0.2, 0.8), _u(rng, 0.25, 0.55))  # a gentle hand hesitates near the skin
     if g == "slow stroke":
-        kind = rng.choice(["tip", "flat", "palm"], p=[0.25, 0.4, 0.35])
+        kind = rng.choice(["tip", "flat", "palm"], p=[0.2, 0.4, 0.4])
         return "slow stroke", _hold(rng, s, p, t0, avail, dur_range=(2.5, 4.5), peak=9, peak_sigma=0.50, kind=str(kind),
                                     fingers=int(rng.integers(1, 5)), rise_range=(0.2, 0.5), approach_s=ap,
                                     retreat_s=rt, hover=hov, speed=_u(rng, 15, 50), span=_u(rng, 25, 60), wobble=0.05)
     if g == "gentle hold":
-        kind = rng.choice(["flat", "palm"], p=[0.6, 0.4])
+        kind = rng.choice(["flat", "palm"], p=[0.5, 0.5])
         return "gentle hold", _hold(rng, s, p, t0, avail, dur_range=(2.5, 4.5), peak=8, peak_sigma=0.50,
                                     kind=str(kind), fingers=int(rng.integers(2, 5)), rise_range=(0.25, 0.6),
                                     approach_s=ap, retreat_s=rt, hover=hov, wobble=0.05)
@@ -327,7 +328,7 @@ def _affection(rng, s, p, t0, avail):
                                       spot_jitter_mm=3.0)
     if g == "warm hold":
         return "warm hold", _hold(rng, s, p, t0, avail, dur_range=(2.5, 4.5), peak=10, peak_sigma=0.45,
-                                  kind=str(rng.choice(["palm", "flat"], p=[0.7, 0.3])), fingers=int(rng.integers(3, 5)),
+                                  kind=str(rng.choice(["palm", "flat"], p=[0.55, 0.45])), fingers=int(rng.integers(3, 5)),
                                   rise_range=(0.2, 0.5), approach_s=ap, retreat_s=rt, hover=hov, wobble=0.05)
     if g == "caress":
         return "caress", _hold(rng, s, p, t0, avail, dur_range=(2.0, 4.5), peak=10, peak_sigma=0.45,
@@ -347,7 +348,7 @@ PROGRAMS = {"stress": _stress, "neutral": _neutral, "comfort": _comfort, "affect
 
 # Hand temperature shift (degC: mean, sd) with the emotion: stress constricts the skin's vessels
 # (colder fingers), closeness and relaxation dilate them (warmer hands).
-HAND_WARMTH_C = {"stress": (-1.0, 0.5), "neutral": (0.0, 0.4), "comfort": (0.3, 0.4), "affection": (0.9, 0.4)}
+HAND_WARMTH_C = {"stress": (-1.5, 0.5), "neutral": (0.0, 0.4), "comfort": (0.3, 0.4), "affection": (1.2, 0.4)}
 
 
 def sample_interaction(

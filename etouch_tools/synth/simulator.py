@@ -26,7 +26,7 @@ from etouch_tools.synth.gestures import Contact, Patch, sample_interaction
 from etouch_tools.synth.subject import Subject
 
 GENERATOR_NAME = "etouch-synth"
-GENERATOR_VERSION = "1.0"
+GENERATOR_VERSION = "1.1"
 
 DEFAULT_FULL_SCALE_KPA = 200.0
 PRESSURE_ADC_BITS = 12
@@ -102,7 +102,7 @@ class SkinSimulator:
         self.stuck_taxels = np.sort(bad[n_dead : n_dead + n_stuck])
         self.stuck_kpa = rng.uniform(3.0, 0.12 * self.full_scale_kpa, n_stuck).astype(np.float32)
         k, m = lay.temperature_count, lay.electrostatic_count
-        self.rest_temperature_c = float(rng.uniform(30.0, 32.0))
+        self.rest_temperature_c = float(rng.uniform(30.5, 31.5))
         self._temp_offset_c = rng.normal(0.0, 0.15, k)
         self._temp_drift = np.array([rng.uniform(0.05, 0.2), 1.0 / rng.uniform(120, 400), rng.uniform(0, 2 * np.pi)])
         self.temperature_noise_c = float(rng.uniform(0.01, 0.03))
