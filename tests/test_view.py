@@ -259,3 +259,16 @@ def test_cli_default_without_display_saves_beside_the_input(tmp_path, monkeypatc
     assert result.exit_code == 0, result.output
     assert "no display" in result.stderr and (tmp_path / "s.etouch.rrd").exists()
     assert f"rerun {tmp_path / 's.etouch.rrd'}" in result.stdout
+
+
+@pytest.mark.slow  # the SDK gives up on the connection after about 11 s
+def test_cli_unreachable_viewer_is_one_line_not_a_traceback(tmp_path):
+    from etouch_tools.view.screenshot import free_port
+
+    write_view_session(tmp_path / "s.mcap", segments=(("comfort", 0.5),), annotated=False)
+    url = f"rerun+http://127.0.0.1:{free_port()}/proxy"  # nothing listens there
+    result = CliRunner().invoke(app, ["view", str(tmp_path / "s.mcap"), "--connect", url])
+    assert result.exit_code == 1, result.output
+    assert "Traceback" not in result.output
+    errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "did not receive the recording" in errors[0]

@@ -112,3 +112,17 @@ def test_serve_web_serves_the_page_and_the_recording(viewer, tmp_path):
     finally:
         proc.terminate()
         proc.wait(timeout=20)
+
+
+def test_closing_stops_the_viewer_and_its_launcher():
+    """`rerun` is a launcher with the viewer binary as its child: both must be gone after close."""
+    import os
+
+    try:
+        v = HeadlessViewer()
+    except ViewerUnavailable as exc:
+        pytest.skip(f"headless Rerun viewer cannot run here: {exc}")
+    pgid = v.process.pid
+    v.close()
+    with pytest.raises(ProcessLookupError):
+        os.killpg(pgid, 0)

@@ -127,13 +127,24 @@ def view_session(
         connect(rec, build_blueprint(plan_views(plan)))
         try:
             _Exporter(reader, rec, plan, report, frames_per_block, on_frames).run()
+            _flush(rec, path)
         finally:
-            rec.flush()
             if not keep_open:
                 rec.disconnect()
         if keep_open:
             report.stream = rec
         return report
+
+
+def _flush(rec: Any, path: Path) -> None:
+    """Wait until the sink has everything; an unreachable viewer becomes one clear line."""
+    try:
+        rec.flush()
+    except RuntimeError as exc:  # rerun reports sink failures (gRPC, file) as RuntimeError
+        raise EtouchError(
+            f"{path}: the Rerun viewer did not receive the recording ({exc}); is a viewer running? "
+            "Without a display use --save or --serve-web"
+        ) from None
 
 
 def plan_views(plan: _Plan) -> dict[str, Any]:

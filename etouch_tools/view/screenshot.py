@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import tempfile
@@ -30,6 +31,16 @@ class ViewShot:
     name: str
     view_class: str
     png: bytes
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+        return True
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
 
 
 def free_port() -> int:
@@ -56,6 +67,7 @@ class HeadlessViewer:
             [exe, "--headless", "--bind", "127.0.0.1", "--port", str(self.port), "--window-size", window_size,
              "--hide-welcome-screen"],
             env=env, stdout=self._log, stderr=subprocess.STDOUT,
+            start_new_session=True,  # `rerun` is a launcher with the viewer as its child: stop the group
         )
         try:
             self.client = self._connect(startup_timeout_s)
@@ -117,13 +129,21 @@ class HeadlessViewer:
         return whole, views
 
     def close(self) -> None:
-        if self.process.poll() is None:
-            self.process.terminate()
+        """Stop the launcher and the viewer it started (the process group we created), then wait."""
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            try:
+                os.killpg(self.process.pid, sig)
+            except ProcessLookupError:
+                break
             try:
                 self.process.wait(timeout=10)
+                deadline = time.monotonic() + 10
+                while _group_alive(self.process.pid) and time.monotonic() < deadline:
+                    time.sleep(0.1)
+                if not _group_alive(self.process.pid):
+                    break
             except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(timeout=10)
+                continue
         self._log.close()
         self._config.cleanup()
 
