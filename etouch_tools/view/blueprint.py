@@ -8,7 +8,11 @@ from etouch_tools.view import entities as ent
 
 
 def build_blueprint(views: dict[str, bool]) -> Any:
-    """Rows: skin | SNN rasters | emotion | behaviour, log and session info; only views with data."""
+    """Rows: skin | SNN rasters | emotion | behaviour, log and session info; only views with data.
+
+    `views` maps frames, temperature, electrostatic, input_spikes, hidden_spikes, emotion, truth,
+    behaviour (default False) and info (default True) to whether the file has them.
+    """
     import rerun.blueprint as rrb
 
     no_legend = rrb.PlotLegend(visible=False)
@@ -61,10 +65,12 @@ def build_blueprint(views: dict[str, bool]) -> Any:
             )
         )
         bottom.append(rrb.TextLogView(origin=ent.EVENTS, name="Behaviour decisions", columns=_log_columns()))
-    bottom.append(rrb.TextDocumentView(origin=ent.INFO, name="Session"))
-    rows.append(rrb.Horizontal(*bottom, column_shares=[1.0, 1.6, 1.0][-len(bottom):]))
+    if views.get("info", True):  # the live recorder logs no session panel
+        bottom.append(rrb.TextDocumentView(origin=ent.INFO, name="Session"))
+    if bottom:
+        rows.append(rrb.Horizontal(*bottom, column_shares=[1.0, 1.6, 1.0][: len(bottom)]))
 
-    shares = [1.0] * (len(rows) - 1) + [1.4]
+    shares = [1.0] * (len(rows) - 1) + [1.4 if bottom else 1.0]
     return rrb.Blueprint(
         rrb.Vertical(*rows, row_shares=shares),
         rrb.TimePanel(timeline=ent.TIMELINE_TIME, state="collapsed"),
