@@ -11,7 +11,9 @@ the peak RSS. Stages, each including the ones before it:
   raw read  the bare mcap reader, frames as bytes, no decoding
   + prep    + preprocessing to model steps (resampling, filtering, normalisation)
   + snn     + windows, rate coding and the SNN on every window (no output written)
-  classify  classify_file end to end: + spike packing, messages, behaviour, the rewritten file
+  classify  classify_file end to end: + spike packing, messages, behaviour, the rewritten file.
+            Its frames come from the copy's own read of each chunk (one pass; a struct walk over
+            the decompressed records), not from the session reader, so it can beat "+ snn".
 
 Targets (issue 4): classify >= 500x real time on one core, >= 50 % of the read ceiling, peak RSS
 under 500 MB for a 1-hour session.
@@ -80,7 +82,9 @@ def child(stage: str, src: Path, model_dir: str | None, out: Path) -> dict:
             for _ in make_reader(f, validate_crcs=True).iter_messages(topics=["/etouch/skin/frame"], log_time_order=False):
                 frames += 1
     elif stage == "classify":
-        frames = classify_file(src, out, model, ClassifyOptions()).frames
+        report = classify_file(src, out, model, ClassifyOptions())
+        frames = report.frames
+        assert report.one_pass, "the benchmark file should take the one-pass path"
     else:
         p = plan(model, ClassifyOptions())
         rng = np.random.default_rng(p.seed)
@@ -94,7 +98,7 @@ def child(stage: str, src: Path, model_dir: str | None, out: Path) -> dict:
                 feats, ends = prep.features(block)
                 for batch in win.push(feats, ends):
                     if stage == "+ snn":
-                        model.infer(batch.features, rng=rng)
+                        model.infer(batch.features, rng=rng, backend=ClassifyOptions().backend)
     cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return {"stage": stage, "frames": frames, "cpu_s": cpu, "wall_s": wall, "rss_mb": rss_mb}

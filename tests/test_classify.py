@@ -522,3 +522,40 @@ def test_foreign_layout_is_resampled_and_said_so(tmp_path: Path, random_model_di
     assert row["windows"] == int((12 - 5) / 1.25) + 1 and row["truth_agreement"] is None  # 5-s window, 1.25-s hop
     with SessionReader(default_output(path)) as r:
         assert "8x16" in r.metadata_json(wk.METADATA_PROVENANCE)["preprocessing_notes"][0]
+
+
+def test_one_pass_and_two_pass_write_the_same_annotations(tmp_path: Path, model) -> None:
+    """Frame chunks in time order: frames are classified as the copy reads them (one read of the
+    file); the session reader's second pass must give the very same messages."""
+    block, labels = synthesize_session("stress:15,affection:15", seed=6)
+    path = tmp_path / "ordered.mcap"
+    layout = SkinLayout.canonical()
+    with SessionWriter(path) as w:
+        w.write_layout(layout, log_time_ns=int(block.log_time_ns[0]))
+        for label in labels:
+            w.write_label(label)  # at its start time, before its frames: chunks stay in time order
+            w.write_frames(block[(block.log_time_ns >= label.start_time_ns) & (block.log_time_ns < label.end_time_ns)])
+    one = classify_file(path, tmp_path / "one.mcap", model, ClassifyOptions(frames_per_block=1000))
+    two = classify_file(path, tmp_path / "two.mcap", model, ClassifyOptions(one_pass=False))
+    assert one.one_pass and not two.one_pass
+    a, b = raw_messages(tmp_path / "one.mcap"), raw_messages(tmp_path / "two.mcap")
+    assert a == b and len(a[wk.TOPIC_EMOTION]) == one.windows == two.windows > 10
+    assert a[wk.TOPIC_FRAME] == raw_messages(path)[wk.TOPIC_FRAME]
+    assert (one.truth_agreement, one.emotion_share) == (two.truth_agreement, two.emotion_share)
+
+
+def test_damaged_chunk_in_an_indexed_file_is_one_line(tmp_path: Path, random_model_dir: Path) -> None:
+    block, _ = synthesize_session("neutral:12", seed=9)
+    path = tmp_path / "flipped.mcap"
+    with SessionWriter(path) as w:
+        w.write_layout(SkinLayout.canonical(), log_time_ns=0)
+        w.write_frames(block)
+    with open(path, "rb") as f:
+        chunk = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)[3]
+    data = bytearray(path.read_bytes())
+    data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    result = runner.invoke(app, ["classify", str(path), "--model", str(random_model_dir)])
+    assert result.exit_code == 1
+    assert "damaged chunk" in one_error_line(result.output)
+    assert not default_output(path).exists() and not list(tmp_path.glob(".*tmp"))

@@ -38,6 +38,7 @@ class ClassifyOptions:
     # numpy: for batches of windows it beats the numba loop (2.4 vs 3.3 ms per 32 windows) and skips
     # numba's 0.3 s start-up and ~140 MB; every backend gives the same spikes bit for bit
     backend: str = "numpy"
+    one_pass: bool = True  # False: always read frames through the session reader (a second read)
 
 
 @dataclass(frozen=True)
@@ -102,7 +103,13 @@ def classify_file(src: Path | str, dst: Path | str, model, options: ClassifyOpti
         tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
         try:
             with open(tmp, "wb") as out:
-                stats = Rewriter(src, out, run.messages()).run(lambda o: _finish(o, model, p, options, run, src))
+                rewriter = Rewriter(src, out)
+                if rewriter.frames_in_file_order and options.one_pass:
+                    rewriter.attach_frames(run)  # one read of the file for copy and classification
+                else:
+                    rewriter.set_derived(run.messages())
+                report.one_pass = rewriter.one_pass
+                stats = rewriter.run(lambda o: _finish(o, model, p, options, run, src))
                 out.flush()
                 os.fsync(out.fileno())
             if run.frames == 0:
@@ -160,6 +167,7 @@ class _Run:
         self.class_ids: list[int] = []
         self.frame_id = "skin"
         self._class_names = list(model.class_names)
+        self._raw: list[bytes] = []  # one-pass mode: frames not yet decoded
 
     @property
     def duration_s(self) -> float:
@@ -170,17 +178,46 @@ class _Run:
         return self.duration_s
 
     def messages(self) -> Iterator[DerivedMessage]:
+        """Two-pass mode: frames from the session reader (log-time order whatever the chunks)."""
         # the preprocessor checks for NaN itself: the reader need not scan the frames twice
         for block in self.reader.iter_frame_blocks(frames_per_block=self.options.frames_per_block, check_finite=False):
-            if self.first_frame_ns is None:
-                self.first_frame_ns = int(block.log_time_ns[0])
-            self.last_frame_ns = int(block.log_time_ns[-1])
-            self.frames += len(block)
-            feats, ends = self._features(block)
-            for batch in self.windower.push(feats, ends):
-                yield from self._infer(batch)
-            if self.progress:
-                self.progress(len(block))
+            yield from self._block(block)
+        yield from self._tail()
+
+    # -- one-pass mode: the rewriter feeds each chunk's frames as it copies it (FrameSink) ----------
+
+    def feed(self, datas: list[bytes]) -> list[DerivedMessage]:
+        self._raw.extend(datas)
+        if len(self._raw) < self.options.frames_per_block:
+            return []
+        return self._decode_pending()
+
+    def close(self) -> list[DerivedMessage]:
+        out = self._decode_pending() if self._raw else []
+        return out + list(self._tail())
+
+    def _decode_pending(self) -> list[DerivedMessage]:
+        raws, self._raw = self._raw, []
+        try:
+            block = codec.decode_frames(raws)
+        except EtouchError as exc:
+            raise type(exc)(f"{self.reader.path}: {exc}") from None
+        return list(self._block(block))
+
+    # -- shared ----------------------------------------------------------------------------------
+
+    def _block(self, block) -> Iterator[DerivedMessage]:
+        if self.first_frame_ns is None:
+            self.first_frame_ns = int(block.log_time_ns[0])
+        self.last_frame_ns = int(block.log_time_ns[-1])
+        self.frames += len(block)
+        feats, ends = self._features(block)
+        for batch in self.windower.push(feats, ends):
+            yield from self._infer(batch)
+        if self.progress:
+            self.progress(len(block))
+
+    def _tail(self) -> Iterator[DerivedMessage]:
         feats, ends = self.prep.flush()
         for batch in self.windower.push(feats, ends):
             yield from self._infer(batch)

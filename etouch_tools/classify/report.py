@@ -19,6 +19,7 @@ class FileReport:
     error: str | None = None
     exit_code: int = 0
     truncated: bool = False
+    one_pass: bool = False  # frames classified as the copy read them (else a second read)
     frames: int = 0
     windows: int = 0
     duration_s: float = 0.0

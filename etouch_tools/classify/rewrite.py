@@ -21,7 +21,7 @@ from collections import defaultdict
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, Protocol
 
 import zstandard
 from mcap._chunk_builder import ChunkBuilder
@@ -49,7 +49,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 
 from etouch_tools import __version__
 from etouch_tools import wellknown as wk
-from etouch_tools.errors import SchemaMismatchError
+from etouch_tools.errors import CorruptRecordingError, SchemaMismatchError
 from etouch_tools.session import codec
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -265,6 +265,50 @@ def _message_index_counts(buf: memoryview) -> dict[int, int]:
     return counts
 
 
+def _chunk_messages(raw: memoryview, channel_ids: set[int]) -> list[tuple[int, bytes]]:
+    """(log_time, data) of the messages of `channel_ids` in one Chunk record (opcode and length included).
+
+    A struct walk over the decompressed records: several times faster than building a Python
+    record object per message (mcap's breakup_chunk)."""
+    pos = 9
+    _start, _end, size, crc = struct.unpack_from("<QQQI", raw, pos)
+    pos += 28
+    (name_len,) = struct.unpack_from("<I", raw, pos)
+    compression = bytes(raw[pos + 4 : pos + 4 + name_len]).decode()
+    pos += 4 + name_len
+    (records_len,) = struct.unpack_from("<Q", raw, pos)
+    data = raw[pos + 8 : pos + 8 + records_len]
+    if compression == "zstd":
+        buf = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    elif compression == "lz4":
+        import lz4.frame
+
+        buf = lz4.frame.decompress(bytes(data))
+    elif compression == "":
+        buf = bytes(data)
+    else:
+        raise ValueError(f"unsupported chunk compression {compression!r}")
+    if len(buf) != size or (crc and zlib.crc32(buf) != crc):
+        raise ValueError("chunk CRC or size mismatch")
+    out, pos, end = [], 0, len(buf)
+    unpack = struct.unpack_from
+    while pos + 9 <= end:
+        opcode, length = unpack("<BQ", buf, pos)
+        if opcode == Opcode.MESSAGE:
+            channel_id, _seq, log_time = unpack("<HIQ", buf, pos + 9)
+            if channel_id in channel_ids:
+                out.append((log_time, buf[pos + 31 : pos + 9 + length]))
+        pos += 9 + length
+    return out
+
+
+def _in_time_order(messages: list[tuple[int, bytes]]) -> list[bytes]:
+    """Data in log-time order; ties keep file order (as the session reader does)."""
+    if any(b[0] < a[0] for a, b in zip(messages, messages[1:])):
+        messages = sorted(messages, key=lambda m: m[0])
+    return [data for _t, data in messages]
+
+
 def _iter_records(f: BinaryIO, size: int) -> Iterator[tuple[int, int, int]]:
     """(opcode, offset, body length) of each complete top-level record of the data section."""
     pos = len(MAGIC)
@@ -291,19 +335,36 @@ def _read_summary(f: BinaryIO):
         return None
 
 
-class Rewriter:
-    """One rewrite of `src` into `out`, derived messages merged in by log time."""
+class FrameSink(Protocol):
+    """Takes the input's encoded TactileFrame messages in log-time order, returns derived messages."""
 
-    def __init__(self, src: Path, out: BinaryIO, derived: Iterator[DerivedMessage]) -> None:
+    def feed(self, datas: list[bytes]) -> Iterable[DerivedMessage]: ...
+
+    def close(self) -> Iterable[DerivedMessage]: ...
+
+
+class Rewriter:
+    """One rewrite of `src` into `out`, derived messages merged in by log time.
+
+    The derived messages come either from an iterator (`derived`, pulled as the copy passes their
+    log time) or from a `FrameSink` fed the frames of each chunk as the copy passes it: one read
+    of the file for both, possible when the frame chunks do not overlap in time (so file order is
+    log-time order, as the session reader would yield them) -- see `frames_in_file_order`.
+    """
+
+    def __init__(self, src: Path, out: BinaryIO, derived: Iterator[DerivedMessage] | None = None) -> None:
         self.src = Path(src)
         self.stats = RewriteStats()
         self._f = open(self.src, "rb")  # noqa: SIM115 - closed in run()
         self._size = self.src.stat().st_size
         self._out = McapOutput(out)
-        self._derived = derived
+        self._derived: Iterator[DerivedMessage] = derived if derived is not None else iter(())
+        self._sink: FrameSink | None = None
         self._pending: DerivedMessage | None = None
         self._derived_done = False
         summary = _read_summary(self._f)
+        self._frame_ids: set[int] = set()
+        self.frames_in_file_order = summary is None  # a scan reads in file order anyway
         self.stats.truncated = summary is None
         self._chunk_index = {ci.chunk_start_offset: ci for ci in summary.chunk_indexes} if summary else {}
         self._dropped: set[int] = set()  # channel ids of old annotated topics
@@ -312,6 +373,11 @@ class Rewriter:
         self._written: set[tuple[str, int]] = set()  # ("schema"|"channel", id) written top-level here
         if summary:
             self._declare_input(summary)
+            self._frame_ids = {c.id for c in summary.channels.values() if c.topic == wk.TOPIC_FRAME}
+            frame_chunks = sorted((c for c in summary.chunk_indexes if self._frame_ids & set(c.message_index_offsets)),
+                                  key=lambda c: c.chunk_start_offset)
+            self.frames_in_file_order = bool(frame_chunks) and not any(
+                b.message_start_time < a.message_end_time for a, b in zip(frame_chunks, frame_chunks[1:]))
         else:
             self._next_channel = self._next_schema = _FALLBACK_ID_BASE
         self._derived_channels: dict[str, int] = {}
@@ -337,10 +403,24 @@ class Rewriter:
 
     # -- driving ---------------------------------------------------------------------------------
 
+    @property
+    def one_pass(self) -> bool:
+        return self._sink is not None
+
+    def set_derived(self, derived: Iterator[DerivedMessage]) -> None:
+        self._derived = derived
+
+    def attach_frames(self, sink: FrameSink) -> None:
+        if not self.frames_in_file_order:
+            raise ValueError("frame chunks overlap in time: use a derived-message iterator")
+        self._sink = sink
+
     def run(self, finish: Callable[[McapOutput], None]) -> RewriteStats:
         """Copy everything, merge the derived stream, then `finish(out)` adds metadata/attachments."""
         try:
             self._copy_data_section()
+            if self._sink is not None:
+                self._write_all(self._sink.close())
             self._drain(None)
             finish(self._out)
             self._out.finish()
@@ -392,6 +472,8 @@ class Rewriter:
         elif opcode == Opcode.MESSAGE:
             msg = Message.read(ReadDataStream(io.BytesIO(self._body(offset, length))), length)
             self._keep_message(msg)
+            if self._sink is not None and msg.channel_id in self._frame_ids:
+                self._write_all(self._sink.feed([msg.data]))
             self._drain(msg.log_time)
         elif opcode == Opcode.METADATA:
             raw = self._raw(offset, length)
@@ -419,8 +501,11 @@ class Rewriter:
                 return
             if not channels & self._dropped:
                 self._f.seek(offset)
-                self._out.copy_chunk(self._f.read(index.chunk_length + index.message_index_length), index)
+                raw = self._f.read(index.chunk_length + index.message_index_length)
+                self._out.copy_chunk(raw, index)
                 self.stats.chunks_copied += 1
+                if self._sink is not None and channels & self._frame_ids:
+                    self._write_all(self._sink.feed(self._frames_of(raw, offset)))
                 self._drain(index.message_end_time)
                 return
         self._rebuild_chunk(self._body(offset, length))
@@ -433,6 +518,7 @@ class Rewriter:
             self.stats.chunks_damaged += 1
             return
         self.stats.chunks_rebuilt += 1
+        frames: list[tuple[int, bytes]] = []
         for rec in records:
             if isinstance(rec, Schema):
                 self._keep_schema(rec, None)
@@ -440,7 +526,20 @@ class Rewriter:
                 self._keep_channel(rec, None)
             elif isinstance(rec, Message):
                 self._keep_message(rec)
+                if rec.channel_id in self._frame_ids:
+                    frames.append((rec.log_time, rec.data))
+        if self._sink is not None and frames:
+            self._write_all(self._sink.feed(_in_time_order(frames)))
         self._drain(chunk.message_end_time)
+
+    def _frames_of(self, raw: bytes, offset: int) -> list[bytes]:
+        """The frame messages of a verbatim chunk record, decompressed and CRC-checked here."""
+        try:
+            return _in_time_order(_chunk_messages(memoryview(raw), self._frame_ids))
+        except Exception as exc:  # noqa: BLE001 - zstd, lz4, struct: all mean a damaged chunk
+            raise CorruptRecordingError(
+                f"{self.src}: damaged chunk at byte {offset} ({type(exc).__name__}: {exc}); try `etouch-tools recover`"
+            ) from None
 
     def _keep_schema(self, schema: Schema, raw: bytes | None) -> None:
         if schema.id in self._dropped_schemas or ("schema", schema.id) in self._written:
@@ -455,6 +554,8 @@ class Rewriter:
         if channel.topic in wk.ANNOTATED_TOPICS:
             self._dropped.add(channel.id)
             return
+        if channel.topic == wk.TOPIC_FRAME:
+            self._frame_ids.add(channel.id)
         if ("channel", channel.id) in self._written:
             return
         if channel.id in self._derived_channels.values():
@@ -484,6 +585,10 @@ class Rewriter:
             if up_to_ns is not None and msg.log_time_ns > self._time_done_ns:
                 return
             self._pending = None
+            self._write_derived(msg)
+
+    def _write_all(self, messages: Iterable[DerivedMessage]) -> None:
+        for msg in messages:
             self._write_derived(msg)
 
     def _write_derived(self, msg: DerivedMessage) -> None:
