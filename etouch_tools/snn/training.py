@@ -39,6 +39,7 @@ class TrainConfig:
     splice_prob: float = 0.5  # chance a training window is a random crop across two same-class sessions
     encoder_seed: int = 0  # rate-coding seed used at inference and for validation
     split: str = "manifest"  # manifest | stratified | subject
+    val_encodings: int = 3  # validation scores average this many rate-coding draws (less selection noise)
     pressure_knee_kpa: float = 0.0  # 0: linear pressure; > 0: log1p(p / knee) compression (was worse on synth data)
 
     @property
@@ -213,7 +214,8 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
         epoch_s.append(time.perf_counter() - t0)
         arrays = net.arrays()
         model = SNNModel(arrays, card_base)
-        val_probs = session_predictions(model, va, len(split["val"]), seed=cfg.encoder_seed)
+        val_probs = np.mean([session_predictions(model, va, len(split["val"]), seed=cfg.encoder_seed + k)
+                             for k in range(max(1, cfg.val_encodings))], axis=0)
         y_val = ds.labels()[split["val"]]
         val_acc = float((val_probs.argmax(1) == y_val).mean())
         val_loss = float(-np.log(np.maximum(val_probs[np.arange(len(y_val)), y_val], 1e-9)).mean())
