@@ -552,18 +552,32 @@ def render(results: dict, sessions: list[Session], args: argparse.Namespace) -> 
                 f"{args.gap_per_class} sessions per class per row; balanced accuracy):", "",
                 "| synthetic sessions | balanced accuracy |", "|---|---|"]
         out += [f"| {g['name']} | {_fmt(g)} |" for g in results["gap"]]
+        before, after = results["gap"][-2], results["gap"][-1]
         out += ["", f"The development captures are short: median {f['median_capture_s']:.2f} s, and "
                 f"{100 * f['shorter_than_window']:.0f} % of them are shorter than the model's {f['window_s']:g}-s "
                 "window, so the model sees one brief touch followed by no touch (the padding `classify` uses for "
-                "short recordings), where its training data held a whole window of continuous interaction."]
+                "short recordings), where its training data held a whole window of continuous interaction. "
+                f"Cutting synthetic sessions to that length alone takes the model from {before['balanced_accuracy']:.2f} "
+                f"to {after['balanced_accuracy']:.2f}; the resampling of grid, rate and units costs less "
+                f"({results['gap'][1]['balanced_accuracy']:.2f} -> {before['balanced_accuracy']:.2f}), the missing "
+                f"temperature and electrostatic channels cost {results['gap'][0]['balanced_accuracy']:.2f} -> "
+                f"{results['gap'][1]['balanced_accuracy']:.2f}."]
     targets = [f"the shipped model scores {r['balanced_accuracy']:.2f} with {r['name'][len('shipped model ('):-1]}: "
                f"{_verdict_vs_chance(r)}" for r in models_zs]
     line = "**Against the targets.** Zero-shot, " + "; ".join(targets) + ". "
     for r in trained:
-        versus = [f"{'at least as good as' if r['balanced_accuracy'] >= b['balanced_accuracy'] else 'worse than'} "
-                  f"the {b['name']} ({b['balanced_accuracy']:.2f})" for b in baselines]
+        versus = []
+        for b in baselines:
+            word = "at least as good as" if r["balanced_accuracy"] >= b["balanced_accuracy"] else "worse than"
+            overlap = r["ci95"][0] <= b["ci95"][1] and b["ci95"][0] <= r["ci95"][1]
+            versus.append(f"{word} the {b['name']} ({b['balanced_accuracy']:.2f}"
+                          + ("; the intervals overlap)" if overlap else "; the intervals do not overlap)"))
         line += (f"With dates held out, the {r['name']} scores {r['balanced_accuracy']:.2f}: "
                  + " and ".join(versus) + ", under the same split. ")
+    if any(r.get("variant") == "fitted" for r in trained):
+        line += ("The window-fitted variant was added after the run with `train`'s defaults fell short of the "
+                 "baselines; its rule (window = the median length of the training dates' captures, labels unused) "
+                 "is computed inside each fold and never sees the held-out date. ")
     out += ["", line.strip()]
     out += ["", "**What the gesture -> emotion mapping assumes.** The source labels are gestures, not emotions. "
             "The map (`label_map.json`, fixed from the social-touch literature before any scoring) is: "
@@ -662,8 +676,8 @@ def main(argv: list[str] | None = None) -> int:
         for held_out, train_idx, test_idx in folds:
             base_pred[test_idx] = LogisticBaseline().fit(raw_x[train_idx], y[train_idx]).predict(raw_x[test_idx])
             fold_rows.append({"held_out": held_out, "n_train": len(train_idx), "n_test": len(test_idx)})
-        grouped = [scored(f"summary-feature baseline ({len(SUMMARY_NAMES)} features)", y, base_pred, seed=args.seed),
-                   scored("`evaluate`'s summary-feature baseline (4 features)", y,
+        grouped = [scored(f"summary-feature baseline, {len(SUMMARY_NAMES)} features", y, base_pred, seed=args.seed),
+                   scored("`evaluate`'s summary-feature baseline, 4 features", y,
                           evaluate_baseline_predictions(work / "imported-full-scale", folds, y), seed=args.seed)]
         grouped += train_grouped(work, variants["full-scale"][1], folds, y, args=args)
         results["grouped"] = grouped
