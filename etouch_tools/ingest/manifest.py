@@ -54,7 +54,7 @@ def read_manifest(
 def ordered_columns(columns: list[str]) -> list[str]:
     """The standard columns first (those present, in their order), then the rest as given."""
     first = [c for c in STANDARD_COLUMNS if c in columns or c in REQUIRED_COLUMNS]
-    return first + [c for c in columns if c not in first]
+    return list(dict.fromkeys(first + [c for c in columns if c not in first]))  # each column once
 
 
 def write_manifest(path: Path | str, rows: list[dict[str, str]], columns: list[str]) -> None:
