@@ -61,6 +61,8 @@ def record(
     from etouch_tools.record.sources import open_source, parse_source
 
     spec = parse_source(source)
+    if spec.kind != "sim" and (fast or script != DEFAULT_SCRIPT or seed != 0):
+        warn("--script, --seed and --fast apply to --source sim only; ignored for a live device")
     max_size_bytes = parse_size_bytes(max_size) if max_size else None
     _check_output(output, overwrite=overwrite, split=split_s is not None or max_size_bytes is not None)
     layout = load_layout(layout_file) if layout_file else None
