@@ -239,6 +239,7 @@ class LiveViewer:
             "temperature": layout is None or layout.temperature_count > 0,
             "electrostatic": layout is None or layout.electrostatic_count > 0,
             "emotion": self.with_emotion,
+            "info": False,  # no session panel is logged live
         }
         rec = rr.RecordingStream(ent.APP_ID, recording_id=str(uuid.uuid4()))
         blueprint = build_blueprint(views)
