@@ -112,7 +112,19 @@ def train_summary(xtr, ytr, tests, epochs=400, confusion=None):
     return [float((p == yt).mean()) for p, (_, yt) in zip(preds, tests)]
 
 
-def train_snn(xtr, ytr, tests, epochs, seed=0):
+def flip(x: np.ndarray, rows: bool, cols: bool) -> np.ndarray:
+    """Mirror a (B, T, 192) batch: the 12x12 grid and the 24 + 24 channels (two per grid row) with it."""
+    b, t, _ = x.shape
+    p = x[..., :144].reshape(b, t, 12, 12)
+    ch = [x[..., 144:168].reshape(b, t, 12, 2), x[..., 168:].reshape(b, t, 12, 2)]
+    if rows:
+        p, ch = p[:, :, ::-1], [c[:, :, ::-1] for c in ch]
+    if cols:
+        p, ch = p[:, :, :, ::-1], [c[:, :, :, ::-1] for c in ch]
+    return np.concatenate([p.reshape(b, t, 144)] + [c.reshape(b, t, 24) for c in ch], axis=-1)
+
+
+def train_snn(xtr, ytr, tests, epochs, seed=0, augment=False):
     import torch
 
     from etouch_tools.snn.network import SpikingNet
@@ -125,7 +137,8 @@ def train_snn(xtr, ytr, tests, epochs, seed=0):
         order = rng.permutation(len(xtr))
         for b in range(0, len(order), 64):
             idx = order[b : b + 64]
-            spikes = (rng.random(xtr[idx].shape, dtype=np.float32) < xtr[idx]).astype(np.float32)
+            batch = flip(xtr[idx], *(rng.random(2) < 0.5)) if augment else xtr[idx]
+            spikes = (rng.random(batch.shape, dtype=np.float32) < batch).astype(np.float32)
             counts, _ = net(torch.from_numpy(spikes).transpose(0, 1))
             loss = torch.nn.functional.cross_entropy(counts, torch.from_numpy(ytr[idx]))
             opt.zero_grad()
@@ -153,6 +166,7 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=40)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--augment", action="store_true", help="train the SNN on mirrored skins too")
     ap.add_argument("--gamma", type=float, default=1.0, help="pressure compression x**gamma after normalising")
     args = ap.parse_args()
     import torch
@@ -178,11 +192,12 @@ def main() -> None:
     acc_summary = train_summary(summ[tr], y[tr], tests_summ, confusion=summary_conf)
     xtr, xte, x2 = normalise(steps[tr], steps[tr], steps[te], steps2, gamma=args.gamma)
     t1 = time.perf_counter()
-    acc_snn, confs = train_snn(xtr, y[tr], [(xte, y[te]), (x2, y2), (xtr, y[tr])], args.epochs)
+    acc_snn, confs = train_snn(xtr, y[tr], [(xte, y[te]), (x2, y2), (xtr, y[tr])], args.epochs, augment=args.augment)
     print(f"\nSNN trained {args.epochs} epochs in {time.perf_counter() - t1:.1f} s; training accuracy {acc_snn[2]:.1%}")
     print("\n| classifier | input | test split (seen subjects) | unseen subjects (other seed) |\n|---|---|---|---|")
     print(f"| MLP 4->32->4 | mean/peak pressure, contact area, contact duration | {acc_summary[0]:.1%} | {acc_summary[1]:.1%} |")
-    print(f"| SNN 192->128->4 | rate-coded 50-ms steps, 5-s window | {acc_snn[0]:.1%} | {acc_snn[1]:.1%} |")
+    aug = ", mirrored skins in training" if args.augment else ""
+    print(f"| SNN 192->128->4 | rate-coded 50-ms steps, 5-s window{aug} | {acc_snn[0]:.1%} | {acc_snn[1]:.1%} |")
     rich = [np.concatenate([x.mean(1), x.std(1), x.max(1)], axis=1) for x in (xtr, xte, x2)]
     acc_rich = train_summary(rich[0], y[tr], [(rich[1], y[te]), (rich[2], y2)], epochs=300)
     print(f"| MLP 576->32->4 | per-channel mean, sd, max of the 192 normalised steps | {acc_rich[0]:.1%} | {acc_rich[1]:.1%} |")

@@ -348,7 +348,7 @@ PROGRAMS = {"stress": _stress, "neutral": _neutral, "comfort": _comfort, "affect
 
 # Hand temperature shift (degC: mean, sd) with the emotion: stress constricts the skin's vessels
 # (colder fingers), closeness and relaxation dilate them (warmer hands).
-HAND_WARMTH_C = {"stress": (-1.5, 0.5), "neutral": (0.0, 0.4), "comfort": (0.3, 0.4), "affection": (1.2, 0.4)}
+HAND_WARMTH_C = {"stress": (-1.5, 0.5), "neutral": (0.0, 0.4), "comfort": (0.3, 0.4), "affection": (1.5, 0.5)}
 
 
 def sample_interaction(

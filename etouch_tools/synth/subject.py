@@ -29,7 +29,7 @@ class Subject:
     def from_seed(cls, seed: int, *, subject_id: str | None = None) -> Subject:
         """A random person; the same seed gives the same person."""
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5B1EC7]))
-        finger_c = float(rng.uniform(30.5, 33.5))
+        finger_c = float(rng.uniform(31.5, 33.5))
         return cls(
             subject_id=subject_id or f"subj-{int(seed) & 0xFFFFFFFF:08x}",
             seed=int(seed),
