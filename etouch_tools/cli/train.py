@@ -31,7 +31,7 @@ def train(
     noise_std: Annotated[float, typer.Option(min=0.0, help="Std of Gaussian noise added to normalised features in training.")] = 0.01,
     gain_jitter: Annotated[float, typer.Option(min=0.0, max=0.9, help="Pressure scaled by U(1-j, 1+j) per training window.")] = 0.1,
     encoder_seed: Annotated[int, typer.Option(help="Rate-coding seed stored in the model (used at inference and for validation).")] = 0,
-    splice_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance a training window is cut across two same-class sessions (touch already under way).")] = 0.5,
+    splice_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance a training window is cut across two same-class sessions (touch already under way).")] = 0.0,
     pressure_knee_kpa: Annotated[float, typer.Option(min=0.0, help="0: linear pressure normalisation; > 0: log1p(p / knee) compression.")] = 0.0,
 ) -> None:
     """Train the 192-128-4 LIF network (surrogate-gradient BPTT, cross-entropy, Adam) and write the model.

@@ -67,7 +67,8 @@ class Normalisation:
         return cls(**{k: float(data[k]) for k in fields if k in data or fields[k].default is MISSING})
 
     @classmethod
-    def fit(cls, raw_steps: list[np.ndarray], *, present_floor: float = 0.05, knee_kpa: float = 0.0) -> Normalisation:
+    def fit(cls, raw_steps: list[np.ndarray], *, present_floor: float = 0.05, knee_kpa: float = 0.0,
+            scale_quantile: float = 0.99) -> Normalisation:
         """Fit on raw step features (n, 192) of the training sessions (one array per session)."""
         if not raw_steps:
             raise InvalidDataError("no training data to fit the normalisation on")
@@ -75,7 +76,7 @@ class Normalisation:
         raw = np.concatenate(raw_steps)
         step_max = raw[:, PRESSURE].max(axis=1)
         floor = float(np.quantile(raw[:, PRESSURE], 0.5))  # the resting taxel: noise and offset
-        scale = float(np.quantile(step_max, 0.99)) - floor
+        scale = float(np.quantile(step_max, scale_quantile)) - floor  # of the steps' peak taxel
         t_lo, t_hi = np.quantile(raw[:, TEMPERATURE], [0.01, 0.99])
         e_lo, e_hi = np.quantile(raw[:, ELECTROSTATIC], [0.01, 0.99])
         return cls(

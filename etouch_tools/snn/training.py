@@ -36,9 +36,10 @@ class TrainConfig:
     noise_std: float = 0.01  # additive Gaussian noise on normalised features (augmentation)
     pressure_gain_jitter: float = 0.1  # pressure scaled by U(1 - j, 1 + j) per window (augmentation)
     modality_dropout: float = 0.25  # chance per window to silence temperature, and independently electrostatic
-    splice_prob: float = 0.5  # chance a training window is a random crop across two same-class sessions
+    splice_prob: float = 0.0  # chance a training window is a random crop across two same-class sessions
     encoder_seed: int = 0  # rate-coding seed used at inference and for validation
     split: str = "manifest"  # manifest | stratified | subject
+    pressure_scale_quantile: float = 0.99  # pressure 1.0 = this quantile of the steps' peak taxel pressure
     val_encodings: int = 3  # validation scores average this many rate-coding draws (less selection noise)
     pressure_knee_kpa: float = 0.0  # 0: linear pressure; > 0: log1p(p / knee) compression (was worse on synth data)
 
@@ -173,7 +174,8 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     split = assign_splits(ds, mode=cfg.split, seed=cfg.seed)
     if not split["train"] or not split["val"]:
         raise InvalidDataError(f"{data_dir}: the split leaves no training or no validation sessions")
-    norm = Normalisation.fit([ds.items[i].raw for i in split["train"]], knee_kpa=cfg.pressure_knee_kpa)
+    norm = Normalisation.fit([ds.items[i].raw for i in split["train"]], knee_kpa=cfg.pressure_knee_kpa,
+                              scale_quantile=cfg.pressure_scale_quantile)
     T = cfg.steps_per_window
     tr = make_windows(ds, split["train"], None, T, hop=max(1, T // 2))
     va = make_windows(ds, split["val"], norm, T)
