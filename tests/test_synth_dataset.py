@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from collections import Counter
 
 import numpy as np
@@ -127,3 +132,19 @@ def test_cli_examples(tmp_path):
     assert sum(p.stat().st_size for p in (tmp_path / "rec").glob("*.mcap")) < 4_000_000
     with SessionReader(tmp_path / "rec" / "mixed.mcap") as r:
         assert [lab.class_name for lab in r.labels()] == ["neutral", "stress", "comfort", "affection"]
+
+
+def test_ctrl_c_stops_the_dataset_cleanly(tmp_path):
+    """Ctrl-C in a terminal signals the whole process group: one line, exit 130, no traceback."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "etouch_tools", "synth", "dataset", str(tmp_path / "d"), "--per-class", "300", "--jobs", "2"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )
+    deadline = time.monotonic() + 60
+    while not list((tmp_path / "d" / "sessions").glob("*.mcap")) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    assert not (tmp_path / "d" / "manifest.csv").exists()

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from etouch_tools.cli._app import app, console, err_console, guarded, is_interactive
+from etouch_tools.cli._app import EXIT_INTERRUPTED, app, console, err_console, fail, guarded, is_interactive
 
 synth_app = typer.Typer(
     help="Synthesize e-skin touch sessions (stress, neutral, comfort, affection) and datasets.",
@@ -79,10 +79,13 @@ def dataset(
         console=err_console, disable=not is_interactive(),
     ) as bar:
         task = bar.add_task("synthesizing", total=per_class * 4)
-        info = write_dataset(
-            out_dir, seed=seed, per_class=per_class, subjects=subjects, duration_s=duration_s, layout=layout,
-            jobs=jobs, progress=lambda done, total: bar.update(task, completed=done),
-        )
+        try:
+            info = write_dataset(
+                out_dir, seed=seed, per_class=per_class, subjects=subjects, duration_s=duration_s, layout=layout,
+                jobs=jobs, progress=lambda done, total: bar.update(task, completed=done),
+            )
+        except KeyboardInterrupt:
+            fail(f"interrupted: {out_dir} is incomplete (no manifest written)", code=EXIT_INTERRUPTED)
     elapsed = time.perf_counter() - started
     console.print(
         f"wrote {info['sessions']} sessions ({len(info['subjects'])} subjects, seed {seed}) to {out_dir} "

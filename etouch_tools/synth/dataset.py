@@ -178,8 +178,18 @@ def _run(items: list[Item], out_dir: str, duration_s: float, layout: SkinLayout,
     if jobs == 1:
         yield from map(_make_item, tasks)
         return
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
+    # Workers ignore Ctrl-C: the parent stops handing out work and reports once.
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_sigint)
+    try:
         yield from pool.map(_make_item, tasks, chunksize=8)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _ignore_sigint() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def read_manifest(path: Path | str) -> list[dict[str, str]]:

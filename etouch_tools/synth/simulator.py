@@ -158,7 +158,7 @@ class SkinSimulator:
             self._press(c, t_s, pressure, cover, cover_temp)
             self._sense(c, t_s, far)
         t_end = t_s[-1] if n_frames else i0 / lay.sample_rate_hz
-        self._contacts = [c for c in self._contacts if c.t_end_s + 3 * c.retreat_s > t_end]
+        self._contacts = [c for c in self._contacts if c.t_end_s + c.hover_s + 3 * c.retreat_s > t_end]  # still sensed
         block = FrameBlock(
             log_time_ns=self.time_ns(i0 + np.arange(n_frames)),
             sequence=(i0 + np.arange(n_frames)).astype(np.uint64),
