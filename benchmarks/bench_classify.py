@@ -9,6 +9,9 @@ the peak RSS. Stages, each including the ones before it:
 
   read      SessionReader.iter_frame_blocks: read, decompress, decode to numpy (the ceiling)
   raw read  the bare mcap reader, frames as bytes, no decoding
+  chunk read  classify's own read: each chunk read, decompressed, CRC-checked, its frames found by
+            a struct walk and decoded to numpy (what the one-pass classify reads with; the
+            stricter ceiling)
   + prep    + preprocessing to model steps (resampling, filtering, normalisation)
   + snn     + windows, rate coding and the SNN on every window (no output written)
   classify  classify_file end to end: + spike packing, messages, behaviour, the rewritten file.
@@ -34,7 +37,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 SEGMENTS = ("neutral", "stress", "comfort", "affection")
-STAGES = ("read", "raw read", "+ prep", "+ snn", "classify")
+STAGES = ("read", "raw read", "chunk read", "+ prep", "+ snn", "classify")
 
 
 def make_session(path: Path, minutes: float, *, seed: int = 1) -> int:
@@ -81,6 +84,23 @@ def child(stage: str, src: Path, model_dir: str | None, out: Path) -> dict:
         with open(src, "rb") as f:
             for _ in make_reader(f, validate_crcs=True).iter_messages(topics=["/etouch/skin/frame"], log_time_order=False):
                 frames += 1
+    elif stage == "chunk read":
+        from mcap.reader import make_reader as _mr
+
+        from etouch_tools.classify.rewrite import _chunk_messages, _in_time_order
+        from etouch_tools.session import codec
+
+        with open(src, "rb") as f:
+            summary = _mr(f).get_summary()
+            ids = {c.id for c in summary.channels.values() if c.topic == "/etouch/skin/frame"}
+            pending = []
+            for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+                f.seek(ci.chunk_start_offset)
+                pending += _in_time_order(_chunk_messages(memoryview(f.read(ci.chunk_length + ci.message_index_length)), ids))
+                if len(pending) >= 4096:
+                    frames += len(codec.decode_frames(pending))
+                    pending = []
+            frames += len(codec.decode_frames(pending)) if pending else 0
     elif stage == "classify":
         report = classify_file(src, out, model, ClassifyOptions())
         frames = report.frames
@@ -136,12 +156,14 @@ def main() -> None:
         print(f"\nsession: {a.minutes:g} min at 200 Hz, {frames} frames, {size_mb:.1f} MB; "
               f"median of {a.repeats} fresh processes, CPU time, one core\n")
         ceiling = statistics.median(r["cpu_s"] for r in runs["read"])
-        print(f"| stage | CPU s | frames/s | x real time | share of read ceiling | peak RSS MB |")
-        print(f"|---|---|---|---|---|---|")
+        own = statistics.median(r["cpu_s"] for r in runs["chunk read"])
+        print("| stage | CPU s | frames/s | x real time | share of read ceiling | share of chunk-read ceiling | peak RSS MB |")
+        print("|---|---|---|---|---|---|---|")
         for stage in STAGES:
             cpu = statistics.median(r["cpu_s"] for r in runs[stage])
             rss = max(r["rss_mb"] for r in runs[stage])
-            print(f"| {stage} | {cpu:.2f} | {frames / cpu:,.0f} | {duration_s / cpu:,.0f} | {100 * ceiling / cpu:.0f} % | {rss:.0f} |")
+            print(f"| {stage} | {cpu:.2f} | {frames / cpu:,.0f} | {duration_s / cpu:,.0f} | {100 * ceiling / cpu:.0f} % "
+                  f"| {100 * own / cpu:.0f} % | {rss:.0f} |")
         out_mb = (tmp / "out.etouch.mcap").stat().st_size / 1e6
         print(f"\noutput {out_mb:.1f} MB ({100 * (out_mb / size_mb - 1):.1f} % larger than the input)")
         if a.rss_minutes > 0:
@@ -149,10 +171,12 @@ def main() -> None:
             big_frames = make_session(big, a.rss_minutes, seed=2)
             src.unlink()
             r_read = measure("read", big, a.model, tmp / "hour.etouch.mcap")
+            r_own = measure("chunk read", big, a.model, tmp / "hour.etouch.mcap")
             r = measure("classify", big, a.model, tmp / "hour.etouch.mcap")
             print(f"\n{a.rss_minutes:g}-min session ({big_frames} frames, {big.stat().st_size / 1e6:.0f} MB): classify peak RSS "
                   f"{r['rss_mb']:.0f} MB (read alone {r_read['rss_mb']:.0f} MB), CPU {r['cpu_s']:.1f} s = "
-                  f"{big_frames / 200.0 / r['cpu_s']:,.0f}x real time, {100 * r_read['cpu_s'] / r['cpu_s']:.0f} % of the read ceiling")
+                  f"{big_frames / 200.0 / r['cpu_s']:,.0f}x real time, {100 * r_read['cpu_s'] / r['cpu_s']:.0f} % of the read ceiling, "
+                  f"{100 * r_own['cpu_s'] / r['cpu_s']:.0f} % of the chunk-read ceiling")
 
 
 if __name__ == "__main__":

@@ -559,3 +559,23 @@ def test_damaged_chunk_in_an_indexed_file_is_one_line(tmp_path: Path, random_mod
     assert result.exit_code == 1
     assert "damaged chunk" in one_error_line(result.output)
     assert not default_output(path).exists() and not list(tmp_path.glob(".*tmp"))
+
+
+def test_frames_out_of_file_order_fall_back_to_the_index(tmp_path: Path, model) -> None:
+    block, _ = synthesize_session("comfort:12", seed=10)
+    half = len(block) // 2
+    path = tmp_path / "shuffled.mcap"
+    with SessionWriter(path) as w:
+        w.write_layout(SkinLayout.canonical(), log_time_ns=0)
+        w.write_frames(block[half:])  # the later half first: file order is not time order
+        w.flush()
+        w.write_frames(block[:half])
+    auto = classify_file(path, tmp_path / "auto.mcap", model, ClassifyOptions())
+    two = classify_file(path, tmp_path / "two.mcap", model, ClassifyOptions(one_pass=False))
+    assert not auto.one_pass and auto.windows == two.windows > 0
+    assert raw_messages(tmp_path / "auto.mcap") == raw_messages(tmp_path / "two.mcap")
+
+
+def test_recorded_sessions_take_the_one_pass_path(classified) -> None:
+    _, _, report = classified
+    assert json.loads(report.read_text())[0]["one_pass"]

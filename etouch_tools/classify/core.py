@@ -17,7 +17,7 @@ from etouch_tools import __version__
 from etouch_tools import wellknown as wk
 from etouch_tools.classify.behaviour import BehaviourConfig, BehaviourGenerator, GESTURES, touch_intensity
 from etouch_tools.classify.report import FileReport, emotion_share, truth_agreement
-from etouch_tools.classify.rewrite import MODEL_CARD_ATTACHMENT, DerivedMessage, McapOutput, Rewriter
+from etouch_tools.classify.rewrite import MODEL_CARD_ATTACHMENT, DerivedMessage, FramesOutOfOrder, McapOutput, Rewriter
 from etouch_tools.classify.windows import WindowBatch, Windower, pack_spikes
 from etouch_tools.errors import EtouchError, InvalidDataError
 from etouch_tools.session import codec
@@ -99,19 +99,13 @@ def classify_file(src: Path | str, dst: Path | str, model, options: ClassifyOpti
         prep = model.preprocessor(layout)
         report.notes.extend(prep.notes)
         labels = reader.labels()
-        run = _Run(model, p, options, prep, reader, progress)
         tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
         try:
-            with open(tmp, "wb") as out:
-                rewriter = Rewriter(src, out)
-                if rewriter.frames_in_file_order and options.one_pass:
-                    rewriter.attach_frames(run)  # one read of the file for copy and classification
-                else:
-                    rewriter.set_derived(run.messages())
-                report.one_pass = rewriter.one_pass
-                stats = rewriter.run(lambda o: _finish(o, model, p, options, run, src))
-                out.flush()
-                os.fsync(out.fileno())
+            try:
+                run, stats, report.one_pass = _rewrite(src, tmp, model, p, options, reader, prep, progress, one_pass=options.one_pass)
+            except FramesOutOfOrder:  # frames not in file order after all: read them through the index
+                prep = model.preprocessor(layout)
+                run, stats, report.one_pass = _rewrite(src, tmp, model, p, options, reader, prep, progress, one_pass=False)
             if run.frames == 0:
                 raise InvalidDataError(f"{src}: holds no tactile frames ({wk.TOPIC_FRAME}); nothing to classify")
             os.replace(tmp, dst)
@@ -137,6 +131,22 @@ def classify_file(src: Path | str, dst: Path | str, model, options: ClassifyOpti
     )
     report.seconds = time.perf_counter() - started
     return report
+
+
+def _rewrite(src: Path, tmp: Path, model, p: Plan, options: ClassifyOptions, reader: SessionReader, prep,
+             progress: ProgressFn | None, *, one_pass: bool):
+    """One attempt at writing the output into `tmp`: (run, rewrite stats, whether it was one pass)."""
+    run = _Run(model, p, options, prep, reader, progress)
+    with open(tmp, "wb") as out:
+        rewriter = Rewriter(src, out)
+        if one_pass and rewriter.frames_in_file_order:
+            rewriter.attach_frames(run)  # one read of the file for copy and classification
+        else:
+            rewriter.set_derived(run.messages())
+        stats = rewriter.run(lambda o: _finish(o, model, p, options, run, src))
+        out.flush()
+        os.fsync(out.fileno())
+    return run, stats, rewriter.one_pass
 
 
 def _check_paths(src: Path, dst: Path) -> None:

@@ -302,11 +302,17 @@ def _chunk_messages(raw: memoryview, channel_ids: set[int]) -> list[tuple[int, b
     return out
 
 
-def _in_time_order(messages: list[tuple[int, bytes]]) -> list[bytes]:
-    """Data in log-time order; ties keep file order (as the session reader does)."""
+def _in_time_order(messages: list[tuple[int, bytes]]) -> tuple[list[bytes], int, int]:
+    """(data in log-time order, first and last log time); ties keep file order (as the session reader)."""
+    if not messages:
+        return [], 0, 0
     if any(b[0] < a[0] for a, b in zip(messages, messages[1:])):
         messages = sorted(messages, key=lambda m: m[0])
-    return [data for _t, data in messages]
+    return [data for _t, data in messages], messages[0][0], messages[-1][0]
+
+
+class FramesOutOfOrder(Exception):
+    """File order is not log-time order for the frames: the one-pass mode cannot be used."""
 
 
 def _iter_records(f: BinaryIO, size: int) -> Iterator[tuple[int, int, int]]:
@@ -364,6 +370,7 @@ class Rewriter:
         self._derived_done = False
         summary = _read_summary(self._f)
         self._frame_ids: set[int] = set()
+        self._last_frame_ns = -1
         self.frames_in_file_order = summary is None  # a scan reads in file order anyway
         self.stats.truncated = summary is None
         self._chunk_index = {ci.chunk_start_offset: ci for ci in summary.chunk_indexes} if summary else {}
@@ -376,8 +383,9 @@ class Rewriter:
             self._frame_ids = {c.id for c in summary.channels.values() if c.topic == wk.TOPIC_FRAME}
             frame_chunks = sorted((c for c in summary.chunk_indexes if self._frame_ids & set(c.message_index_offsets)),
                                   key=lambda c: c.chunk_start_offset)
-            self.frames_in_file_order = bool(frame_chunks) and not any(
-                b.message_start_time < a.message_end_time for a, b in zip(frame_chunks, frame_chunks[1:]))
+            # chunk time ranges may overlap for other reasons (a label written late); the frames'
+            # own order is checked as they pass (FramesOutOfOrder)
+            self.frames_in_file_order = bool(frame_chunks)
         else:
             self._next_channel = self._next_schema = _FALLBACK_ID_BASE
         self._derived_channels: dict[str, int] = {}
@@ -473,7 +481,7 @@ class Rewriter:
             msg = Message.read(ReadDataStream(io.BytesIO(self._body(offset, length))), length)
             self._keep_message(msg)
             if self._sink is not None and msg.channel_id in self._frame_ids:
-                self._write_all(self._sink.feed([msg.data]))
+                self._write_all(self._sink.feed(self._ordered([(msg.log_time, msg.data)])))
             self._drain(msg.log_time)
         elif opcode == Opcode.METADATA:
             raw = self._raw(offset, length)
@@ -529,17 +537,27 @@ class Rewriter:
                 if rec.channel_id in self._frame_ids:
                     frames.append((rec.log_time, rec.data))
         if self._sink is not None and frames:
-            self._write_all(self._sink.feed(_in_time_order(frames)))
+            self._write_all(self._sink.feed(self._ordered(frames)))
         self._drain(chunk.message_end_time)
 
     def _frames_of(self, raw: bytes, offset: int) -> list[bytes]:
         """The frame messages of a verbatim chunk record, decompressed and CRC-checked here."""
         try:
-            return _in_time_order(_chunk_messages(memoryview(raw), self._frame_ids))
+            frames = _chunk_messages(memoryview(raw), self._frame_ids)
         except Exception as exc:  # noqa: BLE001 - zstd, lz4, struct: all mean a damaged chunk
             raise CorruptRecordingError(
                 f"{self.src}: damaged chunk at byte {offset} ({type(exc).__name__}: {exc}); try `etouch-tools recover`"
             ) from None
+        return self._ordered(frames)
+
+    def _ordered(self, frames: list[tuple[int, bytes]]) -> list[bytes]:
+        """One chunk's frames in log-time order, which must continue the previous chunks' order."""
+        datas, first_ns, last_ns = _in_time_order(frames)
+        if datas:
+            if first_ns < self._last_frame_ns:
+                raise FramesOutOfOrder(f"{self.src}: frames at {first_ns} ns come after {self._last_frame_ns} ns in file order")
+            self._last_frame_ns = last_ns
+        return datas
 
     def _keep_schema(self, schema: Schema, raw: bytes | None) -> None:
         if schema.id in self._dropped_schemas or ("schema", schema.id) in self._written:
