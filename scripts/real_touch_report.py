@@ -406,23 +406,31 @@ def train_grouped(work: Path, sessions: list[Session], folds, y: np.ndarray, *, 
         ("SNN fine-tuned from the shipped model on the other dates (--init, the shipped model's window)",
          args.model or default_model_dir(), "init"),
     ]
+    seeds = [args.seed + k for k in range(args.train_seeds)]
     for name, init, key in variants:
-        pred = np.zeros_like(y)
-        runs = []
-        for held_out, train_idx, test_idx in folds:
-            fold_dir = work / f"fold-{held_out}"
-            fold_manifest(fold_dir, sessions, train_idx, test_idx, seed=args.seed)
-            settings = fitted_window(sessions, train_idx, defaults.steps_per_window) if key == "fitted" else {}
-            cfg = TrainConfig(seed=args.seed, split="manifest", encoder_seed=args.seed, **settings,
-                              **({"epochs": args.epochs} if args.epochs else {}))
-            started = time.monotonic()
-            model, report = train(fold_dir, cfg, out_dir=fold_dir / f"model-{key}", init=init)
-            pred[test_idx] = classify_predictions(model, [sessions[i] for i in test_idx], fold_dir / "classified", seed=args.seed)
-            runs.append({"held_out": held_out, "epochs_run": len(report["history"]), "window_s": model.window_s,
-                         "best_epoch": model.card["training"]["best_epoch"], "seconds": time.monotonic() - started})
-            print(f"{name}: held out {held_out}: balanced accuracy "
-                  f"{balanced_accuracy(y[test_idx], pred[test_idx]):.2f} ({runs[-1]['seconds']:.0f} s)", file=sys.stderr)
-        out.append(scored(name, y, pred, seed=args.seed, runs=runs, variant=key))
+        by_seed = []
+        for seed in seeds:
+            pred = np.zeros_like(y)
+            runs = []
+            for held_out, train_idx, test_idx in folds:
+                fold_dir = work / f"fold-{held_out}"
+                fold_manifest(fold_dir, sessions, train_idx, test_idx, seed=seed)
+                settings = fitted_window(sessions, train_idx, defaults.steps_per_window) if key == "fitted" else {}
+                cfg = TrainConfig(seed=seed, split="manifest", encoder_seed=seed, **settings,
+                                  **({"epochs": args.epochs} if args.epochs else {}))
+                started = time.monotonic()
+                model, report = train(fold_dir, cfg, out_dir=fold_dir / f"model-{key}", init=init)
+                pred[test_idx] = classify_predictions(model, [sessions[i] for i in test_idx], fold_dir / "classified", seed=seed)
+                runs.append({"held_out": held_out, "seed": seed, "epochs_run": len(report["history"]),
+                             "window_s": model.window_s, "best_epoch": model.card["training"]["best_epoch"],
+                             "seconds": time.monotonic() - started})
+                print(f"{name}, seed {seed}: held out {held_out}: balanced accuracy "
+                      f"{balanced_accuracy(y[test_idx], pred[test_idx]):.2f} ({runs[-1]['seconds']:.0f} s)", file=sys.stderr)
+            by_seed.append((seed, pred, runs))
+        seed0, pred0, runs0 = by_seed[0]
+        out.append(scored(name, y, pred0, seed=seed0, runs=runs0, variant=key,
+                          seed_scores={str(sd): balanced_accuracy(y, pr) for sd, pr, _ in by_seed},
+                          seed_runs=[r for _, _, rs in by_seed for r in rs]))
     return out
 
 
@@ -532,6 +540,15 @@ def render(results: dict, sessions: list[Session], args: argparse.Namespace) -> 
         idx = np.array([i for i, s in enumerate(sessions) if s.subject == fold["held_out"]])
         cells = [f"{balanced_accuracy(y[idx], np.array(r['pred'])[idx]):.2f}" for r in grouped]
         out.append(f"| {fold['held_out']} | {fold['n_test']} | " + " | ".join(cells) + " |")
+    if trained and len(trained[0].get("seed_scores", {})) > 1:
+        seeds = list(trained[0]["seed_scores"])
+        out += ["", "The SNN rows above are training seed " + seeds[0] + "; every training run (seed: split of the "
+                "validation part, initial weights, augmentation, rate coding) scored the same way:", "",
+                "| trained on the other dates | " + " | ".join(f"seed {sd}" for sd in seeds) + " | mean |",
+                "|---|" + "---|" * (len(seeds) + 1)]
+        for r in trained:
+            values = list(r["seed_scores"].values())
+            out.append(f"| {r['name']} | " + " | ".join(f"{v:.2f}" for v in values) + f" | {np.mean(values):.2f} |")
     for r in trained:
         if r.get("variant") == "fitted":
             windows = ", ".join(f"{run['held_out']}: {run['window_s']:g} s" for run in r["runs"])
@@ -573,7 +590,13 @@ def render(results: dict, sessions: list[Session], args: argparse.Namespace) -> 
             versus.append(f"{word} the {b['name']} ({b['balanced_accuracy']:.2f}"
                           + ("; the intervals overlap)" if overlap else "; the intervals do not overlap)"))
         line += (f"With dates held out, the {r['name']} scores {r['balanced_accuracy']:.2f}: "
-                 + " and ".join(versus) + ", under the same split. ")
+                 + " and ".join(versus) + ", under the same split")
+        if len(r.get("seed_scores", {})) > 1:
+            mean = float(np.mean(list(r["seed_scores"].values())))
+            beats = [b["name"] for b in baselines if mean >= b["balanced_accuracy"]]
+            line += (f"; over {len(r['seed_scores'])} training seeds its mean is {mean:.2f}, "
+                     + (f"at least as good as the {' and the '.join(beats)}" if beats else "below both baselines"))
+        line += ". "
     if any(r.get("variant") == "fitted" for r in trained):
         line += ("The window-fitted variant was added after the run with `train`'s defaults fell short of the "
                  "baselines; its rule (window = the median length of the training dates' captures, labels unused) "
@@ -606,6 +629,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model", type=Path, default=None, help="model directory for zero-shot (default: the shipped model)")
     parser.add_argument("--full-scale", type=float, default=255.0,
                         help="pressure full scale of the raw 0-255 counts (0: normalise per recording)")
+    parser.add_argument("--train-seeds", type=int, default=3, help="training runs (seeds --seed, --seed+1, ...) per variant")
     parser.add_argument("--epochs", type=int, default=0, help="training epochs per fold (0: train's default, early stopping)")
     parser.add_argument("--gap-per-class", type=int, default=50, help="synthetic sessions per class per step of the gap analysis")
     parser.add_argument("--synthetic-per-class", type=int, default=100, help="synthetic sessions per class for the zero-shot baseline")
