@@ -96,7 +96,7 @@ def child(stage: str, src: Path, model_dir: str | None, out: Path) -> dict:
             pending = []
             for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
                 f.seek(ci.chunk_start_offset)
-                pending += _in_time_order(_chunk_messages(memoryview(f.read(ci.chunk_length + ci.message_index_length)), ids))
+                pending += _in_time_order(_chunk_messages(memoryview(f.read(ci.chunk_length + ci.message_index_length)), ids))[0]
                 if len(pending) >= 4096:
                     frames += len(codec.decode_frames(pending))
                     pending = []
@@ -126,7 +126,9 @@ def child(stage: str, src: Path, model_dir: str | None, out: Path) -> dict:
 
 def measure(stage: str, src: Path, model_dir: str | None, out: Path) -> dict:
     args = [sys.executable, __file__, "--child", stage, str(src), str(out)] + (["--model", model_dir] if model_dir else [])
-    done = subprocess.run(args, capture_output=True, text=True, check=True)
+    done = subprocess.run(args, capture_output=True, text=True)
+    if done.returncode:
+        raise SystemExit(f"{stage} failed:\n{done.stderr}")
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
