@@ -298,16 +298,16 @@ def _neutral(rng, s, p, t0, avail):
 
 
 def _comfort(rng, s, p, t0, avail):
-    g = rng.choice(["slow stroke", "gentle hold", "gentle press"], p=[0.6, 0.25, 0.15])
+    g = rng.choice(["slow stroke", "gentle hold", "gentle press"], p=[0.7, 0.2, 0.1])
     ap, rt = _u(rng, 0.5, 1.2), _u(rng, 0.5, 1.2)
     hov = (_u(rng, 0.2, 0.8), _u(rng, 0.25, 0.55))  # a gentle hand hesitates near the skin
     if g == "slow stroke":
-        kind = rng.choice(["tip", "flat", "palm"], p=[0.2, 0.4, 0.4])
-        return "slow stroke", _hold(rng, s, p, t0, avail, dur_range=(2.5, 4.5), peak=9, peak_sigma=0.50, kind=str(kind),
+        kind = rng.choice(["tip", "flat", "palm"], p=[0.3, 0.5, 0.2])
+        return "slow stroke", _hold(rng, s, p, t0, avail, dur_range=(3.0, 4.6), peak=9, peak_sigma=0.50, kind=str(kind),
                                     fingers=int(rng.integers(1, 5)), rise_range=(0.2, 0.5), approach_s=ap,
                                     retreat_s=rt, hover=hov, speed=_u(rng, 15, 50), span=_u(rng, 25, 60), wobble=0.05)
     if g == "gentle hold":
-        kind = rng.choice(["flat", "palm"], p=[0.5, 0.5])
+        kind = rng.choice(["flat", "palm"], p=[0.6, 0.4])
         return "gentle hold", _hold(rng, s, p, t0, avail, dur_range=(2.5, 4.5), peak=8, peak_sigma=0.50,
                                     kind=str(kind), fingers=int(rng.integers(2, 5)), rise_range=(0.25, 0.6),
                                     approach_s=ap, retreat_s=rt, hover=hov, wobble=0.05)
@@ -323,12 +323,12 @@ def _affection(rng, s, p, t0, avail):
     if g == "pats":
         return "rhythmic pats", _taps(rng, s, p, t0, avail, n=int(rng.integers(5, 12)), mean_gap_s=_u(rng, 0.35, 0.65),
                                       cv=_u(rng, 0.04, 0.12), dur_s=_u(rng, 0.12, 0.25), peak=14, peak_sigma=0.50,
-                                      kind=str(rng.choice(["flat", "palm"])), fingers=int(rng.integers(3, 5)),
+                                      kind=str(rng.choice(["flat", "palm"], p=[0.4, 0.6])), fingers=int(rng.integers(3, 5)),
                                       rise_s=0.05, approach_s=ap, retreat_s=rt, hover=hov, same_spot=True,
                                       spot_jitter_mm=3.0)
     if g == "warm hold":
         return "warm hold", _hold(rng, s, p, t0, avail, dur_range=(2.5, 4.5), peak=10, peak_sigma=0.45,
-                                  kind=str(rng.choice(["palm", "flat"], p=[0.55, 0.45])), fingers=int(rng.integers(3, 5)),
+                                  kind=str(rng.choice(["palm", "flat"], p=[0.7, 0.3])), fingers=int(rng.integers(3, 5)),
                                   rise_range=(0.2, 0.5), approach_s=ap, retreat_s=rt, hover=hov, wobble=0.05)
     if g == "caress":
         return "caress", _hold(rng, s, p, t0, avail, dur_range=(2.0, 4.5), peak=10, peak_sigma=0.45,
