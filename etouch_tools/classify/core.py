@@ -101,11 +101,13 @@ def classify_file(src: Path | str, dst: Path | str, model, options: ClassifyOpti
         labels = reader.labels()
         tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
         try:
+            counted = _Counted(progress)
             try:
-                run, stats, report.one_pass = _rewrite(src, tmp, model, p, options, reader, prep, progress, one_pass=options.one_pass)
+                run, stats, report.one_pass = _rewrite(src, tmp, model, p, options, reader, prep, counted, one_pass=options.one_pass)
             except FramesOutOfOrder:  # frames not in file order after all: read them through the index
                 prep = model.preprocessor(layout)
-                run, stats, report.one_pass = _rewrite(src, tmp, model, p, options, reader, prep, progress, one_pass=False)
+                counted.restart()
+                run, stats, report.one_pass = _rewrite(src, tmp, model, p, options, reader, prep, counted, one_pass=False)
             if run.frames == 0:
                 raise InvalidDataError(f"{src}: holds no tactile frames ({wk.TOPIC_FRAME}); nothing to classify")
             os.replace(tmp, dst)
@@ -131,6 +133,22 @@ def classify_file(src: Path | str, dst: Path | str, model, options: ClassifyOpti
     )
     report.seconds = time.perf_counter() - started
     return report
+
+
+class _Counted:
+    """Progress that a restarted attempt does not count twice."""
+
+    def __init__(self, progress: ProgressFn | None) -> None:
+        self.progress, self.reported, self.seen = progress, 0, 0
+
+    def restart(self) -> None:
+        self.seen = 0
+
+    def __call__(self, frames: int) -> None:
+        self.seen += frames
+        if self.progress and self.seen > self.reported:
+            self.progress(self.seen - self.reported)
+            self.reported = self.seen
 
 
 def _rewrite(src: Path, tmp: Path, model, p: Plan, options: ClassifyOptions, reader: SessionReader, prep,
