@@ -282,3 +282,18 @@ def test_frames_come_back_in_log_time_order_whatever_the_file_order(tmp_path: Pa
             w.write_raw(wk.TOPIC_FRAME, bytes(buf[i * size : (i + 1) * size]), log_time_ns=int(block.log_time_ns[i]))
     with SessionReader(path) as r:
         assert_blocks_equal(r.read_frames(), block)
+
+
+def test_a_label_written_late_keeps_the_chunk_by_chunk_path(tmp_path: Path) -> None:
+    """A recorder writes a segment's label when the segment ends: its early log time sits among
+    later frames, but only frame times decide whether chunks can be read in file order."""
+    block = make_block(3000)
+    path = tmp_path / "late_label.mcap"
+    with SessionWriter(path, chunk_size_bytes=32 * 1024) as w:
+        w.write_layout(SkinLayout.canonical(), log_time_ns=int(block.log_time_ns[0]))
+        w.write_frames(block[:2000])
+        w.write_label(TouchLabel("stress", int(block.log_time_ns[0]), int(block.log_time_ns[1999])))
+        w.write_frames(block[2000:])
+    with SessionReader(path) as r:
+        assert r._frame_chunks_in_time_order() is not None
+        assert_blocks_equal(r.read_frames(), block)

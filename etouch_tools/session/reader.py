@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Message, Schema
@@ -171,6 +172,11 @@ class SessionReader:
             yield [m.data for m in msgs]
 
     def _frame_chunks_in_time_order(self) -> list[Any] | None:
+        """Chunks holding frames, in file order, or None when their frames overlap in time.
+
+        Judged on the frames alone (from each chunk's message index), so a label written
+        late into a frame chunk does not force the slower merge.
+        """
         if self._summary is None or not self._summary.chunk_indexes:
             return None
         frame_channels = {cid for cid, ch in self._summary.channels.items() if ch.topic == wk.TOPIC_FRAME}
@@ -178,9 +184,26 @@ class SessionReader:
             (c for c in self._summary.chunk_indexes if frame_channels & set(c.message_index_offsets)),
             key=lambda c: c.chunk_start_offset,
         )
-        if any(b.message_start_time < a.message_end_time for a, b in zip(chunks, chunks[1:])):
-            return None
+        previous_end = None
+        for chunk in chunks:
+            start, end = self._frame_time_range(chunk, frame_channels)
+            if previous_end is not None and start < previous_end:
+                return None
+            previous_end = end
         return chunks
+
+    def _frame_time_range(self, chunk: Any, frame_channels: set[int]) -> tuple[int, int]:
+        """(first, last) frame log time in a chunk, read from its MessageIndex records."""
+        if len(frame_channels & set(chunk.message_index_offsets)) != 1:
+            return chunk.message_start_time, chunk.message_end_time
+        (channel_id,) = frame_channels & set(chunk.message_index_offsets)
+        # MessageIndex record: opcode u8, length u64, channel_id u16, records_length u32, (time u64, offset u64)*
+        self._file.seek(chunk.message_index_offsets[channel_id] + 1 + 8 + 2)
+        records_length = int.from_bytes(self._file.read(4), "little")
+        entries = np.frombuffer(self._file.read(records_length), "<u8").reshape(-1, 2)
+        if not len(entries):
+            return chunk.message_start_time, chunk.message_end_time
+        return int(entries[:, 0].min()), int(entries[:, 0].max())
 
     def read_frames(self, *, check_finite: bool = True) -> FrameBlock:
         blocks = list(self.iter_frame_blocks(check_finite=check_finite))
