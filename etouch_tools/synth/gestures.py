@@ -145,6 +145,7 @@ def _hand(kind: str, fingers: int, subject: Subject, rng: np.random.Generator) -
     else:
         raise ValueError(kind)
     w = w * rng.uniform(0.8, 1.2, len(w))  # uneven load across fingers
+    w = w / s**2  # the same force over a bigger hand is a lower pressure
     return {"blob_dx_mm": dx, "blob_dy_mm": dy, "blob_a_mm": aa, "blob_b_mm": bb, "blob_weight": w}
 
 

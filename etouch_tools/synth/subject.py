@@ -17,7 +17,7 @@ class Subject:
 
     subject_id: str
     seed: int
-    hand_scale: float = 1.0  # contact sizes (fingertip, finger, palm) x this
+    hand_scale: float = 1.0  # contact sizes (fingertip, finger, palm) x this; pressure / this^2
     force_scale: float = 1.0  # contact pressures x this
     tempo_scale: float = 1.0  # stroke speeds and pat/tap rates x this
     jitter_scale: float = 1.0  # timing irregularity (coefficient of variation) x this
@@ -33,7 +33,7 @@ class Subject:
         return cls(
             subject_id=subject_id or f"subj-{int(seed) & 0xFFFFFFFF:08x}",
             seed=int(seed),
-            hand_scale=float(rng.uniform(0.75, 1.3)),
+            hand_scale=float(rng.uniform(0.7, 1.35)),
             force_scale=float(np.exp(rng.normal(0.0, 0.35))),
             tempo_scale=float(np.exp(rng.normal(0.0, 0.15))),
             jitter_scale=float(rng.uniform(0.7, 1.4)),
