@@ -28,6 +28,7 @@ def train(
     step_ms: Annotated[float, typer.Option(help="Model step (ms); features are averaged over it.")] = 125.0,
     steps_per_window: Annotated[int, typer.Option(min=1, help="Steps per classified window (window_s = step_ms * steps / 1000).")] = 40,
     modality_dropout: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance per window to silence temperature (and, independently, electrostatic) in training.")] = 0.25,
+    pressure_only_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance per training window to silence both temperature and electrostatic (a pressure-only skin).")] = 0.0,
     noise_std: Annotated[float, typer.Option(min=0.0, help="Std of Gaussian noise added to normalised features in training.")] = 0.01,
     gain_jitter: Annotated[float, typer.Option(min=0.0, max=0.9, help="Pressure scaled by U(1-j, 1+j) per training window.")] = 0.1,
     encoder_seed: Annotated[int, typer.Option(help="Rate-coding seed stored in the model (used at inference and for validation).")] = 0,
@@ -46,7 +47,7 @@ def train(
 
     cfg = TrainConfig(step_ms=step_ms, steps_per_window=steps_per_window, epochs=epochs, batch_size=batch_size, lr=lr,
                       patience=patience, seed=seed, noise_std=noise_std, pressure_gain_jitter=gain_jitter,
-                      modality_dropout=modality_dropout, encoder_seed=encoder_seed, split=split,
+                      modality_dropout=modality_dropout, pressure_only_prob=pressure_only_prob, encoder_seed=encoder_seed, split=split,
                       pressure_knee_kpa=pressure_knee_kpa, splice_prob=splice_prob)
     command = "etouch-tools train " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if len(sys.argv) > 2 else ""
     progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),

@@ -36,6 +36,7 @@ class TrainConfig:
     noise_std: float = 0.01  # additive Gaussian noise on normalised features (augmentation)
     pressure_gain_jitter: float = 0.1  # pressure scaled by U(1 - j, 1 + j) per window (augmentation)
     modality_dropout: float = 0.25  # chance per window to silence temperature, and independently electrostatic
+    pressure_only_prob: float = 0.0  # and the chance to silence both (a pressure-only skin)
     splice_prob: float = 0.0  # chance a training window is a random crop across two same-class sessions
     encoder_seed: int = 0  # rate-coding seed used at inference and for validation
     split: str = "manifest"  # manifest | stratified | subject
@@ -86,8 +87,10 @@ def augment(raw: np.ndarray, present: np.ndarray, cfg: TrainConfig, rng: np.rand
     floor = norm.present_floor
     x += rng.normal(0.0, cfg.noise_std, x.shape).astype(np.float32)
     np.clip(x[:, :, PRESSURE], 0.0, 1.0, out=x[:, :, PRESSURE])
+    # A skin with neither extra modality (no draw when off, so older seeds give the same models).
+    pressure_only = rng.random(b) < cfg.pressure_only_prob if cfg.pressure_only_prob > 0 else np.zeros(b, bool)
     for col, block in ((0, TEMPERATURE), (1, ELECTROSTATIC)):
-        keep = present[:, col] & (rng.random(b) >= cfg.modality_dropout)
+        keep = present[:, col] & (rng.random(b) >= cfg.modality_dropout) & ~pressure_only
         x[:, :, block] = np.where(keep[:, None, None], np.clip(x[:, :, block], floor, 1.0), 0.0)
     return x
 
