@@ -136,3 +136,33 @@ def test_uncalibrated_pressure_is_scaled_per_recording_and_calibrated_by_full_sc
     cal_steps, _ = cal.raw_features(block)
     kpa, _ = Preprocessor(SkinLayout(**base), STEP_NS, 25, None).raw_features(block)
     np.testing.assert_allclose(cal_steps[:, PRESSURE], kpa[:, PRESSURE] * 200.0 / 4000.0, rtol=1e-6)
+
+
+def test_augmentation_silences_absent_and_dropped_modalities_only() -> None:
+    from etouch_tools.snn.training import TrainConfig, augment
+
+    raw = np.zeros((64, 40, 192), np.float32)
+    raw[:, :, PRESSURE] = 20.0
+    raw[:, :, TEMPERATURE] = 0.5
+    raw[:, :, ELECTROSTATIC] = 0.5
+    present = np.ones((64, 2), bool)
+    present[:8, 0] = False  # no temperature on these skins
+    rng = np.random.default_rng(0)
+    x = augment(raw, present, TrainConfig(modality_dropout=0.25), rng, NORM)
+    temp_on = (x[:, :, TEMPERATURE] > 0).all(axis=(1, 2))
+    assert not temp_on[:8].any()  # absent stays absent
+    assert 0.5 < temp_on[8:].mean() < 0.95  # about 75 % kept
+    assert (x[temp_on][:, :, TEMPERATURE] >= NORM.present_floor).all()  # present never falls silent
+    both = augment(raw, present, TrainConfig(modality_dropout=0.0, pressure_only_prob=1.0), rng, NORM)
+    assert (both[:, :, 144:] == 0).all() and (both[:, :, PRESSURE] > 0).all()
+
+
+def test_absent_modalities_never_fire_in_the_model() -> None:
+    from etouch_tools.snn import load_model
+
+    model = load_model(None)
+    lay = SkinLayout(rows=19, cols=27, sample_rate_hz=10.0, sensor_model="pressure-only")
+    p = model.preprocessor(lay)
+    f, _ = p.features(frames(lay, 5.0, 10.0))
+    out = model.infer(windows_from_steps(f, model.steps_per_window))
+    assert not out.input_spikes[:, :, 144:].any() and out.input_spikes[:, :, :144].any()
