@@ -646,7 +646,17 @@ def main(argv: list[str] | None = None) -> int:
     started = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="realtouch-") as tmp:
         work = args.work or Path(tmp)
-        model = load_model(args.model)
+        # A private copy: the shipped model may be replaced while this runs (zero-shot and --init
+        # must use the same one).
+        import shutil
+
+        from etouch_tools.snn import default_model_dir
+
+        shipped = work / "shipped-model"
+        shutil.rmtree(shipped, ignore_errors=True)
+        shutil.copytree(args.model or default_model_dir(), shipped)
+        args.model = shipped
+        model = load_model(shipped)
         # Two imports: as `import` writes it by default (raw counts, no full scale: the model
         # normalises per recording) and with the counts' full scale (255) given.
         variants = {}
