@@ -297,3 +297,10 @@ def test_a_label_written_late_keeps_the_chunk_by_chunk_path(tmp_path: Path) -> N
     with SessionReader(path) as r:
         assert r._frame_chunks_in_time_order() is not None
         assert_blocks_equal(r.read_frames(), block)
+
+
+def test_frame_blocks_have_the_asked_size(tmp_path: Path) -> None:
+    path = write_session(tmp_path / "s.mcap", make_block(1000), chunk_size_bytes=64 * 1024)
+    with SessionReader(path) as r:
+        sizes = [len(b) for b in r.iter_frame_blocks(frames_per_block=128)]
+    assert sizes == [128] * 7 + [104]

@@ -132,13 +132,13 @@ class SessionReader:
             yield msg.log_time_ns, self._decoded(lambda raw: codec.decode(msg.msgtype, raw), msg)
 
     def iter_frame_blocks(self, *, frames_per_block: int = 4096, check_finite: bool = True) -> Iterator[FrameBlock]:
-        """Tactile frames in log-time order, in blocks of about `frames_per_block`."""
+        """Tactile frames in log-time order, in blocks of `frames_per_block` (the last may be shorter)."""
         pending: list[bytes] = []
         for datas in self._frame_data_runs():
             pending.extend(datas)
-            if len(pending) >= frames_per_block:
-                yield self._frame_block(pending, check_finite)
-                pending = []
+            while len(pending) >= frames_per_block:
+                yield self._frame_block(pending[:frames_per_block], check_finite)
+                del pending[:frames_per_block]
         if pending:
             yield self._frame_block(pending, check_finite)
 
