@@ -123,7 +123,7 @@ class TimeResampler:
         tail = values.shape[1:]
         if len(times_ns) == 0:
             return np.zeros(0, np.int64), np.zeros((0, *tail), np.float32)
-        flat = values.reshape(len(values), -1).astype(np.float64)
+        flat = values.reshape(len(values), -1).astype(np.float64, copy=False)
         if self._last_t is not None:
             if self._last_v is None or self._last_v.shape[0] != flat.shape[1]:
                 raise InvalidDataError("frames changed shape between blocks")
@@ -161,7 +161,10 @@ def _interp_rows(times_ns: np.ndarray, flat: np.ndarray, grid_ns: np.ndarray) ->
     left = right - 1
     # Differences in int64 first: ns times lose precision as float64 only beyond ~104 days.
     frac = (grid_ns - times_ns[left]).astype(np.float64) / (times_ns[right] - times_ns[left]).astype(np.float64)
-    frac = np.clip(frac, 0.0, 1.0)[:, None]
+    frac = np.clip(frac, 0.0, 1.0)
+    if ((frac == 0.0) | (frac == 1.0)).all():  # grid points on frames (a skin at the model's rate): a gather
+        return flat[np.where(frac == 0.0, left, right)]
+    frac = frac[:, None]
     return flat[left] * (1.0 - frac) + flat[right] * frac
 
 
