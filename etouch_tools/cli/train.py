@@ -34,6 +34,10 @@ def train(
     encoder_seed: Annotated[int, typer.Option(help="Rate-coding seed stored in the model (used at inference and for validation).")] = 0,
     splice_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance a training window is cut across two same-class sessions (touch already under way).")] = 0.0,
     pressure_knee_kpa: Annotated[float, typer.Option(min=0.0, help="0: linear pressure normalisation; > 0: log1p(p / knee) compression.")] = 0.0,
+    flip_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance per training window and axis to mirror the skin (pads permuted with the grid).")] = 0.0,
+    max_shift_taxels: Annotated[int, typer.Option(min=0, max=6, help="Training windows' pressure image moved by up to this many taxels per axis.")] = 0,
+    zoom_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance per training window to show it as a bigger skin of the same pitch resampled onto 12x12 (smaller footprints).")] = 0.0,
+    val_pressure_only_weight: Annotated[float, typer.Option(min=0.0, max=1.0, help="Share of the validation score (model selection) measured with temperature and electrostatic silenced.")] = 0.0,
 ) -> None:
     """Train the 192-128-4 LIF network (surrogate-gradient BPTT, cross-entropy, Adam) and write the model.
 
@@ -48,7 +52,8 @@ def train(
     cfg = TrainConfig(step_ms=step_ms, steps_per_window=steps_per_window, epochs=epochs, batch_size=batch_size, lr=lr,
                       patience=patience, seed=seed, noise_std=noise_std, pressure_gain_jitter=gain_jitter,
                       modality_dropout=modality_dropout, pressure_only_prob=pressure_only_prob, encoder_seed=encoder_seed, split=split,
-                      pressure_knee_kpa=pressure_knee_kpa, splice_prob=splice_prob)
+                      pressure_knee_kpa=pressure_knee_kpa, splice_prob=splice_prob, flip_prob=flip_prob,
+                      max_shift_taxels=max_shift_taxels, zoom_prob=zoom_prob, val_pressure_only_weight=val_pressure_only_weight)
     command = "etouch-tools train " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if len(sys.argv) > 2 else ""
     progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                         TimeElapsedColumn(), console=err_console, disable=not is_interactive(), transient=False)
@@ -70,10 +75,10 @@ def train(
     console.print(f"wrote {out} ({model.model_id}); {tr['epochs_run']} epochs, best {tr['best_epoch']}, "
                   f"{tr['seconds']:.0f} s ({tr['median_epoch_s']:.2f} s/epoch)")
     ev = report["evaluation"]
-    for name in ("val", "test", "baseline_test"):
+    for name in ("val", "test", "test_pressure_only", "baseline_test"):
         s = ev.get(name)
         if s:
             f1 = " ".join(f"{k} {v['f1']:.2f}" for k, v in s["per_class"].items())
-            console.print(f"  {name:13s} accuracy {s['accuracy']:.3f}  balanced {s['balanced_accuracy']:.3f}  macro-F1 {s['macro_f1']:.3f}  F1: {f1}")
+            console.print(f"  {name:18s} accuracy {s['accuracy']:.3f}  balanced {s['balanced_accuracy']:.3f}  macro-F1 {s['macro_f1']:.3f}  F1: {f1}")
     if report["skipped"]:
         raise typer.Exit(EXIT_DATA_LOST)

@@ -17,6 +17,7 @@ from etouch_tools import __version__
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError, ModelError
 from etouch_tools.snn import lif, metrics
+from etouch_tools.snn.augment import spatial
 from etouch_tools.snn.dataset import SPLIT_NAMES, Dataset, assign_splits, load_dataset
 from etouch_tools.snn.encode import rate_encode
 from etouch_tools.snn.features import ELECTROSTATIC, PRESSURE, TEMPERATURE, Normalisation, windows_from_steps
@@ -43,6 +44,10 @@ class TrainConfig:
     pressure_scale_quantile: float = 0.99  # pressure 1.0 = this quantile of the steps' peak taxel pressure
     val_encodings: int = 3  # validation scores average this many rate-coding draws (less selection noise)
     pressure_knee_kpa: float = 0.0  # 0: linear pressure; > 0: log1p(p / knee) compression (was worse on synth data)
+    flip_prob: float = 0.0  # chance per window and axis to mirror the skin (pads permuted with the grid)
+    max_shift_taxels: int = 0  # pressure image moved by up to this many taxels per axis (augmentation)
+    zoom_prob: float = 0.0  # chance per window to show it as a bigger skin (up to 2.5x per axis) resampled to 12x12
+    val_pressure_only_weight: float = 0.0  # model selection: this share of the validation score on pressure only
 
     @property
     def step_ns(self) -> int:
@@ -118,6 +123,23 @@ class Splicer:
         return seq[start:start + self.steps], np.array([pa[0] and pb[0], pa[1] and pb[1]])
 
 
+def pressure_only(w: Windows) -> Windows:
+    """The same windows as a skin without temperature and electrostatic channels would give."""
+    x = w.x.copy()
+    x[:, :, TEMPERATURE] = 0.0
+    x[:, :, ELECTROSTATIC] = 0.0
+    return Windows(x, w.y, w.session, np.zeros_like(w.present))
+
+
+def _val_score(model: SNNModel, w: Windows, y: np.ndarray, cfg: TrainConfig) -> tuple[float, float]:
+    """Session accuracy and log loss, the probabilities averaged over `val_encodings` codings."""
+    probs = np.mean([session_predictions(model, w, len(y), seed=cfg.encoder_seed + k)
+                     for k in range(max(1, cfg.val_encodings))], axis=0)
+    acc = float((probs.argmax(1) == y).mean())
+    loss = float(-np.log(np.maximum(probs[np.arange(len(y)), y], 1e-9)).mean())
+    return acc, loss
+
+
 def session_predictions(model: SNNModel, w: Windows, n_sessions: int, *, seed: int) -> np.ndarray:
     """Mean window probabilities per session (rate coding seeded) -> (n_sessions, 4)."""
     probs = np.zeros((n_sessions, len(wk.EMOTIONS)))
@@ -185,6 +207,8 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     te = make_windows(ds, split["test"], norm, T)
 
     splicer = Splicer(ds, split["train"], T)
+    w_po = cfg.val_pressure_only_weight
+    va_po = pressure_only(va)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x7EA1]))
     net = SpikingNet()
@@ -206,6 +230,9 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
             raw, present = tr.x[idx].copy(), tr.present[idx].copy()
             for k in np.flatnonzero(rng.random(len(idx)) < cfg.splice_prob):
                 raw[k], present[k] = splicer.window(int(tr.y[idx[k]]), rng)
+            if cfg.flip_prob > 0 or cfg.max_shift_taxels > 0 or cfg.zoom_prob > 0:
+                raw = spatial(raw, rng, flip_prob=cfg.flip_prob, max_shift=cfg.max_shift_taxels,
+                              fill_kpa=norm.pressure_floor_kpa, zoom_prob=cfg.zoom_prob)
             xb = augment(raw, present, cfg, rng, norm)
             spikes = rate_encode(xb, rng).transpose(1, 0, 2).astype(np.float32)
             counts, _ = net(torch.from_numpy(np.ascontiguousarray(spikes)))
@@ -219,13 +246,16 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
         epoch_s.append(time.perf_counter() - t0)
         arrays = net.arrays()
         model = SNNModel(arrays, card_base)
-        val_probs = np.mean([session_predictions(model, va, len(split["val"]), seed=cfg.encoder_seed + k)
-                             for k in range(max(1, cfg.val_encodings))], axis=0)
         y_val = ds.labels()[split["val"]]
-        val_acc = float((val_probs.argmax(1) == y_val).mean())
-        val_loss = float(-np.log(np.maximum(val_probs[np.arange(len(y_val)), y_val], 1e-9)).mean())
+        val_acc, val_loss = _val_score(model, va, y_val, cfg)
         row = {"epoch": epoch, "loss": loss_sum / len(order), "train_acc": correct / len(order),
                "val_acc": val_acc, "val_loss": val_loss, "seconds": epoch_s[-1]}
+        if w_po > 0:
+            po_acc, po_loss = _val_score(model, va_po, y_val, cfg)
+            row.update(val_acc_full=val_acc, val_acc_pressure_only=po_acc)
+            val_acc = (1 - w_po) * val_acc + w_po * po_acc
+            val_loss = (1 - w_po) * val_loss + w_po * po_loss
+            row.update(val_acc=val_acc, val_loss=val_loss)
         history.append(row)
         if (val_acc, -val_loss) > best["score"]:
             best = {"score": (val_acc, -val_loss), "arrays": arrays, "epoch": epoch}
@@ -239,10 +269,10 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
 
     model = SNNModel(best["arrays"], card_base)
     evaluation = {}
-    for name, w in (("val", va), ("test", te)):
-        if len(split[name]):
-            probs = session_predictions(model, w, len(split[name]), seed=cfg.encoder_seed)
-            evaluation[name] = metrics.scores(ds.labels()[split[name]], probs.argmax(1))
+    for name, part, w in (("val", "val", va), ("test", "test", te), ("test_pressure_only", "test", pressure_only(te))):
+        if len(split[part]):
+            probs = session_predictions(model, w, len(split[part]), seed=cfg.encoder_seed)
+            evaluation[name] = metrics.scores(ds.labels()[split[part]], probs.argmax(1))
     evaluation["baseline_test"] = baseline_scores(ds, split["train"], split["test"], norm, cfg.step_ns / 1e9) if split["test"] else None
     card = dict(card_base)
     card["training"] = {

@@ -1,0 +1,115 @@
+"""Spatial augmentation of raw step windows: touch lands anywhere on the patch, in any orientation.
+
+A window is (B, T, 192) raw step features on the canonical skin (12x12 pressure, 24 temperature
+pads, 24 electrostatic electrodes). The pads and electrodes each cover a run of row-major taxels
+(half a row each on the canonical skin), so a flip of the grid is also a permutation of the pads;
+the flips keep pressure and the pads that lie under it together. Shifts move the pressure image
+only (the pads are half a row wide, too coarse to follow a one-taxel shift) and fill the uncovered
+edge with the resting value. A zoom-out shows the touch as a bigger skin of the same pitch
+would after resampling onto 12x12 (smaller, blurred footprints: a 19x27 skin, say).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from etouch_tools import wellknown as wk
+from etouch_tools.snn import resample
+from etouch_tools.snn.features import ELECTROSTATIC, N_ELECTROSTATIC, N_TEMPERATURE, PRESSURE, TEMPERATURE
+
+ROWS, COLS = wk.CANONICAL_ROWS, wk.CANONICAL_COLS
+
+
+def channel_of_taxel(n_channels: int) -> np.ndarray:
+    """(ROWS, COLS) channel index of each taxel: channel k covers a run of row-major taxels."""
+    n = ROWS * COLS
+    return ((np.arange(n) * n_channels) // n).reshape(ROWS, COLS)
+
+
+def channel_permutation(n_channels: int, *, flip_rows: bool, flip_cols: bool) -> np.ndarray:
+    """perm such that channels[..., perm] are the channels of the flipped skin."""
+    owner = channel_of_taxel(n_channels)
+    flipped = owner[::-1 if flip_rows else 1, ::-1 if flip_cols else 1]
+    perm = np.empty(n_channels, int)
+    for k in range(n_channels):
+        sources = np.unique(flipped[owner == k])
+        if len(sources) != 1:  # a channel that straddles the flip axis: no exact permutation
+            raise ValueError(f"channel {k} of {n_channels} does not map onto one channel under the flip")
+        perm[k] = sources[0]
+    return perm
+
+
+_PERMS = {(r, c): (channel_permutation(N_TEMPERATURE, flip_rows=r, flip_cols=c),
+                   channel_permutation(N_ELECTROSTATIC, flip_rows=r, flip_cols=c))
+          for r in (False, True) for c in (False, True)}
+
+
+def flip(raw: np.ndarray, *, flip_rows: bool, flip_cols: bool) -> np.ndarray:
+    """(..., 192) raw features of the skin mirrored top-bottom and/or left-right (a new array)."""
+    out = raw.copy()
+    grid = raw[..., PRESSURE].reshape(*raw.shape[:-1], ROWS, COLS)
+    grid = grid[..., ::-1 if flip_rows else 1, ::-1 if flip_cols else 1]
+    out[..., PRESSURE] = grid.reshape(*raw.shape[:-1], ROWS * COLS)
+    t_perm, e_perm = _PERMS[(flip_rows, flip_cols)]
+    out[..., TEMPERATURE] = raw[..., TEMPERATURE][..., t_perm]
+    out[..., ELECTROSTATIC] = raw[..., ELECTROSTATIC][..., e_perm]
+    return out
+
+
+def shift(raw: np.ndarray, *, rows: int, cols: int, fill_kpa: float) -> np.ndarray:
+    """(..., 192) raw features with the pressure image moved by (rows, cols) taxels; the edge it
+    leaves is filled with `fill_kpa` (the resting taxel), what moves off the patch is lost."""
+    out = raw.copy()
+    lead = raw.shape[:-1]
+    grid = raw[..., PRESSURE].reshape(*lead, ROWS, COLS)
+    moved = np.full_like(grid, fill_kpa)
+    src_r, dst_r = _span(rows, ROWS)
+    src_c, dst_c = _span(cols, COLS)
+    moved[..., dst_r, dst_c] = grid[..., src_r, src_c]
+    out[..., PRESSURE] = moved.reshape(*lead, ROWS * COLS)
+    return out
+
+
+def zoom_out(raw: np.ndarray, *, rows: int, cols: int, top: int, left: int, fill_kpa: float) -> np.ndarray:
+    """(..., 192) raw features as a bigger skin of the same pitch would give after resampling onto
+    12x12: the pressure image is placed at (top, left) on a rows x cols patch at rest (`fill_kpa`)
+    and that patch area-resampled back onto the canonical grid (footprints shrink, peaks blur),
+    as `snn.resample` treats a foreign grid. The pads are left as they are."""
+    out = raw.copy()
+    lead = raw.shape[:-1]
+    big = np.full((int(np.prod(lead, dtype=int)), rows, cols), fill_kpa, np.float64)
+    big[:, top:top + ROWS, left:left + COLS] = raw[..., PRESSURE].reshape(-1, ROWS, COLS)
+    out[..., PRESSURE] = resample.resample_grid(big, ROWS, COLS).reshape(*lead, ROWS * COLS)
+    return out
+
+
+def _span(offset: int, size: int) -> tuple[slice, slice]:
+    if offset >= 0:
+        return slice(0, size - offset), slice(offset, size)
+    return slice(-offset, size), slice(0, size + offset)
+
+
+def spatial(raw: np.ndarray, rng: np.random.Generator, *, flip_prob: float, max_shift: int,
+            fill_kpa: float, zoom_prob: float = 0.0, max_zoom: float = 2.5) -> np.ndarray:
+    """Random flips (each axis with flip_prob), shifts (uniform in [-max_shift, max_shift] per
+    axis) and, with zoom_prob, a zoom-out onto a patch up to max_zoom times as long per axis,
+    per window of a (B, T, 192) batch. No draws for an augmentation that is off."""
+    out = raw.copy()
+    b = len(raw)
+    if zoom_prob > 0:
+        for k in np.flatnonzero(rng.random(b) < zoom_prob):
+            rows, cols = (int(rng.integers(ROWS, int(ROWS * max_zoom) + 1)) for _ in range(2))
+            top, left = int(rng.integers(0, rows - ROWS + 1)), int(rng.integers(0, cols - COLS + 1))
+            out[k] = zoom_out(out[k], rows=rows, cols=cols, top=top, left=left, fill_kpa=fill_kpa)
+    if flip_prob > 0:
+        fr, fc = rng.random(b) < flip_prob, rng.random(b) < flip_prob
+        for r in (False, True):
+            for c in (False, True):
+                sel = (fr == r) & (fc == c)
+                if (r or c) and sel.any():
+                    out[sel] = flip(out[sel], flip_rows=r, flip_cols=c)
+    if max_shift > 0:
+        offsets = rng.integers(-max_shift, max_shift + 1, (b, 2))
+        for k in np.flatnonzero(offsets.any(axis=1)):
+            out[k] = shift(out[k], rows=int(offsets[k, 0]), cols=int(offsets[k, 1]), fill_kpa=fill_kpa)
+    return out
