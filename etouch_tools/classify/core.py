@@ -154,7 +154,7 @@ class _Counted:
 def _rewrite(src: Path, tmp: Path, model, p: Plan, options: ClassifyOptions, reader: SessionReader, prep,
              progress: ProgressFn | None, *, one_pass: bool):
     """One attempt at writing the output into `tmp`: (run, rewrite stats, whether it was one pass)."""
-    run = _Run(model, p, options, prep, reader, progress)
+    run = StreamingClassifier(model, p, options, prep, reader, progress)
     with open(tmp, "wb") as out:
         rewriter = Rewriter(src, out)
         if one_pass and rewriter.frames_in_file_order:
@@ -178,8 +178,12 @@ def _check_paths(src: Path, dst: Path) -> None:
         raise InvalidDataError(f"{dst.parent}: output directory does not exist")
 
 
-class _Run:
-    """State of one file's classification: features -> windows -> SNN -> derived messages."""
+class StreamingClassifier:
+    """State of one stream's classification: features -> windows -> SNN -> derived messages.
+
+    Used by `classify` (a file, `reader` set) and by `record --classify` (a live stream,
+    `reader=None`, fed through `infer_windows`): one code path, so both write the same bytes.
+    """
 
     def __init__(self, model, p: Plan, options: ClassifyOptions, prep, reader: SessionReader, progress: ProgressFn | None) -> None:
         self.model, self.p, self.options, self.prep, self.reader = model, p, options, prep, reader
@@ -194,7 +198,7 @@ class _Run:
         self.decision_ns: list[int] = []
         self.class_ids: list[int] = []
         self.frame_id = "skin"
-        self._class_names = list(model.class_names)
+        self.class_names = list(model.class_names)
         self._raw: list[bytes] = []  # one-pass mode: frames not yet decoded
 
     @property
@@ -241,16 +245,16 @@ class _Run:
         self.frames += len(block)
         feats, ends = self._features(block)
         for batch in self.windower.push(feats, ends):
-            yield from self._infer(batch)
+            yield from self.infer_windows(batch)
         if self.progress:
             self.progress(len(block))
 
     def _tail(self) -> Iterator[DerivedMessage]:
         feats, ends = self.prep.flush()
         for batch in self.windower.push(feats, ends):
-            yield from self._infer(batch)
+            yield from self.infer_windows(batch)
         for batch in self.windower.finish():
-            yield from self._infer(batch)
+            yield from self.infer_windows(batch)
 
     def _features(self, block):
         try:
@@ -259,7 +263,7 @@ class _Run:
             name = str(self.reader.path)
             raise type(exc)(str(exc) if name in str(exc) else f"{name}: {exc}") from None
 
-    def _infer(self, batch: WindowBatch) -> Iterator[DerivedMessage]:
+    def infer_windows(self, batch: WindowBatch) -> Iterator[DerivedMessage]:
         out = self.model.infer(batch.features, rng=self.rng, backend=self.options.backend)
         probs = np.asarray(out.probabilities, np.float32)
         ids = probs.argmax(axis=1)
@@ -280,15 +284,15 @@ class _Run:
                 spike_count=int(hid_counts[k]), spikes_packed=hid_packed[k], **common))
             yield DerivedMessage(wk.TOPIC_EMOTION, end, codec.encode(
                 wk.MSG_EMOTION_ESTIMATE, header=header, window_start_ns=start, window_end_ns=end,
-                class_name=self._class_names[cid], class_id=cid, confidence=float(probs[k, cid]),
-                class_names=self._class_names, probabilities=probs[k], model_id=self.model.model_id))
+                class_name=self.class_names[cid], class_id=cid, confidence=float(probs[k, cid]),
+                class_names=self.class_names, probabilities=probs[k], model_id=self.model.model_id))
             cmd = self.behaviour.decide(end, probs[k], touch_intensity=float(intensity[k]))
             yield DerivedMessage(wk.TOPIC_BEHAVIOUR, end, codec.encode(wk.MSG_BEHAVIOUR_COMMAND, header=header, **cmd.fields()))
             self.decision_ns.append(end)
             self.class_ids.append(cid)
 
 
-def _finish(out: McapOutput, model, p: Plan, options: ClassifyOptions, run: _Run, src: Path) -> None:
+def _finish(out: McapOutput, model, p: Plan, options: ClassifyOptions, run: StreamingClassifier, src: Path) -> None:
     """Provenance metadata and the model card, after all messages."""
     out.add_metadata(wk.METADATA_PROVENANCE, provenance(model, p, options, run, src))
     from mcap.records import Attachment
@@ -298,7 +302,7 @@ def _finish(out: McapOutput, model, p: Plan, options: ClassifyOptions, run: _Run
                                   media_type="application/json", data=bytes(model.card_bytes)))
 
 
-def provenance(model, p: Plan, options: ClassifyOptions, run: _Run, src: Path) -> dict[str, str]:
+def provenance(model, p: Plan, options: ClassifyOptions, run: StreamingClassifier, src: Path) -> dict[str, str]:
     values = {
         "model_id": model.model_id,
         "model_sha256": model.weights_sha256,

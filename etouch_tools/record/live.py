@@ -69,12 +69,12 @@ class LiveClassifier:
             self._fail(exc)
 
     def _start(self, layout: SkinLayout) -> None:
-        from etouch_tools.classify.core import _Run
+        from etouch_tools.classify.core import StreamingClassifier
 
         prep = self.model.preprocessor(layout)
         for note in prep.notes:
             _warn(f"--classify: {note}")
-        self.run = _Run(self.model, self.plan, self.options, prep, reader=None, progress=None)
+        self.run = StreamingClassifier(self.model, self.plan, self.options, prep, reader=None, progress=None)
 
     def _provenance(self) -> dict[str, Any]:
         from etouch_tools import __version__
@@ -100,12 +100,12 @@ class LiveClassifier:
     def _write(self, batch: Any) -> None:
         decided = len(self.run.class_ids)
         emotions = []
-        for msg in self.run._infer(batch):
+        for msg in self.run.infer_windows(batch):
             self.writer.write_raw(msg.topic, msg.data, log_time_ns=msg.log_time_ns)
             if msg.topic == wk.TOPIC_EMOTION:
                 emotions.append(msg)
         for msg, class_id in zip(emotions, self.run.class_ids[decided:]):
-            name = self.run._class_names[class_id]
+            name = self.run.class_names[class_id]
             self.windows += 1
             self.counts[name] = self.counts.get(name, 0) + 1
             for listener in self.listeners:
