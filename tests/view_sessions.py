@@ -16,6 +16,8 @@ from etouch_tools import wellknown as wk
 from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
 from etouch_tools.session.writer import SessionWriter, session_metadata
 
+from conftest import make_block
+
 PERIOD_NS = 5_000_000  # 200 Hz
 WINDOW_NS = 1_000_000_000
 HOP_NS = 500_000_000  # windows overlap by half: the raster must show each step once
@@ -32,17 +34,6 @@ class Truth:
     rasters: dict[str, list[tuple[int, int, np.ndarray]]]  # layer -> (window_start_ns, window_end_ns, bits)
     emotions: list[tuple[int, str, np.ndarray]]  # (log_time_ns, class, probabilities)
     behaviour: list[tuple[int, dict]]
-
-
-def frames(n: int, *, start_ns: int, seed: int, layout: SkinLayout) -> FrameBlock:
-    rng = np.random.default_rng(seed)
-    return FrameBlock(
-        start_ns + np.arange(n, dtype=np.int64) * PERIOD_NS,
-        np.arange(n, dtype=np.uint64),
-        np.round(rng.gamma(1.0, 4.0, (n, layout.rows, layout.cols)), 1).astype(np.float32),
-        np.round(31 + rng.normal(0, 0.1, (n, layout.temperature_count)), 2).astype(np.float32),
-        np.round(rng.random((n, layout.electrostatic_count)), 3).astype(np.float32),
-    )
 
 
 def write_view_session(
@@ -66,7 +57,7 @@ def write_view_session(
         end = t + int(round(duration_s * 1e9))
         labels.append(TouchLabel(name, t, end, gesture="scripted"))
         t = end
-    record = Truth(block=frames(0, start_ns=start_ns, seed=seed, layout=layout), labels=labels if truth else [],
+    record = Truth(block=make_block(0, layout=layout, seed=seed, start_ns=start_ns), labels=labels if truth else [],
                    rasters={"input": [], "hidden": []}, emotions=[], behaviour=[])
     blocks = []
     with SessionWriter(path) as w:
@@ -77,7 +68,7 @@ def write_view_session(
             for label in labels:
                 w.write_label(label)
         for i in range(0, n, frames_per_write):  # bounded memory for long sessions
-            block = frames(min(frames_per_write, n - i), start_ns=start_ns + i * PERIOD_NS, seed=seed + i, layout=layout)
+            block = make_block(min(frames_per_write, n - i), layout=layout, seed=seed + i, start_ns=start_ns + i * PERIOD_NS)
             block.sequence[:] = np.arange(i, i + len(block), dtype=np.uint64)
             w.write_frames(block)
             if n <= 20_000:
