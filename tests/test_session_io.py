@@ -192,6 +192,8 @@ def test_truncated_file_yields_every_complete_chunk(tmp_path: Path) -> None:
             assert r.truncated
             frames = r.read_frames()
             assert r.layout().rows == 12
+            assert r.metadata()[wk.METADATA_LABEL_MAP] == wk.LABEL_MAP  # written first, so it survives
+            assert r.channels()[wk.TOPIC_FRAME] == (wk.MSG_TACTILE_FRAME, len(frames))
         n = len(frames)
         assert 0 < n <= 3000
         assert_blocks_equal(frames, block[:n])  # a prefix, bit for bit
@@ -304,3 +306,15 @@ def test_frame_blocks_have_the_asked_size(tmp_path: Path) -> None:
     with SessionReader(path) as r:
         sizes = [len(b) for b in r.iter_frame_blocks(frames_per_block=128)]
     assert sizes == [128] * 7 + [104]
+
+
+def test_a_damaged_footer_is_read_like_a_truncated_file(tmp_path: Path) -> None:
+    block = make_block(500)
+    path = write_session(tmp_path / "s.mcap", block)
+    data = bytearray(path.read_bytes())
+    footer = len(data) - 8 - 29  # Footer: opcode, length, summary_start, summary_offset_start, crc; then magic
+    data[footer + 9 : footer + 17] = (len(data) * 4).to_bytes(8, "little")  # summary_start past the end
+    path.write_bytes(bytes(data))
+    with SessionReader(path) as r:
+        assert r.truncated and "summary unreadable" in r.scan.reason
+        assert_blocks_equal(r.read_frames(), block)

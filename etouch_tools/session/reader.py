@@ -16,7 +16,7 @@ from typing import Any, BinaryIO
 import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Message, Schema
+from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
 from mcap.data_stream import ReadDataStream
 from mcap.stream_reader import StreamReader, breakup_chunk
 
@@ -44,7 +44,16 @@ class ScanStats:
     chunks_damaged: int = 0
     stopped_at_byte: int | None = None
     reason: str = ""
+
+
+@dataclass
+class _ScanContents:
+    """What one file-order scan found besides the messages (kept: rescanning costs a full pass)."""
+
+    channels: dict[str, tuple[str, str]] = field(default_factory=dict)  # topic -> (message type, encoding)
     counts: dict[str, int] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    attachments: dict[str, bytes] = field(default_factory=dict)
 
 
 class SessionReader:
@@ -52,12 +61,12 @@ class SessionReader:
 
     def __init__(self, path: Path | str) -> None:
         self.path = Path(path)
-        self._file: BinaryIO = _open_checked(self.path)
-        self.truncated = not _ends_with_magic(self._file)
-        self._summary = None if self.truncated else self._read_summary()
-        if self._summary is None:
-            self.truncated = True
         self.scan = ScanStats()
+        self._summary_problem = ""  # why a file ending in the magic still has no usable summary
+        self._file: BinaryIO = _open_checked(self.path)
+        self._summary = self._read_summary() if _ends_with_magic(self._file) else None
+        self.truncated = self._summary is None
+        self._scanned = self._scan_contents() if self.truncated else None
         self._check_schemas()
 
     def close(self) -> None:
@@ -79,18 +88,13 @@ class SessionReader:
                 ch.topic: (self._summary.schemas[ch.schema_id].name if ch.schema_id else "", counts.get(cid, 0))
                 for cid, ch in self._summary.channels.items()
             }
-        types: dict[str, str] = {}
-        counts: dict[str, int] = {}
-        for msg in self.iter_raw():
-            types[msg.topic] = msg.msgtype
-            counts[msg.topic] = counts.get(msg.topic, 0) + 1
-        return {t: (types[t], counts[t]) for t in types}
+        return {t: (ty, self._scanned.counts.get(t, 0)) for t, (ty, _) in self._scanned.channels.items()}
 
     def metadata(self) -> dict[str, dict[str, str]]:
         if self._summary is not None:
             self._file.seek(0)
             return {m.name: dict(m.metadata) for m in make_reader(self._file).iter_metadata()}
-        return {rec.name: dict(rec.metadata) for rec in self._scan_records() if type(rec).__name__ == "Metadata"}
+        return self._scanned.metadata
 
     def metadata_json(self, name: str) -> dict[str, Any]:
         """A metadata record with JSON-encoded values decoded back."""
@@ -106,7 +110,7 @@ class SessionReader:
         if self._summary is not None:
             self._file.seek(0)
             return {a.name: a.data for a in make_reader(self._file).iter_attachments()}
-        return {rec.name: rec.data for rec in self._scan_records() if type(rec).__name__ == "Attachment"}
+        return self._scanned.attachments
 
     # -- messages -----------------------------------------------------------------------------
 
@@ -239,7 +243,7 @@ class SessionReader:
             self._file.seek(0)
             return make_reader(self._file, validate_crcs=True).get_summary()
         except (McapError, OSError, ValueError, EOFError) as exc:
-            self.scan.reason = f"summary unreadable: {exc}"
+            self._summary_problem = f"summary unreadable: {exc}"
             return None
 
     def _check_schemas(self) -> None:
@@ -250,12 +254,7 @@ class SessionReader:
                 for ch in self._summary.channels.values()
             }
         else:
-            found, names = {}, {}
-            for rec in self._scan_records(schemas_only=True):
-                if isinstance(rec, Schema):
-                    names[rec.id] = rec.name
-                elif isinstance(rec, Channel):
-                    found[rec.topic] = (names.get(rec.schema_id, ""), rec.message_encoding)
+            found = self._scanned.channels
         for topic, (msgtype, encoding) in found.items():
             expected = wk.TOPIC_TYPES.get(topic)
             if expected and (msgtype != expected or encoding != "cdr"):
@@ -287,10 +286,27 @@ class SessionReader:
                 if ch is not None and (wanted is None or ch.topic in wanted):
                     yield RawMessage(ch.topic, schemas.get(ch.schema_id, ""), rec.log_time, rec.data)
 
-    def _scan_records(self, *, schemas_only: bool = False) -> Iterator[Any]:
+    def _scan_contents(self) -> _ScanContents:
+        contents, schemas, topics = _ScanContents(), {}, {}
+        for rec in self._scan_records():
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec.name
+            elif isinstance(rec, Channel):
+                topics[rec.id] = rec.topic
+                contents.channels[rec.topic] = (schemas.get(rec.schema_id, ""), rec.message_encoding)
+            elif isinstance(rec, Message) and rec.channel_id in topics:
+                topic = topics[rec.channel_id]
+                contents.counts[topic] = contents.counts.get(topic, 0) + 1
+            elif isinstance(rec, Metadata):
+                contents.metadata[rec.name] = dict(rec.metadata)
+            elif isinstance(rec, Attachment):
+                contents.attachments[rec.name] = rec.data
+        return contents
+
+    def _scan_records(self) -> Iterator[Any]:
         """Records in file order; chunks opened one by one, damaged ones skipped and counted."""
         self._file.seek(0)
-        stats = ScanStats()
+        stats = ScanStats(reason=self._summary_problem)
         stream = StreamReader(self._file, emit_chunks=True, record_size_limit=1 << 30)
         records = stream.records
         while True:
@@ -309,7 +325,7 @@ class SessionReader:
                     stats.chunks_damaged += 1
                     continue
                 stats.chunks_read += 1
-                yield from (sub for sub in inner if not (schemas_only and isinstance(sub, Message)))
+                yield from inner
             else:
                 yield rec
         self.scan = stats
