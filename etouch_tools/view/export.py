@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from etouch_tools import wellknown as wk
+from etouch_tools.classify.windows import unpack_spikes
 from etouch_tools.errors import EtouchError, InvalidDataError, LayoutMismatchError
 from etouch_tools.session.model import FrameBlock, SkinLayout
 from etouch_tools.session.reader import SessionReader
@@ -506,7 +507,7 @@ def _unpack_raster(msg: Any, path: Path, log_time_ns: int) -> np.ndarray:
             f"{path}: {msg.layer} raster at {log_time_ns} ns has {len(packed)} bytes, "
             f"{steps} steps x {neurons} neurons need {need}"
         )
-    return np.unpackbits(packed, count=steps * neurons, bitorder="little").reshape(steps, neurons).astype(bool)
+    return unpack_spikes(packed, step_count=steps, neuron_count=neurons)
 
 
 def _robust_max(pressure: np.ndarray) -> float:
