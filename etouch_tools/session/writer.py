@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 from typing import Any, BinaryIO
 
-import numpy as np
 from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
@@ -137,8 +137,6 @@ class SessionWriter:
         self._writer.flush()
         self._stream.flush()
         if self._fsync and hasattr(self._stream, "fileno"):
-            import os
-
             os.fsync(self._stream.fileno())
 
     def close(self) -> None:
@@ -172,6 +170,3 @@ def session_metadata(
         **extra,
     }
 
-
-def as_float32(values: Any) -> np.ndarray:
-    return np.ascontiguousarray(values, dtype=np.float32)
