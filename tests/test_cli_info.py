@@ -87,3 +87,17 @@ def test_every_command_and_option_has_help() -> None:
         for param in cmd.params:
             if param.param_type_name == "option" and param.name != "help":
                 assert param.help, f"{' '.join(path)} {param.opts[0]} has no help text"
+
+
+def test_info_and_classify_take_a_whole_unindexed_file_as_complete(tmp_path: Path) -> None:
+    from test_session_io import _without_summary
+
+    data = write_session(tmp_path / "s.mcap", make_block(1200)).read_bytes()
+    path = tmp_path / "unindexed.mcap"
+    path.write_bytes(_without_summary(data))
+    result = runner.invoke(app, ["info", str(path)])
+    assert result.exit_code == 0, result.output
+    assert "TRUNCATED" not in result.output and "truncated" not in result.output
+    result = runner.invoke(app, ["classify", str(path), "-o", str(tmp_path / "out.etouch.mcap")])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "out.etouch.mcap").exists()

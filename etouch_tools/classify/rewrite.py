@@ -372,7 +372,6 @@ class Rewriter:
         self._frame_ids: set[int] = set()
         self._last_frame_ns = -1
         self.frames_in_file_order = summary is None  # a scan reads in file order anyway
-        self.stats.truncated = summary is None
         self._chunk_index = {ci.chunk_start_offset: ci for ci in summary.chunk_indexes} if summary else {}
         self._dropped: set[int] = set()  # channel ids of old annotated topics
         self._dropped_schemas: set[int] = set()  # schemas only those channels used

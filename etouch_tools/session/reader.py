@@ -64,9 +64,12 @@ class SessionReader:
         self.scan = ScanStats()
         self._summary_problem = ""  # why a file ending in the magic still has no usable summary
         self._file: BinaryIO = _open_checked(self.path)
-        self._summary = self._read_summary() if _ends_with_magic(self._file) else None
-        self.truncated = self._summary is None
-        self._scanned = self._scan_contents() if self.truncated else None
+        complete = _ends_with_magic(self._file)
+        self._summary = self._read_summary() if complete else None
+        # A readable footer without a summary section is a whole file that a writer left unindexed:
+        # it is scanned like a truncated one, but nothing is missing.
+        self.truncated = self._summary is None and not (complete and not self._summary_problem)
+        self._scanned = self._scan_contents() if self._summary is None else None
         self._check_schemas()
 
     def close(self) -> None:

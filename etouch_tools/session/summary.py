@@ -68,9 +68,11 @@ def summarize(path: Path | str) -> SessionSummary:
             summary.labels[label.class_name] = summary.labels.get(label.class_name, 0.0) + seconds
         summary.metadata = reader.metadata()
         summary.attachments = sorted(reader.attachments())
-        if reader.truncated:
-            scan = reader.scan
-            summary.damage = scan.reason or "no summary at the end of the file"
+        scan = reader.scan  # a scan of an unindexed whole file can still meet damage
+        if reader.truncated or scan.chunks_damaged or scan.stopped_at_byte is not None:
+            summary.truncated = True
+            summary.damage = scan.reason or (f"{scan.chunks_damaged} damaged chunk(s)" if scan.chunks_damaged
+                                             else "no summary at the end of the file")
     return summary
 
 
