@@ -275,30 +275,83 @@ def model_predict(model, layout: SkinLayout, block: FrameBlock, *, rng: np.rando
     return int(np.argmax(model.infer(windows, rng=rng).probabilities.mean(axis=0)))
 
 
-def gap_analysis(model, *, per_class: int, seed: int, grid: tuple[int, int], rate_hz: float, cut_s: float) -> list[dict]:
+ONSET_LOAD_SHARE = 0.1  # a touch has begun when the load above rest first exceeds this share of its peak
+
+
+def load_above_rest(block: FrameBlock) -> np.ndarray:
+    """(n,) total pressure above the resting taxel (the recording's median value), per frame."""
+    p = block.pressure_kpa.reshape(len(block), -1)
+    return np.clip(p - np.median(p), 0, None).sum(axis=1)
+
+
+def first_frame_load_share(block: FrameBlock) -> float:
+    """How far into the touch a capture starts: its first frame's load over its peak load."""
+    load = load_above_rest(block)
+    return float(load[0] / load.max()) if load.max() > 0 else 0.0
+
+
+def span_from_onset(block: FrameBlock, span_s: float) -> FrameBlock:
+    """The `span_s` seconds from the touch's onset: a capture segmented around one touch."""
+    load = load_above_rest(block)
+    onset = int(np.flatnonzero(load > ONSET_LOAD_SHARE * load.max())[0]) if load.max() > 0 else 0
+    t = block.log_time_ns
+    keep = np.flatnonzero((t >= t[onset]) & (t < t[onset] + int(span_s * 1e9)))
+    return block[int(keep[0]):int(keep[-1]) + 1]
+
+
+@dataclass
+class ForeignSkin:
+    """The development set's kind of skin, simulated over the canonical patch."""
+
+    generate: SkinLayout  # what the simulator draws on (kPa, the simulator's rate)
+    recorded: SkinLayout  # what the recording says: the rate after decimation, raw units
+    decimate: int
+
+    @classmethod
+    def like(cls, grid: tuple[int, int], rate_hz: float) -> ForeignSkin:
+        rows, cols = grid
+        canonical = SkinLayout.canonical()
+        side_mm = canonical.rows * canonical.taxel_pitch_mm  # the same patch of skin, sampled differently
+        yy, xx = np.mgrid[0:rows, 0:cols]
+        layout = SkinLayout(rows=rows, cols=cols, sample_rate_hz=canonical.sample_rate_hz, sensor_model="sim-foreign",
+                            taxel_pitch_mm=side_mm / max(rows, cols),
+                            taxel_x_mm=tuple(((xx.ravel() + 0.5) * side_mm / cols).tolist()),
+                            taxel_y_mm=tuple(((yy.ravel() + 0.5) * side_mm / rows).tolist()),
+                            temperature_names=(), electrostatic_names=())
+        decimate = max(1, int(round(canonical.sample_rate_hz / rate_hz)))
+        recorded = SkinLayout(**{**layout.__dict__, "sample_rate_hz": canonical.sample_rate_hz / decimate,
+                                 "pressure_unit": "raw", "pressure_full_scale": 0.0})
+        return cls(layout, recorded, decimate)
+
+    def capture(self, label: str, *, seed: int, span_s: float) -> FrameBlock:
+        from etouch_tools.synth import Subject, SkinSimulator
+
+        sim = SkinSimulator(seed=seed, subject=Subject.from_seed(seed), layout=self.generate)
+        block, _ = sim.generate(label, duration_s=SYNTHETIC_DURATION_S)
+        return span_from_onset(block[:: self.decimate], span_s)
+
+
+def gap_analysis(model, *, per_class: int, seed: int, grid: tuple[int, int], rate_hz: float, cut_s: float,
+                 first_share: float) -> list[dict]:
     """Where synthetic touch stops being recognised: the shipped model on fresh synthetic sessions,
     changed step by step towards the development set (cumulative)."""
     from etouch_tools.synth import Subject, SkinSimulator
 
     rows, cols = grid
     canonical = SkinLayout.canonical()
-    side_mm = canonical.rows * canonical.taxel_pitch_mm  # the same patch of skin, sampled differently
-    yy, xx = np.mgrid[0:rows, 0:cols]
-    foreign = SkinLayout(rows=rows, cols=cols, sample_rate_hz=canonical.sample_rate_hz, sensor_model="sim-foreign",
-                         taxel_pitch_mm=side_mm / max(rows, cols),
-                         taxel_x_mm=tuple(((xx.ravel() + 0.5) * side_mm / cols).tolist()),
-                         taxel_y_mm=tuple(((yy.ravel() + 0.5) * side_mm / rows).tolist()))
+    foreign = ForeignSkin.like(grid, rate_hz)
     pressure_only = SkinLayout(**{**canonical.__dict__, "temperature_names": (), "electrostatic_names": ()})
-    decimate = max(1, int(round(canonical.sample_rate_hz / rate_hz)))
+    decimate = foreign.decimate
     steps = [
         ("as trained: canonical 12 x 12 skin, all modalities, "
          f"{canonical.sample_rate_hz:g} Hz, {SYNTHETIC_DURATION_S:g} s", canonical, {}),
         ("pressure only (no temperature, no electrostatic channels)", pressure_only, {}),
-        (f"+ a {rows} x {cols} grid over the same patch, resampled", foreign, {}),
-        (f"+ {canonical.sample_rate_hz / decimate:g} Hz (every {decimate}th frame)", foreign, {"decimate": decimate}),
-        ("+ raw units, normalised per recording", foreign, {"decimate": decimate, "raw": True}),
-        (f"+ cut to {cut_s:.2f} s (the development captures' median length)", foreign,
-         {"decimate": decimate, "raw": True, "cut_s": cut_s}),
+        (f"+ a {rows} x {cols} grid over the same patch, resampled", foreign.generate, {}),
+        (f"+ {canonical.sample_rate_hz / decimate:g} Hz (every {decimate}th frame)", foreign.generate, {"decimate": decimate}),
+        ("+ raw units, normalised per recording", foreign.generate, {"decimate": decimate, "raw": True}),
+        (f"+ only the {cut_s:.2f} s from the touch's onset (a capture of the development captures' median "
+         f"length that, like them, starts in the touch: their first frame holds a median {100 * first_share:.0f} % "
+         "of their peak load)", foreign.generate, {"decimate": decimate, "raw": True, "cut_s": cut_s}),
     ]
     out = []
     for name, layout, change in steps:
@@ -314,17 +367,48 @@ def gap_analysis(model, *, per_class: int, seed: int, grid: tuple[int, int], rat
                     block = block[:: change["decimate"]]
                     used = SkinLayout(**{**used.__dict__, "sample_rate_hz": canonical.sample_rate_hz / change["decimate"]})
                 if change.get("raw"):
-                    used = SkinLayout(**{**used.__dict__, "pressure_unit": "raw", "pressure_full_scale": 0.0})
+                    used = foreign.recorded
                 if "cut_s" in change:
-                    keep = block.log_time_ns < block.log_time_ns[0] + int(change["cut_s"] * 1e9)
-                    block = block[: max(1, int(keep.sum()))]
+                    block = span_from_onset(block, change["cut_s"])
                 y.append(c)
                 pred.append(model_predict(model, used, block, rng=rng))
-        y_arr, pred_arr = np.array(y), np.array(pred)
-        out.append({"name": name, "balanced_accuracy": balanced_accuracy(y_arr, pred_arr),
-                    "ci95": list(bootstrap_interval(y_arr, pred_arr, seed=seed)),
-                    "confusion": confusion(y_arr, pred_arr).tolist()})
+        out.append(scored(name, np.array(y), np.array(pred), seed=seed))
     return out
+
+
+def generator_check(model, real: list[Session], *, per_class: int, seed: int, grid: tuple[int, int], rate_hz: float,
+                    cut_s: float) -> list[dict]:
+    """Is the gap the model's or the synthetic touch's? A summary-feature baseline fitted on
+    synthetic captures made like the development set's (the gap analysis's last row, other seeds),
+    scored on fresh synthetic captures and on the development captures; both through the model's
+    input (resampled, normalised per recording, windows padded as the model's are)."""
+    foreign = ForeignSkin.like(grid, rate_hz)
+
+    def captures(branch: int) -> tuple[list[FrameBlock], np.ndarray]:
+        blocks, y = [], []
+        for c, label in enumerate(wk.EMOTIONS):
+            for j in range(per_class):
+                session_seed = int(np.random.SeedSequence([seed, branch, c, j]).generate_state(1)[0])
+                blocks.append(foreign.capture(label, seed=session_seed, span_s=cut_s))
+                y.append(c)
+        return blocks, np.array(y)
+
+    def summaries(layout: SkinLayout, block: FrameBlock) -> np.ndarray:
+        return window_summaries(model, step_features(model, layout, block))
+
+    fit_blocks, fit_y = captures(0xF17)
+    rows = [summaries(foreign.recorded, b) for b in fit_blocks]
+    baseline = LogisticBaseline().fit(np.concatenate(rows), np.repeat(fit_y, [len(r) for r in rows]))
+
+    def predict(layout: SkinLayout, block: FrameBlock) -> int:
+        return int(np.argmax(baseline.predict_proba(summaries(layout, block)).mean(axis=0)))
+
+    test_blocks, test_y = captures(0x7E57)
+    y_real = np.array([s.y for s in real])
+    return [scored("on fresh synthetic captures", test_y,
+                   np.array([predict(foreign.recorded, b) for b in test_blocks]), seed=seed),
+            scored("on the development captures (zero-shot)", y_real,
+                   np.array([predict(s.layout, s.block) for s in real]), seed=seed)]
 
 
 def grouped_folds(subjects: list[str]) -> list[tuple[str, np.ndarray, np.ndarray]]:
@@ -574,11 +658,40 @@ def render(results: dict, sessions: list[Session], args: argparse.Namespace) -> 
                 f"{100 * f['shorter_than_window']:.0f} % of them are shorter than the model's {f['window_s']:g}-s "
                 "window, so the model sees one brief touch followed by no touch (the padding `classify` uses for "
                 "short recordings), where its training data held a whole window of continuous interaction. "
-                f"Cutting synthetic sessions to that length alone takes the model from {before['balanced_accuracy']:.2f} "
-                f"to {after['balanced_accuracy']:.2f}; the resampling of grid, rate and units costs less "
-                f"({results['gap'][1]['balanced_accuracy']:.2f} -> {before['balanced_accuracy']:.2f}), the missing "
-                f"temperature and electrostatic channels cost {results['gap'][0]['balanced_accuracy']:.2f} -> "
+                f"Showing it synthetic captures like that takes it from {before['balanced_accuracy']:.2f} "
+                f"to {after['balanced_accuracy']:.2f}; the resampling of grid, rate and units costs "
+                f"{results['gap'][1]['balanced_accuracy']:.2f} -> {before['balanced_accuracy']:.2f}, the missing "
+                f"temperature and electrostatic channels {results['gap'][0]['balanced_accuracy']:.2f} -> "
                 f"{results['gap'][1]['balanced_accuracy']:.2f}."]
+    check = results.get("generator_check")
+    if check:
+        on_synth, on_real = check
+        out += ["", "**The model, or the synthetic touch?** The summary-feature baseline fitted on synthetic captures "
+                f"made like the last row's ({args.synthetic_per_class} per class, other seeds; through the model's input, "
+                "window by window), scored the same way:", "",
+                "| baseline fitted on synthetic captures, scored | balanced accuracy |", "|---|---|"]
+        out += [f"| {r['name']} | {_fmt(r)} |" for r in check]
+        shipped = primary
+        overlap = on_real["ci95"][0] <= shipped["ci95"][1] and shipped["ci95"][0] <= on_real["ci95"][1]
+        if overlap:
+            versus = f"level with the shipped model's {shipped['balanced_accuracy']:.2f} (the intervals overlap)"
+        else:
+            word = "above" if on_real["balanced_accuracy"] > shipped["balanced_accuracy"] else "below"
+            versus = f"{word} the shipped model's {shipped['balanced_accuracy']:.2f} (the intervals do not overlap)"
+        out += ["", f"On synthetic captures a simple model finds the classes ({on_synth['balanced_accuracy']:.2f}, where "
+                f"the shipped model scores {after['balanced_accuracy']:.2f}); on the development captures the same "
+                f"model scores {on_real['balanced_accuracy']:.2f}, {_verdict_vs_chance(on_real)}, {versus}."]
+        if overlap or on_real["balanced_accuracy"] < shipped["balanced_accuracy"]:
+            out[-1] += (" What separates the synthetic captures carries over to these captures no better than the "
+                        "shipped model does: the synthetic gestures (written from the literature, calibrated on no real "
+                        "recording) do not look like these people's gestures on this robot once resampled and "
+                        "normalised, so a model fitted to them meets that gap whatever its kind. Closing it zero-shot "
+                        "needs a generator calibrated on labelled real touch other than this development set (fitting "
+                        "the generator to this set would make its zero-shot score meaningless); training on real "
+                        "touch is what the dates-held-out rows measure.")
+        else:
+            out[-1] += (" Some of what separates the synthetic captures does carry over, and the shipped model "
+                        "does not use it: a model trained for such short, pressure-only captures could do better.")
     targets = [f"the shipped model scores {r['balanced_accuracy']:.2f} with {r['name'][len('shipped model ('):-1]}: "
                f"{_verdict_vs_chance(r)}" for r in models_zs]
     line = "**Against the targets.** Zero-shot, " + "; ".join(targets) + ". "
@@ -698,8 +811,13 @@ def main(argv: list[str] | None = None) -> int:
         median_s = float(np.median([capture_duration_s(s) for s in sessions]))
         results["facts"]["median_capture_s"] = median_s
         results["facts"]["shorter_than_window"] = float(np.mean([capture_duration_s(s) < model.window_s for s in sessions]))
-        results["gap"] = gap_analysis(model, per_class=args.gap_per_class, seed=args.seed, grid=(
-            sessions[0].layout.rows, sessions[0].layout.cols), rate_hz=results["facts"]["rate_hz"], cut_s=median_s)
+        first_share = float(np.median([first_frame_load_share(s.block) for s in sessions]))
+        results["facts"]["first_frame_load_share"] = first_share
+        grid = (sessions[0].layout.rows, sessions[0].layout.cols)
+        results["gap"] = gap_analysis(model, per_class=args.gap_per_class, seed=args.seed, grid=grid,
+                                      rate_hz=results["facts"]["rate_hz"], cut_s=median_s, first_share=first_share)
+        results["generator_check"] = generator_check(model, variants["per-recording"][1], per_class=args.synthetic_per_class,
+                                                     seed=args.seed, grid=grid, rate_hz=results["facts"]["rate_hz"], cut_s=median_s)
 
         # 2. grouped: leave one recording date out, on the full-scale import.
         raw_x = np.array([summary_features(raw_step_features(model, s.layout, s.block), step_s, contact=RAW_CONTACT_KPA)

@@ -88,3 +88,29 @@ def test_fold_manifests_keep_each_date_on_one_side(report, tmp_path: Path) -> No
         assert all(len(s) == 1 for s in sides.values())
         assert sides[held_out] == {"test"}
         assert {r["split"] for r in rows if r["subject"] != held_out} == {"train", "val"}
+
+
+def _touch_block(load_per_frame: np.ndarray, *, rate_hz: float = 10.0):
+    """Frames of a 4x5 skin at rest (1.0) with one taxel carrying `load_per_frame` above rest."""
+    from etouch_tools.session.model import FrameBlock
+
+    n = len(load_per_frame)
+    pressure = np.ones((n, 4, 5), np.float32)
+    pressure[:, 2, 3] += load_per_frame
+    return FrameBlock(np.arange(n, dtype=np.int64) * int(1e9 / rate_hz), np.arange(n, dtype=np.uint64), pressure,
+                      np.zeros((n, 0), np.float32), np.zeros((n, 0), np.float32))
+
+
+def test_span_from_onset_starts_in_the_touch_and_keeps_frames_exactly(report) -> None:
+    load = np.array([0, 0, 0, 0.5, 3, 10, 8, 6, 0, 0, 0, 0, 0, 0, 0], np.float32)  # onset: first frame over 10 % of 10
+    block = _touch_block(load)
+    span = report.span_from_onset(block, 0.45)  # 10 Hz: frames at 0.4, 0.5, 0.6, 0.7, 0.8 s
+    assert span.log_time_ns.tolist() == block.log_time_ns[4:9].tolist()
+    np.testing.assert_array_equal(span.pressure_kpa, block.pressure_kpa[4:9])
+    assert report.first_frame_load_share(span) == pytest.approx(0.3)
+    assert report.first_frame_load_share(block) == 0.0
+
+
+def test_span_from_onset_of_a_touchless_block_is_its_start(report) -> None:
+    block = _touch_block(np.zeros(20, np.float32))
+    assert report.span_from_onset(block, 0.5).log_time_ns.tolist() == block.log_time_ns[:5].tolist()
