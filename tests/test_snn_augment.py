@@ -1,11 +1,12 @@
-"""Spatial augmentation: flips mirror the grid and carry the pads along; shifts move pressure only."""
+"""Augmentation: flips mirror the grid and carry the pads along; shifts move pressure only; residual
+warmth warms a patch of pads and cools at the skin's rate."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from etouch_tools.snn.augment import channel_of_taxel, channel_permutation, flip, shift, spatial, zoom_out
+from etouch_tools.snn.augment import channel_of_taxel, channel_permutation, flip, residual_warmth, shift, spatial, zoom_out
 from etouch_tools.snn.features import ELECTROSTATIC, PRESSURE, TEMPERATURE
 
 
@@ -96,3 +97,25 @@ def test_zoom_out_shrinks_the_footprint_like_a_bigger_skin() -> None:
     assert out[0, 0, 150] == 3.0
     again = spatial(raw.repeat(8, axis=0), np.random.default_rng(4), flip_prob=0.0, max_shift=0, fill_kpa=1.0, zoom_prob=1.0)
     assert np.all(again[:, :, PRESSURE].max(-1) <= 41.0 + 1e-4) and not np.allclose(again, raw)
+
+
+def test_residual_warmth_warms_a_patch_of_pads_that_cools_and_touches_nothing_else() -> None:
+    raw = _window(np.random.default_rng(5), batch=16, steps=40)
+    out = residual_warmth(raw, np.random.default_rng(6), prob=1.0, max_c=3.0, step_s=0.125, cool_tau_s=16.7)
+    others = np.ones(192, bool)
+    others[TEMPERATURE] = False
+    assert np.array_equal(out[..., others], raw[..., others])
+    added = out[..., TEMPERATURE] - raw[..., TEMPERATURE]
+    assert (added >= 0).all() and (added <= 3.0 + 1e-9).all() and added.any()
+    for k in range(16):
+        warm = np.flatnonzero(added[k, 0] > 0)
+        assert 0 < len(warm) and np.all(added[k][:, added[k, 0] == 0] == 0)  # the same pads all window long
+        ratio = added[k, 1:, warm] / added[k, :-1, warm]  # cools at exp(-step / tau) per step
+        assert np.allclose(ratio, np.exp(-0.125 / 16.7))
+
+
+def test_residual_warmth_off_draws_nothing() -> None:
+    raw = _window(np.random.default_rng(7))
+    rng = np.random.default_rng(8)
+    assert np.array_equal(residual_warmth(raw, rng, prob=0.0, max_c=3.0, step_s=0.125, cool_tau_s=16.7), raw)
+    assert rng.random() == np.random.default_rng(8).random()

@@ -38,6 +38,7 @@ def train(
     max_shift_taxels: Annotated[int, typer.Option(min=0, max=6, help="Training windows' pressure image moved by up to this many taxels per axis.")] = 0,
     zoom_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance per training window to show it as a bigger skin of the same pitch resampled onto 12x12 (smaller footprints).")] = 0.0,
     val_pressure_only_weight: Annotated[float, typer.Option(min=0.0, max=1.0, help="Share of the validation score (model selection) measured with temperature and electrostatic silenced.")] = 0.0,
+    warmth_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance per training window that a patch of pads is still warm (cooling) from an earlier touch.")] = 0.0,
 ) -> None:
     """Train the 192-128-4 LIF network (surrogate-gradient BPTT, cross-entropy, Adam) and write the model.
 
@@ -53,7 +54,8 @@ def train(
                       patience=patience, seed=seed, noise_std=noise_std, pressure_gain_jitter=gain_jitter,
                       modality_dropout=modality_dropout, pressure_only_prob=pressure_only_prob, encoder_seed=encoder_seed, split=split,
                       pressure_knee_kpa=pressure_knee_kpa, splice_prob=splice_prob, flip_prob=flip_prob,
-                      max_shift_taxels=max_shift_taxels, zoom_prob=zoom_prob, val_pressure_only_weight=val_pressure_only_weight)
+                      max_shift_taxels=max_shift_taxels, zoom_prob=zoom_prob, val_pressure_only_weight=val_pressure_only_weight,
+                      warmth_prob=warmth_prob)
     command = "etouch-tools train " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if len(sys.argv) > 2 else ""
     progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                         TimeElapsedColumn(), console=err_console, disable=not is_interactive(), transient=False)

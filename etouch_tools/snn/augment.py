@@ -7,6 +7,10 @@ the flips keep pressure and the pads that lie under it together. Shifts move the
 only (the pads are half a row wide, too coarse to follow a one-taxel shift) and fill the uncovered
 edge with the resting value. A zoom-out shows the touch as a bigger skin of the same pitch
 would after resampling onto 12x12 (smaller, blurred footprints: a 19x27 skin, say).
+
+Residual warmth (`residual_warmth`) adds what an earlier touch leaves on the temperature pads
+in a long session: a patch of pads still warm, cooling off, whatever the touch now is (the
+dataset's sessions all start from a skin at rest).
 """
 
 from __future__ import annotations
@@ -112,4 +116,23 @@ def spatial(raw: np.ndarray, rng: np.random.Generator, *, flip_prob: float, max_
         offsets = rng.integers(-max_shift, max_shift + 1, (b, 2))
         for k in np.flatnonzero(offsets.any(axis=1)):
             out[k] = shift(out[k], rows=int(offsets[k, 0]), cols=int(offsets[k, 1]), fill_kpa=fill_kpa)
+    return out
+
+
+def residual_warmth(raw: np.ndarray, rng: np.random.Generator, *, prob: float, max_c: float, step_s: float,
+                    cool_tau_s: float, max_lag_s: float = 10.0) -> np.ndarray:
+    """Per window of a (B, T, 192) raw batch, with `prob`: the temperature inputs (warming, degC)
+    of a random patch of pads get A * exp(-(lag + t) / cool_tau_s) added, A uniform up to max_c,
+    lag uniform up to max_lag_s (how long ago the earlier touch ended). No draws when off."""
+    out = raw.copy()
+    if prob <= 0:
+        return out
+    owner = channel_of_taxel(N_TEMPERATURE)
+    t_s = np.arange(raw.shape[1]) * step_s
+    for k in np.flatnonzero(rng.random(len(raw)) < prob):
+        h, w = (int(rng.integers(3, ROWS + 1)) for _ in range(2))
+        top, left = int(rng.integers(0, ROWS - h + 1)), int(rng.integers(0, COLS - w + 1))
+        pads = np.unique(owner[top:top + h, left:left + w])
+        decay = np.exp(-(rng.uniform(0, max_lag_s) + t_s) / cool_tau_s)
+        out[k][:, TEMPERATURE.start + pads] += (rng.uniform(0, max_c) * decay)[:, None]
     return out

@@ -17,7 +17,7 @@ from etouch_tools import __version__
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError, ModelError
 from etouch_tools.snn import lif, metrics
-from etouch_tools.snn.augment import spatial
+from etouch_tools.snn.augment import residual_warmth, spatial
 from etouch_tools.snn.dataset import SPLIT_NAMES, Dataset, assign_splits, load_dataset
 from etouch_tools.snn.encode import rate_encode
 from etouch_tools.snn.features import ELECTROSTATIC, PRESSURE, TEMPERATURE, Normalisation, windows_from_steps
@@ -48,6 +48,9 @@ class TrainConfig:
     max_shift_taxels: int = 0  # pressure image moved by up to this many taxels per axis (augmentation)
     zoom_prob: float = 0.0  # chance per window to show it as a bigger skin (up to 2.5x per axis) resampled to 12x12
     val_pressure_only_weight: float = 0.0  # model selection: this share of the validation score on pressure only
+    warmth_prob: float = 0.0  # chance per training window that pads are still warm from an earlier touch
+    warmth_max_c: float = 3.0  # up to this warm (a hug leaves about 3 degC on the synthetic skin)
+    warmth_cool_tau_s: float = 1 / 0.06  # cooling time constant of a pad (the synthetic skin's)
 
     @property
     def step_ns(self) -> int:
@@ -230,6 +233,8 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
             raw, present = tr.x[idx].copy(), tr.present[idx].copy()
             for k in np.flatnonzero(rng.random(len(idx)) < cfg.splice_prob):
                 raw[k], present[k] = splicer.window(int(tr.y[idx[k]]), rng)
+            raw = residual_warmth(raw, rng, prob=cfg.warmth_prob, max_c=cfg.warmth_max_c, step_s=cfg.step_ns / 1e9,
+                                  cool_tau_s=cfg.warmth_cool_tau_s)
             if cfg.flip_prob > 0 or cfg.max_shift_taxels > 0 or cfg.zoom_prob > 0:
                 raw = spatial(raw, rng, flip_prob=cfg.flip_prob, max_shift=cfg.max_shift_taxels,
                               fill_kpa=norm.pressure_floor_kpa, zoom_prob=cfg.zoom_prob)
