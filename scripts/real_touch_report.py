@@ -685,7 +685,8 @@ def render(results: dict, sessions: list[Session], args: argparse.Namespace) -> 
             out[-1] += (" What separates the synthetic captures carries over to these captures no better than the "
                         "shipped model does: the synthetic gestures (written from the literature, calibrated on no real "
                         "recording) do not look like these people's gestures on this robot once resampled and "
-                        "normalised, so a model fitted to them meets that gap whatever its kind. Closing it zero-shot "
+                        "normalised, so a model fitted to them meets that gap (this simple one does, and so does the shipped "
+                        "SNN). Closing it zero-shot "
                         "needs a generator calibrated on labelled real touch other than this development set (fitting "
                         "the generator to this set would make its zero-shot score meaningless); training on real "
                         "touch is what the dates-held-out rows measure.")
