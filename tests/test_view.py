@@ -272,3 +272,18 @@ def test_cli_unreachable_viewer_is_one_line_not_a_traceback(tmp_path):
     assert "Traceback" not in result.output
     errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and "did not receive the recording" in errors[0]
+
+
+def test_damage_in_a_whole_unindexed_file_is_reported(tmp_path):
+    from conftest import make_block, write_session
+    from test_session_io import _without_summary
+
+    data = bytearray(_without_summary(write_session(tmp_path / "s.mcap", make_block(3000), chunk_size_bytes=32 * 1024).read_bytes()))
+    (tmp_path / "whole.mcap").write_bytes(bytes(data))
+    data[len(data) // 2] ^= 0xFF  # inside a compressed chunk
+    (tmp_path / "damaged.mcap").write_bytes(bytes(data))
+    assert not export_rrd(tmp_path / "whole.mcap", tmp_path / "whole.rrd").truncated
+    report = export_rrd(tmp_path / "damaged.mcap", tmp_path / "damaged.rrd")
+    assert report.truncated and any("damaged" in n for n in report.notes)
+    frames = rrd_column(tmp_path / "damaged.rrd", ent.PRESSURE, "DepthImage:buffer")[0]
+    assert 0 < len(frames) < 3000

@@ -72,6 +72,11 @@ class SessionReader:
         self._scanned = self._scan_contents() if self._summary is None else None
         self._check_schemas()
 
+    @property
+    def data_lost(self) -> bool:
+        """Data may be missing: the file is truncated, or a scan of it (so far) met damage."""
+        return self.truncated or self.scan.chunks_damaged > 0 or self.scan.stopped_at_byte is not None
+
     def close(self) -> None:
         self._file.close()
 

@@ -68,8 +68,8 @@ def summarize(path: Path | str) -> SessionSummary:
             summary.labels[label.class_name] = summary.labels.get(label.class_name, 0.0) + seconds
         summary.metadata = reader.metadata()
         summary.attachments = sorted(reader.attachments())
-        scan = reader.scan  # a scan of an unindexed whole file can still meet damage
-        if reader.truncated or scan.chunks_damaged or scan.stopped_at_byte is not None:
+        scan = reader.scan
+        if reader.data_lost:  # after the frames were read: a scan of an unindexed whole file can meet damage
             summary.truncated = True
             summary.damage = scan.reason or (f"{scan.chunks_damaged} damaged chunk(s)" if scan.chunks_damaged
                                              else "no summary at the end of the file")

@@ -217,9 +217,10 @@ class _Exporter:
             self._log_emotion()
         if self.plan.has(wk.TOPIC_BEHAVIOUR):
             self._log_behaviour()
-        if self.reader.truncated:
+        if self.reader.data_lost:
+            self.report.truncated = True
             self.report.notes.append(
-                "the file is truncated (no summary): showing the complete chunks, in file order"
+                "the file is truncated or damaged: showing the complete chunks, in file order"
             )
         self._log_info()
 
