@@ -57,7 +57,7 @@ def record(
     130 when interrupted before the first frame.
     """
     from etouch_tools.record.parts import parse_size_bytes
-    from etouch_tools.record.recorder import LiveRecorder, load_layout, record_sim
+    from etouch_tools.record.recorder import LiveRecorder, RecordOptions, load_layout, record_sim
     from etouch_tools.record.sources import open_source, parse_source
 
     spec = parse_source(source)
@@ -69,20 +69,16 @@ def record(
     stop = threading.Event()
     sinks = _live_sinks(view=view, view_to=view_to, classify=classify, model_dir=model_dir, lossless_view=spec.kind == "sim" and fast)
     with _stop_on_signals(stop), _status_line(enabled=not quiet and not as_json and is_interactive()) as on_status:
+        options = RecordOptions(split_s=split_s, max_size_bytes=max_size_bytes, fsync=fsync, stop=stop, on_status=on_status,
+                                on_frames=sinks.on_frames, on_part_open=sinks.on_part_open, on_finish=sinks.on_finish)
         if spec.kind == "sim":
             from etouch_tools.synth import parse_script
 
-            result = record_sim(
-                output, script=parse_script(script), seed=seed, layout=layout, realtime=not fast, duration_s=duration_s,
-                split_s=split_s, max_size_bytes=max_size_bytes, fsync=fsync, stop=stop, on_status=on_status,
-                on_frames=sinks.on_frames, on_part_open=sinks.on_part_open, on_finish=sinks.on_finish,
-            )
+            result = record_sim(output, script=parse_script(script), seed=seed, options=options, layout=layout,
+                                realtime=not fast, duration_s=duration_s)
         else:
-            recorder = LiveRecorder(
-                open_source(spec), output, source_kind=spec.kind, layout=layout, duration_s=duration_s, wait_s=wait_s,
-                split_s=split_s, max_size_bytes=max_size_bytes, fsync=fsync, stop=stop, on_status=on_status,
-                on_frames=sinks.on_frames, on_part_open=sinks.on_part_open, on_finish=sinks.on_finish,
-            )
+            recorder = LiveRecorder(open_source(spec), output, source_kind=spec.kind, options=options, layout=layout,
+                                    duration_s=duration_s, wait_s=wait_s)
             result = recorder.run()
     sinks.close()
     _report(result, as_json=as_json, sinks=sinks)

@@ -3,12 +3,12 @@
 See the README, section live, for the wire formats and the commands.
 """
 
-from etouch_tools.record.recorder import LiveRecorder, RecordResult, load_layout, record_sim
+from etouch_tools.record.recorder import LiveRecorder, RecordOptions, RecordResult, load_layout, record_sim
 from etouch_tools.record.sources import SerialSource, UdpSource, parse_source
 from etouch_tools.record.stats import RecorderStats
 from etouch_tools.record.wire import MalformedPacket, WireFrame, decode_line, decode_packet, encode_line, encode_packet
 
 __all__ = [
-    "LiveRecorder", "MalformedPacket", "RecordResult", "RecorderStats", "SerialSource", "UdpSource", "WireFrame",
+    "LiveRecorder", "MalformedPacket", "RecordOptions", "RecordResult", "RecorderStats", "SerialSource", "UdpSource", "WireFrame",
     "decode_line", "decode_packet", "encode_line", "encode_packet", "load_layout", "parse_source", "record_sim",
 ]

@@ -46,6 +46,26 @@ class Status:
 
 
 @dataclass
+class RecordOptions:
+    """What every recording takes besides its source: how its parts are cut, and who is told."""
+
+    split_s: float | None = None  # start a new part this often
+    max_size_bytes: int | None = None  # or when a part reaches this size
+    fsync: bool = False
+    stop: threading.Event = field(default_factory=threading.Event)
+    on_status: Callable[[Status], None] | None = None
+    on_frames: FrameSink | None = None
+    on_part_open: Callable[[Any], None] | None = None
+    on_finish: Callable[[], None] | None = None
+
+    def part_writer(self, output: Path, layout: SkinLayout, session: dict[str, Any],
+                    recorder_info: Callable[[], dict[str, Any]]) -> PartWriter:
+        return PartWriter(Path(output), layout, session, split_s=self.split_s, max_size_bytes=self.max_size_bytes,
+                          fsync=self.fsync, recorder_info=recorder_info, on_part_open=self.on_part_open,
+                          on_finish=self.on_finish)
+
+
+@dataclass
 class RecordResult:
     paths: list[Path]
     frames_written: int
@@ -118,27 +138,18 @@ class LiveRecorder:
         output: Path,
         *,
         source_kind: str,
+        options: RecordOptions | None = None,
         layout: SkinLayout | None = None,
         duration_s: float | None = None,
         wait_s: float | None = None,
-        split_s: float | None = None,
-        max_size_bytes: int | None = None,
-        fsync: bool = False,
-        stop: threading.Event | None = None,
-        on_status: Callable[[Status], None] | None = None,
-        on_frames: FrameSink | None = None,
-        on_part_open: Callable[[Any], None] | None = None,
-        on_finish: Callable[[], None] | None = None,
         reorder_frames: int = REORDER_FRAMES,
         session_extra: dict[str, Any] | None = None,
     ) -> None:
         self.source, self.output, self.source_kind = source, Path(output), source_kind
+        self.options = options or RecordOptions()
+        self.stop = self.options.stop
         self.fixed_layout = layout
         self.duration_s, self.wait_s = duration_s, wait_s
-        self.split_s, self.max_size_bytes, self.fsync = split_s, max_size_bytes, fsync
-        self.stop = stop or threading.Event()
-        self.on_status, self.on_frames, self.on_part_open = on_status, on_frames, on_part_open
-        self.on_finish = on_finish
         self.reorder_frames = reorder_frames
         self.session_extra = session_extra or {}
         self.stats = RecorderStats()
@@ -185,9 +196,9 @@ class LiveRecorder:
                 if getattr(self.source, "disconnected", False):
                     break
                 now = time.monotonic()
-                if self.on_status is not None and now - last_status >= STATUS_INTERVAL_S:
+                if self.options.on_status is not None and now - last_status >= STATUS_INTERVAL_S:
                     written = self.stats.frames_written
-                    self.on_status(self._status(now - started, (written - frames_at_status) / (now - last_status)))
+                    self.options.on_status(self._status(now - started, (written - frames_at_status) / (now - last_status)))
                     last_status, frames_at_status = now, written
         finally:
             self._emit(keep=0)
@@ -289,18 +300,15 @@ class LiveRecorder:
         self.parts.write_frames(block)  # type: ignore[union-attr]
         self.stats.frames_written += len(block)
         self._last_log_ns = max(self._last_log_ns, int(block.log_time_ns.max()))
-        if self.on_frames is not None:
-            self.on_frames(block)
+        if self.options.on_frames is not None:
+            self.options.on_frames(block)
 
     def _open_parts(self) -> None:
         layout = self.fixed_layout or layout_from_frames([item[3] for item in self._heap], source_kind=self.source_kind)
         session = make_session_metadata(
             layout=layout, source=self.source.url, generator="etouch-tools record", seed=None, **self.session_extra
         )
-        self.parts = PartWriter(
-            self.output, layout, session, split_s=self.split_s, max_size_bytes=self.max_size_bytes,
-            fsync=self.fsync, recorder_info=self.stats_dict, on_part_open=self.on_part_open, on_finish=self.on_finish,
-        )
+        self.parts = self.options.part_writer(self.output, layout, session, self.stats_dict)
 
 
 SIM_PIECE_S = 0.05  # the simulator's frames are handed to the writer in pieces this long
@@ -324,23 +332,17 @@ def record_sim(
     *,
     script: list[tuple[str, float]],
     seed: int,
+    options: RecordOptions | None = None,
     layout: SkinLayout | None = None,
     realtime: bool = True,
     duration_s: float | None = None,
-    split_s: float | None = None,
-    max_size_bytes: int | None = None,
-    fsync: bool = False,
-    stop: threading.Event | None = None,
-    on_status: Callable[[Status], None] | None = None,
-    on_frames: FrameSink | None = None,
-    on_part_open: Callable[[Any], None] | None = None,
-    on_finish: Callable[[], None] | None = None,
     start_time_ns: int | None = None,
 ) -> RecordResult:
     """Record a scripted synthetic session, paced in real time unless `realtime` is False."""
     from etouch_tools.synth import SkinSimulator
 
-    stop = stop or threading.Event()
+    options = options or RecordOptions()
+    stop, on_status, on_frames = options.stop, options.on_status, options.on_frames
     layout = layout or SkinLayout.canonical()
     start_ns = time.time_ns() if start_time_ns is None else start_time_ns
     sim = SkinSimulator(seed=seed, layout=layout, start_time_ns=start_ns)
@@ -350,11 +352,7 @@ def record_sim(
         script=",".join(f"{n}:{s:g}" for n, s in plan), realtime=str(realtime).lower(),
     )
     written = {"frames": 0}
-    parts = PartWriter(
-        Path(output), layout, session, split_s=split_s, max_size_bytes=max_size_bytes, fsync=fsync,
-        recorder_info=lambda: {"frames_written": written["frames"], "source": "sim"}, on_part_open=on_part_open,
-        on_finish=on_finish,
-    )
+    parts = options.part_writer(output, layout, session, lambda: {"frames_written": written["frames"], "source": "sim"})
     started_mono = time.monotonic()
     last_status = started_mono
     last_ns = start_ns
