@@ -14,40 +14,23 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import psutil
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.test_live_udp import free_udp_port, wait_until_bound  # noqa: E402 - the tests' helpers, one copy
 
 CLI = [sys.executable, "-m", "etouch_tools"]
 SKINS = {"12x12 canonical": ("12x12", [200, 1000, 2000, 4000, 8000]), "64x64": ("64x64", [200, 1000, 2000, 4000, 8000])}
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_bound(port: int, timeout_s: float = 30) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                return
-        time.sleep(0.05)
-    raise RuntimeError("recorder did not start")
-
-
 def one_run(grid: str, rate_hz: int, seconds: float, tmp: Path) -> dict:
-    port = free_port()
+    port = free_udp_port()
     out, report = tmp / f"b{grid}_{rate_hz}.mcap", tmp / "em.json"
     for p in tmp.glob("b*.mcap"):
         p.unlink()
@@ -55,7 +38,7 @@ def one_run(grid: str, rate_hz: int, seconds: float, tmp: Path) -> dict:
         [*CLI, "record", "--source", f"udp://127.0.0.1:{port}", "--duration", str(seconds + 1), "-o", str(out), "--json", "-q"],
         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
     )
-    wait_bound(port)
+    wait_until_bound(port, rec)
     proc = psutil.Process(rec.pid)
     cpu_before = sum(proc.cpu_times()[:2])  # after start-up (imports, socket): the steady state only
     subprocess.run(
