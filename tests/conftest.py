@@ -45,3 +45,26 @@ def session_file(tmp_path: Path) -> Path:
     block = make_block(2000)
     label = TouchLabel("comfort", int(block.log_time_ns[0]), int(block.log_time_ns[-1]) + 5_000_000, gesture="slow stroke")
     return write_session(tmp_path / "session.mcap", block, labels=[label])
+
+
+def write_random_model(path: Path, *, steps_per_window: int = 40) -> Path:
+    """A real model directory with seeded random weights: the mechanics do not need a trained net."""
+    from etouch_tools.snn.features import Normalisation, Preprocessor
+    from etouch_tools.snn.lif import BETA, THRESHOLD, quantise
+    from etouch_tools.snn.model import save_model
+    from etouch_tools.synth import synthesize_session
+
+    rng = np.random.default_rng(11)
+    block, _ = synthesize_session("neutral:5,stress:5", seed=1)
+    raw, _ = Preprocessor(SkinLayout.canonical(), 125_000_000, 25, None).raw_features(block)
+    card = {
+        "model_id": "", "class_names": list(wk.EMOTIONS), "step_ns": 125_000_000, "sub_steps": 25,
+        "steps_per_window": steps_per_window, "encoder": {"seed": 7}, "architecture": {"beta": BETA, "threshold": THRESHOLD},
+        "normalisation": Normalisation.fit([raw]).to_json(),
+    }
+    arrays = {
+        "fc1.weight": quantise(rng.normal(0, 0.4, (128, 192))), "fc1.bias": quantise(rng.normal(0.05, 0.05, 128)),
+        "fc2.weight": quantise(rng.normal(0, 0.6, (4, 128))), "fc2.bias": quantise(np.full(4, 0.1)),
+    }
+    save_model(path, arrays, card)
+    return path

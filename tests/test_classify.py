@@ -26,10 +26,9 @@ from etouch_tools.session.model import SkinLayout, TouchLabel
 from etouch_tools.session.reader import SessionReader
 from etouch_tools.session.writer import SessionWriter, session_metadata
 from etouch_tools.snn import load_model, windows_from_steps
-from etouch_tools.snn.features import Normalisation, Preprocessor
-from etouch_tools.snn.lif import BETA, THRESHOLD, quantise
-from etouch_tools.snn.model import save_model
 from etouch_tools.synth import synthesize_session
+
+from conftest import write_random_model
 
 SCRIPT = "neutral:20,stress:20,comfort:20,affection:20"
 runner = CliRunner()
@@ -53,21 +52,7 @@ def work(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def random_model_dir(work: Path) -> Path:
     """A real model directory with seeded random weights: the mechanics do not need a trained net."""
-    rng = np.random.default_rng(11)
-    layout = SkinLayout.canonical()
-    block, _ = synthesize_session("neutral:5,stress:5", seed=1)
-    raw, _ = Preprocessor(layout, 125_000_000, 25, None).raw_features(block)
-    card = {
-        "model_id": "", "class_names": list(wk.EMOTIONS), "step_ns": 125_000_000, "sub_steps": 25,
-        "steps_per_window": 40, "encoder": {"seed": 7}, "architecture": {"beta": BETA, "threshold": THRESHOLD},
-        "normalisation": Normalisation.fit([raw]).to_json(),
-    }
-    arrays = {
-        "fc1.weight": quantise(rng.normal(0, 0.4, (128, 192))), "fc1.bias": quantise(rng.normal(0.05, 0.05, 128)),
-        "fc2.weight": quantise(rng.normal(0, 0.6, (4, 128))), "fc2.bias": quantise(np.full(4, 0.1)),
-    }
-    save_model(work / "random_model", arrays, card)
-    return work / "random_model"
+    return write_random_model(work / "random_model")
 
 
 @pytest.fixture(scope="module")

@@ -12,9 +12,10 @@ from typer.testing import CliRunner
 
 from etouch_tools import wellknown as wk
 from etouch_tools.cli import app
-from etouch_tools.session.model import SkinLayout
 from etouch_tools.session.reader import SessionReader
 from tests.test_live_udp import finish, free_udp_port, run_emulator, start_recorder, wait_until_bound
+
+from conftest import write_random_model
 
 runner = CliRunner()
 
@@ -22,26 +23,7 @@ runner = CliRunner()
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory) -> Path:
     """A real model directory with seeded random weights (the mechanics need no trained net), 1-s windows."""
-    from etouch_tools.snn.features import Normalisation, Preprocessor
-    from etouch_tools.snn.lif import BETA, THRESHOLD, quantise
-    from etouch_tools.snn.model import save_model
-    from etouch_tools.synth import synthesize_session
-
-    rng = np.random.default_rng(11)
-    block, _ = synthesize_session("neutral:5,stress:5", seed=1)
-    raw, _ = Preprocessor(SkinLayout.canonical(), 125_000_000, 25, None).raw_features(block)
-    card = {
-        "model_id": "", "class_names": list(wk.EMOTIONS), "step_ns": 125_000_000, "sub_steps": 25,
-        "steps_per_window": 8, "encoder": {"seed": 7}, "architecture": {"beta": BETA, "threshold": THRESHOLD},
-        "normalisation": Normalisation.fit([raw]).to_json(),
-    }
-    arrays = {
-        "fc1.weight": quantise(rng.normal(0, 0.4, (128, 192))), "fc1.bias": quantise(rng.normal(0.05, 0.05, 128)),
-        "fc2.weight": quantise(rng.normal(0, 0.6, (4, 128))), "fc2.bias": quantise(np.full(4, 0.1)),
-    }
-    out = tmp_path_factory.mktemp("model") / "random_model"
-    save_model(out, arrays, card)
-    return out
+    return write_random_model(tmp_path_factory.mktemp("model") / "random_model", steps_per_window=8)
 
 
 def raw(path: Path, topic: str) -> list[tuple[int, bytes]]:
