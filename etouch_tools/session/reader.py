@@ -66,9 +66,10 @@ class SessionReader:
         self._file: BinaryIO = _open_checked(self.path)
         complete = _ends_with_magic(self._file)
         self._summary = self._read_summary() if complete else None
-        # A readable footer without a summary section is a whole file that a writer left unindexed:
-        # it is scanned like a truncated one, but nothing is missing.
-        self.truncated = self._summary is None and not (complete and not self._summary_problem)
+        # A readable footer without a summary section: a whole file that a writer left unindexed.
+        # It is scanned like a truncated one, but nothing is missing.
+        whole_unindexed = complete and self._summary is None and not self._summary_problem
+        self.truncated = self._summary is None and not whole_unindexed
         self._scanned = self._scan_contents() if self._summary is None else None
         self._check_schemas()
 

@@ -233,8 +233,9 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
             raw, present = tr.x[idx].copy(), tr.present[idx].copy()
             for k in np.flatnonzero(rng.random(len(idx)) < cfg.splice_prob):
                 raw[k], present[k] = splicer.window(int(tr.y[idx[k]]), rng)
-            raw = residual_warmth(raw, rng, prob=cfg.warmth_prob, max_c=cfg.warmth_max_c, step_s=cfg.step_ns / 1e9,
-                                  cool_tau_s=cfg.warmth_cool_tau_s)
+            if cfg.warmth_prob > 0:
+                raw = residual_warmth(raw, rng, prob=cfg.warmth_prob, max_c=cfg.warmth_max_c, step_s=cfg.step_ns / 1e9,
+                                      cool_tau_s=cfg.warmth_cool_tau_s)
             if cfg.flip_prob > 0 or cfg.max_shift_taxels > 0 or cfg.zoom_prob > 0:
                 raw = spatial(raw, rng, flip_prob=cfg.flip_prob, max_shift=cfg.max_shift_taxels,
                               fill_kpa=norm.pressure_floor_kpa, zoom_prob=cfg.zoom_prob)
