@@ -50,8 +50,11 @@ def train(
     warmth_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance per training window that a patch of pads is still warm (cooling) from an earlier touch.")] = 0.0,
     touch_crop_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance a training window is one touch of its session, onset-aligned and padded like a short capture.")] = 0.0,
     uncalibrated_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance a training window's pressure is scaled as a recording in uncalibrated units is (running peak -> a typical peak).")] = 0.0,
+    encoder: Annotated[str, typer.Option(help="Input encoding: rate (192 inputs, the paper's) or rate+delta (plus ON/OFF events of pressure changes, 480 inputs).")] = "rate",
+    delta_threshold: Annotated[float, typer.Option(min=0.0, max=1.0, help="rate+delta: a change of normalised pressure per step that fires an ON or OFF event.")] = 0.05,
+    class_weighted: Annotated[bool, typer.Option(help="Weight the loss so that every class counts alike (for unbalanced classes).")] = False,
 ) -> None:
-    """Train the 192-128-N LIF network (surrogate-gradient BPTT, cross-entropy, Adam) and write the model.
+    """Train the LIF network (192 inputs, or 480 with --encoder rate+delta; 128 hidden; N outputs) (surrogate-gradient BPTT, cross-entropy, Adam) and write the model.
 
     N is the number of classes: the sessions' label map (2-16 names; the four emotions by default).
     Works on any labelled sessions with a manifest (synthetic or imported). Prints validation and

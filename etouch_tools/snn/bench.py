@@ -120,7 +120,7 @@ def run(model: SNNModel, *, calls: int = 2000, rounds: int = 5, batch: int = 256
     train_y = rng.integers(0, 4, train_windows)
     epoch_s = {"snn": [], "cnn": []}
     for _ in range(max(1, rounds // 2)):
-        epoch_s["snn"].append(_train_epoch_snn(SpikingNet(), train_x, train_y, rng))
+        epoch_s["snn"].append(_train_epoch_snn(SpikingNet(n_in=model.n_inputs), train_x, train_y, rng, model=model))
         epoch_s["cnn"].append(_train_epoch_cnn(CNN1D(), train_x, train_y))
 
     # Energy proxy from spike counts on the real windows (mean over the classes' windows).
@@ -130,7 +130,8 @@ def run(model: SNNModel, *, calls: int = 2000, rounds: int = 5, batch: int = 256
     sops = float(in_spikes * 128 + hid_spikes * 4)
     neuron_updates = T * (128 + 4)
     cnn_macs = cnn.macs(T)
-    snn_dense_macs = T * (192 * 128 + 128 * 4)
+    n_in = model.n_inputs
+    snn_dense_macs = T * (n_in * 128 + 128 * 4)
     snn_pj = sops * ADD_PJ + neuron_updates * MAC_PJ
     cnn_pj = cnn_macs * MAC_PJ
 
@@ -139,7 +140,8 @@ def run(model: SNNModel, *, calls: int = 2000, rounds: int = 5, batch: int = 256
 
     return {
         "threads": {"torch": torch.get_num_threads(), "blas": blas},
-        "window": {"steps": T, "step_ms": model.step_ns / 1e6, "window_s": model.window_s, "features": 192},
+        "window": {"steps": T, "step_ms": model.step_ns / 1e6, "window_s": model.window_s, "features": 192,
+                   "inputs": n_in, "encoder": model.encoder_kind},
         "snn_backend": fast,
         "snn_window_latency_ms_p50": q("snn", 50),
         "snn_window_latency_ms_p99": q("snn", 99),
@@ -165,7 +167,7 @@ def run(model: SNNModel, *, calls: int = 2000, rounds: int = 5, batch: int = 256
         "snn_dense_macs_per_window": snn_dense_macs,
         "cnn_macs_per_window": cnn_macs,
         "cnn_params": sum(p.numel() for p in cnn.parameters()),
-        "snn_params": 192 * 128 + 128 + 128 * 4 + 4,
+        "snn_params": n_in * 128 + 128 + 128 * 4 + 4,
         "snn_energy_uj_per_window_estimate": snn_pj / 1e6,
         "cnn_energy_uj_per_window_estimate": cnn_pj / 1e6,
         "energy_model": f"Horowitz 2014, 45 nm fp32: {MAC_PJ} pJ/MAC, {ADD_PJ} pJ/add; SNN = SOPs x add + "
@@ -180,16 +182,15 @@ def _no_grad(net: Any, x: Any) -> Any:
         return net(x)
 
 
-def _train_epoch_snn(net: Any, x: np.ndarray, y: np.ndarray, rng: np.random.Generator, batch: int = 32) -> float:
+def _train_epoch_snn(net: Any, x: np.ndarray, y: np.ndarray, rng: np.random.Generator, *, model: Any, batch: int = 32) -> float:
+    """One training epoch of a network with `model`'s input encoding (seconds)."""
     import torch
     import torch.nn.functional as F
-
-    from etouch_tools.snn.encode import rate_encode
 
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     t0 = time.perf_counter()
     for s in range(0, len(x), batch):
-        spikes = np.ascontiguousarray(rate_encode(x[s:s + batch], rng).transpose(1, 0, 2), dtype=np.float32)
+        spikes = np.ascontiguousarray(model.encode(x[s:s + batch], rng).transpose(1, 0, 2), dtype=np.float32)
         counts, _ = net(torch.from_numpy(spikes))
         loss = F.cross_entropy(counts, torch.from_numpy(y[s:s + batch]))
         opt.zero_grad()

@@ -19,7 +19,7 @@ from etouch_tools.classes import check_class_names
 from etouch_tools.errors import InvalidDataError, ModelError
 from etouch_tools.session.model import SkinLayout
 from etouch_tools.snn import lif, lif_numba
-from etouch_tools.snn.encode import rate_encode
+from etouch_tools.snn.encode import ENCODERS, encode, n_inputs
 from etouch_tools.snn.features import N_FEATURES, Normalisation, Preprocessor
 
 WEIGHTS_FILE = "model.safetensors"
@@ -28,9 +28,10 @@ CARD_FORMAT = "etouch-snn/1"
 HIDDEN = 128
 
 
-def weight_shapes(n_classes: int = 4) -> dict[str, tuple[int, ...]]:
-    """Tensor name -> shape for a model telling apart `n_classes` classes (one output neuron each)."""
-    return {"fc1.weight": (HIDDEN, N_FEATURES), "fc1.bias": (HIDDEN,), "fc2.weight": (n_classes, HIDDEN), "fc2.bias": (n_classes,)}
+def weight_shapes(n_classes: int = 4, n_in: int = N_FEATURES) -> dict[str, tuple[int, ...]]:
+    """Tensor name -> shape for a model telling apart `n_classes` classes (one output neuron each)
+    from `n_in` input spikes per step (the encoder's count)."""
+    return {"fc1.weight": (HIDDEN, n_in), "fc1.bias": (HIDDEN,), "fc2.weight": (n_classes, HIDDEN), "fc2.bias": (n_classes,)}
 
 
 WEIGHT_SHAPES = weight_shapes(4)  # the four emotions
@@ -43,15 +44,15 @@ def default_model_dir() -> Path:
 @dataclass
 class InferenceResult:
     probabilities: np.ndarray  # (B, classes) float32, softmax of the output spike counts
-    input_spikes: np.ndarray  # (B, T, 192) bool
+    input_spikes: np.ndarray  # (B, T, n_inputs) bool (192, or 480 with delta events)
     hidden_spikes: np.ndarray  # (B, T, 128) bool
     output_spikes: np.ndarray  # (B, T, classes) bool
     output_counts: np.ndarray  # (B, classes) int32
 
 
 class SNNModel:
-    """The 192 -> 128 LIF -> one LIF per class classifier (the card's class names) with its
-    preprocessing parameters."""
+    """The 192 features -> input spikes (192, or 480 with delta events) -> 128 LIF -> one LIF per
+    class (the card's class names), with its preprocessing parameters."""
 
     def __init__(self, arrays: dict[str, np.ndarray], card: dict[str, Any], *, card_bytes: bytes = b"",
                  weights_sha256: str = "", path: Path | None = None) -> None:
@@ -61,7 +62,14 @@ class SNNModel:
             raise ModelError(f"{path or 'model'}: model card lacks or mangles 'class_names'") from None
         except InvalidDataError as exc:
             raise ModelError(str(exc)) from None
-        shapes = weight_shapes(len(names))
+        where = path or "model"
+        encoder = card.get("encoder") if isinstance(card.get("encoder"), dict) else {}
+        self.encoder_kind = str(encoder.get("kind", "rate"))
+        if self.encoder_kind not in ENCODERS:
+            raise ModelError(f"{where}: unknown input encoder {self.encoder_kind!r} (known: {', '.join(ENCODERS)})")
+        self.delta_threshold = float(encoder.get("delta_threshold", 0.0))
+        self.n_inputs = n_inputs(self.encoder_kind)
+        shapes = weight_shapes(len(names), self.n_inputs)
         for name, shape in shapes.items():
             if name not in arrays or tuple(arrays[name].shape) != shape:
                 got = None if name not in arrays else tuple(arrays[name].shape)
@@ -110,8 +118,9 @@ class SNNModel:
         return float(self.card.get("modality_dropout", 0) or 0) > 0 or float(cfg.get("pressure_only_prob", 0) or 0) > 0
 
     def encode(self, windows: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
+        """(B, T, 192) features -> (B, T, n_inputs) bool input spikes (the card's encoder)."""
         rng = rng if rng is not None else np.random.default_rng(self.encoder_seed)
-        return rate_encode(self._check(windows), rng)
+        return encode(self._check(windows), rng, kind=self.encoder_kind, delta_threshold=self.delta_threshold)
 
     def infer(self, windows: np.ndarray, rng: np.random.Generator | None = None, *, backend: str = "auto") -> InferenceResult:
         """(B, steps_per_window, 192) features in [0, 1] -> spikes and class probabilities.
@@ -125,7 +134,7 @@ class SNNModel:
         return InferenceResult(softmax(counts), spikes, hidden, out, counts)
 
     def run_spikes(self, spikes: np.ndarray, *, backend: str = "auto") -> tuple[np.ndarray, np.ndarray]:
-        """(B, T, 192) bool input spikes -> (hidden (B, T, 128), output (B, T, classes)) bool spikes."""
+        """(B, T, n_inputs) bool input spikes -> (hidden (B, T, 128), output (B, T, classes)) bool spikes."""
         if backend == "auto":
             backend = "numba" if lif_numba.available() else "numpy"
         if backend == "numpy":
@@ -147,7 +156,7 @@ class SNNModel:
 
     def _run_numpy(self, spikes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         w = self._wt
-        x = spikes.transpose(1, 0, 2)  # (T, B, 192): the scan runs over the leading axis
+        x = spikes.transpose(1, 0, 2)  # (T, B, n_inputs): the scan runs over the leading axis
         hidden, out = lif.network_numpy(x, w["fc1.weight"], w["fc1.bias"], w["fc2.weight"], w["fc2.bias"],
                                         beta=self.beta, threshold=self.threshold)
         return hidden.transpose(1, 0, 2), out.transpose(1, 0, 2)
@@ -209,7 +218,7 @@ def save_model(model_dir: str | Path, arrays: dict[str, np.ndarray], card: dict[
     path = Path(model_dir)
     path.mkdir(parents=True, exist_ok=True)
     weights_path = path / WEIGHTS_FILE
-    save_file({k: np.ascontiguousarray(arrays[k], np.float32) for k in weight_shapes(len(arrays["fc2.bias"]))}, str(weights_path),
+    save_file({k: np.ascontiguousarray(arrays[k], np.float32) for k in weight_shapes()}, str(weights_path),
               metadata={"format": CARD_FORMAT})
     weights_path.chmod(0o644)  # safetensors writes 0600; a model is meant to be shared
     digest = sha256_file(weights_path)

@@ -141,7 +141,7 @@ def metadata(model: SNNModel, p: LIFParameters) -> dict[str, Any]:
         "class_names": json.dumps(list(model.class_names)),
         "readout": "class = argmax of the output spike counts over steps_per_window steps (ties: the lower index)",
         "encoder": json.dumps(model.card.get("encoder", {}), sort_keys=True),
-        "input_encoding": "binary spikes, one time bin per dt; rate coding and preprocessing: see the model card",
+        "input_encoding": "binary spikes, one time bin per dt; the input encoder and preprocessing: see the model card",
         "discretisation": DISCRETISATION,
         "lif_semantics": json.dumps(lif.SEMANTICS, sort_keys=True),
     }

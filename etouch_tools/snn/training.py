@@ -21,7 +21,7 @@ from etouch_tools.snn import lif, metrics
 from etouch_tools.snn.augment import residual_warmth, spatial
 from etouch_tools.errors import EtouchError  # noqa: I001 (own line: keeps this import apart from others' edits)
 from etouch_tools.snn.dataset import SPLIT_NAMES, Dataset, assign_splits, load_dataset
-from etouch_tools.snn.encode import rate_encode
+from etouch_tools.snn.encode import ENCODERS, encode, encoder_card, n_inputs
 from etouch_tools.snn.features import ELECTROSTATIC, PRESSURE, TEMPERATURE, Normalisation, windows_from_steps
 from etouch_tools.snn.model import SNNModel, load_model, save_model
 from etouch_tools.snn.capturelike import TouchCropper, capture_like
@@ -56,6 +56,9 @@ class TrainConfig:
     warmth_prob: float = 0.0  # chance per training window that pads are still warm from an earlier touch
     warmth_max_c: float = 3.0  # up to this warm (a hug leaves about 3 degC on the synthetic skin)
     warmth_cool_tau_s: float = 1 / 0.06  # cooling time constant of a pad (the synthetic skin's)
+    encoder: str = "rate"  # rate | rate+delta (ON/OFF events of pressure changes besides the rate code)
+    delta_threshold: float = 0.05  # rate+delta: a change of normalised pressure that fires ON or OFF
+    class_weighted: bool = False  # cross-entropy weighted so that every class counts alike (balanced accuracy)
 
     @property
     def step_ns(self) -> int:
@@ -184,22 +187,23 @@ def make_card(cfg: TrainConfig, norm: Normalisation, *, class_names: tuple[str, 
         "label_map": label_map_of(class_names),
         "modalities": modalities or {"pressure": True, "temperature": True, "electrostatic": True,
                                      "absence_trained": cfg.modality_dropout > 0 or cfg.pressure_only_prob > 0},
-        "architecture": {"inputs": 192, "hidden": 128, "outputs": len(class_names), "neuron": "LIF", "beta": lif.BETA,
+        "architecture": {"inputs": n_inputs(cfg.encoder), "hidden": 128, "outputs": len(class_names), "neuron": "LIF", "beta": lif.BETA,
                          "threshold": lif.THRESHOLD, "reset": "zero", "surrogate": "atan",
                          "surrogate_alpha": lif.SURROGATE_ALPHA, "weight_quantum": f"2^-{lif.QUANT_BITS}"},
         "lif_semantics": lif.SEMANTICS,
         "inputs": {"0-143": "pressure 12x12 row-major: clip((p - floor) / scale, 0, 1) (knee 0; else log1p compression)",
                    "144-167": "temperature 24 pads: warming dT over the resting temperature, "
                               "floor + (1 - floor) * clip((dT - lo) / (hi - lo), 0, 1); 0 = absent",
-                   "168-191": "electrostatic 24 electrodes: floor + (1 - floor) * clip((e - lo) / (hi - lo), 0, 1); 0 = absent"},
+                   "168-191": "electrostatic 24 electrodes: floor + (1 - floor) * clip((e - lo) / (hi - lo), 0, 1); 0 = absent",
+                   **({"192-479": "pressure ON (192-335) and OFF (336-479) events of the 144 taxels (the encoder's rule)"}
+                      if cfg.encoder == "rate+delta" else {})},
         "step_ns": cfg.step_ns,
         "sub_steps": cfg.sub_steps,
         "steps_per_window": cfg.steps_per_window,
         "window_s": cfg.step_ns * cfg.steps_per_window / 1e9,
         "preprocessing": "frames -> canonical skin (area resampling / strip interpolation) -> linear interpolation "
                          "onto step/sub_steps -> mean over each step (box filter) -> per-modality normalisation",
-        "encoder": {"kind": "rate", "rule": "spike iff U[0,1) < feature, per input per step",
-                    "generator": "numpy PCG64 (np.random.default_rng)", "seed": cfg.encoder_seed},
+        "encoder": encoder_card(cfg.encoder, seed=cfg.encoder_seed, delta_threshold=cfg.delta_threshold),
         "normalisation": norm.to_json(),
         "modality_dropout": cfg.modality_dropout,
         "tool_version": __version__,
@@ -254,7 +258,13 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     va_po = pressure_only(va)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x7EA1]))
-    net = SpikingNet(n_out=len(ds.class_names))
+    if cfg.encoder not in ENCODERS:
+        raise InvalidDataError(f"unknown input encoder {cfg.encoder!r} (known: {', '.join(ENCODERS)})")
+    if base is not None:  # fine-tuning keeps the model's inputs
+        cfg.encoder = base.encoder_kind
+        cfg.delta_threshold = base.delta_threshold if base.encoder_kind == "rate+delta" else cfg.delta_threshold
+    net = SpikingNet(n_in=n_inputs(cfg.encoder), n_out=len(ds.class_names))
+    class_weight = _class_weight(tr.y, len(ds.class_names)) if cfg.class_weighted else None
     if base is not None:
         net.load_arrays(base.arrays)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
@@ -285,10 +295,10 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
                 raw = spatial(raw, rng, flip_prob=cfg.flip_prob, max_shift=cfg.max_shift_taxels,
                               fill_kpa=norm.pressure_floor_kpa, zoom_prob=cfg.zoom_prob)
             xb = augment(raw, present, cfg, rng, norm)
-            spikes = rate_encode(xb, rng).transpose(1, 0, 2).astype(np.float32)
-            counts, _ = net(torch.from_numpy(np.ascontiguousarray(spikes)))
+            spikes = encode(xb, rng, kind=cfg.encoder, delta_threshold=cfg.delta_threshold)
+            counts, _ = net(torch.from_numpy(np.ascontiguousarray(spikes.transpose(1, 0, 2), dtype=np.float32)))
             target = torch.from_numpy(tr.y[idx])
-            loss = F.cross_entropy(counts, target)
+            loss = F.cross_entropy(counts, target, weight=class_weight)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -333,7 +343,8 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     evaluation["baseline_test"] = baseline_scores(ds, split["train"], split["test"], norm, cfg.step_ns / 1e9) if split["test"] else None
     card = dict(card_base)
     card["training"] = {
-        "config": asdict(cfg), "optimizer": "Adam", "loss": "cross-entropy on output spike counts",
+        "config": asdict(cfg), "optimizer": "Adam", "loss": "cross-entropy on output spike counts"
+        + (", classes weighted alike over the training windows" if cfg.class_weighted else ""),
         "epochs_run": len(history), "best_epoch": best["epoch"], "best_val_acc": best["val_acc"], "history": history,
         "interrupted_epoch": interrupted,
         "seconds": round(time.perf_counter() - t_start, 2),
@@ -352,6 +363,14 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     saved = save_model(out_dir, best["arrays"], card)
     return saved, {"evaluation": evaluation, "history": history, "split": split, "skipped": ds.skipped,
                    "interrupted_epoch": interrupted, "subjects": subjects}
+
+
+def _class_weight(y: np.ndarray, n_classes: int) -> Any:
+    """Cross-entropy weights n / (classes * count) over training windows: each class weighs alike."""
+    import torch
+
+    counts = np.bincount(y, minlength=n_classes).astype(np.float32)
+    return torch.from_numpy(len(y) / (n_classes * np.maximum(counts, 1.0)))
 
 
 def baseline_scores(ds: Dataset, train_idx: list[int], eval_idx: list[int], norm: Normalisation, step_s: float) -> dict[str, Any]:
