@@ -250,6 +250,9 @@ def test_a_recipe_fitted_per_fold_gets_the_folds_durations() -> None:
     assert (cfg.step_ms, cfg.sub_steps, cfg.steps_per_window, cfg.seed) == (25.0, 5, 40, 4)  # 1.0 s / 40 steps
     with pytest.raises(InvalidDataError, match="fitted to each fold"):
         recipe_config("fitted-window")
+    cfg = recipe_config("delta-fitted", train_durations_s=[0.8, 1.0, 3.0])
+    assert (cfg.step_ms, cfg.sub_steps, cfg.steps_per_window) == (50.0, 10, 20)  # 1.0 s / 20 steps
+    assert (cfg.encoder, cfg.class_weighted, cfg.flip_prob, cfg.max_shift_taxels) == ("rate+delta", True, 0.5, 1)
     with pytest.raises(InvalidDataError, match="no training setting"):
         recipe_config("default", no_such_setting=1)
 
