@@ -131,9 +131,9 @@ def test_one_estimate_per_hop_and_spike_rasters_as_documented(classified, model)
         assert e.window_end_ns == t == s.window_end_ns and e.window_end_ns - e.window_start_ns == p.window_ns
         assert abs(float(np.sum(e.probabilities)) - 1) < 1e-5 and e.class_name == wk.EMOTIONS[e.class_id]
         assert e.confidence == pytest.approx(float(e.probabilities[e.class_id]))
-        assert (s.step_count, s.neuron_count, h.neuron_count, s.layer, h.layer) == (40, 192, 128, "input", "hidden")
-        assert len(s.spikes_packed) == 40 * 192 // 8
-        assert unpack_spikes(s.spikes_packed, step_count=40, neuron_count=192).sum() == s.spike_count
+        assert (s.step_count, s.neuron_count, h.neuron_count, s.layer, h.layer) == (40, model.n_inputs, 128, "input", "hidden")
+        assert len(s.spikes_packed) == 40 * model.n_inputs // 8
+        assert unpack_spikes(s.spikes_packed, step_count=40, neuron_count=model.n_inputs).sum() == s.spike_count
         assert 0 <= b.grip_force_n <= 20.0 and b.gesture
 
 
@@ -499,7 +499,7 @@ def test_window_and_hop_options(tmp_path: Path, scripted: Path, random_model_dir
         rasters = [m for _, m in r.decoded(wk.TOPIC_INPUT_SPIKES)]
         times = np.array([t for t, _ in r.decoded(wk.TOPIC_EMOTION)])
         prov = r.metadata_json(wk.METADATA_PROVENANCE)
-    assert {m.step_count for m in rasters} == {20} and {len(m.spikes_packed) for m in rasters} == {20 * 192 // 8}
+    assert {m.step_count for m in rasters} == {20} and {len(m.spikes_packed) for m in rasters} == {20 * load_model(random_model_dir).n_inputs // 8}
     assert (np.diff(times) == 625_000_000).all()
     assert (prov["window_steps"], prov["hop_steps"]) == (20, 5)
 

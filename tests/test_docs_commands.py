@@ -43,10 +43,11 @@ def test_shipped_model_recipe_runs(small_dataset: Path, tmp_path: Path) -> None:
     first = sorted(p.name for p in (again / "sessions").iterdir())
     assert len(first) == 4 and (again / "manifest.csv").is_file()
     out = tmp_path / "default_model"
-    _ok(["train", str(small_dataset), "--out", str(out), "--seed", "0", "--warmth-prob", "0.3", "--flip-prob", "0.5",
-         "--max-shift-taxels", "1", "--epochs", "1", "--patience", "40"])
-    config = json.loads((out / "model.json").read_text())["training"]["config"]
+    _ok(["train", str(small_dataset), "--out", str(out), "--preset", "shipped", "--epochs", "1"])
+    card = json.loads((out / "model.json").read_text())
+    config = card["training"]["config"]
     assert (config["warmth_prob"], config["flip_prob"], config["max_shift_taxels"], config["seed"]) == (0.3, 0.5, 1, 0)
+    assert config["encoder"] == card["encoder"]["kind"] == "rate+delta" and card["architecture"]["inputs"] == 480
 
 
 def test_pressure_only_recipe_runs(small_dataset: Path, tmp_path: Path) -> None:

@@ -47,7 +47,7 @@ def test_graph_shapes_and_parameters_equal_the_card(tmp_path: Path) -> None:
     g = nir.read(str(out))
     assert set(g.nodes) == set(NODE_NAMES)
     assert g.edges == list(zip(NODE_NAMES[:-1], NODE_NAMES[1:]))
-    assert list(g.nodes["input"].input_type["input"]) == [192]
+    assert list(g.nodes["input"].input_type["input"]) == [model.n_inputs] == [480]  # rate + ON/OFF events
     assert list(g.nodes["output"].output_type["output"]) == [4]
     for fc in ("fc1", "fc2"):
         assert isinstance(g.nodes[fc], nir.Affine)

@@ -41,7 +41,7 @@ def print_table(r: dict) -> None:
     from etouch_tools.snn.bench import TABLE_HEADER, table_rows
 
     w = r["window"]
-    t = Table(title=f"{r['model_id']}: one {w['window_s']:g}-s window = {w['steps']} steps x {w['step_ms']:g} ms x 192 inputs; "
+    t = Table(title=f"{r['model_id']}: one {w['window_s']:g}-s window = {w['steps']} steps x {w['step_ms']:g} ms x {w.get('inputs', 192)} inputs ({w.get('encoder', 'rate')}); "
                     f"threads torch {r['threads']['torch']}, blas {r['threads']['blas']}; medians")
     for col in TABLE_HEADER:
         t.add_column(col.format(backend=r["snn_backend"]), justify="left" if col == "measure" else "right")
