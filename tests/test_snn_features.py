@@ -165,4 +165,6 @@ def test_absent_modalities_never_fire_in_the_model() -> None:
     p = model.preprocessor(lay)
     f, _ = p.features(frames(lay, 5.0, 10.0))
     out = model.infer(windows_from_steps(f, model.steps_per_window))
-    assert not out.input_spikes[:, :, 144:].any() and out.input_spikes[:, :, :144].any()
+    # temperature and electrostatic inputs (144-191) stay silent; pressure levels and its ON/OFF events fire
+    assert not out.input_spikes[:, :, 144:192].any() and out.input_spikes[:, :, :144].any()
+    assert model.n_inputs == 480 and out.input_spikes[:, :, 192:].any()
