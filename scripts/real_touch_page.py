@@ -177,7 +177,7 @@ def _gap_paragraphs(results: dict, primary: dict) -> list[str]:
             "window, so the model sees one brief touch followed by no touch (the padding `classify` uses for "
             "short recordings), where its training data held a whole window of continuous interaction. "
             f"Showing it synthetic captures like that takes it from {before['balanced_accuracy']:.2f} "
-            f"to {after['balanced_accuracy']:.2f}; the resampling of grid, rate and units costs "
+            f"to {after['balanced_accuracy']:.2f}; the resampling of grid, rate and units takes it "
             f"{gap[1]['balanced_accuracy']:.2f} -> {before['balanced_accuracy']:.2f}, the missing "
             f"temperature and electrostatic channels {gap[0]['balanced_accuracy']:.2f} -> {gap[1]['balanced_accuracy']:.2f}."]
     on_synth, on_real = results["generator_check"]
@@ -209,8 +209,9 @@ def _targets(zero: list[dict], trained: list[dict], refs: list[dict]) -> str:
         for r in trained:
             m = r["method"]
             diff = m["median_balanced_accuracy"] - best["method"]["median_balanced_accuracy"]
-            line += (f"{m['name']} scores a median {m['median_balanced_accuracy']:.2f}, {abs(diff) * 100:.0f} points "
-                     f"{'above' if diff >= 0 else 'below'} it"
+            points = round(abs(diff) * 100)
+            where = "level with it" if points == 0 else f"{points} points {'above' if diff > 0 else 'below'} it"
+            line += (f"{m['name']} scores a median {m['median_balanced_accuracy']:.2f}, {where}"
                      + (" (the median runs' intervals overlap)" if _overlap(r, best) else " (the intervals do not overlap)") + ". ")
     return line.strip()
 
