@@ -54,12 +54,12 @@ def delta_encode(pressure: np.ndarray, threshold: float) -> np.ndarray:
 
 def encode(windows: np.ndarray, rng: np.random.Generator, *, kind: str = "rate", delta_threshold: float = 0.0) -> np.ndarray:
     """(B, T, 192) features -> (B, T, n_inputs(kind)) bool input spikes (one rate draw per feature)."""
+    if kind not in ENCODERS:
+        raise ModelError(f"unknown input encoder {kind!r} (known: {', '.join(ENCODERS)})")
     spikes = rate_encode(windows, rng)
     if kind == "rate":
         return spikes
-    if kind == "rate+delta":
-        return np.concatenate([spikes, delta_encode(np.asarray(windows)[..., PRESSURE], delta_threshold)], axis=2)
-    raise ModelError(f"unknown input encoder {kind!r} (known: {', '.join(ENCODERS)})")
+    return np.concatenate([spikes, delta_encode(np.asarray(windows)[..., PRESSURE], delta_threshold)], axis=2)
 
 
 def encoder_card(kind: str, *, seed: int, delta_threshold: float) -> dict[str, Any]:
