@@ -10,12 +10,18 @@ such windows from the training sessions themselves, so the network sees both kin
 Uncalibrated pressure: a raw-unit recording reaches the model scaled so that its running peak
 is a typical training peak (`Preprocessor._calibrate`); `as_uncalibrated` gives a kPa training
 window that same scaling, so the network learns touch as such recordings present it.
+
+Touch already under way: a `Splicer` cuts a window across two same-class sessions, as a sliding
+window over a long session sees it.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
+from etouch_tools.snn.dataset import Dataset
 from etouch_tools.snn.features import PRESSURE, windows_from_steps
 
 TOUCH_LOAD_SHARE = 0.1  # a touch is on while the load exceeds this share of the session's peak load
@@ -81,3 +87,26 @@ def capture_like(raw: np.ndarray, sessions: np.ndarray, rng: np.random.Generator
     if uncalibrated_prob > 0:
         for k in np.flatnonzero(rng.random(len(raw)) < uncalibrated_prob):
             raw[k] = as_uncalibrated(raw[k], reference_kpa)
+
+
+class Splicer:
+    """Training windows cut at random offsets across two sessions of the same class, so the
+    network sees touch that started before the window and goes on after it (as in a long
+    session classified with a sliding window), not only interactions that start at rest."""
+
+    def __init__(self, ds: Dataset, indices: list[int], steps: int) -> None:
+        self.steps = steps
+        self.by_class: dict[int, list[Any]] = {}
+        for i in indices:
+            it = ds.items[i]
+            self.by_class.setdefault(ds.class_id(it.label), []).append(
+                (it.raw.astype(np.float32), (it.has_temperature, it.has_electrostatic)))
+
+    def window(self, label: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        pool = self.by_class[label]
+        (a, pa), (b, pb) = (pool[int(k)] for k in rng.integers(0, len(pool), 2))
+        seq = np.concatenate([a, b])
+        if len(seq) < self.steps:
+            seq = windows_from_steps(seq, self.steps)[0]
+        start = int(rng.integers(0, len(seq) - self.steps + 1))
+        return seq[start:start + self.steps], np.array([pa[0] and pb[0], pa[1] and pb[1]])

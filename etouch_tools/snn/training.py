@@ -24,7 +24,7 @@ from etouch_tools.snn.dataset import SPLIT_NAMES, Dataset, assign_splits, load_d
 from etouch_tools.snn.encode import ENCODERS, encode, encoder_card, n_inputs
 from etouch_tools.snn.features import ELECTROSTATIC, PRESSURE, TEMPERATURE, Normalisation, windows_from_steps
 from etouch_tools.snn.model import SNNModel, load_model, save_model
-from etouch_tools.snn.capturelike import TouchCropper, capture_like
+from etouch_tools.snn.capturelike import Splicer, TouchCropper, capture_like
 
 
 @dataclass
@@ -125,29 +125,6 @@ def augment(raw: np.ndarray, present: np.ndarray, cfg: TrainConfig, rng: np.rand
         keep = present[:, col] & (rng.random(b) >= cfg.modality_dropout) & ~pressure_only
         x[:, :, block] = np.where(keep[:, None, None], np.clip(x[:, :, block], floor, 1.0), 0.0)
     return x
-
-
-class Splicer:
-    """Training windows cut at random offsets across two sessions of the same class, so the
-    network sees touch that started before the window and goes on after it (as in a long
-    session classified with a sliding window), not only interactions that start at rest."""
-
-    def __init__(self, ds: Dataset, indices: list[int], steps: int) -> None:
-        self.steps = steps
-        self.by_class: dict[int, list[Any]] = {}
-        for i in indices:
-            it = ds.items[i]
-            self.by_class.setdefault(ds.class_id(it.label), []).append(
-                (it.raw.astype(np.float32), (it.has_temperature, it.has_electrostatic)))
-
-    def window(self, label: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        pool = self.by_class[label]
-        (a, pa), (b, pb) = (pool[int(k)] for k in rng.integers(0, len(pool), 2))
-        seq = np.concatenate([a, b])
-        if len(seq) < self.steps:
-            seq = windows_from_steps(seq, self.steps)[0]
-        start = int(rng.integers(0, len(seq) - self.steps + 1))
-        return seq[start:start + self.steps], np.array([pa[0] and pb[0], pa[1] and pb[1]])
 
 
 def pressure_only(w: Windows) -> Windows:
