@@ -31,6 +31,14 @@ RULES = {
 }
 
 
+def check_encoder(kind: str, *, where: str = "") -> str:
+    """`kind` if it names an encoder; else ModelError, prefixed with `where` (a model's path)."""
+    if kind not in ENCODERS:
+        prefix = f"{where}: " if where else ""
+        raise ModelError(f"{prefix}unknown input encoder {kind!r} (known: {', '.join(ENCODERS)})")
+    return kind
+
+
 def n_inputs(kind: str) -> int:
     """The network's input count under an encoder."""
     return N_FEATURES + 2 * N_PRESSURE if kind == "rate+delta" else N_FEATURES
@@ -54,10 +62,8 @@ def delta_encode(pressure: np.ndarray, threshold: float) -> np.ndarray:
 
 def encode(windows: np.ndarray, rng: np.random.Generator, *, kind: str = "rate", delta_threshold: float = 0.0) -> np.ndarray:
     """(B, T, 192) features -> (B, T, n_inputs(kind)) bool input spikes (one rate draw per feature)."""
-    if kind not in ENCODERS:
-        raise ModelError(f"unknown input encoder {kind!r} (known: {', '.join(ENCODERS)})")
     spikes = rate_encode(windows, rng)
-    if kind == "rate":
+    if check_encoder(kind) == "rate":
         return spikes
     return np.concatenate([spikes, delta_encode(np.asarray(windows)[..., PRESSURE], delta_threshold)], axis=2)
 

@@ -19,7 +19,7 @@ from etouch_tools.classes import check_class_names
 from etouch_tools.errors import InvalidDataError, ModelError
 from etouch_tools.session.model import SkinLayout
 from etouch_tools.snn import lif, lif_numba
-from etouch_tools.snn.encode import ENCODERS, encode, n_inputs
+from etouch_tools.snn.encode import check_encoder, encode, n_inputs
 from etouch_tools.snn.features import N_FEATURES, Normalisation, Preprocessor
 
 WEIGHTS_FILE = "model.safetensors"
@@ -62,11 +62,8 @@ class SNNModel:
             raise ModelError(f"{path or 'model'}: model card lacks or mangles 'class_names'") from None
         except InvalidDataError as exc:
             raise ModelError(str(exc)) from None
-        where = path or "model"
         encoder = card.get("encoder") if isinstance(card.get("encoder"), dict) else {}
-        self.encoder_kind = str(encoder.get("kind", "rate"))
-        if self.encoder_kind not in ENCODERS:
-            raise ModelError(f"{where}: unknown input encoder {self.encoder_kind!r} (known: {', '.join(ENCODERS)})")
+        self.encoder_kind = check_encoder(str(encoder.get("kind", "rate")), where=str(path or "model"))
         self.delta_threshold = float(encoder.get("delta_threshold", 0.0))
         self.n_inputs = n_inputs(self.encoder_kind)
         shapes = weight_shapes(len(names), self.n_inputs)

@@ -21,7 +21,7 @@ from etouch_tools.snn import lif, metrics
 from etouch_tools.snn.augment import residual_warmth, spatial
 from etouch_tools.errors import EtouchError  # noqa: I001 (own line: keeps this import apart from others' edits)
 from etouch_tools.snn.dataset import SPLIT_NAMES, Dataset, assign_splits, load_dataset
-from etouch_tools.snn.encode import ENCODERS, encode, encoder_card, n_inputs
+from etouch_tools.snn.encode import check_encoder, encode, encoder_card, n_inputs
 from etouch_tools.snn.features import ELECTROSTATIC, PRESSURE, TEMPERATURE, Normalisation, windows_from_steps
 from etouch_tools.snn.model import SNNModel, load_model, save_model
 from etouch_tools.snn.capturelike import Splicer, TouchCropper, capture_like
@@ -204,9 +204,14 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
 
     torch.set_num_threads(1)
     t_start = time.perf_counter()
+    check_encoder(cfg.encoder)
     base = load_model(init) if init is not None else None
     if base is not None and base.step_ns != cfg.step_ns:
         cfg.step_ms, cfg.sub_steps, cfg.steps_per_window = base.step_ns / 1e6, base.sub_steps, base.steps_per_window
+    if base is not None:  # fine-tuning keeps the model's inputs
+        cfg.encoder = base.encoder_kind
+        if base.encoder_kind == "rate+delta":
+            cfg.delta_threshold = base.delta_threshold
     peak = base.normalisation.pressure_typical_peak_kpa if base is not None else 0.0
     ds = load_dataset(data_dir, step_ns=cfg.step_ns, sub_steps=cfg.sub_steps, uncalibrated_peak_kpa=peak, progress=on_load)
     if base is not None and base.class_names != ds.class_names:
@@ -235,11 +240,6 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     va_po = pressure_only(va)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x7EA1]))
-    if cfg.encoder not in ENCODERS:
-        raise InvalidDataError(f"unknown input encoder {cfg.encoder!r} (known: {', '.join(ENCODERS)})")
-    if base is not None:  # fine-tuning keeps the model's inputs
-        cfg.encoder = base.encoder_kind
-        cfg.delta_threshold = base.delta_threshold if base.encoder_kind == "rate+delta" else cfg.delta_threshold
     net = SpikingNet(n_in=n_inputs(cfg.encoder), n_out=len(ds.class_names))
     class_weight = _class_weight(tr.y, len(ds.class_names)) if cfg.class_weighted else None
     if base is not None:
