@@ -50,7 +50,7 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "real-dev" / "mdethmers"
 DEFAULT_PAGE = REPO / "docs" / "real-touch.md"
 SECTION = "realtouch"
-RECIPES = ("default", "paper", "shipped", "fitted-window", "delta-fitted")
+RECIPES = ("default", "paper", "shipped", "5s-window", "rate")
 
 
 # -- the page ------------------------------------------------------------------------------------

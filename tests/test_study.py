@@ -4,6 +4,7 @@ one line; `train --preset paper` is the paper's network; Ctrl-C keeps the best m
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import signal
@@ -81,7 +82,7 @@ def test_every_method_sees_the_same_folds(data: Path, tmp_path: Path, monkeypatc
     for name, (fn, text) in list(harness.REFERENCES.items()):
         monkeypatch.setitem(harness.REFERENCES, name, (spy(name, fn, files), text))
     real_snn = harness._snn_fold
-    monkeypatch.setattr(harness, "_snn_fold", lambda ds, fold, cfg: spy("snn", lambda d, f, **k: real_snn(d, f, cfg), files)(ds, fold))
+    monkeypatch.setattr(harness, "_snn_fold", lambda ds, fold, cfg, at_step: spy("snn", lambda d, f, **k: real_snn(d, f, cfg, at_step), files)(ds, fold))
     result = harness.run_study(data, column="subject", recipes=["paper"], seeds=[0], epochs=1)
     assert set(calls) == {"summary", "forest", "cnn", "snn"}
     assert all(v == calls["summary"] for v in calls.values())
@@ -196,6 +197,19 @@ def test_named_subjects_and_plot(data: Path, tmp_path: Path) -> None:
     assert bad.exit_code == 1 and "no subject 'nobody'" in bad.output
 
 
+def test_train_fits_the_window_to_short_sessions_unless_one_is_asked_for(data: Path, tmp_path: Path) -> None:
+    result = runner.invoke(app, ["train", str(data), "--out", str(tmp_path / "fit"), "--epochs", "1"])
+    assert result.exit_code == 0, result.output
+    assert "window: 20 x 100 ms = 2 s, fitted to the median training session (2 s)" in result.output  # 2-s sessions
+    model = load_model(tmp_path / "fit")
+    assert (model.step_ns, model.sub_steps, model.steps_per_window) == (100_000_000, 20, 20)
+    assert model.card["training"]["window_fitted_to_median_s"] == 2.0
+    kept = runner.invoke(app, ["train", str(data), "--out", str(tmp_path / "kept"), "--epochs", "1", "--step-ms", "125"])
+    assert kept.exit_code == 0, kept.output
+    assert "window: 40 x 125 ms = 5 s\n" in kept.output
+    assert load_model(tmp_path / "kept").card["training"]["config"]["fit_window_steps"] == 0
+
+
 def test_ctrl_c_saves_the_best_model_so_far(data: Path, tmp_path: Path) -> None:
     out = tmp_path / "interrupted"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
@@ -242,24 +256,44 @@ def test_study_on_the_development_set_with_dates_held_out(tmp_path: Path) -> Non
     assert r["sessions"] == 285 and png.is_file()
 
 
-def test_a_recipe_fitted_per_fold_gets_the_folds_durations() -> None:
+def test_the_window_fits_short_sessions_and_stays_for_long_ones() -> None:
+    from etouch_tools.snn.training import fitted_window
+
+    cfg = TrainConfig(seed=4)  # 40 x 125 ms, fitted in 20 steps
+    fitted = fitted_window(cfg, [6, 8, 24])  # median 8 steps = 1.0 s
+    assert (fitted.step_ms, fitted.sub_steps, fitted.steps_per_window, fitted.seed) == (50.0, 10, 20, 4)
+    assert fitted_window(cfg, [40, 40, 39]) == cfg  # as long as the window: kept
+    assert fitted_window(dataclasses.replace(cfg, fit_window_steps=0), [8]) == dataclasses.replace(cfg, fit_window_steps=0)
+    assert fitted_window(dataclasses.replace(cfg, fit_window_steps=40), [8]).step_ms == 25.0
+
+
+def test_recipes_name_only_training_settings() -> None:
     from etouch_tools.errors import InvalidDataError
     from etouch_tools.snn.recipes import recipe_config
 
-    cfg = recipe_config("fitted-window", train_durations_s=[0.8, 1.0, 3.0], seed=4)
-    assert (cfg.step_ms, cfg.sub_steps, cfg.steps_per_window, cfg.seed) == (25.0, 5, 40, 4)  # 1.0 s / 40 steps
-    with pytest.raises(InvalidDataError, match="fitted to each fold"):
-        recipe_config("fitted-window")
-    cfg = recipe_config("delta-fitted", train_durations_s=[0.8, 1.0, 3.0])
-    assert (cfg.step_ms, cfg.sub_steps, cfg.steps_per_window) == (50.0, 10, 20)  # 1.0 s / 20 steps
-    assert (cfg.encoder, cfg.class_weighted, cfg.flip_prob, cfg.max_shift_taxels) == ("rate+delta", True, 0.5, 1)
+    assert recipe_config("rate").encoder == "rate" and recipe_config("default").encoder == "rate+delta"
     with pytest.raises(InvalidDataError, match="no training setting"):
         recipe_config("default", no_such_setting=1)
+    with pytest.raises(InvalidDataError, match="unknown recipe"):
+        recipe_config("no-such-recipe")
+
+
+def test_train_options_default_to_train_config() -> None:
+    """The CLI's option defaults are TrainConfig's (one set of defaults)."""
+    import inspect
+
+    from etouch_tools.cli.train import FIELD_OF, train
+
+    defaults = dataclasses.asdict(TrainConfig())
+    options = {FIELD_OF.get(n, n): p.default for n, p in inspect.signature(train).parameters.items()}
+    shared = set(options) & set(defaults)
+    assert len(shared) >= 25 and {k: options[k] for k in shared} == {k: defaults[k] for k in shared}
 
 
 def test_shipped_recipe_is_how_the_shipped_model_was_trained() -> None:
-    from etouch_tools.snn import load_model
-    from etouch_tools.snn.recipes import RECIPES
+    from etouch_tools.snn.recipes import recipe_config
 
     config = load_model().card["training"]["config"]
-    assert {k: config[k] for k in RECIPES["shipped"]} == RECIPES["shipped"]
+    recipe = dataclasses.asdict(recipe_config("shipped"))
+    assert {k: recipe[k] for k in config} == config  # every setting the card records
+    assert set(RECIPES["shipped"]) <= set(config)

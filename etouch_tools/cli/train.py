@@ -43,16 +43,17 @@ def train(
     encoder_seed: Annotated[int, typer.Option(help="Rate-coding seed stored in the model (used at inference and for validation).")] = 0,
     splice_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance a training window is cut across two same-class sessions (touch already under way).")] = 0.0,
     pressure_knee_kpa: Annotated[float, typer.Option(min=0.0, help="0: linear pressure normalisation; > 0: log1p(p / knee) compression.")] = 0.0,
-    flip_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance per training window and axis to mirror the skin (pads permuted with the grid).")] = 0.0,
-    max_shift_taxels: Annotated[int, typer.Option(min=0, max=6, help="Training windows' pressure image moved by up to this many taxels per axis.")] = 0,
+    flip_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance per training window and axis to mirror the skin (pads permuted with the grid).")] = 0.5,
+    max_shift_taxels: Annotated[int, typer.Option(min=0, max=6, help="Training windows' pressure image moved by up to this many taxels per axis.")] = 1,
     zoom_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance per training window to show it as a bigger skin of the same pitch resampled onto 12x12 (smaller footprints).")] = 0.0,
     val_pressure_only_weight: Annotated[float, typer.Option(min=0.0, max=1.0, help="Share of the validation score (model selection) measured with temperature and electrostatic silenced.")] = 0.0,
     warmth_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance per training window that a patch of pads is still warm (cooling) from an earlier touch.")] = 0.0,
     touch_crop_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance a training window is one touch of its session, onset-aligned and padded like a short capture.")] = 0.0,
     uncalibrated_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance a training window's pressure is scaled as a recording in uncalibrated units is (running peak -> a typical peak).")] = 0.0,
-    encoder: Annotated[str, typer.Option(help="Input encoding: rate (192 inputs, the paper's) or rate+delta (plus ON/OFF events of pressure changes, 480 inputs).")] = "rate",
+    encoder: Annotated[str, typer.Option(help="Input encoding: rate (192 inputs, the paper's) or rate+delta (plus ON/OFF events of pressure changes, 480 inputs).")] = "rate+delta",
     delta_threshold: Annotated[float, typer.Option(min=0.0, max=1.0, help="rate+delta: a change of normalised pressure per step that fires an ON or OFF event.")] = 0.05,
-    class_weighted: Annotated[bool, typer.Option(help="Weight the loss so that every class counts alike (for unbalanced classes).")] = False,
+    class_weighted: Annotated[bool, typer.Option(help="Weight the loss so that every class counts alike (balanced accuracy, for unbalanced classes).")] = True,
+    fit_window_steps: Annotated[int, typer.Option(min=0, help="When the median training session is shorter than the window, the window spans it in this many steps (short captures are not padded with seconds of rest); 0 keeps --step-ms x --steps-per-window. Giving either of those implies 0.")] = 20,
 ) -> None:
     """Train the LIF network (192 inputs, or 480 with --encoder rate+delta; 128 hidden; N outputs) (surrogate-gradient BPTT, cross-entropy, Adam) and write the model.
 
@@ -113,6 +114,9 @@ def train(
     counts = (model.card.get("data") or {}).get("split_counts") or {}
     console.print("  sessions: " + ", ".join(f"{name} {counts.get(name, 0)}" for name in ("train", "val", "test")),
                   highlight=False)
+    fitted_to_s = tr.get("window_fitted_to_median_s")
+    console.print(f"  window: {model.steps_per_window} x {model.step_ns / 1e6:g} ms = {model.steps_per_window * model.step_ns / 1e9:g} s"
+                  + (f", fitted to the median training session ({fitted_to_s:g} s)" if fitted_to_s else ""), highlight=False)
     for note in model_notes(model) + training_notes(model.card):
         warn(note)
     ev = report["evaluation"]
@@ -158,10 +162,17 @@ def _config(ctx: typer.Context, preset: str | None, recipe_config, TrainConfig):
         key = FIELD_OF.get(name, name)
         if key not in known:
             continue
-        source = ctx.get_parameter_source(name)  # typer ships its own click: compare by name
-        if preset is None or getattr(source, "name", "") in ("COMMANDLINE", "ENVIRONMENT", "PROMPT"):
+        if preset is None or _typed(ctx, name):
             given[key] = value
+    if (_typed(ctx, "step_ms") or _typed(ctx, "steps_per_window")) and not _typed(ctx, "fit_window_steps"):
+        given["fit_window_steps"] = 0  # a window asked for is the window used
     return recipe_config(preset or "default", **given)
+
+
+def _typed(ctx: typer.Context, name: str) -> bool:
+    """The option was given (command line or environment), not left at its default."""
+    source = ctx.get_parameter_source(name)  # typer ships its own click: compare by name
+    return getattr(source, "name", "") in ("COMMANDLINE", "ENVIRONMENT", "PROMPT")
 
 
 def _plot(report: dict, ev: dict, path: Path, model_id: str) -> None:

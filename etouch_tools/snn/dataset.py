@@ -171,6 +171,15 @@ def _load_item(path: Path, *, step_ns: int, sub_steps: int, peak_kpa: float) -> 
     return Item(str(path), path, "", "", {}, raw, prep.has_temperature, prep.has_electrostatic, tuple(prep.notes), label_map)
 
 
+def index_map(ds: Dataset, other: Dataset) -> np.ndarray:
+    """Index in `other` (the same sessions loaded at another step) of each session of `ds`."""
+    where = {it.file: k for k, it in enumerate(other.items)}
+    missing = [it.file for it in ds.items if it.file not in where]
+    if missing:
+        raise InvalidDataError(f"{ds.root}: {missing[0]} is unusable at another step (shorter than one step?)")
+    return np.array([where[it.file] for it in ds.items])
+
+
 def assign_splits(ds: Dataset, *, mode: str, seed: int, val_subjects: tuple[str, ...] = (),
                   test_subjects: tuple[str, ...] = ()) -> dict[str, list[int]]:
     """Indices per split. mode: manifest (the manifest's split column, else stratified),

@@ -6,8 +6,8 @@ Deterministic for a seed (one torch thread, numpy generators for augmentation an
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +20,7 @@ from etouch_tools.errors import InvalidDataError, ModelError
 from etouch_tools.snn import lif, metrics
 from etouch_tools.snn.augment import residual_warmth, spatial
 from etouch_tools.errors import EtouchError  # noqa: I001 (own line: keeps this import apart from others' edits)
-from etouch_tools.snn.dataset import SPLIT_NAMES, Dataset, assign_splits, load_dataset
+from etouch_tools.snn.dataset import SPLIT_NAMES, Dataset, assign_splits, index_map, load_dataset
 from etouch_tools.snn.encode import check_encoder, encode, encoder_card, n_inputs
 from etouch_tools.snn.features import ELECTROSTATIC, PRESSURE, TEMPERATURE, Normalisation, windows_from_steps
 from etouch_tools.snn.model import SNNModel, load_model, save_model
@@ -49,20 +49,33 @@ class TrainConfig:
     pressure_scale_quantile: float = 0.99  # pressure 1.0 = this quantile of the steps' peak taxel pressure
     val_encodings: int = 3  # validation scores average this many rate-coding draws (less selection noise)
     pressure_knee_kpa: float = 0.0  # 0: linear pressure; > 0: log1p(p / knee) compression (was worse on synth data)
-    flip_prob: float = 0.0  # chance per window and axis to mirror the skin (pads permuted with the grid)
-    max_shift_taxels: int = 0  # pressure image moved by up to this many taxels per axis (augmentation)
+    flip_prob: float = 0.5  # chance per window and axis to mirror the skin (pads permuted with the grid)
+    max_shift_taxels: int = 1  # pressure image moved by up to this many taxels per axis (augmentation)
     zoom_prob: float = 0.0  # chance per window to show it as a bigger skin (up to 2.5x per axis) resampled to 12x12
     val_pressure_only_weight: float = 0.0  # model selection: this share of the validation score on pressure only
     warmth_prob: float = 0.0  # chance per training window that pads are still warm from an earlier touch
     warmth_max_c: float = 3.0  # up to this warm (a hug leaves about 3 degC on the synthetic skin)
     warmth_cool_tau_s: float = 1 / 0.06  # cooling time constant of a pad (the synthetic skin's)
-    encoder: str = "rate"  # rate | rate+delta (ON/OFF events of pressure changes besides the rate code)
+    encoder: str = "rate+delta"  # rate | rate+delta (ON/OFF events of pressure changes besides the rate code)
     delta_threshold: float = 0.05  # rate+delta: a change of normalised pressure that fires ON or OFF
-    class_weighted: bool = False  # cross-entropy weighted so that every class counts alike (balanced accuracy)
+    class_weighted: bool = True  # cross-entropy weighted so that every class counts alike (balanced accuracy)
+    fit_window_steps: int = 20  # > 0: sessions shorter than the window get a window spanning the median training session in this many steps
 
     @property
     def step_ns(self) -> int:
         return int(round(self.step_ms * 1e6))
+
+
+def fitted_window(cfg: TrainConfig, train_steps: Sequence[int]) -> TrainConfig:
+    """cfg with the window fitted to the training sessions (their lengths in cfg's steps; labels
+    unused): when the median session is shorter than the window, the window spans it in
+    cfg.fit_window_steps steps of a multiple of 5 ms (5-ms sub-steps), so that short captures are
+    not padded with seconds of rest. Unchanged when fit_window_steps is 0 or sessions are as long."""
+    median_steps = float(np.median(train_steps)) if len(train_steps) else 0.0
+    if cfg.fit_window_steps <= 0 or not 0 < median_steps < cfg.steps_per_window:
+        return cfg
+    step_ms = max(5.0, 5.0 * round(median_steps * cfg.step_ms / cfg.fit_window_steps / 5.0))
+    return replace(cfg, step_ms=step_ms, sub_steps=int(step_ms // 5), steps_per_window=cfg.fit_window_steps)
 
 
 class StopRequest:
@@ -222,6 +235,15 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
         split = assign_splits(ds, mode="subject", seed=cfg.seed, val_subjects=val_subjects, test_subjects=test_subjects)
     if not split["train"] or not split["val"]:
         raise InvalidDataError(f"{data_dir}: the split leaves no training or no validation sessions")
+    fitted_to_s = None  # the median training session the window was fitted to
+    if base is None:  # fine-tuning keeps the model's window
+        lengths = [len(ds.items[i].raw) for i in split["train"]]
+        fitted = fitted_window(cfg, lengths)
+        if fitted != cfg:
+            fitted_to_s = round(float(np.median(lengths)) * cfg.step_ms / 1000, 3)
+            other = load_dataset(data_dir, step_ns=fitted.step_ns, sub_steps=fitted.sub_steps, progress=on_load)
+            remap = index_map(ds, other)
+            ds, cfg, split = other, fitted, {part: [int(remap[i]) for i in idx] for part, idx in split.items()}
     subjects = {s: sorted({ds.items[i].subject for i in split[s]}) for s in SPLIT_NAMES}
     if on_split:
         on_split(subjects, {s: len(split[s]) for s in SPLIT_NAMES})
@@ -323,7 +345,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
         "config": asdict(cfg), "optimizer": "Adam", "loss": "cross-entropy on output spike counts"
         + (", classes weighted alike over the training windows" if cfg.class_weighted else ""),
         "epochs_run": len(history), "best_epoch": best["epoch"], "best_val_acc": best["val_acc"], "history": history,
-        "interrupted_epoch": interrupted,
+        "interrupted_epoch": interrupted, "window_fitted_to_median_s": fitted_to_s,
         "seconds": round(time.perf_counter() - t_start, 2),
         "median_epoch_s": float(np.median(epoch_s)), "init_model": None if base is None else base.model_id,
         "command": command,

@@ -15,7 +15,7 @@ import numpy as np
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.snn import metrics
-from etouch_tools.snn.dataset import Dataset, load_dataset
+from etouch_tools.snn.dataset import Dataset, index_map, load_dataset
 from etouch_tools.snn.recipes import DESCRIPTIONS, RECIPES, recipe_config
 from etouch_tools.snn.training import TrainConfig, make_windows, session_predictions
 from etouch_tools.study import references
@@ -51,23 +51,18 @@ def run_study(data_dir: Path | str, *, column: str = "subject", recipes: list[st
                                    lambda fold, seed, fn=fn: fn(ds, fold, seed=seed, cfg=base_cfg), names=ds.class_names))
     loaded: dict[tuple[int, int], tuple[Dataset, np.ndarray]] = {(base_cfg.step_ns, base_cfg.sub_steps): (ds, np.arange(len(ds.items)))}
 
-    def at_step(cfg: TrainConfig) -> tuple[Dataset, np.ndarray]:
-        """The data at the recipe's step (loaded once per step) and where each session landed in it."""
-        key = (cfg.step_ns, cfg.sub_steps)
-        if key not in loaded:
-            other = load_dataset(data_dir, step_ns=cfg.step_ns, sub_steps=cfg.sub_steps)
-            loaded[key] = (other, _index_map(ds, other))
-        return loaded[key]
+    def at_step(step_ns: int, sub_steps: int) -> tuple[Dataset, np.ndarray]:
+        """The data at a model's step (loaded once per step) and where each session landed in it."""
+        if (step_ns, sub_steps) not in loaded:
+            other = load_dataset(data_dir, step_ns=step_ns, sub_steps=sub_steps)
+            loaded[step_ns, sub_steps] = (other, index_map(ds, other))
+        return loaded[step_ns, sub_steps]
 
-    step_s = base_cfg.step_ns / 1e9
     for name in recipes:
         extra = {"epochs": epochs} if epochs else {}
 
         def fit(fold: Fold, seed: int, name: str = name, extra: dict = extra) -> np.ndarray:
-            durations = [len(ds.items[i].raw) * step_s for i in fold.fit]  # labels unused
-            cfg = recipe_config(name, train_durations_s=durations, seed=seed, encoder_seed=seed, **extra)
-            rds, remap = at_step(cfg)
-            return _snn_fold(rds, _mapped(fold, remap), cfg)
+            return _snn_fold(ds, fold, recipe_config(name, seed=seed, encoder_seed=seed, **extra), at_step)
         methods.append(_run_method(f"SNN {name}", "recipe", DESCRIPTIONS.get(name, name), seeds, folds, y,
                                    bootstrap_seed, say, fit, names=ds.class_names, recipe=name))
     return {
@@ -124,24 +119,17 @@ def _scored(seed: int, y: np.ndarray, pred: np.ndarray, folds: list[Fold], boots
             "folds": [{"held_out": f.held_out, **one(list(f.test))} for f in folds]}
 
 
-def _index_map(ds: Dataset, other: Dataset) -> np.ndarray:
-    """Index in `other` of each session of `ds` (a recipe with another step loads the data again)."""
-    where = {it.file: k for k, it in enumerate(other.items)}
-    missing = [it.file for it in ds.items if it.file not in where]
-    if missing:
-        raise InvalidDataError(f"{ds.root}: {missing[0]} is unusable at another recipe's step (shorter than one step?)")
-    return np.array([where[it.file] for it in ds.items])
-
-
 def _mapped(fold: Fold, remap: np.ndarray) -> Fold:
     def m(idx: tuple[int, ...]) -> tuple[int, ...]:
         return tuple(int(remap[i]) for i in idx)
     return Fold(fold.held_out, m(fold.train), m(fold.val), m(fold.test))
 
 
-def _snn_fold(ds: Dataset, fold: Fold, cfg: TrainConfig) -> np.ndarray:
+def _snn_fold(ds: Dataset, fold: Fold, cfg: TrainConfig,
+              at_step: Callable[[int, int], tuple[Dataset, np.ndarray]]) -> np.ndarray:
     """Train a recipe on the fold, as `train` would for a user: a manifest whose split column is
-    the fold's parts, every session in the dataset's order; classes of the test sessions."""
+    the fold's parts, every session in the dataset's order; classes of the test sessions, read at
+    the step the model chose (train may fit the window to the fold's training sessions)."""
     from etouch_tools.snn.training import train
 
     part = {**{i: "train" for i in fold.train}, **{i: "val" for i in fold.val}, **{i: "test" for i in fold.test}}
@@ -154,8 +142,10 @@ def _snn_fold(ds: Dataset, fold: Fold, cfg: TrainConfig) -> np.ndarray:
                 writer.writerow([str(it.path.resolve()), it.label, it.subject, part.get(i, "none")])
         # The fold decides the parts, whatever split the recipe names.
         model, report = train(root, dataclasses.replace(cfg, split="manifest"), out_dir=root / "model")
+    mds, remap = at_step(model.step_ns, model.sub_steps)
+    fold = _mapped(fold, remap)
     if {k: sorted(v) for k, v in report["split"].items()} != {k: sorted(v) for k, v in fold.splits().items()} \
             or tuple(model.class_names) != tuple(ds.class_names):
         raise InvalidDataError(f"{ds.root}: train read the fold's manifest differently (a session unusable at this step?)")
-    w = make_windows(ds, list(fold.test), model.normalisation, model.steps_per_window, modalities=model.modalities)
+    w = make_windows(mds, list(fold.test), model.normalisation, model.steps_per_window, modalities=model.modalities)
     return session_predictions(model, w, len(fold.test), seed=cfg.encoder_seed).argmax(1)
