@@ -14,6 +14,7 @@ from etouch_tools import wellknown as wk
 from etouch_tools.snn.metrics import CI_PERCENT
 
 CHANCE = 1.0 / len(wk.EMOTIONS)
+FULL_SCALE, PER_RECORDING = "full scale", "per recording"  # the two imports' pressure scales
 
 
 def replace_section(page: Path, name: str, body: str) -> None:
@@ -69,13 +70,25 @@ def _verdict_vs_chance(r: dict) -> str:
     return f"not distinguishable from chance (the {CI_PERCENT:g} % interval {lo:.3f}-{hi:.3f} contains {CHANCE:.2f})"
 
 
-def _median_rows(study: dict) -> list[dict]:
-    """One row per study method: its median-seed run, named for the page."""
+def _median_rows(study: dict, how: str) -> list[dict]:
+    """One row per study method: its median-seed run, named for the page; `how` the import's scale."""
     rows = []
     for m in study["methods"]:
         run = m["runs"][m["median_run"]]
         label = f"{m['name']}: {m['description']}" if m["kind"] == "recipe" else m["description"]
-        rows.append({"name": label, "kind": m["kind"], "method": m, "run": run, **run["pooled"], "pred": run["pred"]})
+        short = m["name"] if how == FULL_SCALE else f"{m['name']}, per recording"
+        rows.append({"name": label, "short": short, "how": how, "kind": m["kind"], "method": m, "run": run,
+                     **run["pooled"], "pred": run["pred"]})
+    return rows
+
+
+def _grouped(results: dict) -> list[dict]:
+    """The rows of both studies (the second, when run, on the import normalised per recording)."""
+    rows = _median_rows(results["study"], FULL_SCALE)
+    other = results.get("study_per_recording")
+    if other:
+        assert [f["held_out"] for f in other["folds"]] == [f["held_out"] for f in results["study"]["folds"]]
+        rows += _median_rows(other, PER_RECORDING)
     return rows
 
 
@@ -105,7 +118,10 @@ def _data_paragraphs(results: dict) -> list[str]:
         "sessions only) applied as is, through `classify`. Dates held out = `etouch-tools study --cv subject` "
         f"(leave-one-date-out: every method is fitted on the same {len(dates) - 1} dates and scores the remaining one; "
         f"the {len(dates)} held-out predictions are pooled); the networks stop early on a stratified 15 % of the "
-        "training dates, the feature models are fitted on all of them. Training seeds "
+        "training dates, the feature models are fitted on all of them. They run on both imports: with the counts' "
+        "full scale given (255 counts = 200 kPa: every capture's pressure on one scale, the same for all) and as "
+        "`import` writes the captures by default, without a full scale, so that the preprocessor normalises each "
+        "recording by its running peak (fewer recipes). Training seeds "
         f"{', '.join(map(str, study['seeds']))}; each row is the run with the median pooled score. The summary-feature "
         "baseline is the package's (`etouch_tools.snn.metrics`, the one `evaluate` and `train` print): a class-weighted "
         "logistic regression on 12 numbers per capture. Zero-shot it is fitted on synthetic sessions "
@@ -120,7 +136,7 @@ def render(results: dict) -> str:
     zero = results["zero_shot"]
     primary = next(r for r in zero if r["name"].startswith("shipped model"))  # as `import` writes the data
     study = results["study"]
-    grouped = _median_rows(study)
+    grouped = _grouped(results)
     trained = [r for r in grouped if r["kind"] == "recipe"]
     refs = [r for r in grouped if r["kind"] == "reference"]
     out = _data_paragraphs(results)
@@ -130,9 +146,9 @@ def render(results: dict) -> str:
         out.append(f"| zero-shot | {r['name']} | {bold}{_fmt(r)}{bold} | {r['accuracy']:.2f} | {CHANCE:.2f} |")
     for r in grouped:
         bold = "**" if r in trained else ""
-        out.append(f"| dates held out | {r['name']} | {bold}{_fmt(r)}{bold} | {r['accuracy']:.2f} | {CHANCE:.2f} |")
+        out.append(f"| dates held out, {r['how']} | {r['name']} | {bold}{_fmt(r)}{bold} | {r['accuracy']:.2f} | {CHANCE:.2f} |")
     out += ["", "Per held-out date (balanced accuracy over that date's captures; some dates lack some classes):", "",
-            "| held-out date | captures | " + " | ".join(r["method"]["name"] for r in grouped) + " |",
+            "| held-out date | captures | " + " | ".join(r["short"] for r in grouped) + " |",
             "|---|---|" + "---|" * len(grouped)]
     for k, fold in enumerate(study["folds"]):
         cells = [f"{r['run']['folds'][k]['balanced_accuracy']:.2f}" for r in grouped]
@@ -143,12 +159,12 @@ def render(results: dict) -> str:
                 "|---|" + "---|" * (len(study["seeds"]) + 1)]
         for r in grouped:
             values = [run["pooled"]["balanced_accuracy"] for run in r["method"]["runs"]]
-            out.append(f"| {r['method']['name']} | " + " | ".join(f"{v:.2f}" for v in values) + f" | {np.median(values):.2f} |")
+            out.append(f"| {r['short']} | " + " | ".join(f"{v:.2f}" for v in values) + f" | {np.median(values):.2f} |")
     out += ["", f"Confusion matrix, zero-shot, {primary['name']} (rows: true class after mapping; columns: predicted):", ""]
     out += _confusion_table(primary["confusion"])
     if trained:
         best = max(trained, key=lambda r: r["balanced_accuracy"])
-        out += ["", f"Confusion matrix, dates held out, {best['name']}:", ""] + _confusion_table(best["confusion"])
+        out += ["", f"Confusion matrix, dates held out, {best['how']}, {best['name']}:", ""] + _confusion_table(best["confusion"])
     out += ["", f"What the shipped model calls each source gesture (zero-shot, {primary['name']}; share of that gesture's captures):", ""]
     out += _by_gesture(captures, primary["pred"])
     out += _gap_paragraphs(results, primary)
@@ -157,7 +173,7 @@ def render(results: dict) -> str:
             "Regenerate: `python scripts/real_touch_report.py` (reads `../shared/data/real-dev/`, prints "
             "'skipped' and changes nothing when it is absent; `--json FILE` keeps every prediction, `--from-json FILE` "
             "re-renders a saved run). The dates-held-out rows alone: `etouch-tools study IMPORTED --cv subject "
-            f"--recipe {','.join(r['method']['recipe'] for r in trained)} --seeds {','.join(map(str, study['seeds']))}`."]
+            f"--recipe {','.join(r['method']['recipe'] for r in trained if r['how'] == FULL_SCALE)} --seeds {','.join(map(str, study['seeds']))}`."]
     assert all(len(r["pred"]) == len(y) for r in grouped)
     return "\n".join(out)
 
@@ -204,14 +220,14 @@ def _targets(zero: list[dict], trained: list[dict], refs: list[dict]) -> str:
         f"{_verdict_vs_chance(r)}" for r in models) + ". "
     if refs:
         best = max(refs, key=lambda r: r["method"]["median_balanced_accuracy"])
-        line += (f"With dates held out the best reference is the {best['method']['description']} "
-                 f"(median {best['method']['median_balanced_accuracy']:.2f}). ")
+        line += (f"With dates held out the best reference, over both imports, is the {best['method']['description']} "
+                 f"({best['how']}, median {best['method']['median_balanced_accuracy']:.2f}). ")
         for r in trained:
             m = r["method"]
             diff = m["median_balanced_accuracy"] - best["method"]["median_balanced_accuracy"]
             points = round(abs(diff) * 100)
             where = "level with it" if points == 0 else f"{points} points {'above' if diff > 0 else 'below'} it"
-            line += (f"{m['name']} scores a median {m['median_balanced_accuracy']:.2f}, {where}"
+            line += (f"{r['short']} scores a median {m['median_balanced_accuracy']:.2f}, {where}"
                      + (" (the median runs' intervals overlap)" if _overlap(r, best) else " (the intervals do not overlap)") + ". ")
     return line.strip()
 

@@ -51,6 +51,7 @@ DEFAULT_DATA = REPO.parent / "shared" / "data" / "real-dev" / "mdethmers"
 DEFAULT_PAGE = REPO / "docs" / "real-touch.md"
 SECTION = "realtouch"
 RECIPES = ("default", "paper", "shipped", "5s-window", "rate")
+PER_RECORDING_RECIPES = ("default", "shipped")  # also studied on the import without a full scale
 
 
 # -- the page ------------------------------------------------------------------------------------
@@ -120,14 +121,16 @@ def measure(args: argparse.Namespace, work: Path) -> dict:
         results["generator_check"] = generator_check(model, variants["per-recording"][1], per_class=args.synthetic_per_class,
                                                      seed=args.seed, grid=grid, rate_hz=facts["rate_hz"], cut_s=median_s)
 
-    # 2. dates held out: the study harness on the full-scale import, recipes and references on
-    #    the same folds.
+    # 2. dates held out: the study harness on each import (the pressure scale changes what the
+    #    networks and the references see), recipes and references on the same folds.
     seeds = [args.seed + k for k in range(args.train_seeds)]
-    results["study"] = run_study(work / "imported-full-scale", column="subject", recipes=list(args.recipes), seeds=seeds,
+    for key, recipes in (("study", list(args.recipes)), ("study_per_recording", [r for r in args.recipes if r in PER_RECORDING_RECIPES])):
+        variant = "full-scale" if key == "study" else "per-recording"
+        results[key] = run_study(work / f"imported-{variant}", column="subject", recipes=recipes, seeds=seeds,
                                  epochs=args.epochs or None, bootstrap_seed=args.seed,
                                  progress=lambda line: print(line, file=sys.stderr))
-    if results["study"]["files"] != [s.file for s in sessions]:
-        raise SystemExit("the study read the captures in another order than the import wrote them")
+        if results[key]["files"] != [s.file for s in sessions]:
+            raise SystemExit("the study read the captures in another order than the import wrote them")
     results["elapsed_s"] = time.monotonic() - started
     return results
 

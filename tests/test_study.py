@@ -254,6 +254,12 @@ def test_study_on_the_development_set_with_dates_held_out(tmp_path: Path) -> Non
     r = json.loads(out.read_text())
     assert [f["held_out"] for f in r["folds"]] == ["20250521", "20250527", "20250528", "20250603"]
     assert r["sessions"] == 285 and png.is_file()
+    raw = tmp_path / "real-dev-raw"  # as `import` writes it by default: normalised per recording
+    assert runner.invoke(app, ["import", str(REAL_DEV), "-o", str(raw)]).exit_code == 0
+    result = runner.invoke(app, ["study", str(raw), "--cv", "subject", "--recipe", "default,shipped", "--refs", "summary",
+                                 "--seeds", "0", "--epochs", "1"])
+    assert result.exit_code == 0, result.output
+    assert "SNN default" in result.output and "SNN shipped" in result.output
 
 
 def test_the_window_fits_short_sessions_and_stays_for_long_ones() -> None:
