@@ -124,8 +124,9 @@ def measure(args: argparse.Namespace, work: Path) -> dict:
     # 2. dates held out: the study harness on each import (the pressure scale changes what the
     #    networks and the references see), recipes and references on the same folds.
     seeds = [args.seed + k for k in range(args.train_seeds)]
-    for key, recipes in (("study", list(args.recipes)), ("study_per_recording", [r for r in args.recipes if r in PER_RECORDING_RECIPES])):
-        variant = "full-scale" if key == "study" else "per-recording"
+    per_recording = [r for r in args.recipes if r in PER_RECORDING_RECIPES]
+    for key, variant, recipes in (("study", "full-scale", list(args.recipes)),
+                                  ("study_per_recording", "per-recording", per_recording)):
         results[key] = run_study(work / f"imported-{variant}", column="subject", recipes=recipes, seeds=seeds,
                                  epochs=args.epochs or None, bootstrap_seed=args.seed,
                                  progress=lambda line: print(line, file=sys.stderr))
