@@ -139,6 +139,9 @@ def test_ctrl_c_stops_the_dataset_cleanly(tmp_path):
     proc = subprocess.Popen(
         [sys.executable, "-m", "etouch_tools", "synth", "dataset", str(tmp_path / "d"), "--per-class", "300", "--jobs", "2"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        # Ctrl-C reaches a terminal's foreground job; a runner started in the background passes
+        # SIGINT on ignored, and Python would keep it ignored: restore the default.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.monotonic() + 60
     while not list((tmp_path / "d" / "sessions").glob("*.mcap")) and time.monotonic() < deadline:
