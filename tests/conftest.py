@@ -1,7 +1,14 @@
-"""Shared fixtures: small session files made with the real writer."""
+"""Shared fixtures: small session files made with the real writer, and the shared data.
+
+Tests that read `../shared/data` (real touch, foreign files) say so with
+`@pytest.mark.shared_data("real-dev/mdethmers")` (or call `shared_data_path(...)` in a fixture):
+in a clone without it they skip, naming what is missing; with `ETOUCH_REQUIRE_SHARED_DATA=1`
+(as `.ci/run` sets) they fail instead, so CI always runs them.
+"""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +19,32 @@ from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
 from etouch_tools.session.writer import SessionWriter, session_metadata
 
 START_NS = 1_765_000_000_000_000_000
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = Path(os.environ.get("ETOUCH_SHARED_DATA") or REPO.parent / "shared" / "data").resolve()
+REQUIRE_SHARED_DATA = os.environ.get("ETOUCH_REQUIRE_SHARED_DATA", "") not in ("", "0")
+
+
+def shared_data_path(*parts: str) -> Path:
+    """A path under the shared data; skips the calling test when it is absent (fails when required)."""
+    path = SHARED_DATA.joinpath(*parts)
+    if not path.exists():
+        why = f"needs {path} (the shared data beside the checkout), which is not here"
+        if REQUIRE_SHARED_DATA:
+            pytest.fail(f"{why}; ETOUCH_REQUIRE_SHARED_DATA is set")
+        pytest.skip(why)
+    return path
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "shared_data(*subpaths): needs these paths under ../shared/data")
+
+
+@pytest.hookimpl(tryfirst=True)  # before skip marks: an empty parameter set fails too when required
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    for marker in item.iter_markers("shared_data"):
+        for sub in marker.args:
+            shared_data_path(*Path(sub).parts)
 
 
 def make_block(n: int, *, layout: SkinLayout | None = None, seed: int = 0, start_ns: int = START_NS) -> FrameBlock:

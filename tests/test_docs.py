@@ -3,7 +3,9 @@
 The convention (README.md and every `docs/*.md`): a ```bash (or ```python) block is preceded, on
 the line right before its opening fence, by one of
 
-- `<!-- docs: run -->`: the block is run here, bash blocks with bash and python blocks with this
+- `<!-- docs: run -->` (or `<!-- docs: run; needs ../shared/data/SUBPATH -->` for a block that reads
+  the shared data: the page's blocks skip where it is absent, and fail under
+  `ETOUCH_REQUIRE_SHARED_DATA=1`, as CI runs): the block is run here, bash blocks with bash and python blocks with this
   venv's python, all `run` blocks of one page in order in one fresh temporary directory, with
   `etouch-tools` on PATH and the env vars `SHARED_DATA` (the absolute path of `shared/data`) and
   `REPO` (the repo root); each must exit 0;
@@ -32,12 +34,14 @@ import typer
 
 from etouch_tools.cli import app
 
+from conftest import REQUIRE_SHARED_DATA, SHARED_DATA
+
 REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = (REPO.parent / "shared" / "data").resolve()
 PAGES = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
 SHELL = {"bash", "sh", "shell", "console"}
 PYTHON = {"python", "py"}
 RUN = "<!-- docs: run -->"
+RUN_NEEDING = re.compile(r"<!-- docs: run; needs \.\./shared/data/(\S+) -->")
 COVERED = re.compile(r"<!-- docs: covered-by (\S+?)::(\S+) -->")
 BLOCK_TIMEOUT_S = 180
 
@@ -49,6 +53,16 @@ class Block:
     lang: str
     marker: str  # the line right before the opening fence, stripped
     body: str
+
+    @property
+    def runs(self) -> bool:
+        return self.marker == RUN or RUN_NEEDING.fullmatch(self.marker) is not None
+
+    @property
+    def needs(self) -> str | None:
+        """The shared-data subpath the block reads, if any."""
+        found = RUN_NEEDING.fullmatch(self.marker)
+        return found.group(1) if found else None
 
     @property
     def where(self) -> str:
@@ -74,7 +88,7 @@ def parse_blocks(page: Path) -> list[Block]:
 ALL_BLOCKS = [b for page in PAGES for b in parse_blocks(page)]
 COMMAND_BLOCKS = [b for b in ALL_BLOCKS if b.lang in SHELL | PYTHON]
 COVERED_BLOCKS = [b for b in COMMAND_BLOCKS if COVERED.fullmatch(b.marker)]
-RUN_PAGES = sorted({b.page for b in COMMAND_BLOCKS if b.marker == RUN})
+RUN_PAGES = sorted({b.page for b in COMMAND_BLOCKS if b.runs})
 
 
 # -- what a shell block invokes ------------------------------------------------------------------
@@ -140,7 +154,7 @@ def _etouch_invocations(body: str) -> list[tuple[list[str], object, list[str]]]:
 
 
 def test_every_command_block_is_marked() -> None:
-    unmarked = [b.where for b in COMMAND_BLOCKS if b.marker != RUN and not COVERED.fullmatch(b.marker)]
+    unmarked = [b.where for b in COMMAND_BLOCKS if not b.runs and not COVERED.fullmatch(b.marker)]
     assert not unmarked, (
         f"command blocks without `{RUN}` or `<!-- docs: covered-by tests/FILE.py::TEST -->` "
         f"on the line before the fence: {', '.join(unmarked)}"
@@ -229,7 +243,13 @@ def test_run_blocks_of_a_page_succeed_in_order(page: Path, tmp_path: Path) -> No
     work.mkdir()
     scripts.mkdir()
     env = _env()
-    for n, block in enumerate(b for b in COMMAND_BLOCKS if b.page == page and b.marker == RUN):
+    skipped = []
+    for n, block in enumerate(b for b in COMMAND_BLOCKS if b.page == page and b.runs):
+        if block.needs and not (SHARED_DATA / block.needs).exists():
+            if REQUIRE_SHARED_DATA:
+                pytest.fail(f"{block.where} needs {SHARED_DATA / block.needs}; ETOUCH_REQUIRE_SHARED_DATA is set")
+            skipped.append(block.where)  # the page's other blocks still run (they must not need its output)
+            continue
         if block.lang in SHELL:
             script = scripts / f"block{n}.sh"
             script.write_text("set -euo pipefail\n" + block.body, encoding="utf-8")
@@ -243,6 +263,8 @@ def test_run_blocks_of_a_page_succeed_in_order(page: Path, tmp_path: Path) -> No
             f"{block.where} exited {done.returncode}\n--- block\n{block.body}--- stdout\n{done.stdout[-3000:]}"
             f"--- stderr\n{done.stderr[-3000:]}"
         )
+    if skipped:
+        pytest.skip(f"the other blocks passed; {', '.join(skipped)} need {SHARED_DATA}, which is not here")
 
 
 def test_quick_start_is_what_ci_runs(tmp_path: Path) -> None:

@@ -14,12 +14,14 @@ from etouch_tools.cli import app
 from etouch_tools.session.reader import SessionReader
 from etouch_tools import wellknown as wk
 
-FOREIGN = Path(__file__).resolve().parents[2] / "shared" / "data" / "foreign-files"
+from conftest import SHARED_DATA
+
+FOREIGN = SHARED_DATA / "foreign-files"
 CDR_TEST_MCAP = FOREIGN / "rosbag2/rosbag2_tests/resources/mcap/cdr_test/cdr_test_0.mcap"
 CDR_TEST_DB3 = FOREIGN / "rosbag2/rosbag2_tests/resources/sqlite3/cdr_test"
 ROS1_BAG = FOREIGN / "ros1/example-lz4.bag"
 runner = CliRunner()
-needs_foreign = pytest.mark.skipif(not FOREIGN.is_dir(), reason="shared foreign files not present")
+needs_foreign = pytest.mark.shared_data("foreign-files")
 
 
 def run(*args: str):

@@ -18,11 +18,13 @@ from etouch_tools.cli import app
 from etouch_tools.recover import recover
 from etouch_tools.session.reader import SessionReader
 
-FOREIGN = Path(__file__).resolve().parents[2] / "shared" / "data" / "foreign-files"
+from conftest import SHARED_DATA
+
+FOREIGN = SHARED_DATA / "foreign-files"
 CONFORMANCE = sorted((FOREIGN / "mcap-conformance").glob("*/*.mcap"))
 ROSBAG2 = sorted((FOREIGN / "rosbag2").rglob("*.mcap"))
 ALL = CONFORMANCE + ROSBAG2
-pytestmark = pytest.mark.skipif(not CONFORMANCE, reason="foreign files not available")
+pytestmark = pytest.mark.shared_data("foreign-files/mcap-conformance", "foreign-files/rosbag2")
 
 
 def _id(path: Path) -> str:

@@ -19,7 +19,9 @@ from etouch_tools.ingest import import_dataset, read_manifest
 from etouch_tools.session.reader import SessionReader
 
 runner = CliRunner()
-REAL_DEV = Path(__file__).resolve().parents[2] / "shared" / "data" / "real-dev" / "mdethmers"
+from conftest import SHARED_DATA
+
+REAL_DEV = SHARED_DATA / "real-dev" / "mdethmers"
 
 
 def save_npz(path: Path, *, frames: int = 30, rows: int = 5, cols: int = 7, rate_hz: float = 10.0, seed: int = 0, **extra) -> dict:
@@ -310,7 +312,7 @@ def test_synthetic_manifest_columns_kept_in_order(tmp_path: Path) -> None:
 # -- the development set --
 
 
-@pytest.mark.skipif(not REAL_DEV.is_dir(), reason=f"development data not present at {REAL_DEV}")
+@pytest.mark.shared_data("real-dev/mdethmers")
 def test_real_dev_set_imports(tmp_path: Path) -> None:
     report = import_dataset(REAL_DEV, tmp_path / "out")
     _, source_rows = read_manifest(REAL_DEV / "manifest.csv")

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from conftest import SHARED_DATA
 from etouch_tools.cli import app
 from etouch_tools.snn import lif, load_model
 from etouch_tools.snn.dataset import load_dataset
@@ -237,11 +238,11 @@ def test_missing_extra_is_one_line(data: Path, tmp_path: Path, monkeypatch) -> N
     assert result.exit_code == 1 and "unknown recipe 'none-such'" in result.output
 
 
-REAL_DEV = REPO.parent / "shared" / "data" / "real-dev" / "mdethmers"
+REAL_DEV = SHARED_DATA / "real-dev" / "mdethmers"
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not REAL_DEV.is_dir(), reason="the development set is not at ../shared/data/real-dev/")
+@pytest.mark.shared_data("real-dev/mdethmers")
 def test_study_on_the_development_set_with_dates_held_out(tmp_path: Path) -> None:
     """The command docs/study.md shows for the development set, with one epoch and one reference."""
     imported = tmp_path / "real-dev"

@@ -16,10 +16,10 @@ from etouch_tools.synth import SkinSimulator, Subject
 from etouch_tools.synth.calibration import (
     STATS, Trial, block_stats, calib_trials, capture_trials, relative_table, synthetic_trials, touch_stats,
 )
+from conftest import SHARED_DATA as SHARED
 from etouch_tools.synth.dataset import write_scripted_session
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared" / "data"
 REAL_CALIB = SHARED / "real-calib"
 REAL_DEV = SHARED / "real-dev" / "mdethmers"
 
@@ -74,7 +74,7 @@ def test_relative_to_each_person_removes_the_persons_scale() -> None:
     assert one["stress"]["peak_pressure"] == pytest.approx(1.5) and one["comfort"]["peak_pressure"] == pytest.approx(0.5)
 
 
-@pytest.mark.skipif(not (REAL_CALIB / "icub_touch_features.csv").is_file(), reason="no ../shared/data/real-calib")
+@pytest.mark.shared_data("real-calib/icub_touch_features.csv")
 def test_real_calib_matches_its_readme() -> None:
     icub = relative_table(calib_trials(REAL_CALIB, "icub"))
     pepper = relative_table(calib_trials(REAL_CALIB, "pepper"))
@@ -96,7 +96,7 @@ def test_the_calibrated_generator_looks_like_real_touch() -> None:
     assert syn["stress"]["load_rate"] > syn["comfort"]["load_rate"]
 
 
-@pytest.mark.skipif(not (REAL_DEV / "manifest.csv").is_file(), reason="no ../shared/data/real-dev")
+@pytest.mark.shared_data("real-dev/mdethmers/manifest.csv")
 def test_development_captures_say_what_the_issue_says() -> None:
     dev = list(capture_trials(REAL_DEV))
     stress = [t.stats for t in dev if t.label == "stress"]
