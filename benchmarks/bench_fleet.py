@@ -1,13 +1,18 @@
 """Fleet benchmark: N sessions of 5 minutes through `classify` on Ray (2 workers, 1 worker) and on
-the local pool (`--jobs 2`), measured side by side in one run; then a run with a worker SIGKILLed
-mid-file, the decisions table checked against the reports, and a DuckDB query over the sessions.
+the local pool (`--jobs 1`, `--jobs 2`), measured side by side in one run; then a run with a
+worker SIGKILLed mid-file, the decisions table checked against the reports, a DuckDB query over the
+sessions, and where each engine's time goes.
 
-    nice -n 10 python benchmarks/bench_fleet.py --sessions 200        # the issue's size (~9 GB of files)
-    nice -n 10 python benchmarks/bench_fleet.py --sessions 40         # a quick run
+    nice -n 10 python benchmarks/bench_fleet.py --sessions 200 --repeats 3   # the issue's size (~9 GB of files)
+    python benchmarks/bench_fleet.py --sessions 60 --minutes 2 --repeats 2   # the per-file cost check
 
-Prints a table of wall times and ratios. Each configuration runs once per repeat (medians over
---repeats); every run includes its engine's start-up (Ray's is a few seconds), which is also
-printed on its own.
+Prints a table of wall times and ratios. Each configuration runs once per repeat, the
+configurations interleaved within a round so that load on a shared machine hits them alike
+(medians over --repeats); every run includes its engine's start-up. The last table takes one run
+apart, in this process (`fleet.local.ProcessEngine` and `fleet.ray_engine.RayEngine` on the same
+files): engine start, first file (worker start and model load), the round trip of each later
+file, and CPU seconds per file counted over every process of the run (Ray's own included); from
+these, the run size from which Ray 2 workers take at most 1.15x the time of `--jobs 2`.
 """
 
 from __future__ import annotations
@@ -37,6 +42,8 @@ from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel  # noq
 from etouch_tools.session.writer import SessionWriter, session_metadata  # noqa: E402
 from etouch_tools.synth import synthesize_session  # noqa: E402
 
+TEMP = re.compile(r"^\..+\.(\d+)(?:-[0-9a-f]+\.etouch-tmp|\.tmp)$")  # a writer's temp file: its pid
+RATIO_TARGET = 1.15  # Ray 2 workers / --jobs 2
 DAY_NS = 86_400 * 10**9
 BASE_NS = 1_796_000_000 * 10**9  # 2026-12-01
 SCRIPTS = ("stress:60,neutral:60,comfort:60,affection:60,stress:60", "comfort:100,affection:100,neutral:100",
@@ -76,8 +83,8 @@ def classify(inputs: Path, out: Path, env: dict[str, str], *extra: str, kill: bo
     killed = not kill
     while not killed and proc.poll() is None:
         for p in out.iterdir():
-            m = re.match(r"^\..+\.(\d+)\.tmp$", p.name)
-            if m:
+            m = TEMP.match(p.name)
+            if m and int(m.group(1)) != proc.pid:
                 try:
                     os.kill(int(m.group(1)), signal.SIGKILL)
                     killed = True
@@ -102,7 +109,8 @@ def main() -> None:
     token = work / "auth_token"
     token.write_text(secrets.token_hex(32))
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
-    env.update(RAY_AUTH_TOKEN_PATH=str(token), PYTHONPATH=str(REPO), RAY_USAGE_STATS_ENABLED="0")
+    env.update(RAY_AUTH_TOKEN_PATH=str(token), PYTHONPATH=str(REPO), RAY_USAGE_STATS_ENABLED="0",
+               RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")  # Ray on the loopback interface
     inputs = work / "in"
     inputs.mkdir(exist_ok=True)
     t = time.perf_counter()
@@ -110,6 +118,8 @@ def main() -> None:
     print(f"{args.sessions} sessions of {args.minutes:g} min written in {time.perf_counter() - t:.0f} s", flush=True)
     try:
         run(work, inputs, env, args)
+        os.environ.update({k: v for k, v in env.items() if k.startswith("RAY_")})
+        profile(inputs, work)
     finally:
         if args.dir is None:
             shutil.rmtree(work, ignore_errors=True)
@@ -154,7 +164,7 @@ def run(work: Path, inputs: Path, env: dict[str, str], args) -> None:
     touch_h = args.sessions * args.minutes / 60
     n = args.sessions
     print(f"\nfleet benchmark: {n} sessions x {args.minutes:g} min ({touch_h:.1f} h of touch), {os.cpu_count()} cores, "
-          f"repeats={args.repeats}, load avg {os.getloadavg()[0]:.1f}")
+          f"repeats={args.repeats} (interleaved rounds), load avg {os.getloadavg()[0]:.1f} at the end (the machine may be shared)")
     print(f"{'measure':44s} {'value':>12s} {'target':>10s}")
     rows_out = [
         ("jobs 1 wall s", f"{med['jobs1']:.1f}", ""),
@@ -166,8 +176,9 @@ def run(work: Path, inputs: Path, env: dict[str, str], args) -> None:
         ("speed-up ray 2 vs ray 1", f"{med['ray1'] / med['ray2']:.2f}x", ">= 1.8x"),
         ("speed-up ray 2 vs ray 1, start-ups taken off", f"{(med['ray1'] - startup) / max(1e-9, med['ray2'] - startup):.2f}x", ""),
         ("speed-up jobs 2 vs jobs 1 (the box's own)", f"{med['jobs1'] / med['jobs2']:.2f}x", ""),
-        ("ray 2 / jobs 2 (time ratio)", f"{med['ray2'] / med['jobs2']:.2f}", "<= 1.15"),
-        ("ray 2 / jobs 2, start-ups taken off", f"{(med['ray2'] - startup) / max(1e-9, med['jobs2'] - single):.2f}", "<= 1.15"),
+        ("ray 2 / jobs 2 (time ratio)", f"{med['ray2'] / med['jobs2']:.2f}", f"<= {RATIO_TARGET}"),
+        ("ray 2 / jobs 2, start-ups taken off", f"{(med['ray2'] - startup) / max(1e-9, med['jobs2'] - single):.2f}", f"<= {RATIO_TARGET}"),
+        ("speed-up ray 2 vs ray 1, per round (median)", f"{statistics.median(a / b for a, b in zip(times['ray1'], times['ray2'])):.2f}x", ""),
         ("outputs equal to jobs 2 (ray1, ray2)", f"{sum(digests['ray1'][k] == v for k, v in digests['jobs2'].items())}, "
                                                   f"{sum(digests['ray2'][k] == v for k, v in digests['jobs2'].items())} of {n}", f"{n} of {n}"),
         ("worker SIGKILLed mid-file", "yes" if killed else "missed", ""),
@@ -182,6 +193,84 @@ def run(work: Path, inputs: Path, env: dict[str, str], args) -> None:
     ]
     for name, value, target in rows_out:
         print(f"{name:44s} {value:>12s} {target:>10s}")
+
+
+def profile(inputs: Path, work: Path) -> None:
+    """Where the time goes, for one process pool and one Ray run of 2 workers on the same files."""
+    from etouch_tools.classify.core import ClassifyOptions
+    from etouch_tools.fleet.local import ProcessEngine
+    from etouch_tools.fleet.ray_engine import RayEngine
+    from etouch_tools.snn import load_model
+
+    files = sorted(inputs.glob("*.mcap"))
+    options = ClassifyOptions()
+    load_model(None)
+    engines = {
+        "--jobs 2": lambda: ProcessEngine(2, model_dir=None, options=options, decisions=None),
+        "ray 2 workers": lambda: RayEngine(address=None, workers=2, files=len(files), model_dir=None, options=options, decisions=None),
+    }
+    got = {name: _one_run(make, files, work / "profile") for name, make in engines.items()}
+    print(f"\nwhere the time goes ({len(files)} files, one run each, this process; load avg {os.getloadavg()[0]:.1f})")
+    print(f"{'':44s} {'--jobs 2':>12s} {'ray 2 workers':>14s}")
+    for key, label in (("start_s", "engine start (ray.init + actors; pool: spawn), s"),
+                       ("first_s", "first file result (worker start + model load), s"),
+                       ("trip_ms", "round trip per later file (wall - worker), ms"),
+                       ("worker_s", "worker time per file, s"),
+                       ("cpu_s", "CPU per file after start, every process, s"),
+                       ("wall_s", "whole run (start to last file), s")):
+        print(f"{label:44s} {got['--jobs 2'][key]:>12.3f} {got['ray 2 workers'][key]:>14.3f}")
+    pool, ray = got["--jobs 2"], got["ray 2 workers"]
+    per_pool, per_ray = (pool["wall_s"] - pool["start_s"]) / len(files), (ray["wall_s"] - ray["start_s"]) / len(files)
+    print(f"{'wall per file after start, s':44s} {per_pool:>12.3f} {per_ray:>14.3f}  (ray / pool {per_ray / per_pool:.2f})")
+    if RATIO_TARGET * per_pool > per_ray:
+        n = max(0.0, (ray["start_s"] - RATIO_TARGET * pool["start_s"]) / (RATIO_TARGET * per_pool - per_ray))
+        print(f"ray 2 / --jobs 2 <= {RATIO_TARGET} from about {n:.0f} files of this size "
+              f"({n * per_pool * 2 / 60:.1f} core-minutes of work) on; below that Ray's start-up dominates")
+    else:
+        print(f"ray 2 / --jobs 2 stays above {RATIO_TARGET} at every size here: Ray's per-file cost is {per_ray / per_pool:.2f}x the pool's")
+
+
+def _one_run(make, files: list[Path], out: Path) -> dict[str, float]:
+    import psutil
+
+    from etouch_tools.classify.batch import output_paths
+
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir(parents=True)
+    pairs = list(zip(files, output_paths(files, out=None, out_dir=out)))
+
+    def tree_cpu() -> float:
+        total = 0.0
+        for proc in [psutil.Process(), *psutil.Process().children(recursive=True)]:
+            try:
+                c = proc.cpu_times()
+                total += c.user + c.system + c.children_user + c.children_system
+            except psutil.Error:
+                continue
+        return total
+
+    t0 = time.perf_counter()
+    eng = make()
+    start_s, cpu0 = time.perf_counter() - t0, tree_cpu()  # CPU per file: counted from here
+    queue, pending, submitted, trips, worker = list(range(len(pairs))), {}, {}, [], []
+    try:
+        while queue or pending:
+            while queue and eng.idle():
+                i = queue.pop(0)
+                pending[eng.submit(*pairs[i])] = i
+                submitted[i] = time.perf_counter()
+            for handle, outcome in eng.wait(list(pending), 1.0):
+                i = pending.pop(handle)
+                report, _ = outcome
+                trips.append(time.perf_counter() - submitted[i] - report.seconds)
+                worker.append(report.seconds)
+        wall_s = time.perf_counter() - t0
+        cpu_s = (tree_cpu() - cpu0) / len(pairs)
+    finally:
+        eng.close()
+    shutil.rmtree(out, ignore_errors=True)
+    return {"start_s": start_s, "first_s": trips[0] + worker[0], "trip_ms": 1000 * statistics.median(trips[1:] or trips),
+            "worker_s": statistics.median(worker), "cpu_s": cpu_s, "wall_s": wall_s}
 
 
 def _tree_bytes(d: Path) -> int:

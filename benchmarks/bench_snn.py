@@ -17,7 +17,7 @@ import argparse  # noqa: E402
 import json  # noqa: E402
 
 from etouch_tools.snn import load_model  # noqa: E402
-from etouch_tools.snn.bench import TABLE_HEADER, run, table_rows  # noqa: E402
+from etouch_tools.bench import TABLE_HEADER, run, table_rows  # noqa: E402
 
 
 def main() -> None:

@@ -13,7 +13,6 @@ import numpy as np
 
 from etouch_tools import wellknown as wk
 from etouch_tools.classify.behaviour import BehaviourConfig
-from etouch_tools.classify.behaviour_map import resolve as resolve_behaviour
 from etouch_tools.classify.report import FileReport, emotion_share, truth_agreement
 from etouch_tools.classify.provenance import write_provenance
 from etouch_tools.classify.rewrite import DerivedMessage, Rewriter
@@ -99,12 +98,13 @@ def classify_file(src: Path | str, dst: Path | str, model, options: ClassifyOpti
     with SessionReader(src) as reader:
         layout = reader.layout()
         prep = model.preprocessor(layout)
+        run = ClassifierStream(model, p, options, prep, source=str(src), progress=progress)
         report.notes.extend(prep.notes)
-        report.notes.extend(resolve_behaviour(model.class_names, options.behaviour_map)[1])
+        report.notes.extend(run.behaviour.notes)  # the behaviour map, resolved once, by the stream
         labels = reader.labels()
         tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
         try:
-            run, stats, report.one_pass = _rewrite(src, tmp, model, p, options, reader, prep, progress)
+            stats, report.one_pass = _rewrite(tmp, run, p, options, reader, src)
             if run.frames == 0:
                 raise InvalidDataError(f"{src}: holds no tactile frames ({wk.TOPIC_FRAME}); nothing to classify")
             os.replace(tmp, dst)
@@ -131,14 +131,12 @@ def classify_file(src: Path | str, dst: Path | str, model, options: ClassifyOpti
     return report
 
 
-def _rewrite(src: Path, tmp: Path, model, p: Plan, options: ClassifyOptions, reader: SessionReader, prep,
-             progress: ProgressFn | None):
-    """Write the output into `tmp`: (stream, rewrite stats, whether it was one pass).
+def _rewrite(tmp: Path, stream: ClassifierStream, p: Plan, options: ClassifyOptions, reader: SessionReader, src: Path):
+    """Write the output into `tmp`: (rewrite stats, whether it was one pass).
 
     One pass (frames fed to the stream as their chunks are copied) when the index says the frame
     chunks do not overlap in time; else the frames come through the reader's log-time merge.
     """
-    stream = ClassifierStream(model, p, options, prep, source=str(src), progress=progress)
     one_pass = options.one_pass and reader.frame_chunks_in_time_order() is not None
 
     def derived() -> Iterator[DerivedMessage]:
@@ -149,11 +147,11 @@ def _rewrite(src: Path, tmp: Path, model, p: Plan, options: ClassifyOptions, rea
 
     with open(tmp, "wb") as out:
         rewriter = Rewriter(reader, out, sink=stream if one_pass else None, derived=None if one_pass else derived())
-        stats = rewriter.run(lambda o: _finish(o, model, p, options, stream, src))
+        stats = rewriter.run(lambda o: _finish(o, stream.model, p, options, stream, src))
         out.flush()
         if options.fsync:
             os.fsync(out.fileno())
-    return stream, stats, rewriter.one_pass
+    return stats, rewriter.one_pass
 
 
 def _check_paths(src: Path, dst: Path) -> None:

@@ -7,6 +7,7 @@ bytes for the same frames.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -45,6 +46,7 @@ class ClassifierStream:
         self.class_ids: list[int] = []
         self.frame_id = "skin"
         self.class_names = list(model.class_names)
+        self.last_infer_ns = 0  # time the SNN took on the latest batch (the live loop reports its share)
 
     @property
     def duration_s(self) -> float:
@@ -87,7 +89,9 @@ class ClassifierStream:
             raise type(exc)(str(exc) if not name or name in str(exc) else f"{name}: {exc}") from None
 
     def infer(self, batch: WindowBatch) -> list[DerivedMessage]:
+        started_ns = time.perf_counter_ns()
         out = self.model.infer(batch.features, rng=self.rng, backend=self.options.backend)
+        self.last_infer_ns = time.perf_counter_ns() - started_ns
         probs = np.asarray(out.probabilities, np.float32)
         ids = probs.argmax(axis=1)
         in_packed, in_counts = codec.pack_spikes(out.input_spikes)

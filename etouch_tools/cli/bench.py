@@ -26,7 +26,7 @@ def bench(
     SNN (numpy and torch paths) and a CNN-1D on the same input, throughput at batch 256, training
     time per epoch, and synaptic operations vs MACs with a 45 nm energy estimate."""
     from etouch_tools.snn import load_model
-    from etouch_tools.snn.bench import run
+    from etouch_tools.bench import run
 
     model = load_model(model_dir)
     result = run(model, calls=calls, rounds=rounds, seed=seed)
@@ -38,7 +38,7 @@ def bench(
 
 
 def print_table(r: dict) -> None:
-    from etouch_tools.snn.bench import TABLE_HEADER, table_rows
+    from etouch_tools.bench import TABLE_HEADER, table_rows
 
     w = r["window"]
     t = Table(title=f"{r['model_id']}: one {w['window_s']:g}-s window = {w['steps']} steps x {w['step_ms']:g} ms x {w.get('inputs', 192)} inputs ({w.get('encoder', 'rate')}); "

@@ -8,9 +8,7 @@ from typing import Annotated
 
 import typer
 
-from etouch_tools.cli._app import (
-    EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_INTERRUPTED, EXIT_OK, app, console, err_console, fail, guarded, warn,
-)
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_OK, app, console, err_console, guarded, warn
 
 
 @app.command()
@@ -42,36 +40,26 @@ def classify(
     Exit code 0 when every file was classified, 1 when any file failed (the others still are),
     3 when a file was truncated or damaged (its complete part was classified).
     """
-    from etouch_tools.classify.batch import expand_inputs, output_paths
     from etouch_tools.classify.behaviour import BehaviourConfig
     from etouch_tools.classify.behaviour_map import read_map_json
     from etouch_tools.classify.core import ClassifyOptions, plan
-    from etouch_tools.fleet import check_engine_options
+    from etouch_tools.fleet import classify_many
     from etouch_tools.snn import load_model
 
-    check_engine_options(engine=engine, address=address, workers=workers, jobs=jobs)
-    files = expand_inputs(inputs)
-    outs = output_paths(files, out=output, out_dir=out_dir)
     loaded = load_model(model)  # a bad model is one line, before any work starts
     behaviour_map = read_map_json(behaviour) if behaviour is not None else None
     options = ClassifyOptions(window_s=window_s, hop_s=hop_s, seed=seed, behaviour=BehaviourConfig(max_grip_force_n=max_grip_force_n),
                               behaviour_map=behaviour_map, fsync=fsync)
-    p = plan(loaded, options)
-    for note in p.notes:
+    for note in plan(loaded, options).notes:
         warn(note)
-    fleet = engine == "ray" or skip_existing or decisions is not None
-    total = None if fleet else _total_frames(files)
-    try:
-        if fleet:  # etouch_tools.fleet: Ray, skipping and the decisions dataset
-            from etouch_tools.cli._fleet import run_fleet
-
-            reports = run_fleet(list(zip(files, outs)), engine=engine, model_dir=model, model=loaded, options=options, jobs=jobs,
-                                address=address, workers=workers, skip_existing=skip_existing, decisions=decisions)
-        else:
-            reports = _run_with_progress(list(zip(files, outs)), model_dir=model, options=options, jobs=jobs, model=loaded, total=total)
-    except KeyboardInterrupt:
-        fail("interrupted: files finished so far are kept, the one in progress was not written", code=EXIT_INTERRUPTED)
+    with _Progress() as progress:
+        reports = classify_many(inputs, model=loaded, options=options, model_dir=model, output=output, out_dir=out_dir,
+                                engine=engine, jobs=jobs, address=address, workers=workers, skip_existing=skip_existing,
+                                decisions=decisions, on_start=progress.start, on_done=progress.done, on_progress=progress.frames)
     _print_table(reports, loaded.class_names)
+    skipped = sum(r.skipped for r in reports)
+    if skipped:
+        warn(f"{skipped} of {len(reports)} file(s) skipped: their outputs are up to date (--skip-existing)")
     _warn_notes(reports)
     if report is not None:
         report.write_text(json.dumps([r.to_json() for r in reports], indent=2) + "\n")
@@ -86,46 +74,54 @@ def classify(
     raise typer.Exit(EXIT_DATA_LOST if any(r.truncated for r in reports) else EXIT_OK)
 
 
-def _total_frames(files: list[Path]) -> int | None:
-    """Frames to do, from the files' summaries only (None when one has none: the bar then counts files)."""
-    from etouch_tools import wellknown as wk
-    from etouch_tools.session.mcap_io import summary_topic_counts
+class _Progress:
+    """One bar on a terminal: frames done (local engine, when the files' summaries count them), else
+    files; hours of touch done; where the work runs. The run's first line says where."""
 
-    total = 0
-    for f in files:
-        try:
-            counts = summary_topic_counts(f)
-        except OSError:
-            continue  # reported when the file's turn comes
-        if counts is None:
-            return None
-        total += counts.get(wk.TOPIC_FRAME, 0)
-    return total
+    def __enter__(self) -> _Progress:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+        self.bar = Progress(
+            TextColumn("[bold]classify"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[unit]}"),
+            TextColumn("{task.fields[hours]:.2f} h of touch"), TimeElapsedColumn(), TimeRemainingColumn(),
+            console=err_console, transient=True, disable=not err_console.is_terminal,
+        )
+        self.bar.__enter__()
+        self.task = self.bar.add_task("classify", total=None, unit="files", hours=0.0)
+        self.by_frames = False
+        return self
 
-def _run_with_progress(pairs, *, model_dir, options, jobs, model, total):
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    def __exit__(self, *exc) -> None:
+        self.bar.__exit__(*exc)
 
-    from etouch_tools.classify.batch import run_batch
+    def start(self, s) -> None:
+        self.by_frames = s.frames is not None
+        self.bar.update(self.task, total=s.frames if self.by_frames else s.files, unit="frames" if self.by_frames else "files")
+        if s.engine == "ray":
+            log = f" (Ray's own messages: {s.log})" if s.log else ""
+            err_console.print(f"classify: {s.where}{log}", highlight=False, soft_wrap=True)
 
-    with Progress(
-        TextColumn("[bold]classify"), BarColumn(), MofNCompleteColumn(), TextColumn("frames" if total else "files"),
-        TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, transient=True, disable=not err_console.is_terminal,
-    ) as bar:
-        task = bar.add_task("classify", total=total or len(pairs))
-        on_progress = (lambda n: bar.advance(task, n)) if total else None
-        on_done = None if total else (lambda _r: bar.advance(task, 1))
-        return run_batch(pairs, model_dir=model_dir, options=options, jobs=jobs, on_progress=on_progress,
-                         on_done=on_done, model=model)
+    def done(self, r) -> None:
+        self.bar.update(self.task, advance=0 if self.by_frames else 1,
+                        hours=self.bar.tasks[0].fields["hours"] + r.duration_s / 3600)
+
+    def frames(self, n: int) -> None:
+        if self.by_frames:
+            self.bar.advance(self.task, n)
 
 
 def _warn_notes(reports) -> None:
-    """Notes a user must see (not only in --report): modalities not used or missing, unmapped classes."""
+    """Notes a user must see (not only in --report): modalities not used or missing, unmapped classes,
+    files retried after their worker died, decisions that could not be written."""
+    from etouch_tools.fleet.work import RETRIED
+
     files: dict[str, list[str]] = {}  # note -> files (a batch of one robot's files says it once)
     for r in reports:
         for note in r.notes:
             if note.startswith(("modalities:", "behaviour:")):
                 files.setdefault(note, []).append(Path(r.input).name)
+            elif note.startswith(RETRIED) or "decisions not written" in note:
+                warn(f"{r.input}: {note}")
     for note, names in files.items():
         warn(f"{names[0] if len(names) == 1 else f'{len(names)} files'}: {note}")
 
@@ -141,9 +137,12 @@ def _print_table(reports, class_names) -> None:
         if not r.ok:
             rows.append([Path(r.input).name, "", "", *([""] * len(class_names)), "", "", "[red]failed[/]"])
             continue
+        if r.skipped:  # nothing was done: no figures to show
+            rows.append([Path(r.output).name, "", "", *([""] * len(class_names)), "", "", "[dim]skipped[/]"])
+            continue
         shares = [f"{100 * r.emotion_share.get(c, 0.0):.0f} %" for c in class_names]
         agree = "" if r.truth_agreement is None else f"{100 * r.truth_agreement:.1f} %"
-        status = "[yellow]truncated[/]" if r.truncated else "skipped" if r.skipped else "ok"
+        status = "[yellow]truncated[/]" if r.truncated else "ok"
         rows.append([Path(r.output).name, f"{r.duration_s:.1f}", str(r.windows), *shares, r.dominant_emotion or "", agree, status])
     print_named_rows(console, ["output", "dur s", "windows", *short, "dominant", "truth", "status"], rows)
     console.print("[dim]class columns: share of decision time; truth: agreement with /etouch/label/truth "

@@ -17,24 +17,27 @@ def export_model(
                                                      show_default=False)] = None,
     *,
     nir_path: Annotated[Path, typer.Option("--nir", help="NIR file to write (HDF5, read with nir.read).")],
+    target: Annotated[str, typer.Option("--for", help="The tool chain the file is for: generic (snnTorch, SpikingJelly and Norse "
+                                                       "all run it), snntorch, spikingjelly or norse (each one's own convention).")] = "generic",
     dt_s: Annotated[float | None, typer.Option("--dt-s", help="Step the consumer simulates with, in seconds; sets tau = dt/(1 - beta). "
-                                                             "Default: the model's step. snnTorch's NIR import assumes 1e-4.")] = None,
+                                                             "Default: the --for tool chain's (1e-4; norse: 1e-3).")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing output file.")] = False,
 ) -> None:
-    """Write the SNN as a NIR graph (neuromorphic interchange); spikes verified in snnTorch's importer.
+    """Write the SNN as a NIR graph (neuromorphic interchange); spikes verified in snnTorch's, SpikingJelly's and Norse's importers.
 
-    input -> Affine -> LIF -> Affine -> LIF -> output, with the LIF parameters mapped so that a forward-Euler consumer at step dt reproduces this project's spikes bit for bit.
+    input -> Affine -> LIF -> Affine -> LIF -> output, with the LIF parameters mapped so that a forward-Euler consumer at step dt decays, integrates and fires as this project does (docs/neuromorphic.md: which tool chain gives the same spikes).
 
     The rate coding and preprocessing stay in the model card; the file's metadata names the card (model id, weights and card sha256).
 
     Exit code 1 on a bad model or an existing output (without --overwrite).
     """
+    from etouch_tools.export.nir import export_nir, target_named
     from etouch_tools.snn import load_model
-    from etouch_tools.snn.nir_export import export_nir
 
+    target_named(target)  # a wrong name is one line before the model is read
     model = load_model(model_dir)
-    s = export_nir(model, nir_path, dt_s=dt_s, overwrite=overwrite)
+    s = export_nir(model, nir_path, target=target, dt_s=dt_s, overwrite=overwrite)
     if not s.beta_exact:
         warn(f"beta {model.beta} has no float32 tau at dt {s.dt_s} s that a float32 Euler consumer turns back into beta exactly")
     shape = " -> ".join([str(s.layers[0][0])] + [f"{n} LIF" for _, n in s.layers])
-    console.print(f"wrote {s.path} ({s.size_bytes} bytes): {model.model_id}, {shape}, dt {s.dt_s:g} s", highlight=False, soft_wrap=True)
+    console.print(f"wrote {s.path} ({s.size_bytes} bytes): {model.model_id}, {shape}, for {s.target}, dt {s.dt_s:g} s", highlight=False, soft_wrap=True)

@@ -1,16 +1,14 @@
-"""Fleet scale: classify many files on a Ray cluster (`run_ray`) or the local pool (`run_local`),
-skip outputs that are up to date, and write the decisions as a Parquet dataset.
+"""Many files: `classify_many` classifies session files on the local engine (this process or a pool
+of worker processes) or on a Ray cluster, skips outputs that are up to date and writes the
+decisions as a Parquet dataset.
+
+    from etouch_tools.fleet import classify_many
+    reports = classify_many(["sessions/"], model=load_model(None), out_dir=Path("out"), engine="ray", workers=2)
 
 Ray is imported only when the Ray engine runs (extra `[fleet]`); everything else needs no Ray.
 """
 
-from etouch_tools.fleet.local import run_local
-from etouch_tools.fleet.work import check_engine_options, process_file, up_to_date
+from etouch_tools.fleet.run import InterruptedRun, RunStart, classify_many
+from etouch_tools.fleet.work import RunKey, check_engine_options, process_file, up_to_date
 
-__all__ = ["check_engine_options", "process_file", "run_local", "run_ray", "up_to_date"]
-
-
-def run_ray(*args, **kwargs):
-    from etouch_tools.fleet.ray_engine import run_ray as _run_ray
-
-    return _run_ray(*args, **kwargs)
+__all__ = ["InterruptedRun", "RunKey", "RunStart", "check_engine_options", "classify_many", "process_file", "up_to_date"]

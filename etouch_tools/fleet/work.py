@@ -1,7 +1,6 @@
-"""One file's work, the same on every engine: skip when up to date, classify, add its tables.
-
-Also the checks a run makes before it starts (can the output directories be written?) and the
-clean-up after a killed attempt (its temp file).
+"""One file's work, the same on every engine (`process_file`), and what a run decides before and
+after it: which outputs are up to date (`RunKey`), whether the output directories can be
+written, and the clean-up after killed attempts (their temp files).
 """
 
 from __future__ import annotations
@@ -10,14 +9,66 @@ import json
 import os
 import socket
 import uuid
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 from etouch_tools import wellknown as wk
 from etouch_tools.classify.core import ClassifyOptions, plan, safe_classify
+from etouch_tools.classify.provenance import encode, identity
 from etouch_tools.classify.report import FileReport
 from etouch_tools.errors import EtouchError, InvalidDataError
+
+MAX_ATTEMPTS = 3  # per file, when its worker process dies (killed, out of memory, node lost)
+RETRIED = "retried:"  # the note of a file classified after its worker died
+
+
+class WorkerLost(Exception):
+    """The worker process holding a file died (killed, out of memory, node lost): the file goes
+    back to the run, up to MAX_ATTEMPTS attempts."""
+
+
+def check_engine_options(*, engine: str, address: str | None, workers: int | None, jobs: int) -> None:
+    if engine not in ("local", "ray"):
+        raise InvalidDataError(f"--engine must be local or ray, not {engine!r}")
+    if engine == "local" and (address is not None or workers is not None):
+        raise InvalidDataError("--address and --workers need --engine ray")
+    if engine == "ray" and jobs != 1:
+        raise InvalidDataError("--jobs is for --engine local; with --engine ray use --workers N")
+
+
+class RunKey:
+    """What makes an output up to date for this run: the provenance `classify` would write for
+    the same input (`classify.provenance.identity`), resolved once per run (model, options and
+    behaviour map); only the input's size and mtime are read per file."""
+
+    def __init__(self, model, options: ClassifyOptions) -> None:
+        from etouch_tools.classify.behaviour import BehaviourGenerator
+
+        table = BehaviourGenerator(options.behaviour, class_names=model.class_names, behaviour_map=options.behaviour_map).table_json()
+        self._wanted = _normalised(identity(model, plan(model, options), options, behaviour_table=table))
+
+    def up_to_date(self, src: Path, dst: Path) -> bool:
+        """True when `dst` is a whole classified file whose provenance names this input (size and
+        mtime), model and options. A key missing from the provenance means "not up to date"."""
+        if not dst.is_file() or not src.is_file():
+            return False
+        from etouch_tools.session.reader import SessionReader
+
+        try:
+            with SessionReader(dst) as reader:
+                if reader.truncated:
+                    return False
+                found = reader.metadata().get(wk.METADATA_PROVENANCE, {})
+        except (EtouchError, OSError):
+            return False
+        st = src.stat()
+        wanted = {**self._wanted, "input_size_bytes": st.st_size, "input_mtime_ns": st.st_mtime_ns}
+        return all(key in found and _decoded(found[key]) == value for key, value in wanted.items())
+
+
+def _normalised(values: dict[str, Any]) -> dict[str, Any]:
+    """As a provenance record stores and `_decoded` reads them back (tuples become lists, ...)."""
+    return {k: _decoded(v) for k, v in encode(values).items()}
 
 
 def _decoded(value: str) -> Any:
@@ -27,62 +78,40 @@ def _decoded(value: str) -> Any:
         return value
 
 
-def wanted_provenance(src: Path, model, options: ClassifyOptions) -> dict[str, Any]:
-    """Provenance an up-to-date output of `src` carries: the same input, model and options
-    (the behaviour settings are compared by `_behaviour_matches`)."""
-    p, st = plan(model, options), src.stat()
-    return {
-        "input_size_bytes": st.st_size,
-        "input_mtime_ns": st.st_mtime_ns,
-        "model_id": model.model_id,
-        "model_sha256": model.weights_sha256,
-        "encoder_seed": p.seed,
-        "window_steps": p.window_steps,
-        "hop_steps": p.hop_steps,
-        "step_ns": p.step_ns,
-        "inference_backend": options.backend,
-    }
-
-
-def _behaviour_matches(recorded: Any, model, options: ClassifyOptions) -> bool:
-    """The recorded behaviour settings equal ours: every BehaviourConfig field, and the resolved
-    class -> gesture map where the provenance records one (`behaviour.map`, with class-specific
-    behaviour maps); without a recorded map only the built-in one matches."""
-    if not isinstance(recorded, dict) or any(recorded.get(k) != v for k, v in _json(asdict(options.behaviour)).items()):
-        return False
-    behaviour_map = getattr(options, "behaviour_map", None)
-    if "map" not in recorded:
-        return behaviour_map is None
-    from etouch_tools.classify.behaviour import BehaviourGenerator
-
-    try:
-        table = BehaviourGenerator(options.behaviour, class_names=model.class_names, behaviour_map=behaviour_map).table_json()
-    except (TypeError, AttributeError):  # a version without class maps cannot have written one
-        return False
-    return recorded["map"] == _json(table)
-
-
-def _json(value: Any) -> Any:
-    return json.loads(json.dumps(value))
-
-
 def up_to_date(src: Path, dst: Path, model, options: ClassifyOptions) -> bool:
-    """True when `dst` is a whole classified file whose provenance names this input (size and
-    mtime), model and options. A key missing from the provenance means "not up to date"."""
-    if not dst.is_file() or not src.is_file():
-        return False
-    from etouch_tools.session.reader import SessionReader
+    """`RunKey(model, options).up_to_date(src, dst)`, for one file."""
+    return RunKey(model, options).up_to_date(Path(src), Path(dst))
+
+
+def process_file(src: Path, dst: Path, model, options: ClassifyOptions, *, decisions: Path | None = None,
+                 progress=None) -> tuple[FileReport, Any]:
+    """Classify one file, then write its decisions fragment: (report, session row or None).
+    Runs in the worker; the same on every engine."""
+    src, dst = Path(src), Path(dst)
+    sweep_temps(dst)  # an earlier attempt whose process was killed
+    report = safe_classify(src, dst, model, options, progress=progress)
+    row = None
+    if decisions is not None and report.ok:
+        row, problem = tables_for(dst, decisions)
+        if problem:
+            report.notes.append(problem)
+    return report, row
+
+
+def tables_for(dst: Path, decisions: Path) -> tuple[Any, str | None]:
+    """Write the decisions fragment of one classified file; (its session row, problem or None)."""
+    from etouch_tools.tables import session_tables, write_fragment
 
     try:
-        with SessionReader(dst) as reader:
-            if reader.truncated:
-                return False
-            found = reader.metadata().get(wk.METADATA_PROVENANCE, {})
-    except (EtouchError, OSError):
-        return False
-    want = wanted_provenance(src, model, options)
-    return (all(key in found and _decoded(found[key]) == value for key, value in want.items())
-            and _behaviour_matches(_decoded(found.get("behaviour", "null")), model, options))
+        table, row = session_tables(dst)
+        write_fragment(decisions, table, output=dst)
+        return row, None
+    except (EtouchError, OSError) as exc:
+        return None, f"{dst}: decisions not written ({exc})"
+
+
+def retried_note(attempts: int, reason: str) -> str:
+    return f"{RETRIED} its worker process died {attempts - 1} time(s) on it ({reason}); classified on attempt {attempts}"
 
 
 def sweep_temps(dst: Path) -> None:
@@ -119,45 +148,8 @@ def output_dirs(pairs: list[tuple[Path, Path]], decisions: Path | None) -> list[
     return sorted(dirs)
 
 
-def tables_for(dst: Path, decisions: Path) -> tuple[Any, str | None]:
-    """Write the decisions fragment of one classified file; (its session row, problem or None)."""
-    from etouch_tools.tables import session_tables, write_fragment
-
+def file_size(path: Path) -> int:
     try:
-        table, row = session_tables(dst)
-        write_fragment(decisions, table, output=dst)
-        return row, None
-    except (EtouchError, OSError) as exc:
-        return None, f"{dst}: decisions not written ({exc})"
-
-
-def process_file(src: Path, dst: Path, model, options: ClassifyOptions, *, skip_existing: bool = False,
-                 decisions: Path | None = None, progress=None) -> tuple[FileReport, Any]:
-    """Classify one file (or skip it), then write its decisions: (report, session row or None)."""
-    src, dst = Path(src), Path(dst)
-    if skip_existing and up_to_date(src, dst, model, options):
-        report = FileReport(input=str(src), output=str(dst), skipped=True, notes=["output up to date: skipped"])
-    else:
-        sweep_temps(dst)
-        report = safe_classify(src, dst, model, options, progress=progress)
-    row = None
-    if decisions is not None and report.ok:
-        row, problem = tables_for(dst, decisions)
-        if problem:
-            report.notes.append(problem)
-    return report, row
-
-
-def check_engine_options(*, engine: str, address: str | None, workers: int | None, jobs: int) -> None:
-    if engine not in ("local", "ray"):
-        raise InvalidDataError(f"--engine must be local or ray, not {engine!r}")
-    if engine == "local" and (address is not None or workers is not None):
-        raise InvalidDataError("--address and --workers need --engine ray")
-    if engine == "ray" and jobs != 1:
-        raise InvalidDataError("--jobs is for --engine local; with --engine ray use --workers N")
-
-
-def limit_threads() -> None:
-    """One BLAS/OpenMP thread per worker: the workers are the parallelism."""
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
+        return os.stat(path).st_size
+    except OSError:
+        return 0  # fails fast in its worker, with its own line

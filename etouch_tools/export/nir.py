@@ -5,28 +5,38 @@ continuous-time,
 
     tau dv/dt = (v_leak - v) + r I,   spike iff v > v_threshold,   then v = v_reset,
 
-and a consumer integrates it with its own step dt. With forward Euler (snnTorch's and
-spikingjelly's importers, and Norse's LIFBox integrator) one step is
+and a consumer integrates it with its own step dt. With forward Euler (the importers of snnTorch,
+SpikingJelly and Norse) one step is
 
     v <- v + (dt / tau) (v_leak - v + r I) = (1 - dt/tau) v + (dt/tau) v_leak + (r dt / tau) I,
 
-so tau = dt / (1 - beta), r = tau / dt, v_leak = 0, v_reset = 0 give this project's
-h = beta v + I (see `lif.SEMANTICS`), with the bias inside the Affine's current. tau and r are
-float32 in the file; `lif_parameters` picks, among the float32 neighbours of dt / (1 - beta), one
-for which a consumer's `1 - dt / tau` (in float32 or in float64 then rounded) is float32(beta)
-exactly and `r dt / tau` is 1 in float32 where such an r exists (else closest to 1), so the
-consumer's arithmetic is the same float32 operations.
+so tau = dt / (1 - beta), v_leak = 0, v_reset = 0 give this project's decay (`lif.SEMANTICS`:
+h = beta v + I, the bias inside the Affine's current). The input gain r dt / tau can be put in
+two places, and the tool chains disagree on which they honour:
 
-The encoder (rate coding) and the preprocessing are not part of the graph: they stay in the model
-card, which the graph's metadata names (model id, weights and card sha256).
+* unit gain, r = tau / dt: the membrane is this project's, the threshold is theta. snnTorch and
+  SpikingJelly read it; Norse ignores r (a warning) and so sees a gain of dt / tau.
+* r = 1: the membrane is this project's times dt / tau, and so is the threshold. Every Euler
+  consumer reads it alike, Norse included (its own convention).
+
+SpikingJelly fires on v >= threshold, the others (and NIR, and this project) on v > threshold:
+writing the next float32 above the threshold makes `>=` fire exactly where `>` fires on theta.
+The `Target`s below pick one combination per tool chain; `generic`, the default, is the file all
+three run (r = 1, the threshold one float32 above, dt = 1e-4 s: snnTorch's fixed step and
+SpikingJelly's default).
+
+tau and r are float32 in the file; `lif_parameters` picks, among the float32 neighbours of
+dt / (1 - beta), one for which a consumer's `1 - dt / tau` (in float32 or in float64 then rounded)
+is float32(beta) exactly, so the consumer's decay is the same float32 multiplier.
+
+The encoder and the preprocessing are not part of the graph: they stay in the model card, which
+the graph's metadata names (model id, weights and card sha256).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,11 +45,37 @@ import numpy as np
 
 from etouch_tools import __version__
 from etouch_tools.errors import EtouchError, InvalidDataError, ModelError
+from etouch_tools.session.atomic import atomic_path
 from etouch_tools.snn import lif
 from etouch_tools.snn.model import CARD_FILE, SNNModel
 
 NODE_NAMES = ("input", "fc1", "lif1", "fc2", "lif2", "output")
-DISCRETISATION = "forward Euler: v[t] = (1 - dt/tau) v[t-1] + (dt/tau) (v_leak + r I[t]); tau = dt/(1 - beta), r = tau/dt"
+DISCRETISATION = "forward Euler: v[t] = (1 - dt/tau) v[t-1] + (dt/tau) (v_leak + r I[t]); tau = dt/(1 - beta)"
+
+
+@dataclass(frozen=True)
+class Target:
+    """How one tool chain's NIR importer reads a LIF: the file written for it (`--for NAME`)."""
+
+    name: str
+    dt_s: float  # the step its importer simulates with, unless told otherwise
+    unit_gain: bool  # r = tau/dt (gain 1, threshold theta); False: r = 1 (membrane and threshold x dt/tau)
+    threshold_above: bool  # the next float32 above theta: a `v >= threshold` consumer then fires as `v > theta`
+    load: str  # how its importer is called on the file (docs, metadata)
+
+
+TARGETS: dict[str, Target] = {t.name: t for t in (
+    Target("generic", 1e-4, unit_gain=False, threshold_above=True,
+           load="snntorch.import_nir.import_from_nir(g); spikingjelly...nir_exchange.import_from_nir(g, dt=1e-4); "
+                "norse.torch.from_nir(g, dt=1e-4)"),
+    Target("snntorch", 1e-4, unit_gain=True, threshold_above=False,
+           load="snntorch.import_nir.import_from_nir(g) (its step is fixed at 1e-4 s)"),
+    Target("spikingjelly", 1e-4, unit_gain=True, threshold_above=True,
+           load="spikingjelly.activation_based.nir_exchange.import_from_nir(g, dt=1e-4)"),
+    Target("norse", 1e-3, unit_gain=False, threshold_above=True,
+           load="norse.torch.from_nir(g) (its default dt, 1e-3 s)"),
+)}
+DEFAULT_TARGET = "generic"
 
 
 @dataclass(frozen=True)
@@ -50,6 +86,7 @@ class LIFParameters:
     r: np.float32
     v_threshold: np.float32
     dt_s: float
+    membrane_scale: np.float32  # the file's membrane / this project's (1, or dt/tau when r = 1)
     beta_exact: bool = True  # a float32 Euler consumer's 1 - dt/tau is float32(beta) exactly
 
 
@@ -57,6 +94,7 @@ class LIFParameters:
 class ExportSummary:
     path: Path
     model_id: str
+    target: str
     dt_s: float
     layers: tuple[tuple[int, int], ...]  # (inputs, neurons) per LIF layer
     size_bytes: int
@@ -68,6 +106,17 @@ def _euler_beta_exact(tau: np.float32, dt_s: float, beta32: np.float32) -> bool:
     in_32 = np.float32(1.0) - np.float32(dt_s) / tau
     in_64 = np.float32(1.0 - float(dt_s) / float(tau))
     return bool(in_32 == beta32 and in_64 == beta32)
+
+
+def euler_gain(tau: np.float32, dt_s: float) -> np.float32:
+    """dt / tau as a float32 consumer multiplies by it: dt * (1 / tau) in float32 (Norse's
+    `dt * tau_mem_inv`; torch casts the Python dt to float32 first)."""
+    return np.float32(np.float32(dt_s) * (np.float32(1.0) / tau))
+
+
+def _gain_forms_agree(tau: np.float32, dt_s: float) -> bool:
+    """dt * (1/tau) and dt / tau round to the same float32: consumers scale the membrane alike."""
+    return bool(euler_gain(tau, dt_s) == np.float32(dt_s) / tau)
 
 
 def _gain_error(r: np.float32, tau: np.float32, dt_s: float) -> tuple[bool, float]:
@@ -86,22 +135,33 @@ def _float32_neighbours(x: float, count: int) -> list[np.float32]:
     return out
 
 
-def lif_parameters(*, beta: float, threshold: float, dt_s: float) -> LIFParameters:
-    """The NIR LIF fields for which forward Euler with step dt_s is h = beta v + I, bit for bit."""
+def lif_parameters(*, beta: float, threshold: float, dt_s: float, unit_gain: bool = True,
+                   threshold_above: bool = False) -> LIFParameters:
+    """The NIR LIF fields for which forward Euler with step dt_s decays by float32(beta) exactly,
+    with the input gain in r (`unit_gain`) or in the membrane's scale (r = 1)."""
     if not 0.0 < beta < 1.0:
         raise ModelError(f"beta {beta} is outside (0, 1): no finite NIR time constant")
     if not dt_s > 0.0 or not np.isfinite(dt_s):
         raise InvalidDataError(f"the step dt must be a positive number of seconds, not {dt_s}")
     beta32 = np.float32(beta)
     candidates = _float32_neighbours(dt_s / (1.0 - float(beta32)), 64)
-    tau = next((t for t in candidates if _euler_beta_exact(t, dt_s, beta32)), None)
-    exact = tau is not None
-    if tau is None:  # a small beta: 1 - dt/tau (near 1) has too coarse a float32 grid to land on it
-        tau = candidates[0]
-    # snnTorch only checks allclose(r dt / tau, 1); where a float32 r exists that makes the gain exactly 1
-    # in float32 (at 1e-4 s and 0.125 s it does), a consumer that scales its input by it sees 1.
-    r = min(_float32_neighbours(float(tau) / dt_s, 8), key=lambda c: _gain_error(c, tau, dt_s))
-    return LIFParameters(tau_s=tau, r=r, v_threshold=np.float32(threshold), dt_s=float(dt_s), beta_exact=exact)
+    exact = [t for t in candidates if _euler_beta_exact(t, dt_s, beta32)]
+    if not unit_gain:  # prefer a tau whose gain every consumer rounds alike: the threshold scales with it
+        exact = [t for t in exact if _gain_forms_agree(t, dt_s)] or exact
+    # a small beta: 1 - dt/tau (near 1) may have too coarse a float32 grid to land on it
+    tau = exact[0] if exact else candidates[0]
+    theta = np.float32(threshold)
+    if threshold_above:
+        theta = np.nextafter(theta, np.float32(np.inf))
+    if unit_gain:
+        # snnTorch only checks allclose(r dt / tau, 1); where a float32 r exists that makes the gain
+        # exactly 1 in float32 (at 1e-4 s and 0.125 s it does), a consumer scaling its input by it sees 1.
+        r = min(_float32_neighbours(float(tau) / dt_s, 8), key=lambda c: _gain_error(c, tau, dt_s))
+        scale = np.float32(1.0)
+    else:
+        r, scale = np.float32(1.0), euler_gain(tau, dt_s)
+        theta = np.float32(scale * theta)
+    return LIFParameters(tau_s=tau, r=r, v_threshold=theta, dt_s=float(dt_s), membrane_scale=scale, beta_exact=bool(exact))
 
 
 def _nir() -> Any:
@@ -125,7 +185,7 @@ def card_sha256(model: SNNModel) -> str:
     return hashlib.sha256(model.card_bytes).hexdigest()
 
 
-def metadata(model: SNNModel, p: LIFParameters) -> dict[str, Any]:
+def metadata(model: SNNModel, p: LIFParameters, target: Target) -> dict[str, Any]:
     """Flat (str / number) graph metadata: NIR's HDF5 reader does not read nested groups back."""
     return {
         "producer": f"etouch-tools {__version__} export-model",
@@ -133,9 +193,13 @@ def metadata(model: SNNModel, p: LIFParameters) -> dict[str, Any]:
         "weights_sha256": model.weights_sha256,
         "card_file": CARD_FILE,
         "card_sha256": card_sha256(model),
+        "target": target.name,
+        "load": target.load,
         "dt_s": p.dt_s,
         "beta": float(np.float32(model.beta)),
+        "threshold": float(np.float32(model.threshold)),
         "beta_exact_in_float32_euler": int(p.beta_exact),
+        "membrane_scale": float(p.membrane_scale),
         "model_step_ns": model.step_ns,
         "steps_per_window": model.steps_per_window,
         "class_names": json.dumps(list(model.class_names)),
@@ -147,12 +211,20 @@ def metadata(model: SNNModel, p: LIFParameters) -> dict[str, Any]:
     }
 
 
-def to_nir(model: SNNModel, *, dt_s: float | None = None) -> Any:
-    """The model as a `nir.NIRGraph`; dt_s (the consumer's step) defaults to the model's step."""
+def target_named(name: str) -> Target:
+    try:
+        return TARGETS[name]
+    except KeyError:
+        raise InvalidDataError(f"--for {name!r}: expected one of {', '.join(TARGETS)}") from None
+
+
+def to_nir(model: SNNModel, *, target: str = DEFAULT_TARGET, dt_s: float | None = None) -> Any:
+    """The model as a `nir.NIRGraph` for `target`; dt_s (the consumer's step) defaults to the target's."""
     nir = _nir()
 
-    dt = model.step_ns / 1e9 if dt_s is None else float(dt_s)
-    p = lif_parameters(beta=model.beta, threshold=model.threshold, dt_s=dt)
+    t = target_named(target)
+    p = lif_parameters(beta=model.beta, threshold=model.threshold, dt_s=t.dt_s if dt_s is None else float(dt_s),
+                       unit_gain=t.unit_gain, threshold_above=t.threshold_above)
     a = model.arrays
     n_in, n_hid, n_out = a["fc1.weight"].shape[1], a["fc1.weight"].shape[0], a["fc2.weight"].shape[0]
     nodes = {
@@ -164,7 +236,7 @@ def to_nir(model: SNNModel, *, dt_s: float | None = None) -> Any:
         "output": nir.Output(output_type={"output": np.array([n_out])}),
     }
     edges = list(zip(NODE_NAMES[:-1], NODE_NAMES[1:]))
-    return nir.NIRGraph(nodes=nodes, edges=edges, metadata=metadata(model, p))
+    return nir.NIRGraph(nodes=nodes, edges=edges, metadata=metadata(model, p, t))
 
 
 def read_metadata(graph: Any) -> dict[str, Any]:
@@ -179,38 +251,27 @@ def read_metadata(graph: Any) -> dict[str, Any]:
     return out
 
 
-def export_nir(model: SNNModel, out_path: Path | str, *, dt_s: float | None = None, overwrite: bool = False) -> ExportSummary:
+def export_nir(model: SNNModel, out_path: Path | str, *, target: str = DEFAULT_TARGET, dt_s: float | None = None,
+               overwrite: bool = False) -> ExportSummary:
     """Write the model's NIR graph to out_path (temp file, then rename) and check it reads back."""
     nir = _nir()
 
-    out = Path(out_path)
-    if out.exists() and not overwrite:
-        raise InvalidDataError(f"{out}: exists; pass --overwrite to replace it")
-    if out.is_dir():
-        raise InvalidDataError(f"{out}: is a directory")
-    if not out.parent.is_dir():
-        raise InvalidDataError(f"{out.parent}: no such directory")
-    graph = to_nir(model, dt_s=dt_s)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    os.close(fd)
-    try:
-        nir.write(tmp, graph)
+    graph = to_nir(model, target=target, dt_s=dt_s)
+    with atomic_path(out_path, overwrite=overwrite) as tmp:
+        nir.write(str(tmp), graph)
         _check_written(tmp, graph)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        tmp.chmod(0o644)
+    out = Path(out_path)
     layers = tuple((int(graph.nodes[fc].weight.shape[1]), int(graph.nodes[fc].weight.shape[0])) for fc in ("fc1", "fc2"))
-    return ExportSummary(out, model.model_id, float(graph.metadata["dt_s"]), layers, out.stat().st_size,
+    return ExportSummary(out, model.model_id, target, float(graph.metadata["dt_s"]), layers, out.stat().st_size,
                          bool(graph.metadata["beta_exact_in_float32_euler"]))
 
 
-def _check_written(path: str, graph: Any) -> None:
+def _check_written(path: Path, graph: Any) -> None:
     """The file must read back with `nir.read` to the same arrays (what a consumer will see)."""
     nir = _nir()
 
-    back = nir.read(path)
+    back = nir.read(str(path))
     for name in NODE_NAMES[1:-1]:
         want, got = graph.nodes[name].to_dict(), back.nodes[name].to_dict()
         for key, value in want.items():

@@ -1,14 +1,12 @@
-"""Side-by-side benchmark of the SNN (numpy and torch paths) and a CNN-1D on the same windows.
+"""`etouch-tools bench`: the SNN (numpy and torch paths) beside a CNN-1D on the same windows.
 
+Above `snn/` (the model) in the layers: it draws its sample windows from the simulator (`synth`).
 One process, one thread, medians; every figure is measured in the same run as its comparison.
 Energy is an estimate from operation counts (Horowitz 2014, 45 nm, 32-bit float), not a measurement.
 """
 
 from __future__ import annotations
 
-import ctypes
-import glob
-import os
 import time
 from collections.abc import Callable
 from typing import Any
@@ -16,25 +14,11 @@ from typing import Any
 import numpy as np
 
 from etouch_tools.snn import lif_numba
+from etouch_tools.threads import one_thread
 from etouch_tools.snn.model import SNNModel
 
 MAC_PJ = 4.6  # 32-bit float multiply-accumulate, 45 nm (Horowitz, ISSCC 2014)
 ADD_PJ = 0.9  # 32-bit float add, 45 nm
-
-
-def limit_blas_threads() -> str:
-    """Set numpy's OpenBLAS to one thread (the library is already loaded); say whether it worked."""
-    import numpy
-
-    libs = glob.glob(os.path.join(os.path.dirname(numpy.__file__), os.pardir, "numpy.libs", "*openblas*"))
-    for path in libs:
-        lib = ctypes.CDLL(path)
-        for name in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads"):
-            fn = getattr(lib, name, None)
-            if fn is not None:
-                fn(1)
-                return "1 (set)"
-    return os.environ.get("OPENBLAS_NUM_THREADS", "default")
 
 
 def sample_windows(model: SNNModel, *, seed: int = 0) -> np.ndarray:
@@ -73,7 +57,7 @@ def run(model: SNNModel, *, calls: int = 2000, rounds: int = 5, batch: int = 256
     from etouch_tools.snn.network import CNN1D, SpikingNet
 
     torch.set_num_threads(1)
-    blas = limit_blas_threads()
+    blas = one_thread()
     windows = sample_windows(model, seed=seed)
     T = model.steps_per_window
     one = windows[:1]
