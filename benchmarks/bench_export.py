@@ -35,7 +35,7 @@ def wall(cmd: list[str]) -> float:
 def in_process(model_dir: str | None, out: Path) -> tuple[float, float]:
     """(load_model s, export_nir s) in this process, after a warm-up export."""
     from etouch_tools.snn import load_model
-    from etouch_tools.snn.nir_export import export_nir
+    from etouch_tools.export.nir import export_nir
 
     export_nir(load_model(model_dir), out, overwrite=True)
     t0 = time.perf_counter()

@@ -14,7 +14,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from etouch_tools.view.demo import DEMO_SCRIPT, DEMO_SEED, run_demo
+from etouch_tools.app.demo import DEMO_SCRIPT, DEMO_SEED, run_demo
 from etouch_tools.view.screenshot import HeadlessViewer, painted
 
 

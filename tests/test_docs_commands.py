@@ -78,7 +78,7 @@ def test_udp_recording_commands(tmp_path: Path) -> None:
     parts = sorted(tmp_path.glob("day-*.mcap"))
     assert [p.name for p in parts] == ["day-001.mcap", "day-002.mcap"]
     code, summary, err = _record_udp(tmp_path, tmp_path / "live.mcap", "--duration", "1.5", "--classify",
-                                     "--view", "--view-to", str(tmp_path / "live.rrd"))
+                                     "--view", str(tmp_path / "live.rrd"))
     assert code == 0, err
     with SessionReader(tmp_path / "live.mcap") as r:
         assert r.channels()["/etouch/emotion"][1] >= 1

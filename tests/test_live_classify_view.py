@@ -61,7 +61,7 @@ def test_live_view_saves_every_frame_and_udp_classify_writes_channels(tmp_path, 
 
     port, out, rrd = free_udp_port(), tmp_path / "udp.mcap", tmp_path / "live.rrd"
     rec = start_recorder(out, f"udp://127.0.0.1:{port}", "--duration", "3.5", "--classify", "--model", str(model_dir),
-                         "--view", "--view-to", str(rrd))
+                         "--view", str(rrd))
     wait_until_bound(port, rec)
     em = run_emulator("--udp", f"127.0.0.1:{port}", "--duration", "3", "--report-json", str(tmp_path / "em.json"))
     code, summary, err = finish(rec)
@@ -79,7 +79,7 @@ def test_live_view_saves_every_frame_and_udp_classify_writes_channels(tmp_path, 
 @pytest.mark.parametrize("target", ["rerun+http://127.0.0.1:9/proxy", "/nonexistent-dir/sub/live.rrd"])
 def test_a_failing_viewer_never_stops_the_recording(tmp_path, target) -> None:
     port, out = free_udp_port(), tmp_path / "v.mcap"
-    rec = start_recorder(out, f"udp://127.0.0.1:{port}", "--duration", "2.5", "--view", "--view-to", target)
+    rec = start_recorder(out, f"udp://127.0.0.1:{port}", "--duration", "2.5", "--view", target)
     wait_until_bound(port, rec)
     em = run_emulator("--udp", f"127.0.0.1:{port}", "--duration", "2", "--report-json", str(tmp_path / "em.json"))
     code, summary, err = finish(rec)

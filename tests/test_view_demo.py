@@ -56,6 +56,6 @@ def test_demo_rejects_a_bad_script_in_one_line(tmp_path):
 
 def test_cli_defaults_match_the_library():
     from etouch_tools.cli import demo as cli_demo
-    from etouch_tools.view import demo as lib_demo
+    from etouch_tools.app import demo as lib_demo
 
     assert (cli_demo.DEMO_SCRIPT, cli_demo.DEMO_SEED) == (lib_demo.DEMO_SCRIPT, lib_demo.DEMO_SEED)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
-import subprocess
 from pathlib import Path
 from typing import Annotated
 
@@ -35,8 +33,8 @@ def demo(
     """Record a scripted synthetic session, classify it with the shipped SNN model, and save the Rerun
     view (opening it when a display is available). Prints what it made and how to open it.
     """
-    from etouch_tools.cli.view import _has_display
-    from etouch_tools.view.demo import run_demo
+    from etouch_tools.app.demo import run_demo
+    from etouch_tools.view.targets import has_display, open_rrd
 
     result = run_demo(out, script=script, seed=seed, model_dir=model, progress=lambda msg: console.print(f"[dim]{msg}[/]", highlight=False, soft_wrap=True))
     console.print(f"[bold]demo[/] ({script}, seed {seed}) in {out}/:", highlight=False)
@@ -46,12 +44,10 @@ def demo(
     console.print(f"open the view with:  rerun {result.rrd}", highlight=False, soft_wrap=True)
     console.print(f"or stream it:        etouch-tools view {result.classified}", highlight=False, soft_wrap=True)
     if open_viewer is None:
-        open_viewer = _has_display()
+        open_viewer = has_display()
     if open_viewer:
-        exe = shutil.which("rerun")
-        if exe is None:
-            warn("the `rerun` executable is not on PATH; open the .rrd file with the Rerun viewer yourself")
-        else:
-            subprocess.Popen([exe, str(result.rrd)], start_new_session=True)  # noqa: S603 - our own file
+        if open_rrd(result.rrd):
             console.print("opened the Rerun viewer", highlight=False)
+        else:
+            warn("the `rerun` executable is not on PATH; open the .rrd file with the Rerun viewer yourself")
     raise typer.Exit(EXIT_OK)

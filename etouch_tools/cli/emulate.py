@@ -29,7 +29,7 @@ def emulate(
     seed: Annotated[int, typer.Option("--seed", help="Seed of the synthetic touch and of the faults.")] = 0,
     script: Annotated[str, typer.Option("--script", help="Touch classes streamed in a loop, CLASS:SECONDS,...")] = "neutral:5,stress:5,comfort:5,affection:5",
     loop_s: Annotated[float | None, typer.Option("--loop-s", help="Simulate only this many seconds once and repeat them (for high rates and large grids).", min=0.01, show_default=False)] = None,
-    delay_s: Annotated[float, typer.Option("--delay-s", help="Wait this long before the first frame (s), e.g. for a recorder to open the pty.", min=0.0)] = 0.0,
+    delay_s: Annotated[float, typer.Option("--delay-s", help="Wait this long before the first frame (s); a --pty first waits until a program opens it.", min=0.0)] = 0.0,
     first_sequence: Annotated[int, typer.Option("--first-sequence", help="Sequence number of the first frame.", min=0)] = 0,
     drop: Annotated[float, typer.Option("--drop", help="Fault: probability that a frame is never sent.", min=0.0, max=1.0)] = 0.0,
     duplicate: Annotated[float, typer.Option("--duplicate", help="Fault: probability that a frame is sent twice.", min=0.0, max=1.0)] = 0.0,
@@ -38,7 +38,10 @@ def emulate(
     pause_at_s: Annotated[float | None, typer.Option("--pause-at-s", help="Fault: the device stalls at this time (s) ...", min=0.0, show_default=False)] = None,
     pause_s: Annotated[float, typer.Option("--pause-s", help="... for this many seconds (sequence numbers continue without a gap).", min=0.0)] = 0.0,
     clock_ppm: Annotated[float, typer.Option("--clock-ppm", help="Fault: the device clock runs fast by this many ppm.")] = 0.0,
-    report_json: Annotated[Path | None, typer.Option("--report-json", help="Write what was sent (sequences dropped, damaged, ...) as JSON here.", show_default=False)] = None,
+    report_json: Annotated[Path | None, typer.Option("--report-json", help="Write what was sent (sequences dropped, damaged, ...) and, with --receive, every command received as JSON here.", show_default=False)] = None,
+    receive: Annotated[bool, typer.Option("--receive", help="Play the robot: also receive the recorder's commands (record --classify --send), with their receive times, into --report-json; over UDP on --receive-port, over --pty on the same line.")] = False,
+    receive_port: Annotated[int, typer.Option("--receive-port", help="With --receive and --udp: listen for commands on 127.0.0.1:PORT (0: a free port, printed first).", min=0, max=65535)] = 0,
+    receive_linger_s: Annotated[float, typer.Option("--receive-linger-s", help="With --receive: after the last frame, listen until this many seconds pass without a command.", min=0.0)] = 2.0,
 ) -> None:
     """Stream the synthetic skin like a device, at its real rate: over UDP (--udp) or a serial line (--pty, --serial).
 
@@ -46,8 +49,8 @@ def emulate(
     """
     from etouch_tools.errors import InvalidDataError
     from etouch_tools.record.emulate import (
-        Emulator, Faults, damage_line, device_layout, fd_sender, line_encoder, open_pty, parse_grid,
-        serial_port_sender, udp_sender,
+        CommandReceiver, Emulator, Faults, damage_line, device_layout, fd_sender, line_encoder, open_pty, parse_grid,
+        serial_port_sender, udp_sender, wait_for_reader,
     )
 
     if sum((udp is not None, pty, serial_device is not None)) != 1:
@@ -57,11 +60,16 @@ def emulate(
                            electrostatic_channels=electrostatic_channels)
     faults = Faults(drop=drop, duplicate=duplicate, reorder=reorder, malformed=malformed,
                     pause_at_s=pause_at_s, pause_s=pause_s, clock_ppm=clock_ppm)
-    closers, encode, damage_fn = [], None, None
+    if receive and serial_device is not None:
+        raise InvalidDataError("--receive works with --udp or --pty")
+    closers, encode, damage_fn, receiver = [], None, None, None
     if udp is not None:
         host, _, port = udp.rpartition(":")
         if not host or not port.isdigit():
             raise InvalidDataError(f"--udp {udp!r}: expected HOST:PORT")
+        if receive:
+            receiver = CommandReceiver(udp=("127.0.0.1", receive_port))
+            print(f"commands: {receiver.url}", flush=True)  # first line of stdout, for scripts
         send, close = udp_sender(host, int(port))
         closers.append(close)
         link = f"udp://{host}:{port}"
@@ -71,17 +79,23 @@ def emulate(
             import os
 
             master, slave, path = open_pty()
+            os.close(slave)  # the reader's end: its opening is what the emulator waits for
             send = fd_sender(master)
             # let the reader drain the last lines: closing a pty master discards what is unread
-            closers += [lambda: time.sleep(1.0), lambda: os.close(master), lambda: os.close(slave)]
+            closers += [lambda: time.sleep(1.0), lambda: os.close(master)]
             link = path
             print(f"serial device: {path}", flush=True)  # first line of stdout, for scripts
+            err_console.print(f"waiting for a program to open {path} ...", highlight=False)
+            if not wait_for_reader(master):
+                raise InvalidDataError(f"{path}: nobody opened it within 10 minutes")
+            receiver = CommandReceiver(fd=master) if receive else None
         else:
             send, close = serial_port_sender(serial_device, baud=baud)  # type: ignore[arg-type]
             closers.append(close)
             link = str(serial_device)
     emulator = Emulator(send, layout=layout, duration_s=duration_s, seed=seed, faults=faults, encode=encode,
-                        script=script, loop_s=loop_s, first_sequence=first_sequence, damage_fn=damage_fn)
+                        script=script, loop_s=loop_s, first_sequence=first_sequence, damage_fn=damage_fn,
+                        keep_send_times=receive)
     err_console.print(f"streaming {rows}x{cols} with {temperature_channels} temperature and {electrostatic_channels} "
                       f"electrostatic channels at {rate_hz:g} Hz for {duration_s:g} s to {link}", highlight=False)
     if delay_s:
@@ -91,6 +105,13 @@ def emulate(
     except KeyboardInterrupt:  # Ctrl-C: report what was sent so far
         report = emulator.report
     finally:
+        if receiver is not None:
+            try:
+                receiver.wait_quiet(receive_linger_s)
+            except KeyboardInterrupt:
+                pass
+            receiver.close()
+            receiver.fill(emulator.report)
         for close in closers:
             close()
     if report_json is not None:
@@ -101,4 +122,7 @@ def emulate(
         f"undelivered {len(report.undelivered)}; worst lateness {report.late_s * 1000:.1f} ms",
         highlight=False,
     )
+    if receiver is not None:
+        err_console.print(f"received {len(report.commands)} commands from {report.commands_from} "
+                          f"({report.commands_malformed} malformed)", highlight=False)
     sys.stdout.flush()

@@ -13,17 +13,25 @@ from etouch_tools.cli._app import app, console, fail, guarded
 @app.command()
 @guarded
 def export(
-    files: Annotated[list[Path], typer.Argument(help="Classified session files (NAME.etouch.mcap).", show_default=False)],
+    files: Annotated[list[Path], typer.Argument(help="Session files: classified ones (NAME.etouch.mcap) for the decisions, any for --frames.", show_default=False)],
     *,
     csv: Annotated[Path | None, typer.Option("--csv", help="Write the table as CSV (header row; timestamps ISO 8601 UTC).")] = None,
     parquet: Annotated[Path | None, typer.Option("--parquet", help="Write the table as Parquet (needs the [fleet] extra: pyarrow).")] = None,
+    frames: Annotated[bool, typer.Option("--frames", help="Export the frames instead of the decisions: one row per frame (--parquet) or arrays (--npz); columns in docs/export.md.")] = False,
+    npz: Annotated[Path | None, typer.Option("--npz", help="With --frames: write the frames as NumPy arrays (.npz) with their time and truth-label vectors.")] = None,
 ) -> None:
     """One row per decision of every file: session, robot, window start/end, class probabilities,
     estimate, behaviour command and the truth label where the file has one. Readable by pandas,
-    Polars and DuckDB; the columns are listed in docs/fleet.md.
+    Polars and DuckDB; the columns are listed in docs/fleet.md. With --frames: one row per frame
+    (pressure grid, temperature, electrostatic, truth label), or the same as arrays.
     """
     from etouch_tools.tables import Columns, decision_table, require_pyarrow, write_csv, write_parquet
 
+    if frames:
+        _export_frames(files, parquet=parquet, npz=npz, csv=csv)
+        return
+    if npz is not None:
+        fail("--npz writes frames: add --frames (decisions go to --csv or --parquet)")
     if (csv is None) == (parquet is None):
         fail("give exactly one of --csv OUT.csv or --parquet OUT.parquet")
     if parquet is not None:
@@ -31,3 +39,21 @@ def export(
     table = Columns.concat([decision_table(f) for f in files])
     out = write_csv(table, csv) if csv is not None else write_parquet(table, parquet)
     console.print(f"{out}: {len(table)} decisions from {len(files)} file(s)", highlight=False)
+
+
+def _export_frames(files: list[Path], *, parquet: Path | None, npz: Path | None, csv: Path | None) -> None:
+    from etouch_tools.tables.frames import export_frames_npz, export_frames_parquet
+    from etouch_tools.tables.writers import require_pyarrow
+
+    if csv is not None:
+        fail("--frames goes to --parquet OUT.parquet or --npz OUT.npz (a row of 192 values is no CSV)")
+    if (parquet is None) == (npz is None):
+        fail("with --frames give exactly one of --parquet OUT.parquet or --npz OUT.npz")
+    if parquet is not None:
+        require_pyarrow()  # before reading anything: a missing extra is one line
+        report = export_frames_parquet(files, parquet)
+    else:
+        report = export_frames_npz(files, npz)
+    rows, cols, k, m = report.shape
+    console.print(f"{report.out}: {report.frames} frames ({rows}x{cols} taxels, {k} temperature, {m} electrostatic) "
+                  f"from {report.sessions} session(s)", highlight=False)

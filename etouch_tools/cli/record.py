@@ -44,10 +44,12 @@ def record(
     max_size: Annotated[str | None, typer.Option("--max-size", help="Start a new part when a part reaches this size (e.g. 200MB, 1GiB).", show_default=False)] = None,
     fsync: Annotated[bool, typer.Option("--fsync", help="fsync at every flush (once a second): survives power loss, not only a killed process.")] = False,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing output file.")] = False,
-    view: Annotated[bool, typer.Option("--view", help="Also stream the session live into a Rerun viewer (a viewer failure never stops recording).")] = False,
-    view_to: Annotated[str, typer.Option("--view-to", help="With --view: spawn (the native viewer), a rerun+http://HOST:PORT/proxy URL, or OUT.rrd to save the live stream.")] = "spawn",
+    view: Annotated[list[str] | None, typer.Option("--view", help="Also show the session live (repeatable): rerun (the native viewer), rerun+http://HOST:PORT/proxy (a running viewer), OUT.rrd (save the live stream), foxglove[:PORT] (serve it to Foxglove over WebSocket, port 8765). A viewer failure never stops the recording.", show_default=False)] = None,
+    bind: Annotated[str, typer.Option("--bind", help="Address a served view (foxglove) listens on; anything but 127.0.0.1 makes the session reachable from the network.")] = "127.0.0.1",
     classify: Annotated[bool, typer.Option("--classify", help="Also run the SNN live and write the spike, emotion and behaviour channels.")] = False,
     model_dir: Annotated[str | None, typer.Option("--model", help="With --classify: a model directory (default: the shipped model).", show_default=False)] = None,
+    hop_s: Annotated[float | None, typer.Option("--hop-s", help="With --classify: a decision every this many seconds, rounded to whole model steps (default: a quarter of the window).", min=0.0, show_default=False)] = None,
+    send: Annotated[str | None, typer.Option("--send", help="With --classify: send every decision to the robot, udp://HOST:PORT or serial:///dev/ttyX?baud=N (wire format: docs/live-recording.md); what the link cannot take is dropped and counted.", show_default=False)] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the final summary as JSON on stdout.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No status line.")] = False,
 ) -> None:
@@ -57,41 +59,38 @@ def record(
     arrived, 3 when frames were lost (sequence gaps), 1 when the source cannot be used,
     130 when interrupted before the first frame.
     """
-    from etouch_tools.record.parts import parse_size_bytes
-    from etouch_tools.record.recorder import LiveRecorder, RecordOptions, load_layout, record_sim
-    from etouch_tools.record.sources import open_source, parse_source
-
+    from etouch_tools.app.live import LiveConfig, record_live
     from etouch_tools.outpath import output_file
+    from etouch_tools.record.parts import parse_size_bytes
+    from etouch_tools.record.recorder import load_layout
+    from etouch_tools.record.sources import parse_source
 
     output = output_file(output, time.strftime("session-%Y%m%d-%H%M%S.mcap"))
-    spec = parse_source(source)
-    if spec.kind != "sim" and (fast or script != DEFAULT_SCRIPT or seed != 0):
+    if parse_source(source).kind != "sim" and (fast or script != DEFAULT_SCRIPT or seed != 0):
         warn("--script, --seed and --fast apply to --source sim only; ignored for a live device")
     max_size_bytes = parse_size_bytes(max_size) if max_size else None
     _check_output(output, overwrite=overwrite, split=split_s is not None or max_size_bytes is not None)
-    layout = load_layout(layout_file) if layout_file else None
+    config = LiveConfig(
+        output=output, source=source, script=script, seed=seed, fast=fast, duration_s=duration_s, wait_s=wait_s,
+        layout=load_layout(layout_file) if layout_file else None, split_s=split_s, max_size_bytes=max_size_bytes,
+        fsync=fsync, classify=classify, model_dir=model_dir, hop_s=hop_s, views=tuple(view or ()), bind=bind, send=send,
+    )
     stop = threading.Event()
-    sinks = _live_sinks(view=view, view_to=view_to, classify=classify, model_dir=model_dir, lossless_view=spec.kind == "sim" and fast)
     with _stop_on_signals(stop), _status_line(enabled=not quiet and not as_json and is_interactive()) as on_status:
-        options = RecordOptions(split_s=split_s, max_size_bytes=max_size_bytes, fsync=fsync, stop=stop, on_status=on_status,
-                                on_frames=sinks.on_frames, on_part_open=sinks.on_part_open, on_finish=sinks.on_finish)
-        if spec.kind == "sim":
-            from etouch_tools.synth import parse_script
-
-            result = record_sim(output, script=parse_script(script), seed=seed, options=options, layout=layout,
-                                realtime=not fast, duration_s=duration_s)
-        else:
-            recorder = LiveRecorder(open_source(spec), output, source_kind=spec.kind, options=options, layout=layout,
-                                    duration_s=duration_s, wait_s=wait_s)
-            result = recorder.run()
-    sinks.close()
-    _report(result, as_json=as_json, sinks=sinks)
-    if not result.paths and result.interrupted:
+        result = record_live(config, stop=stop, on_status=on_status, on_ready=_print_lines)
+    _report(result, as_json=as_json)
+    rec = result.record
+    if not rec.paths and rec.interrupted:
         fail("interrupted before the first frame; nothing was written", code=EXIT_INTERRUPTED)
-    if not result.paths:
+    if not rec.paths:
         fail(f"no frames were recorded from {source}")
-    if result.frames_lost:
+    if rec.frames_lost:
         raise typer.Exit(EXIT_DATA_LOST)
+
+
+def _print_lines(lines: list[str]) -> None:
+    for line in lines:  # on stderr: stdout stays the --json summary
+        err_console.print(line, highlight=False, soft_wrap=True)
 
 
 def _check_output(output: Path, *, overwrite: bool, split: bool) -> None:
@@ -103,54 +102,6 @@ def _check_output(output: Path, *, overwrite: bool, split: bool) -> None:
         raise InvalidDataError(f"{target}: exists; pass --overwrite to replace it")
     if output.suffix != ".mcap":
         warn(f"{output}: session files usually end in .mcap")
-
-
-class _Sinks:
-    """The optional live consumers (viewer, classifier); see `etouch_tools.record.live`."""
-
-    def __init__(self, consumers: list[Any]) -> None:
-        self.consumers = consumers
-
-    def on_frames(self, block: Any) -> None:
-        for c in self.consumers:
-            c.on_frames(block)
-
-    def on_part_open(self, writer: Any) -> None:
-        for c in self.consumers:
-            c.on_part_open(writer)
-
-    def on_finish(self) -> None:
-        for c in self.consumers:
-            c.finish()
-
-    def close(self) -> None:
-        for c in self.consumers:
-            c.close()
-
-    def summary(self) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for c in self.consumers:
-            out.update(c.summary())
-        return out
-
-
-def _live_sinks(*, view: bool, view_to: str, classify: bool, model_dir: str | None, lossless_view: bool) -> _Sinks:
-    consumers: list[Any] = []
-    classifier = None
-    if classify:
-        from etouch_tools.record.live import LiveClassifier
-
-        classifier = LiveClassifier(model_dir=model_dir)
-        consumers.append(classifier)
-    if view:
-        from etouch_tools.record.live import LiveViewer
-
-        viewer = LiveViewer(target=view_to, with_emotion=classify, wait_when_full_s=5.0 if lossless_view else 0.0,
-                            class_names=classifier.model.class_names if classifier is not None else ())
-        consumers.append(viewer)
-        if classifier is not None:
-            classifier.listeners.append(viewer)
-    return _Sinks(consumers)
 
 
 @contextmanager
@@ -193,22 +144,23 @@ def _status_line(*, enabled: bool) -> Iterator[Any]:
         yield update
 
 
-def _report(result: Any, *, as_json: bool, sinks: _Sinks) -> None:
-    stats = dict(result.stats)
+def _report(result: Any, *, as_json: bool) -> None:
+    rec = result.record
+    stats = dict(rec.stats)
     summary = {
-        "paths": [str(p) for p in result.paths],
-        "frames": result.frames_written,
-        "duration_s": round(result.duration_s, 3),
-        "interrupted": result.interrupted,
+        "paths": [str(p) for p in rec.paths],
+        "frames": rec.frames_written,
+        "duration_s": round(rec.duration_s, 3),
+        "interrupted": rec.interrupted,
         "stats": stats,
-        **sinks.summary(),
+        **result.live,
     }
     if as_json:
         print(json.dumps(summary, indent=2))
         return
-    for p in result.paths:
+    for p in rec.paths:
         console.print(f"wrote {p}", highlight=False)
-    line = f"{result.frames_written} frames, {result.duration_s:.2f} s"
+    line = f"{rec.frames_written} frames, {rec.duration_s:.2f} s"
     if "drops" in stats:
         line += (
             f"; drops {stats['drops']}, duplicates {stats['duplicates']}, reordered {stats['reordered']}, "
@@ -217,5 +169,5 @@ def _report(result: Any, *, as_json: bool, sinks: _Sinks) -> None:
         if stats.get("device_clock_drift_ppm") is not None:
             line += f", device clock {stats['device_clock_drift_ppm']:+.1f} ppm"
     console.print(line, highlight=False)
-    for key, value in sinks.summary().items():
+    for key, value in result.live.items():
         console.print(f"{key}: {value}", highlight=False)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import sys
 import time
 from pathlib import Path
 from typing import Annotated, Any
@@ -12,8 +10,7 @@ import typer
 
 from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_USAGE, app, console, err_console, guarded, warn
 from etouch_tools.errors import EtouchError
-
-DEFAULT_GRPC_URL = "rerun+http://127.0.0.1:9876/proxy"
+from etouch_tools.view.targets import DEFAULT_GRPC_URL, has_display
 
 
 @app.command()
@@ -54,6 +51,7 @@ def view(
     Exit code 1 when a file cannot be read (the others are still shown), 2 for conflicting options, 3 when a file is truncated.
     """  # noqa: E501 - typer keeps line breaks: one line per paragraph
     from etouch_tools.view import export_rrd, view_session
+    from etouch_tools.view.targets import RerunTarget
 
     modes = [m for m, on in (("--save", save is not None), ("--spawn", spawn), ("--connect", connect), ("--serve-web", serve_web),
                              ("--screenshot", screenshot is not None)) if on]
@@ -66,14 +64,15 @@ def view(
         err_console.print("[bold red]error:[/] --at-s goes with --screenshot", highlight=False)
         raise typer.Exit(EXIT_USAGE)
     if not modes:
-        if _has_display():
+        if has_display():
             spawn = True
         else:
             warn("no display: saving each file as NAME.rrd beside it (use --save, --connect or --serve-web to choose)")
     targets = _save_targets(files, save) if (save is not None or not (spawn or connect or serve_web)) else {}
 
     code = 0
-    sink = _LiveSink(spawn=spawn, url=connect, serve=serve_web, grpc_port=grpc_port)
+    kind = "spawn" if spawn else ("connect" if connect else "serve")
+    sink = RerunTarget(kind, url=connect, grpc_port=grpc_port)
     streams: list[Any] = []  # served recordings stay open while the server runs
     for path in files:
         try:
@@ -114,12 +113,6 @@ def _screenshot(files: list[Path], out: Path, *, at_s: float | None, frames_per_
     return EXIT_DATA_LOST if report.truncated else 0
 
 
-def _has_display() -> bool:
-    if sys.platform in ("darwin", "win32"):
-        return True
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-
-
 def _save_targets(files: list[Path], save: Path | None) -> dict[Path, Path]:
     """Input -> .rrd path. A --save ending in .rrd is one file; anything else is a directory."""
     if save is not None and save.suffix == ".rrd":
@@ -145,21 +138,6 @@ def _save_targets(files: list[Path], save: Path | None) -> dict[Path, Path]:
 
 def _stem(path: Path) -> str:
     return path.name[: -len(".mcap")] if path.name.endswith(".mcap") else path.name
-
-
-class _LiveSink:
-    """connect(rec, blueprint) for a live viewer; with --serve-web the first file starts the server."""
-
-    def __init__(self, *, spawn: bool, url: str | None, serve: bool, grpc_port: int) -> None:
-        self.spawn, self.url, self.serve, self.grpc_port = spawn, url, serve, grpc_port
-
-    def __call__(self, rec: Any, blueprint: Any) -> None:
-        if self.spawn:
-            rec.spawn(default_blueprint=blueprint)
-        elif self.serve and self.url is None:
-            self.url = rec.serve_grpc(grpc_port=self.grpc_port, default_blueprint=blueprint)
-        else:
-            rec.connect_grpc(self.url, default_blueprint=blueprint)
 
 
 def _with_progress(path: Path, run: Any) -> Any:
@@ -205,7 +183,7 @@ def _serve_forever(grpc_url: str, web_port: int) -> None:
 
     import rerun as rr
 
-    rr.serve_web_viewer(web_port=web_port, open_browser=_has_display(), connect_to=grpc_url)
+    rr.serve_web_viewer(web_port=web_port, open_browser=has_display(), connect_to=grpc_url)
     console.print(f"web viewer: http://localhost:{web_port}/?url={quote(grpc_url, safe='')}", highlight=False, soft_wrap=True)
     console.print(f"gRPC: {grpc_url} (rerun --connect {grpc_url}); Ctrl-C to stop", highlight=False, soft_wrap=True)
     try:

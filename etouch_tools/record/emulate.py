@@ -61,6 +61,11 @@ class EmulatorReport:
     rate_hz: float = 0.0
     late_s: float = 0.0  # how far behind schedule the emulator fell at worst
     send_wall_s: float = 0.0  # from the first frame to the last send
+    # --receive: the robot's side of the loop
+    commands_from: str = ""  # where commands were received
+    commands: list[dict] = field(default_factory=list)  # each with the robot's receive_time_ns / receive_mono_ns
+    commands_malformed: int = 0
+    frame_sent_mono_ns: list[int] = field(default_factory=list)  # per frame acquired (index = sequence - first)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self))
@@ -133,6 +138,7 @@ class Emulator:
         first_sequence: int = 0,
         stop: threading.Event | None = None,
         damage_fn: Callable[[bytes, np.random.Generator], bytes] | None = None,
+        keep_send_times: bool = False,
     ) -> None:
         self.send, self.layout, self.duration_s = send, layout, duration_s
         self.damage_fn = damage_fn or damage
@@ -145,6 +151,7 @@ class Emulator:
         self.first_sequence = first_sequence
         self.stop = stop or threading.Event()
         self.report = EmulatorReport(first_sequence=first_sequence, rate_hz=layout.sample_rate_hz)
+        self.keep_send_times = keep_send_times
 
     def total_frames(self) -> int:
         return int(round(self.duration_s * self.layout.sample_rate_hz))
@@ -169,6 +176,7 @@ class Emulator:
             self.report.last_sequence = seq
             self.report.paused_s = paused
             fault = self._fault(k, total)
+            sent_mono_ns = -1  # faulted: no clean send time
             if fault == "drop":
                 self.report.dropped.append(seq)
             elif fault == "malformed":
@@ -178,6 +186,7 @@ class Emulator:
                 self.report.reordered.append(seq)
                 held = (seq, data)
             else:
+                sent_mono_ns = time.monotonic_ns()  # before: the receiver may take the CPU as it arrives
                 self._put(seq, data)
                 if fault == "duplicate":
                     self.report.duplicated.append(seq)
@@ -185,6 +194,8 @@ class Emulator:
                 if held is not None:  # a held frame goes out right after the next intact one
                     self._put(*held)
                     held = None
+            if self.keep_send_times:
+                self.report.frame_sent_mono_ns.append(sent_mono_ns)
         if held is not None:
             self._put(*held)
         self.report.send_wall_s = time.monotonic() - t0
@@ -291,6 +302,22 @@ def open_pty() -> tuple[int, int, str]:
     return master, slave, os.ttyname(slave)
 
 
+def wait_for_reader(master: int, *, limit_s: float = 600.0) -> bool:
+    """Until a program opens the pty's other end (whose own end the emulator has closed): reading
+    the master fails with EIO while nobody holds it, and has nothing to read once someone does."""
+    deadline = time.monotonic() + limit_s
+    while time.monotonic() < deadline:
+        try:
+            os.read(master, 1)  # the reader writes nothing before it reads frames: no byte is lost here
+        except BlockingIOError:
+            return True
+        except OSError:
+            time.sleep(0.05)
+            continue
+        return True
+    return False
+
+
 def serial_port_sender(device: str, *, baud: int) -> tuple[Callable[[bytes], bool], Callable[[], None]]:
     import serial
 
@@ -307,6 +334,76 @@ def serial_port_sender(device: str, *, baud: int) -> tuple[Callable[[bytes], boo
             return False
 
     return send, port.close
+
+
+class CommandReceiver:
+    """The robot's ear (`emulate --receive`): commands over UDP (a socket of its own) or back on
+    the serial line (the pty master), collected with the robot's own receive times."""
+
+    def __init__(self, *, udp: tuple[str, int] | None = None, fd: int | None = None) -> None:
+        from etouch_tools.record.commands import LineSplitter, decode_command, decode_command_line
+
+        self._stop = threading.Event()
+        self.received: list = []
+        if udp is not None:
+            self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                self._sock.bind(udp)
+            except OSError as exc:
+                raise DeviceError(f"--receive-port {udp[1]}: cannot listen ({exc.strerror or exc})") from None
+            self.url = f"udp://{udp[0]}:{self._sock.getsockname()[1]}"
+            self._fd, self._decode, self._lines = self._sock.fileno(), decode_command, None
+        else:
+            self._sock, self._fd, self.url = None, fd, "the serial line"
+            self._decode, self._lines = decode_command_line, LineSplitter()
+        self._thread = threading.Thread(target=self._run, name="etouch-robot-receive", daemon=True)
+        self._thread.start()
+
+    @property
+    def port(self) -> int:
+        return self._sock.getsockname()[1] if self._sock is not None else 0
+
+    def _run(self) -> None:
+        from etouch_tools.record.commands import received
+
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self._fd], [], [], 0.05)
+            if not ready:
+                continue
+            try:
+                data = self._sock.recv(65536) if self._sock is not None else os.read(self._fd, 65536)
+            except (BlockingIOError, InterruptedError):
+                continue
+            except OSError:  # the line closed
+                return
+            for item in ([data] if self._lines is None else self._lines.feed(data)):
+                got = received(self._decode, item)
+                if got.command is not None or got.error:
+                    self.received.append(got)
+
+    def wait_quiet(self, quiet_s: float, *, limit_s: float = 30.0) -> None:
+        """Keep listening until `quiet_s` passed without a command (the recorder's last decisions)."""
+        deadline = time.monotonic() + limit_s
+        seen, last_change = len(self.received), time.monotonic()
+        while time.monotonic() < deadline and time.monotonic() - last_change < quiet_s:
+            time.sleep(0.05)
+            if len(self.received) != seen:
+                seen, last_change = len(self.received), time.monotonic()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        if self._sock is not None:
+            self._sock.close()
+
+    def fill(self, report: EmulatorReport) -> None:
+        report.commands_from = self.url
+        for got in self.received:
+            if got.command is None:
+                report.commands_malformed += 1
+            else:
+                report.commands.append({**got.command.to_json(), "receive_time_ns": got.receive_time_ns,
+                                        "receive_mono_ns": got.receive_mono_ns})
 
 
 def line_encoder(line_format: str) -> Callable[[WireFrame], bytes]:

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import re
+import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
@@ -37,6 +39,22 @@ def part_path(path: Path, index: int) -> Path:
     return path.with_name(f"{path.stem}-{index:03d}{path.suffix}")
 
 
+class LiveTap(Protocol):
+    """What a recording tells its live consumers (`etouch_tools.app.fanout.FanOut` is the one).
+
+    Called on the recorder's thread: `part_open` before the first frame of each part (write
+    metadata through `parts.writer` here), `frames` after the frames are in the file (it must not
+    block), `finish` before the last part closes (consumers post their last messages then).
+    Anything a consumer wants in the file later goes through `parts.post`, from any thread.
+    """
+
+    def part_open(self, parts: PartWriter) -> None: ...
+
+    def frames(self, block: FrameBlock, *, received_mono_ns: np.ndarray | None) -> None: ...
+
+    def finish(self) -> None: ...
+
+
 @dataclass
 class PartWriter:
     """Writes frames and labels into `path`, or into parts `NAME-001.mcap`, ... when split.
@@ -53,8 +71,7 @@ class PartWriter:
     max_size_bytes: int | None = None
     fsync: bool = False
     recorder_info: Callable[[], dict[str, Any]] = dict
-    on_part_open: Callable[[SessionWriter], None] | None = None
-    on_finish: Callable[[], None] | None = None  # last words into the last part (e.g. the classifier's tail)
+    tap: LiveTap | None = None
     paths: list[Path] = field(default_factory=list)
     frames_written: int = 0
     _writer: SessionWriter | None = None
@@ -65,6 +82,8 @@ class PartWriter:
     _active_label: TouchLabel | None = None
     _last_write_mono: float = 0.0
     _dirty: bool = False
+    _posted: deque = field(default_factory=deque)  # (topic, data, log_time_ns) from other threads
+    _posted_lock: threading.Lock = field(default_factory=threading.Lock)
 
     @property
     def splitting(self) -> bool:
@@ -88,6 +107,7 @@ class PartWriter:
                 self._close_part()
                 continue
             head, block = block[:cut], block[cut:]
+            self.write_posted()
             self._writer.write_frames(head)  # type: ignore[union-attr]
             self._part_end_ns = int(head.log_time_ns[-1]) + self.frame_period_ns
             self.frames_written += len(head)
@@ -116,20 +136,32 @@ class PartWriter:
         if end > start:
             self._writer.write_label(replace(label, start_time_ns=start, end_time_ns=end))
 
-    def write(self, topic: str, *, log_time_ns: int, **fields: Any) -> None:
-        """A derived message (emotion, behaviour, spikes) into the current part."""
-        if self._writer is not None:
-            self._writer.write(topic, log_time_ns=log_time_ns, **fields)
+    def post(self, topic: str, data: bytes, *, log_time_ns: int) -> None:
+        """A derived message (spikes, emotion, behaviour) for the file, from any thread: written
+        into the current part by the recorder's thread at its next write, idle turn or close."""
+        with self._posted_lock:
+            self._posted.append((topic, data, log_time_ns))
+
+    def write_posted(self) -> None:
+        with self._posted_lock:
+            posted, self._posted = self._posted, deque()
+        if self._writer is None:
+            return
+        for topic, data, log_time_ns in posted:
+            self._writer.write_raw(topic, data, log_time_ns=log_time_ns)
+        if posted:
+            self._dirty = True
 
     def idle(self, *, flush_interval_s: float = 1.0) -> None:
         """Called when no data arrive: still hand buffered frames to the OS within a second."""
+        self.write_posted()
         if self._writer is not None and self._dirty and time.monotonic() - self._last_write_mono >= flush_interval_s / 2:
             self._writer.flush()
             self._dirty = False
 
     def close(self) -> None:
-        if self.on_finish is not None and self._writer is not None:
-            self.on_finish()
+        if self.tap is not None and self._writer is not None:
+            self.tap.finish()
         self._close_part()
 
     # -- parts --------------------------------------------------------------------------------
@@ -154,8 +186,8 @@ class PartWriter:
         self._writer.write_metadata(wk.METADATA_SESSION, meta)
         self._writer.write_metadata(wk.METADATA_LABEL_MAP, wk.LABEL_MAP)
         self._writer.write_layout(self.layout, log_time_ns=start_ns)
-        if self.on_part_open is not None:
-            self.on_part_open(self._writer)
+        if self.tap is not None:
+            self.tap.part_open(self)
         self._writer.flush()
 
     @property
@@ -165,6 +197,7 @@ class PartWriter:
     def _close_part(self) -> None:
         if self._writer is None:
             return
+        self.write_posted()
         if self._active_label is not None:  # the part of a running segment that this part holds
             self._write_label_clipped(self._active_label, self._part_end_ns)
         info = dict(self.recorder_info())

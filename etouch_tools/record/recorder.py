@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from etouch_tools.errors import DeviceError, InvalidDataError
-from etouch_tools.record.parts import PartWriter, make_session_metadata
+from etouch_tools.record.parts import LiveTap, PartWriter, make_session_metadata
 from etouch_tools.record.sources import Arrival, LiveSource
 from etouch_tools.record.stats import RecorderStats
 from etouch_tools.record.wire import WireFrame
@@ -23,13 +23,9 @@ from etouch_tools.session.model import FrameBlock, SkinLayout
 POLL_S = 0.1  # longest wait for data; bounds the reaction to Ctrl-C, --duration and flushing
 STATUS_INTERVAL_S = 0.5
 REORDER_FRAMES = 32  # frames held back to put late packets in order before writing
-EMIT_BATCH = 64  # frames written in one go (per-call costs dominate single frames) ...
-EMIT_INTERVAL_S = 0.05  # ... or at least this often
+WRITE_INTERVAL_S = 0.001  # frames in sequence are written at once, but at most this often (a burst in one write)
 CLOCK_JUMP_NS = 2_000_000_000  # device time this far from host time: re-anchor the mapping
 DURATION_GRACE_S = 0.5  # after --duration of host time, wait this long for frames still in flight
-
-FrameSink = Callable[[FrameBlock], None]
-
 
 @dataclass
 class Status:
@@ -47,22 +43,20 @@ class Status:
 
 @dataclass
 class RecordOptions:
-    """What every recording takes besides its source: how its parts are cut, and who is told."""
+    """What every recording takes besides its source: how its parts are cut, and who is told
+    (`tap`: the live consumers, see `parts.LiveTap`)."""
 
     split_s: float | None = None  # start a new part this often
     max_size_bytes: int | None = None  # or when a part reaches this size
     fsync: bool = False
     stop: threading.Event = field(default_factory=threading.Event)
     on_status: Callable[[Status], None] | None = None
-    on_frames: FrameSink | None = None
-    on_part_open: Callable[[Any], None] | None = None
-    on_finish: Callable[[], None] | None = None
+    tap: LiveTap | None = None
 
     def part_writer(self, output: Path, layout: SkinLayout, session: dict[str, Any],
                     recorder_info: Callable[[], dict[str, Any]]) -> PartWriter:
         return PartWriter(Path(output), layout, session, split_s=self.split_s, max_size_bytes=self.max_size_bytes,
-                          fsync=self.fsync, recorder_info=recorder_info, on_part_open=self.on_part_open,
-                          on_finish=self.on_finish)
+                          fsync=self.fsync, recorder_info=recorder_info, tap=self.tap)
 
 
 @dataclass
@@ -115,13 +109,13 @@ def layout_from_frames(frames: list[WireFrame], *, source_kind: str) -> SkinLayo
     )
 
 
-def frames_to_block(items: list[tuple[int, WireFrame]]) -> FrameBlock:
+def frames_to_block(frames: list[WireFrame], log_times_ns: list[int]) -> FrameBlock:
     return FrameBlock(
-        np.array([t for t, _ in items], np.int64),
-        np.array([f.sequence for _, f in items], np.uint64),
-        np.stack([f.pressure_kpa for _, f in items]).astype(np.float32, copy=False),
-        np.stack([f.temperature_c for _, f in items]).astype(np.float32, copy=False),
-        np.stack([f.electrostatic for _, f in items]).astype(np.float32, copy=False),
+        np.array(log_times_ns, np.int64),
+        np.array([f.sequence for f in frames], np.uint64),
+        np.stack([f.pressure_kpa for f in frames]).astype(np.float32, copy=False),
+        np.stack([f.temperature_c for f in frames]).astype(np.float32, copy=False),
+        np.stack([f.electrostatic for f in frames]).astype(np.float32, copy=False),
     )
 
 
@@ -130,6 +124,10 @@ class LiveRecorder:
 
     Log times are the device clock mapped onto host time (anchored at the first frame of each
     device run), so arrival jitter does not enter the file; drift is measured and reported.
+
+    Frames are written (and handed to the live consumers) as soon as they are in sequence: only
+    frames behind a gap wait, up to `reorder_frames` frames, for a late packet to fill it, so a
+    clean link adds no delay between a frame's arrival and a live decision on it.
     """
 
     def __init__(
@@ -155,7 +153,8 @@ class LiveRecorder:
         self.stats = RecorderStats()
         self.clock_jumps = 0
         self.parts: PartWriter | None = None
-        self._heap: list[tuple[int, int, int, WireFrame]] = []
+        self._heap: list[tuple[int, int, int, int, WireFrame]] = []  # (run, sequence, log ns, arrival ns, frame)
+        self._next: tuple[int, int] | None = None  # (run, sequence) that may be written at once
         self._run = 0
         self._resets_seen = 0
         self._anchor: tuple[int, int] | None = None  # (host ns, device us)
@@ -164,7 +163,8 @@ class LiveRecorder:
         self._end_log_ns: int | None = None
         self._first_mono: float | None = None
         self._done = False
-        self._last_emit_s = 0.0
+        self._last_arrival_s = 0.0
+        self._last_write_s = 0.0
 
     # -- loop ---------------------------------------------------------------------------------
 
@@ -182,15 +182,17 @@ class LiveRecorder:
                 if self._first_mono is not None and self.duration_s is not None and now - self._first_mono >= self.duration_s + DURATION_GRACE_S:
                     self._drain()  # frames already received but not yet parsed still belong in
                     break
-                arrivals = self.source.read(POLL_S)
+                arrivals = self.source.read(WRITE_INTERVAL_S if self._heap else POLL_S)
                 for arrival in arrivals:
                     self._accept(arrival)
                     if self._done:
                         break
-                if not arrivals or self._done:
-                    self._emit(keep=0)
-                elif len(self._heap) >= self.reorder_frames + EMIT_BATCH or time.monotonic() - self._last_emit_s >= EMIT_INTERVAL_S:
-                    self._emit(keep=self.reorder_frames)
+                if arrivals:
+                    self._last_arrival_s = time.monotonic()
+                if self._done or time.monotonic() - self._last_arrival_s >= POLL_S:
+                    self._emit(keep=0)  # nothing more is coming for now: a late packet is not waited for
+                else:
+                    self._emit_in_order()
                 if not arrivals and self.parts is not None:
                     self.parts.idle()
                 if getattr(self.source, "disconnected", False):
@@ -226,8 +228,7 @@ class LiveRecorder:
                 self._accept(arrival)
                 if self._done:
                     break
-            if len(self._heap) >= self.reorder_frames + EMIT_BATCH:
-                self._emit(keep=self.reorder_frames)
+            self._emit_in_order()
 
     def stats_dict(self) -> dict[str, Any]:
         out = self.stats.as_dict()
@@ -280,31 +281,52 @@ class LiveRecorder:
             self._first_log_ns, self._first_mono = log_ns, arrival.host_mono_s
             if self.duration_s is not None:
                 self._end_log_ns = log_ns + int(self.duration_s * 1e9)
-        heapq.heappush(self._heap, (self._run, frame.sequence, log_ns, frame))
+        heapq.heappush(self._heap, (self._run, frame.sequence, log_ns, int(arrival.host_mono_s * 1e9), frame))
 
     def _layout_key(self) -> tuple[int, int, int, int] | None:
         layout = self.fixed_layout or (self.parts.layout if self.parts else None)
         if layout is None:
-            return self._heap[0][3].shape_key if self._heap else None
+            return self._heap[0][4].shape_key if self._heap else None
         return (layout.rows, layout.cols, layout.temperature_count, layout.electrostatic_count)
 
-    def _emit(self, *, keep: int) -> None:
-        self._last_emit_s = time.monotonic()
-        count = len(self._heap) - keep
-        if count <= 0:
+    def _emit_in_order(self) -> None:
+        """Write the frames that continue the sequence at once; frames behind a gap wait, up to
+        `reorder_frames` of them, for a late packet to fill it (at the start of a device run, as
+        long, for a frame that overtook its predecessors). A frame later than that goes out as
+        soon as it comes."""
+        overflow = len(self._heap) - self.reorder_frames
+        self._write([heapq.heappop(self._heap) for _ in range(max(0, overflow))])
+        if self._next is None or time.monotonic() - self._last_write_s < WRITE_INTERVAL_S:
             return
+        items = []
+        run, seq = self._next
+        while self._heap and self._heap[0][:2] <= (run, seq):
+            item = heapq.heappop(self._heap)
+            seq = max(seq, item[1] + 1) if item[0] == run else seq
+            items.append(item)
+        self._write(items)
+
+    def _emit(self, *, keep: int) -> None:
+        """Write all frames but the `keep` newest, in sequence order."""
+        self._write([heapq.heappop(self._heap) for _ in range(max(0, len(self._heap) - keep))])
+
+    def _write(self, items: list[tuple[int, int, int, int, WireFrame]]) -> None:
+        if not items:
+            return
+        self._last_write_s = time.monotonic()
         if self.parts is None:
-            self._open_parts()
-        items = [heapq.heappop(self._heap) for _ in range(count)]
-        block = frames_to_block([(log_ns, f) for _, _, log_ns, f in items])
+            self._open_parts(items)
+        newest = (items[-1][0], items[-1][1] + 1)
+        self._next = newest if self._next is None else max(self._next, newest)
+        block = frames_to_block([it[4] for it in items], [it[2] for it in items])
         self.parts.write_frames(block)  # type: ignore[union-attr]
         self.stats.frames_written += len(block)
         self._last_log_ns = max(self._last_log_ns, int(block.log_time_ns.max()))
-        if self.options.on_frames is not None:
-            self.options.on_frames(block)
+        if self.options.tap is not None:
+            self.options.tap.frames(block, received_mono_ns=np.array([it[3] for it in items], np.int64))
 
-    def _open_parts(self) -> None:
-        layout = self.fixed_layout or layout_from_frames([item[3] for item in self._heap], source_kind=self.source_kind)
+    def _open_parts(self, items: list[tuple[int, int, int, int, WireFrame]]) -> None:
+        layout = self.fixed_layout or layout_from_frames([it[4] for it in [*items, *self._heap]], source_kind=self.source_kind)
         session = make_session_metadata(layout=layout, source=self.source.url, generator="etouch-tools record",
                                         seed=None, **self.session_extra)
         self.parts = self.options.part_writer(self.output, layout, session, self.stats_dict)
@@ -341,7 +363,7 @@ def record_sim(
     from etouch_tools.synth import SkinSimulator
 
     options = options or RecordOptions()
-    stop, on_status, on_frames = options.stop, options.on_status, options.on_frames
+    stop, on_status, tap = options.stop, options.on_status, options.tap
     layout = layout or SkinLayout.canonical()
     start_ns = time.time_ns() if start_time_ns is None else start_time_ns
     sim = SkinSimulator(seed=seed, layout=layout, start_time_ns=start_ns)
@@ -372,8 +394,8 @@ def record_sim(
                 parts.write_frames(part)
                 written["frames"] += len(part)
                 last_ns = int(part.log_time_ns[-1])
-                if on_frames is not None:
-                    on_frames(part)
+                if tap is not None:
+                    tap.frames(part, received_mono_ns=None)
                 now = time.monotonic()
                 if on_status is not None and now - last_status >= STATUS_INTERVAL_S:
                     on_status(Status(now - started_mono, written["frames"] / max(now - started_mono, 1e-9), written["frames"], 0, 0, 0, False, parts.bytes_written()))

@@ -80,8 +80,12 @@ def _truth_at(labels: list[TouchLabel], times_ns: np.ndarray) -> list[str | None
         return [None] * len(times_ns)
     labels = sorted(labels, key=lambda lab: lab.start_time_ns)
     starts = np.array([lab.start_time_ns for lab in labels], np.int64)
+    ends = np.array([lab.end_time_ns for lab in labels], np.int64)
+    times_ns = np.asarray(times_ns, np.int64)
     j = np.searchsorted(starts, times_ns, side="right") - 1
-    return [labels[k].class_name if k >= 0 and t < labels[k].end_time_ns else None for k, t in zip(j, times_ns)]
+    covered = (j >= 0) & (times_ns < ends[np.clip(j, 0, None)])
+    names = np.array([lab.class_name for lab in labels] + [None], dtype=object)
+    return names[np.where(covered, j, -1)].tolist()
 
 
 def decision_table(path: Path | str) -> Columns:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import os
+from collections import Counter
 from contextlib import contextmanager
 from datetime import date, datetime, timezone
 from pathlib import Path
@@ -116,9 +117,17 @@ def fragment_path(root: Path, decisions: Columns, *, output: Path) -> Path:
     do not collide."""
     day = decisions.data["date"][0] if len(decisions) else None
     day_text = day.isoformat() if isinstance(day, date) else "unknown"
+    return Path(root) / DECISIONS_SUBDIR / f"date={day_text}" / _fragment_name(output)
+
+
+def _fragment_name(output: Path) -> str:
     digest = hashlib.sha1(str(Path(output).resolve()).encode()).hexdigest()[:10]
-    stem = Path(output).name.removesuffix(".mcap")
-    return Path(root) / DECISIONS_SUBDIR / f"date={day_text}" / f"{stem}-{digest}.parquet"
+    return f"{Path(output).name.removesuffix('.mcap')}-{digest}.parquet"
+
+
+def has_fragment(root: Path | str, *, output: Path) -> bool:
+    """Does the dataset hold a fragment of this output (under any date)?"""
+    return any((Path(root) / DECISIONS_SUBDIR).glob(f"date=*/{_fragment_name(output)}"))
 
 
 def write_fragment(root: Path | str, decisions: Columns, *, output: Path) -> Path:
@@ -126,6 +135,33 @@ def write_fragment(root: Path | str, decisions: Columns, *, output: Path) -> Pat
     path = fragment_path(Path(root), decisions, output=output)
     path.parent.mkdir(parents=True, exist_ok=True)
     return write_parquet(decisions.drop("date"), path)
+
+
+def read_sessions(root: Path | str) -> dict[str, Columns]:
+    """An earlier run's sessions.parquet as one-row tables by `source_file` (names found once only),
+    so a run that skips an up-to-date output can keep its row without reading the output again."""
+    path = Path(root) / SESSIONS_FILE
+    if not path.is_file():
+        return {}
+    pa = require_pyarrow()
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path)
+    types = {f.name: _type_name(pa, f.type) for f in table.schema}
+    data = {name: (table.column(name).cast(pa.int64()) if t.startswith("timestamp") else table.column(name)).to_pylist()
+            for name, t in types.items()}
+    names = data.get("source_file", [])
+    once = {name for name, n in Counter(names).items() if n == 1}
+    return {name: Columns(dict(types), {c: [v[k]] for c, v in data.items()}) for k, name in enumerate(names) if name in once}
+
+
+def _type_name(pa: Any, arrow_type: Any) -> str:
+    if pa.types.is_timestamp(arrow_type):
+        return "timestamp[ns, UTC]"
+    if pa.types.is_date32(arrow_type):
+        return "date"
+    return {"string": "string", "large_string": "string", "int16": "int16", "int32": "int32", "int64": "int64",
+            "float": "float32", "double": "float64", "bool": "bool"}[str(arrow_type)]
 
 
 def write_sessions(root: Path | str, rows: list[Columns]) -> Path:

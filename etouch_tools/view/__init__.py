@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
-from etouch_tools.view.export import ViewReport, event_line, export_rrd, recording_id_for, view_session
+from etouch_tools.view.export import ViewReport, export_rrd, recording_id_for, view_session
+from etouch_tools.view.rerun_log import event_line
 
 __all__ = ["ViewReport", "event_line", "export_rrd", "recording_id_for", "view_session"]

@@ -7,6 +7,7 @@ every `SPIKE_ROWS_PER_SEND` steps: memory stays bounded (only frame times, 8 byt
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -14,12 +15,12 @@ from typing import Any
 import numpy as np
 
 from etouch_tools import wellknown as wk
-from etouch_tools.session.codec import unpack_raster
 from etouch_tools.errors import EtouchError, InvalidDataError, LayoutMismatchError
-from etouch_tools.session.model import FrameBlock, SkinLayout
+from etouch_tools.session.codec import unpack_raster
 from etouch_tools.session.reader import SessionReader
 from etouch_tools.view import entities as ent
-from etouch_tools.view.plan import ViewReport, _Plan, _plan, frame_statics, plan_views, recording_id_for, send_frames  # noqa: F401
+from etouch_tools.view.plan import ViewReport, _Plan, _plan, plan_views, recording_id_for
+from etouch_tools.view.rerun_log import PressureScale, RerunLog, event_line
 
 SPIKE_ROWS_PER_SEND = 4096  # steps per send_columns call: ~6 MiB of float64 for 192 neurons
 FRAMES_PER_BLOCK = 4096  # ~20 s of canonical frames, ~3 MiB decoded
@@ -29,8 +30,10 @@ Connect = Callable[[Any, Any], None]  # (RecordingStream, Blueprint) -> None: at
 
 def export_rrd(path: Path | str, out_path: Path | str, **kwargs: Any) -> ViewReport:
     """Write the view of one session file to an `.rrd` with the default blueprint embedded."""
+    from etouch_tools.view.targets import RerunTarget
+
     out_path = Path(out_path)
-    report = view_session(path, lambda rec, bp: rec.save(out_path, default_blueprint=bp), **kwargs)
+    report = view_session(path, RerunTarget.save(out_path), **kwargs)
     report.out_path = out_path
     return report
 
@@ -100,7 +103,8 @@ class _Exporter:
         self.frames_per_block = frames_per_block
         self.on_frames = on_frames or (lambda n: None)
         self.frame_times_ns = np.zeros(0, np.int64)
-        self.colors = ent.ClassColors(_label_map_names(plan.metadata))
+        self.log = RerunLog(rec, start_ns=plan.start_ns, class_names=_label_map_names(plan.metadata))
+        self.colors = self.log.colors
 
     # -- driver --------------------------------------------------------------------------------
 
@@ -127,25 +131,18 @@ class _Exporter:
 
     # -- time columns --------------------------------------------------------------------------
 
-    def _indexes(self, times_ns: np.ndarray, frames: np.ndarray | None = None) -> list[Any]:
-        rel = (np.asarray(times_ns, np.int64) - self.plan.start_ns).astype("timedelta64[ns]")
-        cols = [self.rr.TimeColumn(ent.TIMELINE_TIME, duration=rel)]
-        if frames is None and len(self.frame_times_ns):
-            frames = self._frame_at(times_ns)
-        if frames is not None:
-            cols.append(self.rr.TimeColumn(ent.TIMELINE_FRAME, sequence=frames))
-        return cols
-
-    def _frame_at(self, times_ns: np.ndarray) -> np.ndarray:
+    def _frame_at(self, times_ns: np.ndarray) -> np.ndarray | None:
         """Index of the last frame acquired at or before each instant (0 before the first)."""
+        if not len(self.frame_times_ns):
+            return None
         idx = np.searchsorted(self.frame_times_ns, np.asarray(times_ns, np.int64), side="right") - 1
         return np.clip(idx, 0, None).astype(np.int64)
 
-    def _send(self, entity: str, times_ns: np.ndarray, columns: Any, frames: np.ndarray | None = None) -> None:
-        self.rec.send_columns(entity, indexes=self._indexes(times_ns, frames), columns=columns, strict=True)
+    def _send(self, entity: str, times_ns: np.ndarray, columns: Any) -> None:
+        self.log.send(entity, times_ns, columns, self._frame_at(times_ns))
 
     def _static(self, entity: str, archetype: Any) -> None:
-        self.rec.log(entity, archetype, static=True, strict=True)
+        self.log.static(entity, archetype)
 
     # -- metadata ------------------------------------------------------------------------------
 
@@ -169,13 +166,13 @@ class _Exporter:
         times: list[np.ndarray] = []
         done = 0
         shape: tuple[int, int, int, int] | None = None
-        range_kpa = 0.0
+        scale = PressureScale(layout)
         nonfinite = 0
         for block in self.reader.iter_frame_blocks(frames_per_block=self.frames_per_block, check_finite=False):
             block_shape = (block.rows, block.cols, block.temperature_c.shape[1], block.electrostatic.shape[1])
             if shape is None:
                 shape = block_shape
-                self._frame_statics(block, layout)
+                self.log.frame_statics(block, layout)
             elif block_shape != shape:
                 raise LayoutMismatchError(
                     f"{self.reader.path}: frame shape changes from {shape} to {block_shape} at sequence "
@@ -184,8 +181,8 @@ class _Exporter:
             n = len(block)
             frames = np.arange(done, done + n, dtype=np.int64)
             nonfinite += len(block.nonfinite_rows())
-            range_kpa = max(range_kpa, _robust_max(block.pressure_kpa))
-            send_frames(lambda entity, t, cols: self._send(entity, t, cols, frames), block)
+            scale.update(block.pressure_kpa)
+            self.log.frames(block, frames)
             times.append(np.asarray(block.log_time_ns, np.int64))
             done += n
             self.on_frames(n)
@@ -197,16 +194,12 @@ class _Exporter:
             self.report.duration_s = float(self.frame_times_ns[-1] - self.frame_times_ns[0]) / 1e9
         if nonfinite:
             self.report.notes.append(f"{nonfinite} frame(s) hold NaN or infinite values (shown as gaps)")
-        full_scale = layout.pressure_full_scale if layout is not None else 0.0
-        top = range_kpa if range_kpa > 0 else (full_scale or 1.0)
+        top = scale.top_kpa
         # logged once, after the pass that measures it (a second static value was not applied by the viewer)
-        self._static(ent.PRESSURE, rr.DepthImage.from_fields(depth_range=[0.0, top]))
+        self.log.pressure_range(top)
         unit = layout.pressure_unit if layout is not None else "kPa"
         self.report.pressure_range_kpa = top
-        self.report.notes.append(f"pressure colour scale 0-{top:.3g} {unit} (the highest 99th percentile of a block)")
-
-    def _frame_statics(self, block: FrameBlock, layout: SkinLayout | None) -> None:
-        frame_statics(self._static, block, layout)
+        self.report.notes.append(f"pressure colour scale 0-{top:.3g} {unit} (the highest 99th percentile of one frame)")
 
     # -- ground truth --------------------------------------------------------------------------
 
@@ -223,21 +216,9 @@ class _Exporter:
                 times.append(label.end_time_ns)
                 states.append(ent.UNLABELLED)
         names = self.colors.order({lb.class_name for lb in labels})
-        self._state_config(ent.TRUTH, [*names, ent.UNLABELLED], hidden={ent.UNLABELLED})
+        self.log.state_config(ent.TRUTH, [*names, ent.UNLABELLED], hidden=frozenset({ent.UNLABELLED}))
         self._send(ent.TRUTH, np.array(times, np.int64), self.rr.StateChange.columns(state=states))
         self.report.truth_labels = len(labels)
-
-    def _state_config(self, entity: str, values: list[str], *, hidden: set[str] = frozenset()) -> None:
-        colors = np.array([self.colors.color(v) for v in values], dtype=np.uint32)
-        self._static(
-            entity,
-            self.rr.StateConfiguration(
-                values=values,
-                labels=[v.title() for v in values],
-                colors=colors,
-                visible=[v not in hidden for v in values],
-            ),
-        )
 
     # -- spike rasters -------------------------------------------------------------------------
 
@@ -311,7 +292,6 @@ class _Exporter:
     # -- emotion estimates ---------------------------------------------------------------------
 
     def _log_emotion(self) -> None:
-        rr = self.rr
         times, states, probs = [], [], []
         class_names: list[str] | None = None
         for log_time_ns, msg in self.reader.decoded(wk.TOPIC_EMOTION):
@@ -332,62 +312,31 @@ class _Exporter:
             return
         assert class_names is not None
         t = np.array(times, np.int64)
-        for name in class_names:  # the model's order, so a class keeps its colour across files
-            self.colors.color(name)
-        values = list(dict.fromkeys([*self.colors.order(set(class_names)), *states]))
-        self._state_config(ent.EMOTION, values)
-        self._send(ent.EMOTION, t, rr.StateChange.columns(state=states))
-        colors = np.array([self.colors.color(n) for n in class_names], dtype=np.uint32)
-        self._static(ent.PROBABILITIES, rr.SeriesLines(names=class_names, colors=colors, widths=[2.0] * len(class_names)))
-        self._send(ent.PROBABILITIES, t, rr.Scalars.columns(scalars=np.stack(probs)))
+        self.log.estimate_statics(class_names, extra_states=states)
+        self.log.estimates(t, states, np.stack(probs), self._frame_at(t))
         self.report.emotion_windows = len(times)
 
     # -- behaviour commands --------------------------------------------------------------------
 
     def _log_behaviour(self) -> None:
-        rr = self.rr
         rows = [(t, msg) for t, msg in self.reader.decoded(wk.TOPIC_BEHAVIOUR)]
         if not rows:
             return
         t = np.array([r[0] for r in rows], np.int64)
-        for entity, fieldname, label in (
-            (ent.GRIP_FORCE, "grip_force_n", "grip force (N)"),
-            (ent.RESPONSE_DELAY, "response_delay_s", "response delay (s)"),
-            (ent.INTENSITY, "interaction_intensity", "interaction intensity (0-1)"),
-        ):
-            values = np.array([float(getattr(m, fieldname)) for _, m in rows], np.float64)
-            self._static(entity, rr.SeriesLines(names=[label], widths=[2.0], interpolation_mode="StepAfter"))
-            self._send(entity, t, rr.Scalars.columns(scalars=values))
-        gestures = [str(m.gesture) for _, m in rows]
-        palette = {g: ent.GESTURE_COLORS[i % len(ent.GESTURE_COLORS)] for i, g in enumerate(dict.fromkeys(gestures))}
-        self._static(
-            ent.GESTURE,
-            rr.StateConfiguration(
-                values=list(palette),
-                labels=[g.replace("_", " ") or "(none)" for g in palette],
-                colors=np.array(list(palette.values()), dtype=np.uint32),
-            ),
-        )
-        self._send(ent.GESTURE, t, rr.StateChange.columns(state=gestures))
-        lines = [event_line(ti - self.plan.start_ns, m) for ti, (_, m) in zip(t.tolist(), rows)]
-        levels = ["WARN" if str(m.emotion) == "stress" else "INFO" for _, m in rows]
-        self._send(ent.EVENTS, t, rr.TextLog.columns(text=lines, level=levels))
+        commands = [m for _, m in rows]
+        self.log.behaviour_statics([*_mapped_gestures(self.plan.metadata), *(str(m.gesture) for m in commands)])
+        self.log.behaviour(t, commands, self._frame_at(t))
         self.report.decisions = len(rows)
 
 
-def event_line(rel_time_ns: int, msg: Any) -> str:
-    """One readable line per behaviour decision, starting with its time since the session start."""
-    return (
-        f"{rel_time_ns / 1e9:7.2f} s  {str(msg.emotion):<9} (conf {float(msg.confidence):.2f})  "
-        f"grip {float(msg.grip_force_n):.2f} N  delay {float(msg.response_delay_s):.2f} s  "
-        f"intensity {float(msg.interaction_intensity):.2f}  gesture: {str(msg.gesture).replace('_', ' ') or '-'}"
-    )
-
-
-def _robust_max(pressure: np.ndarray) -> float:
-    """99th percentile: one stuck or spiking taxel must not set the scale for the whole grid."""
-    finite = pressure[np.isfinite(pressure)]
-    return float(np.percentile(finite, 99.0)) if finite.size else 0.0
+def _mapped_gestures(metadata: dict[str, dict[str, str]]) -> list[str]:
+    """The behaviour map's gestures in class order (`provenance`), so a file and a live view of the
+    same session colour them alike; none when the file does not say."""
+    try:
+        gestures = json.loads(metadata.get(wk.METADATA_PROVENANCE, {}).get("gestures", "{}"))
+    except ValueError:
+        return []
+    return [str(g) for g in gestures.values()] if isinstance(gestures, dict) else []
 
 
 def _label_map_names(metadata: dict[str, dict[str, str]]) -> list[str]:
@@ -397,4 +346,4 @@ def _label_map_names(metadata: dict[str, dict[str, str]]) -> list[str]:
     return [v for _, v in ids] or list(wk.EMOTIONS)
 
 
-__all__ = ["ViewReport", "export_rrd", "view_session", "recording_id_for", "event_line"]
+__all__ = ["ViewReport", "event_line", "export_rrd", "recording_id_for", "view_session"]

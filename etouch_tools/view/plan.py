@@ -1,7 +1,7 @@
 """The view plan: what a session holds decides the blueprint and how frames are logged.
 
-Shared by the file export (`view.export`) and the live viewer (`record --view`), so both show the
-same views with the same entities and statics.
+Shared by the file export (`view.export`) and the live viewer (`app.rerun_live`), so both show
+the same views; `view.rerun_log` logs them.
 """
 
 from __future__ import annotations
@@ -12,13 +12,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import EtouchError
-from etouch_tools.session.model import FrameBlock, SkinLayout
+from etouch_tools.session.model import SkinLayout
 from etouch_tools.session.reader import SessionReader
-from etouch_tools.view import entities as ent
 
 # What a missing channel means for the view, for the one-line "missing" message.
 _ANNOTATED_WHAT = {
@@ -121,35 +118,3 @@ def _start_ns(reader: SessionReader, channels: dict[str, tuple[str, int]]) -> in
     for msg in reader.iter_raw(None):
         return msg.log_time_ns
     return 0
-
-
-def frame_statics(log_static: Callable[[str, Any], None], block: FrameBlock, layout: SkinLayout | None) -> None:
-    """The static parts of the frame entities (image format, colour map, series names)."""
-    import rerun as rr
-
-    fmt = rr.components.ImageFormat(width=block.cols, height=block.rows, channel_datatype="F32")
-    log_static(ent.PRESSURE, rr.DepthImage.from_fields(format=fmt, colormap=ent.PRESSURE_COLORMAP, meter=1.0))
-    k, m = block.temperature_c.shape[1], block.electrostatic.shape[1]
-    t_names = list(layout.temperature_names) if layout and layout.temperature_count == k else _names("T", k)
-    e_names = list(layout.electrostatic_names) if layout and layout.electrostatic_count == m else _names("E", m)
-    if k:
-        log_static(ent.TEMPERATURE, rr.SeriesLines(names=t_names, widths=[1.0] * k))
-    if m:
-        log_static(ent.ELECTROSTATIC, rr.SeriesLines(names=e_names, widths=[1.0] * m))
-
-
-def send_frames(send: Callable[[str, np.ndarray, Any], None], block: FrameBlock) -> None:
-    """One block of frames as columns: pressure image, temperature and electrostatic series."""
-    import rerun as rr
-
-    n = len(block)
-    pressure = np.ascontiguousarray(block.pressure_kpa, dtype=np.float32).reshape(n, -1)
-    send(ent.PRESSURE, block.log_time_ns, rr.DepthImage.columns(buffer=pressure.view(np.uint8)))
-    if block.temperature_c.shape[1]:
-        send(ent.TEMPERATURE, block.log_time_ns, rr.Scalars.columns(scalars=block.temperature_c))
-    if block.electrostatic.shape[1]:
-        send(ent.ELECTROSTATIC, block.log_time_ns, rr.Scalars.columns(scalars=block.electrostatic))
-
-
-def _names(prefix: str, count: int) -> list[str]:
-    return [f"{prefix}{i:02d}" for i in range(count)]

@@ -9,7 +9,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from etouch_tools.view.export import ViewReport, export_rrd
+from etouch_tools.view import ViewReport, export_rrd
 
 DEMO_SCRIPT = "neutral:10,comfort:10,affection:10,stress:10"  # segments twice the model's 5-s window
 DEMO_SEED = 7
