@@ -29,7 +29,7 @@ from etouch_tools import __version__
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import CorruptRecordingError
 from etouch_tools.session import codec
-from etouch_tools.session.mcap_io import ChunkRef, McapDamage, Op, index_entries
+from etouch_tools.session.mcap_io import ChunkRef, McapDamage, Op, OverLimit
 from etouch_tools.session.mcap_out import DERIVED_ZSTD_LEVEL, IndexedWriter
 from etouch_tools.session.model import FrameBlock
 from etouch_tools.session.reader import SessionReader
@@ -155,7 +155,7 @@ class Rewriter:
         channels = set(ref.index)
         if channels and channels <= self._dropped:
             self.stats.chunks_dropped += 1
-            self.stats.messages_dropped += sum(len(index_entries(self.mcap.buf, off)) for off, _l in ref.index.values())
+            self.stats.messages_dropped += sum(len(o) for cid in ref.index if (o := self.mcap.index_offsets(ref, cid)) is not None)
             return
         frames_here = ref.offset in self._frame_entries
         verbatim = bool(channels) and not channels & self._dropped
@@ -165,7 +165,7 @@ class Rewriter:
             try:
                 data = self.mcap.chunk_records(ref, raw)
             except McapDamage as exc:
-                if self.reader.indexed:
+                if self.reader.indexed and not isinstance(exc, OverLimit):  # over a limit: skipped and counted
                     raise CorruptRecordingError(f"{self.reader.path}: {exc}; try `etouch-tools recover`") from None
                 self.stats.chunks_damaged += 1
                 return
@@ -175,7 +175,7 @@ class Rewriter:
         else:
             self._rebuild(ref, data)
         if frames_here and self._sink is not None:
-            block = self.reader.chunk_frames(data, self._frame_entries[ref.offset])
+            block = self.reader.chunk_frames(data, self._frame_entries[ref.offset], ref)
             self._held.append(block)
             self._held_frames += len(block)
             if self._held_frames >= self._frames_per_push:

@@ -69,8 +69,17 @@ def _version_callback(value: bool) -> None:
 @app.callback()
 def _root(
     version: bool = typer.Option(False, "--version", callback=_version_callback, is_eager=True, help="Print the version and exit."),
+    max_chunk_mib: float = typer.Option(None, "--max-chunk-mib", show_default=False,
+                                        help="Largest MCAP chunk any command decompresses, in MiB (default 256, or ETOUCH_MAX_CHUNK_MIB); a bigger one is damage (exit 3)."),
 ) -> None:
     """Record, synthesize, classify (SNN) and view emotion-aware touch sessions from robot e-skin."""
+    if max_chunk_mib is not None:
+        from etouch_tools.session import limits
+
+        try:
+            limits.set_mib("chunk", max_chunk_mib)
+        except EtouchError as exc:
+            fail(str(exc), code=EXIT_USAGE)
 
 
 def is_interactive() -> bool:

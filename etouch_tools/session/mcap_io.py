@@ -19,10 +19,16 @@ from typing import Any
 
 from mcap import records as R
 
+from etouch_tools.session import limits
 from etouch_tools.session.mcap_records import (  # noqa: F401 - re-exported: the reader's vocabulary
     _FOOTER_LEN, _PARSERS, _QQ, _U16, COMPRESSIONS, FRAME, MAGIC, MESSAGE_DATA_AT, MESSAGE_HEAD, ChunkRef,
-    FileBytes, McapDamage, Msg, Op, _unpack, chunk_ref, decompress, index_entries, parse, parse_message, records,
+    FileBytes, McapDamage, Msg, Op, OverLimit, _unpack, chunk_ref, decompress, index_entries, index_fits, parse,
+    parse_message, records,
 )
+
+_LIMITED = {Op.SCHEMA: "schema", Op.CHANNEL: "schema", Op.METADATA: "schema", Op.HEADER: "schema",
+            Op.MESSAGE: "message", Op.ATTACHMENT: "attachment"}  # record -> the limit its length is held to
+_DEFINITIONS = (Op.HEADER, Op.SCHEMA, Op.CHANNEL, Op.METADATA)  # parsed during the walk
 
 
 class McapFile:
@@ -31,7 +37,9 @@ class McapFile:
     `complete`: the data section ended (DataEnd or Footer) and the file closes with footer and
     magic. `summary`: the footer points at a summary section that parsed. A walk that meets
     damaged framing stops there (`stopped_at`, `problem`); with `resync=True` (recover) it
-    skips forward to the next well-formed chunk instead, counting the bytes skipped.
+    skips forward to the next well-formed chunk instead, counting the bytes skipped. A record
+    whose framing holds but whose fields do not (or that is over a `session.limits` limit) is
+    skipped with a note in `skipped`; a chunk cut by the end of the file is kept as `partial`.
     """
 
     def __init__(self, path: Path | str, *, resync: bool = False) -> None:
@@ -56,6 +64,7 @@ class McapFile:
         self.resyncs = 0
         self.bytes_skipped = 0
         self.problems: list[str] = []
+        self.skipped: list[str] = []  # records skipped whole: over a limit, or fields that do not parse
         self._chunk_defs_loaded = False
         self.order: list[tuple[int, int, int]] = []  # (opcode, offset, body length) of data records, file order
         self._chunk_at: dict[int, ChunkRef] = {}
@@ -88,16 +97,15 @@ class McapFile:
                 if resync and not self._is_chunk_start(pos, whole=False):
                     pos = self._resync(pos)
                     continue
-                self._stop(pos, f"cut inside a record (opcode {opcode}) at byte {pos}")
+                self._stop(pos, self._cut_at(opcode, pos, length, head))
                 return
             try:
                 self._take(opcode, pos, length, head)
             except (ValueError, struct.error, EOFError, UnicodeDecodeError) as exc:
-                if not resync:
-                    self._stop(pos, f"unreadable record at byte {pos} ({exc})")
-                    return
-                pos = self._resync(pos)
-                continue
+                if resync and opcode == Op.CHUNK:
+                    pos = self._resync(pos)
+                    continue
+                self._skip(f"unreadable record (opcode {opcode}) at byte {pos}, skipped ({exc})")
             pos = end
             if opcode in (Op.DATA_END, Op.FOOTER):
                 self.data_ended = True
@@ -109,14 +117,42 @@ class McapFile:
         self.bytes_skipped += self.size - pos
         self.problems.append(why)
 
+    def _skip(self, note: str) -> None:
+        self.skipped.append(note)
+        self.problems.append(note)
+
+    def _cut_at(self, opcode: int, pos: int, length: int, head: bytes) -> str:
+        """What the end of the file cut; a chunk whose header is there is kept as partial."""
+        why = f"cut inside a record (opcode {opcode}) at byte {pos}"
+        if opcode != Op.CHUNK:
+            return why
+        try:
+            ref = chunk_ref(head, 0, length, file_pos=pos)
+        except (ValueError, struct.error):
+            return why
+        if ref.data_at >= self.size:
+            return why
+        ref.partial, ref.data_len, ref.length = True, min(ref.data_len, self.size - ref.data_at), self.size - pos
+        self.chunks.append(ref)
+        self._chunk_at[pos] = ref
+        self.order.append((Op.CHUNK, pos, length))
+        return (f"the file ends inside the chunk at byte {pos} ({self.size - pos} of its {FRAME.size + length} bytes "
+                f"are there): its complete messages are read, the rest of it is lost")
+
     def _take(self, opcode: int, pos: int, length: int, head: bytes) -> None:
-        body = self.buf[pos + FRAME.size : pos + FRAME.size + length] if opcode in _PARSERS else b""
+        kind = _LIMITED.get(opcode)
+        if kind is not None and length > (cap := getattr(limits.current(), f"{kind}_bytes")):
+            self._skip(f"{_NAMES.get(opcode, 'record')} record at byte {pos} {limits.over(kind, length, cap)}; skipped")
+            return
+        body = self.buf[pos + FRAME.size : pos + FRAME.size + length] if opcode in _DEFINITIONS else b""
         if opcode in (Op.CHUNK, Op.MESSAGE, Op.METADATA, Op.ATTACHMENT):
             self.order.append((opcode, pos, length))
         if opcode == Op.CHUNK:
             self.chunks.append(chunk_ref(head, 0, length, file_pos=pos))
             self._chunk_at[pos] = self.chunks[-1]
         elif opcode == Op.MESSAGE_INDEX and self.chunks and self.chunks[-1].end <= pos:
+            if length < 6:
+                raise ValueError("message index record too short")
             (cid,) = _unpack(_U16, head, FRAME.size)
             last = self.chunks[-1]
             last.index[cid] = (pos, FRAME.size + length)
@@ -196,6 +232,11 @@ class McapFile:
         self.summary = True
 
     def _summary_record(self, op: int, body: Any) -> None:
+        if len(body) > (cap := limits.current().schema_bytes):
+            note = f"a {_NAMES[op]} record {limits.over('schema', len(body), cap)}; skipped"
+            if note not in self.skipped:
+                self._skip(note)
+            return
         rec = parse(op, body)
         if op == Op.SCHEMA:
             self.schemas.setdefault(rec.id, rec)
@@ -215,7 +256,8 @@ class McapFile:
     def raw(self, start: int, end: int) -> bytes:
         """Bytes of the file, read (not through the map: a whole-file pass would otherwise keep
         every page it touched in this process's RSS)."""
-        return os.pread(self._file.fileno(), end - start, start)
+        end = min(end, self.size)
+        return os.pread(self._file.fileno(), end - start, start) if end > start else b""
 
     def load_chunk_definitions(self) -> list[str]:
         """Schemas and channels that only chunks define (no summary repeats them). Returns problems."""
@@ -258,19 +300,28 @@ class McapFile:
     def _indexed_messages(self, ref: ChunkRef, data: bytes, wanted: set[int]) -> list[Msg] | None:
         """The wanted messages at their MessageIndex offsets, in file order: a few labels need not
         walk a chunk of ~300 frames. None when an entry does not point at a message of its channel."""
-        offsets = []
+        found: list[tuple[int, int]] = []
         for cid in wanted & set(ref.index):
-            for off in index_entries(self.buf, ref.index[cid][0])[:, 1].tolist():
-                if off + MESSAGE_DATA_AT > len(data) or data[off] != Op.MESSAGE or _unpack(_U16, data, off + FRAME.size)[0] != cid:
-                    return None
-                offsets.append(off)
-        out = []
-        for off in sorted(offsets):
-            (_op, length) = _unpack(FRAME, data, off)
-            if off + FRAME.size + length > len(data) or length < MESSAGE_HEAD.size:
+            offsets = self.index_offsets(ref, cid)
+            lengths = None if offsets is None else index_fits(data, offsets, cid)
+            if lengths is None:
+                self.note_bad_index(ref)
                 return None
-            out.append(parse_message(data, off, length))
-        return out
+            found += zip(offsets.tolist(), lengths.tolist())
+        return [parse_message(data, off, length) for off, length in sorted(found)]
+
+    def index_offsets(self, ref: ChunkRef, cid: int) -> Any:
+        """The chunk offsets one channel's MessageIndex lists (None when the record does not parse)."""
+        try:
+            return index_entries(self.buf, *ref.index[cid])[:, 1]
+        except (McapDamage, ValueError):
+            return None
+
+    def note_bad_index(self, ref: ChunkRef) -> None:
+        """A MessageIndex that does not match its chunk: the chunk's own records are read instead."""
+        note = f"the message index of the chunk at byte {ref.offset} does not match the chunk; its records were read instead"
+        if note not in self.skipped:
+            self._skip(note)
 
     def loose_messages(self, wanted: set[int] | None) -> list[Msg]:
         msgs = (self.message_at(pos, length) for pos, length in self.loose)
@@ -291,6 +342,10 @@ class McapFile:
     def chunks_with(self, wanted: set[int] | None) -> list[ChunkRef]:
         """Chunks that may hold messages of `wanted` (all when None; a chunk without indexes always)."""
         return [c for c in self.chunks if wanted is None or not c.index or wanted & set(c.index)]
+
+
+_NAMES = {Op.HEADER: "header", Op.SCHEMA: "schema", Op.CHANNEL: "channel", Op.MESSAGE: "message",
+          Op.METADATA: "metadata", Op.ATTACHMENT: "attachment", Op.STATISTICS: "statistics"}
 
 
 def iter_in_log_time(f: McapFile, wanted: set[int] | None, *, on_damage: Any) -> Iterator[Msg]:

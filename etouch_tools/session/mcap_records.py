@@ -21,6 +21,8 @@ import zstandard
 from mcap import records as R
 from mcap.data_stream import ReadDataStream
 
+from etouch_tools.session import limits
+
 MAGIC = b"\x89MCAP0\r\n"
 
 
@@ -86,6 +88,11 @@ class McapDamage(Exception):
     """A chunk or record that does not check out (CRC, decompression, framing)."""
 
 
+class OverLimit(McapDamage):
+    """A record that declares more than the file layer decodes (`session.limits`): skipped, even
+    in a file whose summary reads."""
+
+
 @dataclass
 class ChunkRef:
     """Where one chunk record is, what its header says, and its message indexes (if any)."""
@@ -101,6 +108,7 @@ class ChunkRef:
     data_len: int
     index: dict[int, tuple[int, int]] = field(default_factory=dict)  # channel id -> (MessageIndex offset, its length)
     index_end: int = 0  # end of the MessageIndex records that follow the chunk
+    partial: bool = False  # the file ends inside this chunk: its data is cut (`data_len` = what is there)
 
     @property
     def end(self) -> int:
@@ -118,7 +126,10 @@ class Msg:
 
 def parse(opcode: int, body: bytes | memoryview) -> Any:
     """A small record (schema, channel, metadata, ...) as an `mcap.records` object."""
-    return _PARSERS[opcode].read(ReadDataStream(io.BytesIO(bytes(body))))
+    try:
+        return _PARSERS[opcode].read(ReadDataStream(io.BytesIO(bytes(body))))
+    except Exception as exc:  # noqa: BLE001 - mcap raises EndOfFile, struct.error, UnicodeDecodeError... on lying fields
+        raise ValueError(f"its fields do not add up ({type(exc).__name__}: {exc})"[:200]) from None
 
 
 def parse_message(buf: Any, pos: int, length: int) -> Msg:
@@ -145,31 +156,99 @@ def chunk_ref(buf: Any, pos: int, length: int, *, file_pos: int | None = None) -
     return ChunkRef(pos + shift, FRAME.size + length, start, end, usize, crc, compression, at + name_len + 8 + shift, data_len)
 
 
-def decompress(ref: ChunkRef, buf: Any, *, base: int = 0, validate_crc: bool = True) -> bytes:
+def decompress(ref: ChunkRef, buf: Any, *, base: int = 0, validate_crc: bool = True) -> bytes | bytearray:
     """The uncompressed records of a chunk (`buf` holds the file from byte `base`); McapDamage
-    when they do not check out."""
+    when they do not check out, OverLimit (before any allocation) when the chunk is too big.
+
+    Output never exceeds the declared size: zstd frame sizes and lz4 streams are written by the
+    writer and may lie. A partial chunk (cut by the end of the file) yields its complete records:
+    uncompressed up to the cut, compressed as far as the stream decompresses."""
+    where = f"chunk at byte {ref.offset}"
+    cap = limits.current().chunk_bytes
+    for size in (ref.uncompressed_size, ref.data_len):
+        if size > cap:
+            raise OverLimit(f"{where} {limits.over('chunk', size, cap)}")
+    if ref.compression not in COMPRESSIONS:
+        raise McapDamage(f"damaged {where}: unsupported compression {ref.compression!r}")
     view = memoryview(buf) if isinstance(buf, (bytes, bytearray)) else buf  # no copy of a chunk read already
     data = view[ref.data_at - base : ref.data_at - base + ref.data_len]
     try:
         if ref.compression == "zstd":
-            out = _ZSTD.decompress(data, max_output_size=ref.uncompressed_size)
+            out = _unzstd(data, ref.uncompressed_size, partial=ref.partial)
         elif ref.compression == "lz4":
-            import lz4.frame
-
-            out = lz4.frame.decompress(bytes(data))
-        elif ref.compression == "":
-            out = bytes(data)
+            out = _unlz4(data, ref.uncompressed_size, partial=ref.partial)
         else:
-            raise McapDamage(f"damaged chunk at byte {ref.offset}: unsupported compression {ref.compression!r}")
-    except McapDamage:
-        raise
+            out = bytes(data)
+    except McapDamage as exc:
+        raise type(exc)(f"damaged {where}: {exc}") from None  # OverLimit stays one: the output cap is a limit
     except Exception as exc:  # noqa: BLE001 - zstd and lz4 raise their own kinds
-        raise McapDamage(f"damaged chunk at byte {ref.offset}: {type(exc).__name__}: {exc}") from None
+        raise McapDamage(f"damaged {where}: {type(exc).__name__}: {exc}") from None
+    if ref.partial:
+        return out[: complete_records_end(out)]
     if len(out) != ref.uncompressed_size:
-        raise McapDamage(f"damaged chunk at byte {ref.offset}: {len(out)} bytes, header says {ref.uncompressed_size}")
+        raise McapDamage(f"damaged {where}: {len(out)} bytes, header says {ref.uncompressed_size}")
     if validate_crc and ref.crc and zlib.crc32(out) != ref.crc:
-        raise McapDamage(f"damaged chunk at byte {ref.offset}: CRC mismatch")
+        raise McapDamage(f"damaged {where}: CRC mismatch")
     return out
+
+
+def _unzstd(data: Any, size: int, *, partial: bool) -> bytes | bytearray:
+    try:
+        declared = zstandard.frame_content_size(data)
+    except zstandard.ZstdError:
+        declared = -1
+    if declared == size and not partial:  # one-shot: it allocates the frame's size, checked just above
+        return _ZSTD.decompress(data, max_output_size=size)
+    return _capped(_ZSTD.stream_reader(data, read_across_frames=True), size, partial=partial)
+
+
+def _capped(reader: Any, size: int, *, partial: bool) -> bytearray:
+    """A stream read into `size` bytes (one more to see it would overrun); a cut stream ends it when partial."""
+    out = bytearray(size + 1)
+    view, got = memoryview(out), 0
+    try:
+        while got <= size:
+            n = reader.readinto(view[got:])
+            if not n:
+                break
+            got += n
+    except zstandard.ZstdError:
+        if not partial:
+            raise
+    finally:
+        view.release()
+    if got > size:
+        raise OverLimit(f"expands past the {size} bytes its header declares")
+    del out[got:]
+    return out
+
+
+def _unlz4(data: Any, size: int, *, partial: bool) -> bytes:
+    import lz4.frame
+
+    dec = lz4.frame.LZ4FrameDecompressor()
+    try:
+        out = dec.decompress(bytes(data), max_length=size + 1)
+    except RuntimeError:
+        if not partial:
+            raise
+        return b""  # the first block is cut
+    if len(out) > size:
+        raise OverLimit(f"expands past the {size} bytes its header declares")
+    if not dec.eof and not partial:
+        raise McapDamage("lz4 frame ends early")
+    return out
+
+
+def complete_records_end(data: Any) -> int:
+    """End of the last complete record of `data` (records cut by the end are dropped)."""
+    pos, end = 0, len(data)
+    while pos + FRAME.size <= end:
+        _op, length = _unpack(FRAME, data, pos)
+        if pos + FRAME.size + length > end:
+            break
+        pos += FRAME.size + length
+    return pos
 
 
 def records(buf: Any, start: int, end: int) -> Iterator[tuple[int, int, int]]:
@@ -179,12 +258,40 @@ def records(buf: Any, start: int, end: int) -> Iterator[tuple[int, int, int]]:
         opcode, length = _unpack(FRAME, buf, pos)
         if pos + FRAME.size + length > end:
             raise McapDamage(f"record at byte {pos} runs past the end")
+        if opcode == 0:  # reserved: zeros, not a record (and 9 bytes each, a bomb's cheapest filler)
+            raise McapDamage(f"no record at byte {pos} (opcode 0)")
         yield opcode, pos, length
         pos += FRAME.size + length
 
 
-def index_entries(buf: Any, offset: int) -> np.ndarray:
-    """(log time, offset in the chunk) pairs of one MessageIndex record, as an (n, 2) uint64 array."""
+def index_entries(buf: Any, offset: int, length: int | None = None) -> np.ndarray:
+    """(log time, offset in the chunk) pairs of one MessageIndex record (`length`: the whole record,
+    framing included, when known), as an (n, 2) uint64 array; McapDamage when its fields do not fit."""
     (records_len,) = _unpack(_U32, buf, offset + FRAME.size + 2)
     at = offset + FRAME.size + 6
-    return np.frombuffer(bytes(buf[at : at + records_len // 16 * 16]), "<u8").reshape(-1, 2)
+    room = (length if length is not None else FRAME.size + 6 + records_len) - FRAME.size - 6
+    if records_len % 16 or records_len > room:
+        raise McapDamage(f"message index at byte {offset}: {records_len} bytes of entries in a record of {room}")
+    raw = bytes(buf[at : at + records_len])
+    if len(raw) != records_len:
+        raise McapDamage(f"message index at byte {offset}: runs past the end of the file")
+    return np.frombuffer(raw, "<u8").reshape(-1, 2)
+
+
+def index_fits(data: Any, offsets: np.ndarray, channel_id: int) -> np.ndarray | None:
+    """The record lengths of the messages at `offsets` in a chunk's records when every offset
+    points at a whole message record of `channel_id`; None when one does not (a lying index)."""
+    offsets = np.asarray(offsets).astype(np.int64)  # offsets past 2^63 turn negative: refused below
+    if not len(offsets):
+        return np.zeros(0, np.int64)
+    if offsets.min() < 0 or offsets.max() + MESSAGE_DATA_AT > len(data):
+        return None
+    u8 = np.frombuffer(data, np.uint8)
+    if (u8[offsets] != Op.MESSAGE).any():
+        return None
+    lengths = np.ascontiguousarray(u8[offsets[:, None] + np.arange(1, 9)]).view("<u8").reshape(-1)
+    channels = np.ascontiguousarray(u8[offsets[:, None] + np.arange(9, 11)]).view("<u2").reshape(-1)
+    if (channels != channel_id).any() or (lengths < MESSAGE_HEAD.size).any() or (lengths > len(data)).any():
+        return None
+    lengths = lengths.astype(np.int64)
+    return lengths if (offsets + FRAME.size + lengths <= len(data)).all() else None

@@ -21,7 +21,10 @@ import numpy as np
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import CorruptRecordingError, InvalidDataError, SchemaMismatchError
 from etouch_tools.session import codec
-from etouch_tools.session.mcap_io import MAGIC, MESSAGE_DATA_AT, ChunkRef, McapDamage, McapFile, index_entries, iter_in_log_time
+from etouch_tools.session.mcap_io import (
+    FRAME, MAGIC, MESSAGE_DATA_AT, ChunkRef, McapDamage, McapFile, Op, OverLimit, index_entries, index_fits, iter_in_log_time,
+    records,
+)
 from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
 
 
@@ -57,12 +60,14 @@ class SessionReader:
         # trusted: a whole file whose summary reads; damage in it is an error, not a skip
         self.indexed = f.complete and f.summary
         self.truncated = not f.complete
-        self.scan = ScanStats(stopped_at_byte=f.stopped_at, reason=f.problem)
+        self.scan = ScanStats(stopped_at_byte=f.stopped_at, reason=f.problem or (f.skipped[0] if f.skipped else ""))
+        self._chunk_problems: list[str] = []
         if f.stopped_at is not None and f.chunks:
             f.chunks[-1].index.clear()  # the records after the last chunk may be cut: do not trust its index
         for problem in f.load_chunk_definitions():
             self.scan.chunks_damaged += 1
             self.scan.reason = self.scan.reason or problem
+            self._chunk_problems.append(problem)
         self._counts: dict[int, int] | None = None
         self._frame_chunks: tuple | None = None
         self._check_schemas()
@@ -75,7 +80,12 @@ class SessionReader:
     @property
     def data_lost(self) -> bool:
         """Data may be missing: the file is truncated, or a read of it (so far) met damage."""
-        return self.truncated or self.scan.chunks_damaged > 0 or self.scan.stopped_at_byte is not None
+        return (self.truncated or self.scan.chunks_damaged > 0 or self.scan.stopped_at_byte is not None
+                or bool(self._mcap.skipped))
+
+    def problems(self) -> list[str]:
+        """Every note on damage met so far: the walk's (a cut, records skipped) and damaged chunks'."""
+        return list(dict.fromkeys([*self._mcap.problems, *self._chunk_problems]))
 
     def close(self) -> None:
         self._mcap.close()
@@ -115,9 +125,10 @@ class SessionReader:
         for m in f.loose_messages(None):
             counts[m.channel_id] = counts.get(m.channel_id, 0) + 1
         for ref in f.chunks:
-            if ref.index:
-                for cid, (offset, _length) in ref.index.items():
-                    counts[cid] = counts.get(cid, 0) + len(index_entries(f.buf, offset))
+            indexed = {cid: f.index_offsets(ref, cid) for cid in ref.index}
+            if indexed and all(offsets is not None for offsets in indexed.values()):
+                for cid, offsets in indexed.items():
+                    counts[cid] = counts.get(cid, 0) + len(offsets)
                 continue
             try:
                 for m in f.chunk_messages(ref, f.chunk_records(ref), None):
@@ -177,14 +188,19 @@ class SessionReader:
         self.scan.chunks_read = len(self._mcap.chunks_opened)
 
     def _damaged(self, ref: ChunkRef, exc: Exception) -> None:
-        if self.indexed:
+        if self.indexed and not isinstance(exc, OverLimit):  # over a limit: skipped, whatever the file
             raise CorruptRecordingError(f"{self.path}: {exc}; try `etouch-tools recover`")
+        if str(exc) in self._chunk_problems:
+            return  # met again by a second read of the file (counted once)
         self.scan.chunks_damaged += 1
         self.scan.reason = self.scan.reason or str(exc)
+        self._chunk_problems.append(str(exc))
 
     def layout(self) -> SkinLayout:
         for msg in self.iter_raw([wk.TOPIC_LAYOUT]):
             return self._decoded(codec.decode_layout, msg)
+        if self.data_lost and self.problems():  # it may have been in what could not be read
+            raise CorruptRecordingError(f"{self.path}: no skin layout ({wk.TOPIC_LAYOUT}) could be read: {self.problems()[0]}")
         raise SchemaMismatchError(f"{self.path}: no skin layout ({wk.TOPIC_LAYOUT}); not an etouch session file")
 
     def labels(self, topic: str = wk.TOPIC_LABEL_TRUTH) -> list[TouchLabel]:
@@ -230,26 +246,51 @@ class SessionReader:
                 self._damaged(ref, exc)
                 continue
             self.scan.chunks_read = len(self._mcap.chunks_opened)
-            yield self.chunk_frames(data, entries)
+            block = self.chunk_frames(data, entries, ref)
+            if len(block):
+                yield block
 
-    def chunk_frames(self, data: bytes, entries: np.ndarray) -> FrameBlock:
-        """The frames of one chunk's uncompressed records, from their MessageIndex entries."""
+    def chunk_frames(self, data: bytes, entries: np.ndarray, ref: ChunkRef | None = None) -> FrameBlock:
+        """The frames of one chunk's uncompressed records, from their MessageIndex entries (checked
+        against the records: an index that does not match them is noted, and the records walked)."""
         times, offsets = entries[:, 0], entries[:, 1].astype(np.int64)
+        lengths = index_fits(data, entries[:, 1], self._frame_channel())
+        if lengths is None:
+            return self._walked_frames(data, ref)
         if len(times) > 1 and (np.diff(times.astype(np.int64)) < 0).any():
             order = np.lexsort((offsets, times))  # stable in file order, as the index's merge
-            offsets = offsets[order]
-        lengths = {struct.unpack_from("<Q", data, int(o) + 1)[0] for o in offsets[:: max(1, len(offsets) // 8)]}
+            offsets, lengths = offsets[order], lengths[order]
         try:
-            if len(lengths) == 1:
-                length = lengths.pop() - (MESSAGE_DATA_AT - 9)
-                return codec.decode_frames_at(data, offsets + MESSAGE_DATA_AT, int(length))
-            raws = [bytes(data[int(o) + MESSAGE_DATA_AT : int(o) + 9 + struct.unpack_from("<Q", data, int(o) + 1)[0]])
-                    for o in offsets]
+            if len(set(lengths[:: max(1, len(lengths) // 8)].tolist())) == 1 and (lengths == lengths[0]).all():
+                length = int(lengths[0]) - (MESSAGE_DATA_AT - FRAME.size)
+                return codec.decode_frames_at(data, offsets + MESSAGE_DATA_AT, length)
+            raws = [bytes(data[o + MESSAGE_DATA_AT : o + FRAME.size + n]) for o, n in zip(offsets.tolist(), lengths.tolist())]
             return codec.decode_frames(raws)
         except SchemaMismatchError as exc:
             raise SchemaMismatchError(f"{self.path}: {exc}") from None
         except (ValueError, struct.error) as exc:
             raise CorruptRecordingError(f"{self.path}: damaged frame records ({exc}); try `etouch-tools recover`") from None
+
+    def _frame_channel(self) -> int:
+        return next((cid for cid, ch in self._mcap.channels.items() if ch.topic == wk.TOPIC_FRAME), -1)
+
+    def _walked_frames(self, data: bytes, ref: ChunkRef | None) -> FrameBlock:
+        """A chunk's frames read from its records in file order (its index did not match them)."""
+        if ref is not None:
+            self._mcap.note_bad_index(ref)
+        cid = self._frame_channel()
+        raws = []
+        try:
+            for op, pos, length in records(data, 0, len(data)):
+                if op == Op.MESSAGE and length >= MESSAGE_DATA_AT - FRAME.size and struct.unpack_from("<H", data, pos + FRAME.size)[0] == cid:
+                    raws.append(bytes(data[pos + MESSAGE_DATA_AT : pos + FRAME.size + length]))
+        except McapDamage as exc:
+            if ref is not None:
+                self._damaged(ref, exc)
+        if not raws:
+            z = np.zeros
+            return FrameBlock(z(0, np.int64), z(0, np.uint64), z((0, 0, 0), np.float32), z((0, 0), np.float32), z((0, 0), np.float32))
+        return self._frames(raws)
 
     def frame_chunks_in_time_order(self) -> list[tuple[ChunkRef, np.ndarray]] | None:
         """(chunk, its frame index entries) in file order, or None when the fast path cannot be used:
@@ -274,7 +315,11 @@ class SessionReader:
                 return None
             if cid not in ref.index:
                 continue
-            entries = index_entries(f.buf, ref.index[cid][0])
+            try:
+                entries = index_entries(f.buf, *ref.index[cid])
+            except McapDamage:
+                f.note_bad_index(ref)
+                return None  # the slow merge walks the chunk's records
             if not len(entries):
                 continue
             start, end = int(entries[:, 0].min()), int(entries[:, 0].max())

@@ -73,8 +73,8 @@ def summarize(path: Path | str) -> SessionSummary:
         scan = reader.scan
         if reader.data_lost:  # after the frames were read: a scan of an unindexed whole file can meet damage
             summary.truncated = True
-            summary.damage = scan.reason or (f"{scan.chunks_damaged} damaged chunk(s)" if scan.chunks_damaged
-                                             else "no summary at the end of the file")
+            summary.damage = _damage_line(reader.problems()) or scan.reason or (
+                f"{scan.chunks_damaged} damaged chunk(s)" if scan.chunks_damaged else "no summary at the end of the file")
     return summary
 
 
@@ -100,3 +100,9 @@ def _add_frame_stats(summary: SessionSummary, reader: SessionReader) -> None:
         span_s = (last_t - first_t) / 1e9
         summary.frame_rate_hz = (summary.frames - 1) / span_s if span_s > 0 else 0.0
         summary.duration_s = span_s + (1.0 / summary.frame_rate_hz if summary.frame_rate_hz else 0.0)
+
+
+def _damage_line(problems: list[str], *, shown: int = 3) -> str:
+    """The first notes on damage, in one line (each names the record: byte offset, what, which limit)."""
+    more = f"; and {len(problems) - shown} more" if len(problems) > shown else ""
+    return "; ".join(problems[:shown]) + more

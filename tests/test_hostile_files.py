@@ -1,0 +1,420 @@
+"""Hostile files through the real CLI, under an address-space cap: decompression bombs for every
+compression, lying length and offset fields in every record type of a session the project's own
+writer made, cut chunks. Each must give one line (no traceback), the documented exit code, and
+stay under a peak RSS bound (issue 25 items 1-3, issue 21 item 5)."""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import struct
+import subprocess
+import sys
+import zlib
+from pathlib import Path
+
+import lz4.frame
+import numpy as np
+import pytest
+import zstandard
+from mcap.records import ChunkIndex
+
+from etouch_tools.session.mcap_io import FRAME, McapFile, Op, records
+from etouch_tools.session.mcap_out import IndexedWriter
+from etouch_tools.session.model import TouchLabel
+from tests.conftest import make_block, write_session
+
+CLI = [sys.executable, "-m", "etouch_tools"]
+AS_CAP = 2 << 30  # address-space cap of every hostile run
+RSS_BOUND_MB = 1024  # peak RSS allowed for any input over a limit
+BOMB = 3 << 30  # what a bomb chunk expands to
+
+
+_RUSAGE: dict[int, float] = {}  # pid -> the child's own peak RSS (MB), from wait4
+
+
+def _wait_capped(proc: subprocess.Popen, timeout_s: float) -> None:
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+        if pid:
+            _RUSAGE[pid] = usage.ru_maxrss / 1024
+            proc.returncode = os.waitstatus_to_exitcode(status)
+            return
+        time.sleep(0.02)
+    proc.kill()
+    raise subprocess.TimeoutExpired(proc.args, timeout_s)
+
+
+def run_cli(*args: str, cwd: Path, env: dict | None = None, timeout_s: float = 120) -> tuple[int, str, str, float]:
+    """(exit code, stdout, stderr, peak RSS in MB) of one CLI run under AS_CAP."""
+    def cap() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (AS_CAP, AS_CAP))
+
+    out, err = cwd / ".stdout", cwd / ".stderr"
+    with open(out, "wb") as fo, open(err, "wb") as fe:
+        proc = subprocess.Popen([*CLI, *args], cwd=cwd, stdout=fo, stderr=fe, preexec_fn=cap,
+                                env={**os.environ, "COLUMNS": "400", **(env or {})})
+        _wait_capped(proc, timeout_s)
+    return proc.returncode, out.read_text(), err.read_text(), _RUSAGE[proc.pid]
+
+
+def assert_one_line(stderr: str) -> None:
+    assert "Traceback" not in stderr, stderr
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert all(ln.startswith(("error:", "warning:")) for ln in lines), stderr
+    assert sum(ln.startswith("error:") for ln in lines) <= 1, stderr
+
+
+# -- forging chunks ---------------------------------------------------------------------------
+
+
+def chunk_record(data: bytes, *, compression: str, usize: int, start_ns: int, end_ns: int, crc: int = 0) -> bytes:
+    name = compression.encode()
+    body = struct.pack("<QQQI", start_ns, end_ns, usize, crc) + struct.pack("<I", len(name)) + name
+    body += struct.pack("<Q", len(data)) + data
+    return FRAME.pack(Op.CHUNK, len(body)) + body
+
+
+def forge(src: Path, dst: Path, make: dict[int, object]) -> Path:
+    """A copy of `src` with chunk i replaced by `make[i](ref, records)` (a chunk record's bytes):
+    written with the project's writer, so the summary and indexes are consistent with the forgery."""
+    with McapFile(src) as f, open(dst, "wb") as out:
+        w = IndexedWriter(out)
+        w.start(f.header.profile, "hostile")
+        for sid in sorted(f.schemas):
+            w.add_schema(f.schemas[sid])
+        for cid in sorted(f.channels):
+            w.add_channel(f.channels[cid])
+        for i, ref in enumerate(f.chunks):
+            raw = f.raw(ref.offset, ref.index_end or ref.end)
+            length = ref.length
+            if i in make:
+                new = make[i](ref, bytes(f.chunk_records(ref)))
+                raw, length = new + raw[ref.length :], len(new)
+            shift = length - ref.length
+            w.copy_chunk(raw, ChunkIndex(
+                message_start_time=ref.start_ns, message_end_time=ref.end_ns, chunk_start_offset=ref.offset,
+                chunk_length=length, message_index_offsets={c: off + shift for c, (off, _l) in ref.index.items()},
+                message_index_length=(ref.index_end - ref.end) if ref.index_end else 0, compression=ref.compression,
+                compressed_size=ref.data_len, uncompressed_size=ref.uncompressed_size))
+        for meta in f.metadata:
+            w.add_metadata(meta.name, dict(meta.metadata))
+        w.finish()
+    return dst
+
+
+def _filler(total: int) -> tuple[bytes, int]:
+    """An unknown-opcode record header that makes the records `total` bytes long (one cheap record)."""
+    return FRAME.pack(0x80, total - FRAME.size), total - FRAME.size
+
+
+def zstd_bomb(records_: bytes, total: int, *, honest: bool) -> tuple[bytes, int]:
+    head, zeros = _filler(total - len(records_))
+    c = zstandard.ZstdCompressor(level=1).compressobj(size=total if honest else -1)
+    parts = [c.compress(records_ + head)]
+    piece = bytes(64 << 20)
+    while zeros > 0:
+        parts.append(c.compress(piece[: min(zeros, len(piece))]))
+        zeros -= len(piece)
+    parts.append(c.flush())
+    return b"".join(parts), total if honest else len(records_)
+
+
+def lz4_bomb(records_: bytes, total: int, *, honest: bool) -> tuple[bytes, int]:
+    head, zeros = _filler(total - len(records_))
+    c = lz4.frame.LZ4FrameCompressor(block_size=lz4.frame.BLOCKSIZE_MAX4MB, block_linked=False)
+    parts = [c.begin(source_size=total if honest else 0), c.compress(records_ + head)]
+    piece = bytes(64 << 20)
+    while zeros > 0:
+        parts.append(c.compress(piece[: min(zeros, len(piece))]))
+        zeros -= len(piece)
+    parts.append(c.flush())
+    return b"".join(parts), total if honest else len(records_)
+
+
+BOMBS = {"zstd": zstd_bomb, "lz4": lz4_bomb}
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory) -> Path:
+    """A real session: metadata, layout, a label, 3000 frames in ~10 zstd chunks."""
+    path = tmp_path_factory.mktemp("hostile") / "real.mcap"
+    block = make_block(3000, seed=3)
+    label = TouchLabel("comfort", int(block.log_time_ns[0]), int(block.log_time_ns[-1]), gesture="stroke")
+    write_session(path, block, labels=[label], chunk_size_bytes=64 * 1024)
+    return path
+
+
+_BOMB_CACHE: dict[tuple, Path] = {}
+
+
+def bomb_file(session: Path, compression: str, *, honest: bool, total: int = BOMB) -> Path:
+    key = (compression, honest, total)
+    if key not in _BOMB_CACHE:
+        def make(ref, recs):  # noqa: ANN001
+            data, usize = BOMBS[compression](recs, total, honest=honest)
+            return chunk_record(data, compression=compression, usize=usize, start_ns=ref.start_ns, end_ns=ref.end_ns)
+
+        dst = session.with_name(f"bomb-{compression}-{'honest' if honest else 'lying'}-{total >> 20}.mcap")
+        _BOMB_CACHE[key] = forge(session, dst, {3: make})
+    return _BOMB_CACHE[key]
+
+
+COMMANDS = {
+    "info": lambda f, d: ["info", str(f)],
+    "classify": lambda f, d: ["classify", str(f), "-o", str(d / f"{f.stem}.c.mcap")],
+    "view": lambda f, d: ["view", str(f), "--save", str(d / f"{f.stem}.rrd")],
+    "recover": lambda f, d: ["recover", str(f), "-o", str(d / f"{f.stem}.r.mcap")],
+}
+RESULTS: list[dict] = []  # what each hostile run measured (printed at the end with -s)
+
+
+def check_bomb(path: Path, command: str, tmp_path: Path) -> None:
+    code, out, err, peak_mb = run_cli(*COMMANDS[command](path, tmp_path), cwd=tmp_path)
+    RESULTS.append({"file": path.name, "command": command, "exit": code, "peak_rss_mb": round(peak_mb)})
+    print(json.dumps(RESULTS[-1]))
+    assert_one_line(err)
+    assert code == 3, (out, err)
+    assert peak_mb < RSS_BOUND_MB, peak_mb
+    assert "whole" not in out
+    if command == "info":
+        assert "chunk at byte" in err and ("limit" in err or "expands past" in err), err
+
+
+def test_bomb_file_is_small_and_real(session) -> None:
+    path = bomb_file(session, "zstd", honest=True)
+    assert path.stat().st_size < session.stat().st_size + 300_000  # ~100 KB more file for 3 GiB of chunk
+    with McapFile(path) as f:
+        assert f.complete and f.summary and max(c.uncompressed_size for c in f.chunks) == BOMB
+
+
+@pytest.mark.parametrize("honest", [True, False], ids=["declared", "lying"])
+@pytest.mark.parametrize("compression", ["zstd", "lz4"])
+def test_bomb_info(session, tmp_path, compression, honest) -> None:
+    check_bomb(bomb_file(session, compression, honest=honest), "info", tmp_path)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", ["classify", "view", "recover"])
+@pytest.mark.parametrize("honest", [True, False], ids=["declared", "lying"])
+@pytest.mark.parametrize("compression", ["zstd", "lz4"])
+def test_bomb_commands(session, tmp_path, compression, honest, command) -> None:
+    check_bomb(bomb_file(session, compression, honest=honest), command, tmp_path)
+
+
+def test_chunk_limit_is_settable(session, tmp_path) -> None:
+    """The limit moves: the session's 64 KiB chunks are over a 0.01 MiB limit, set by the variable or
+    by the option (every chunk skipped: the layout is lost, so the line says that and why)."""
+    code, _out, err, _peak = run_cli("info", str(session), cwd=tmp_path, env={"ETOUCH_MAX_CHUNK_MIB": "0.01"})
+    assert code == 1 and "no skin layout" in err and "over the" in err and "ETOUCH_MAX_CHUNK_MIB" in err, err
+    assert_one_line(err)
+    code, _out, err, _peak = run_cli("--max-chunk-mib", "0.01", "info", str(session), cwd=tmp_path)
+    assert code == 1 and "over the" in err, err
+    code, _out, err, _peak = run_cli("--max-chunk-mib", "-1", "info", str(session), cwd=tmp_path)
+    assert code == 2 and "positive" in err, err
+    code, _out, err, _peak = run_cli("info", str(session), cwd=tmp_path, env={"ETOUCH_MAX_CHUNK_MIB": "lots"})
+    assert code == 1 and "ETOUCH_MAX_CHUNK_MIB" in err, err
+    assert_one_line(err)
+    code, _out, err, _peak = run_cli("info", str(session), cwd=tmp_path)
+    assert code == 0 and not err.strip(), err
+
+
+# -- lying fields in every record type ------------------------------------------------------
+
+_RUNNER = r"""
+import json, sys, traceback
+from pathlib import Path
+from etouch_tools.errors import EtouchError
+from etouch_tools.recover import recover
+from etouch_tools.session.summary import summarize
+out = []
+for name in json.loads(sys.argv[1]):
+    path = Path(name)
+    for what in ("summarize", "recover"):
+        try:
+            if what == "summarize":
+                s = summarize(path)
+                result = "damage" if s.truncated else "ok"
+            else:
+                r = recover(path, path.with_suffix(".r.mcap"), overwrite=True)
+                result = "damage" if r.data_lost else "ok"
+        except EtouchError as exc:
+            result = "error: " + str(exc).replace("\n", " ")[:200]
+        except BaseException as exc:
+            result = "CRASH " + "".join(traceback.format_exception_only(exc)).strip()[:300]
+        out.append({"file": path.name, "what": what, "result": result})
+print(json.dumps(out))
+"""
+
+
+def _record_slots(body_len: int) -> list[tuple[int, str, int]]:
+    """(offset in the body, struct format, value) of the lies told in one record's first bytes."""
+    slots = []
+    for at in range(0, min(body_len, 40) - 3, 4):
+        slots += [(at, "<I", 0xFFFFFFFF), (at, "<I", body_len + 1)]
+    for at in range(0, min(body_len, 40) - 7, 8):
+        slots += [(at, "<Q", 1 << 63), (at, "<Q", (1 << 64) - 1)]
+    return slots
+
+
+def mutations(session: Path, out_dir: Path, *, every: int = 1) -> list[Path]:
+    """Copies of the session, each with one length or offset field of one record changed: the first
+    record of each type at the top level and in the summary, inside an (uncompressed, CRC-correct)
+    chunk, and the framing length of each."""
+    data = session.read_bytes()
+    made: list[Path] = []
+    seen: set[tuple[str, int]] = set()
+
+    def emit(blob: bytes, tag: str) -> None:
+        if len(made) % every == 0 or every == 1:
+            path = out_dir / f"m{len(made):04d}-{tag}.mcap"
+            path.write_bytes(blob)
+            made.append(path)
+        else:
+            made.append(None)  # type: ignore[arg-type]
+
+    # top-level records (data section and summary)
+    pos = 8
+    while pos + FRAME.size <= len(data) - 8:
+        op, length = FRAME.unpack_from(data, pos)
+        where = "summary" if (op, "data") in seen else "data"
+        if (op, where) not in seen:
+            seen.add((op, where))
+            for lie in (0, length - 1, length + 1, 1 << 63):
+                emit(data[:pos + 1] + struct.pack("<Q", lie % (1 << 64)) + data[pos + 9:], f"op{op}-{where}-len")
+            for at, fmt, value in _record_slots(length):
+                b = bytearray(data)
+                struct.pack_into(fmt, b, pos + FRAME.size + at, value)
+                emit(bytes(b), f"op{op}-{where}-{at}")
+        pos += FRAME.size + length
+    # records inside a chunk: the first chunk (layout, label), re-emitted uncompressed with a correct CRC
+    with McapFile(session) as f:
+        ref = f.chunks[0]
+        recs = bytes(f.chunk_records(ref))
+    inner_seen: set[int] = set()
+    for op, at, length in records(recs, 0, len(recs)):
+        if op in inner_seen:
+            continue
+        inner_seen.add(op)
+        for lie_at, fmt, value in [(1, "<Q", length + 1), (1, "<Q", 1 << 62)] + [(FRAME.size + a, f, v) for a, f, v in _record_slots(length)]:
+            b = bytearray(recs)
+            struct.pack_into(fmt, b, at + lie_at, value)
+            chunk = chunk_record(bytes(b), compression="", usize=len(b), start_ns=ref.start_ns, end_ns=ref.end_ns,
+                                 crc=zlib.crc32(b))
+            emit(data[: ref.offset] + chunk + data[ref.end :], f"chunk-op{op}-{lie_at}")
+    return [m for m in made if m is not None]
+
+
+def _run_mutations(paths: list[Path], tmp_path: Path) -> list[dict]:
+    def cap() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (AS_CAP, AS_CAP))
+
+    proc = subprocess.Popen([sys.executable, "-c", _RUNNER, json.dumps([str(p) for p in paths])], cwd=tmp_path,
+                            stdout=open(tmp_path / ".out", "wb"), stderr=open(tmp_path / ".err", "wb"), preexec_fn=cap)
+    _wait_capped(proc, 900)
+    err = (tmp_path / ".err").read_text()
+    assert proc.returncode == 0, err[-3000:]
+    results = json.loads((tmp_path / ".out").read_text())
+    print(f"{len(paths)} mutated files, peak RSS {_RUSAGE[proc.pid]:.0f} MB")
+    assert _RUSAGE[proc.pid] < RSS_BOUND_MB
+    return results
+
+
+def test_lying_fields_fast(session, tmp_path) -> None:
+    paths = mutations(session, tmp_path, every=7)
+    results = _run_mutations(paths, tmp_path)
+    crashes = [r for r in results if r["result"].startswith("CRASH")]
+    assert not crashes, sorted({(r["what"], r["result"]) for r in crashes})[:10]
+    assert any(r["result"] != "ok" for r in results)  # the lies were seen
+
+
+@pytest.mark.slow
+def test_lying_fields_all(session, tmp_path) -> None:
+    paths = mutations(session, tmp_path)
+    assert len(paths) > 300
+    results = _run_mutations(paths, tmp_path)
+    crashes = [r for r in results if r["result"].startswith("CRASH")]
+    assert not crashes, sorted({(r["what"], r["result"]) for r in crashes})[:10]
+
+
+def test_lying_index_offsets_are_damage_not_tracebacks(session, tmp_path) -> None:
+    """Message index entries past the chunk, negative, misaligned: info, classify and view read
+    the chunk's own records, say so, exit 3."""
+    data = bytearray(session.read_bytes())
+    with McapFile(session) as f:
+        ref = f.chunks[2]
+        (index_at, _length), = [v for c, v in ref.index.items() if f.channels[c].topic == "/etouch/skin/frame"]
+    lies = {"past": 1 << 40, "negative": (1 << 64) - 9, "misaligned": 3}
+    for name, lie in lies.items():
+        bad = bytearray(data)
+        struct.pack_into("<Q", bad, index_at + FRAME.size + 6 + 8, lie)  # the first entry's offset
+        path = tmp_path / f"index-{name}.mcap"
+        path.write_bytes(bad)
+        for command in ("info", "classify", "view"):
+            code, out, err, peak = run_cli(*COMMANDS[command](path, tmp_path), cwd=tmp_path)
+            assert_one_line(err)
+            assert code == 3, (command, name, out, err)
+        code, out, err, _ = run_cli("info", "--json", str(path), cwd=tmp_path)
+        summary = json.loads(out)[0]
+        assert summary["frames"] == 3000 and "message index" in summary["damage"], summary
+
+
+# -- cut chunks (issue 21 item 5) ----------------------------------------------------------
+
+
+def one_chunk_session(session: Path, dst: Path, compression: str) -> Path:
+    """The session's frames in one big chunk of `compression`, as rosbags and other writers do."""
+    with McapFile(session) as f:
+        recs = b"".join(bytes(f.chunk_records(r)) for r in f.chunks)
+        start, end = min(r.start_ns for r in f.chunks), max(r.end_ns for r in f.chunks)
+
+    def make(ref, _recs):  # noqa: ANN001
+        data = {"": recs, "zstd": zstandard.ZstdCompressor().compress(recs), "lz4": lz4.frame.compress(recs)}[compression]
+        return chunk_record(data, compression=compression, usize=len(recs), start_ns=start, end_ns=end, crc=zlib.crc32(recs))
+
+    forged = forge(session, dst.with_suffix(".tmp"), {0: make})
+    # drop the other chunks: keep the header..first chunk, end the data section there (as if cut later)
+    with McapFile(forged) as f:
+        first = f.chunks[0]
+        body = forged.read_bytes()[: first.end]
+    forged.unlink()
+    dst.write_bytes(body)
+    return dst
+
+
+@pytest.mark.parametrize("compression", ["", "zstd", "lz4"], ids=["none", "zstd", "lz4"])
+def test_cut_chunk_keeps_its_complete_messages(session, tmp_path, compression) -> None:
+    whole = one_chunk_session(session, tmp_path / "one.mcap", compression)
+    with McapFile(whole) as f:
+        ref = f.chunks[0]
+        cut_at = ref.data_at + ref.data_len // 2
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(whole.read_bytes()[:cut_at])
+    code, out, err, peak = run_cli("info", "--json", str(cut), cwd=tmp_path)
+    assert code == 3 and "Traceback" not in err, err
+    summary = json.loads(out)[0]
+    frames = summary["frames"]
+    assert 1000 <= frames < 3000, summary  # about half of them: every complete one before the cut
+    assert "ends inside the chunk" in summary["damage"], summary
+    code, out, err, peak = run_cli("recover", str(cut), "-o", str(tmp_path / "r.mcap"), cwd=tmp_path)
+    assert code == 3, err
+    code, out, _err, _ = run_cli("info", "--json", str(tmp_path / "r.mcap"), cwd=tmp_path)
+    assert code == 0 and json.loads(out)[0]["frames"] == frames
+    if compression == "":
+        # uncompressed: every frame whose record ends before the cut
+        from etouch_tools.session.reader import SessionReader
+
+        with SessionReader(cut) as r:
+            assert len(r.read_frames(check_finite=False)) == frames
+
+
+def test_valid_file_unchanged(session, tmp_path) -> None:
+    code, out, err, peak = run_cli("info", "--json", str(session), cwd=tmp_path)
+    assert code == 0 and not err.strip()
+    s = json.loads(out)[0]
+    assert s["frames"] == 3000 and not s["truncated"] and s["damage"] == ""
+    assert np.isclose(s["frame_rate_hz"], 200.0)
