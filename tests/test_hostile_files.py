@@ -418,3 +418,99 @@ def test_valid_file_unchanged(session, tmp_path) -> None:
     s = json.loads(out)[0]
     assert s["frames"] == 3000 and not s["truncated"] and s["damage"] == ""
     assert np.isclose(s["frame_rate_hz"], 200.0)
+
+
+# -- captures: .npz bombs and lying headers, bad CSVs ---------------------------------------
+
+
+def _dataset(root: Path, name: str, write) -> Path:  # noqa: ANN001
+    root.mkdir(parents=True, exist_ok=True)
+    write(root / name)
+    (root / "manifest.csv").write_text(f"file,label,subject\n{name},comfort,p1\n")
+    return root
+
+
+def _npz_bomb(path: Path, *, inflated: int) -> None:
+    """A valid .npz whose pressure.npy (honest header) inflates to `inflated` bytes of zeros."""
+    import zipfile
+
+    frames = inflated // (4 * 8 * 8)
+    header = {"descr": "<f4", "fortran_order": False, "shape": (frames, 8, 8)}
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as zf, \
+            zf.open("pressure.npy", "w", force_zip64=True) as fh:
+        np.lib.format.write_array_header_1_0(fh, header)
+        piece, left = bytes(64 << 20), frames * 8 * 8 * 4
+        while left > 0:
+            fh.write(piece[: min(left, len(piece))])
+            left -= len(piece)
+
+
+def _npz_lying_header(path: Path, *, shape: tuple) -> None:
+    import io
+    import zipfile
+
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, {"descr": "<f4", "fortran_order": False, "shape": shape})
+    with zipfile.ZipFile(path, "w") as zf:
+        zf.writestr("pressure.npy", buf.getvalue() + bytes(1024))
+        zf.writestr("time_s.npy", b"")
+
+
+def _csv(text_rows: list[str]):  # noqa: ANN202
+    def write(path: Path) -> None:
+        path.write_text("\n".join(text_rows) + "\n")
+    return write
+
+
+def _wide_row(path: Path, cells: int = 3_000_000) -> None:
+    path.write_text("time_s,a,b\n0,1,2\n" + ",".join(["1"] * cells) + "\n")
+
+
+HOSTILE_CAPTURES = {
+    "npz-8GiB-header": ("c.npz", lambda p: _npz_lying_header(p, shape=(2**25, 8, 8)), None),
+    "npz-4TiB-header": ("c.npz", lambda p: _npz_lying_header(p, shape=(2**36, 8, 8)), None),
+    "npz-bomb-small-limit": ("c.npz", lambda p: _npz_bomb(p, inflated=64 << 20), {"ETOUCH_MAX_ARRAY_MIB": "16"}),
+    "csv-huge-field": ("c.csv", _csv(["time_s,a,b", "0,1," + "9" * 10_000_000]), None),
+    "csv-wide-row": ("c.csv", _wide_row, None),
+    "csv-long-line": ("c.csv", lambda p: _wide_row(p, 10_500_000), None),
+    "csv-70000-taxels": ("c.csv", _csv(["time_s," + ",".join(f"t{i}" for i in range(70_000)), "0," + ",".join(["1"] * 70_000)]), None),
+    "csv-times-1e300": ("c.csv", _csv(["time_s,a,b", "0,1,2", "1e300,1,2"]), None),
+    "csv-text-cell": ("c.csv", _csv(["time_s,a,b", "0,1,secret-token"]), None),
+}
+
+
+def check_capture(tmp_path: Path, case: str, grid: str = "1x2") -> tuple[int, str, float]:
+    name, write, env = HOSTILE_CAPTURES[case]
+    data = _dataset(tmp_path / "data", name, write)
+    if case == "csv-70000-taxels":
+        grid = "1x70000"
+    code, out, err, peak = run_cli("import", str(data), "-o", str(tmp_path / "out"), "--grid", grid, "--rate-hz", "10",
+                                   cwd=tmp_path, env=env)
+    RESULTS.append({"file": case, "command": "import", "exit": code, "peak_rss_mb": round(peak)})
+    print(json.dumps(RESULTS[-1]))
+    assert "Traceback" not in err and "Traceback" not in out, err
+    assert code != 0, (out, err)
+    assert peak < RSS_BOUND_MB, peak
+    return code, out + err, peak
+
+
+@pytest.mark.parametrize("case", sorted(HOSTILE_CAPTURES))
+def test_hostile_capture(tmp_path, case) -> None:
+    _code, text, _peak = check_capture(tmp_path, case)
+    assert "secret-token" not in text  # a cell's content is never echoed
+    expected = {"npz-8GiB-header": "says shape", "npz-4TiB-header": "says shape", "npz-bomb-small-limit": "array limit",
+                "csv-huge-field": "field", "csv-wide-row": "columns", "csv-long-line": "longer than", "csv-70000-taxels": "columns",
+                "csv-times-1e300": "time_s reaches", "csv-text-cell": "not a number"}[case]
+    assert expected in text, text
+
+
+@pytest.mark.slow
+def test_npz_bomb_3gib(tmp_path) -> None:
+    """A ~3 MB .npz whose pressure.npy inflates to 3 GiB, at the default limits."""
+    data = _dataset(tmp_path / "data", "c.npz", lambda p: _npz_bomb(p, inflated=BOMB))
+    assert (data / "c.npz").stat().st_size < 20 << 20
+    code, out, err, peak = run_cli("import", str(data), "-o", str(tmp_path / "out"), cwd=tmp_path)
+    RESULTS.append({"file": "npz-bomb-3GiB", "command": "import", "exit": code, "peak_rss_mb": round(peak)})
+    print(json.dumps(RESULTS[-1]))
+    assert "Traceback" not in err and code != 0 and peak < RSS_BOUND_MB, (code, err, peak)
+    assert "array limit" in out + err

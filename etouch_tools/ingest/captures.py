@@ -16,7 +16,11 @@ from typing import Any
 import numpy as np
 
 from etouch_tools.errors import InvalidDataError
+from etouch_tools.session import limits
 
+MAX_TIME_S = 2**31 - 1  # the seconds of builtin_interfaces/Time (int32): ~68 years
+MAX_GRID_SIDE = 2**16 - 1  # SkinLayout rows and cols are uint16
+NPZ_MEMBERS = 64
 TEMPERATURE_PREFIX = "temperature"
 ELECTROSTATIC_PREFIX = "electrostatic"
 
@@ -69,6 +73,7 @@ def read_capture(path: Path, *, grid: tuple[int, int] | None = None, rate_hz: fl
 def _read_npz(path: Path, rate_hz: float | None) -> Capture:
     if not zipfile.is_zipfile(path):
         raise InvalidDataError(f"{path}: not a readable .npz (not a zip archive)")
+    _check_npz_sizes(path)
     try:
         with np.load(path, allow_pickle=False) as npz:
             arrays = {name: npz[name] for name in npz.files}
@@ -96,39 +101,119 @@ def _read_npz(path: Path, rate_hz: float | None) -> Capture:
     )
 
 
+def _check_npz_sizes(path: Path) -> None:
+    """Every member's inflated size and every `.npy` header's shape checked before numpy allocates
+    (a few MB of zip can inflate to GiB; a header can claim TiB)."""
+    cap = limits.current().array_bytes
+    try:
+        with zipfile.ZipFile(path) as zf:
+            infos = zf.infolist()
+            if len(infos) > NPZ_MEMBERS:
+                raise InvalidDataError(f"{path}: {len(infos)} members; a capture .npz holds a few arrays")
+            total = sum(info.file_size for info in infos)
+            if total > cap:
+                raise InvalidDataError(f"{path}: its arrays inflate to {total} bytes, over the "
+                                       f"{cap >> 20} MiB array limit (raise it with {limits.env_name('array')})")
+            for info in infos:
+                with zf.open(info) as fh:
+                    _check_npy_header(path, info, fh)
+    except (zipfile.BadZipFile, OSError, EOFError, NotImplementedError) as exc:
+        raise InvalidDataError(f"{path}: not a readable .npz ({exc})") from None
+
+
+def _check_npy_header(path: Path, info: zipfile.ZipInfo, fh: Any) -> None:
+    fmt = np.lib.format
+    try:
+        version = fmt.read_magic(fh)
+        shape, _fortran, dtype = (fmt.read_array_header_1_0(fh) if version == (1, 0) else fmt.read_array_header_2_0(fh))
+    except (ValueError, SyntaxError, TypeError) as exc:
+        raise InvalidDataError(f"{path}: {info.filename} is not a readable .npy ({str(exc)[:120]})") from None
+    need = int(np.prod([int(n) for n in shape], dtype=object)) * dtype.itemsize if shape else dtype.itemsize
+    held = info.file_size - fh.tell()
+    if dtype.hasobject or need != held:
+        raise InvalidDataError(f"{path}: {info.filename} says shape {tuple(shape)} of {dtype} ({need} bytes) "
+                               f"but holds {held} bytes")
+
+
+def _csv_lines(f: Any, path: Path) -> Any:
+    """A text file's lines, each bounded (a 'very wide row' is refused before it is split)."""
+    cap = limits.CSV_FIELD_BYTES * 16
+    for number in range(1, 1 << 62):
+        line = f.readline(cap + 1)
+        if not line:
+            return
+        if len(line) > cap:
+            raise InvalidDataError(f"{path}: line {number} is longer than {cap >> 20} MiB")
+        yield line
+
+
+def _read_csv_table(path: Path) -> tuple[list[str], np.ndarray]:
+    """Header and the (rows, columns) float64 table; numbers parsed a row at a time (bounded memory)."""
+    cap = limits.current().array_bytes
+    rows: list[np.ndarray] = []
+    header: list[str] | None = None
+    try:
+        with path.open(newline="", encoding="utf-8") as f:
+            reader = csv.reader(_csv_lines(f, path))
+            for r in reader:
+                if header is None:
+                    header = [h.strip() for h in r]
+                    if len(header) > limits.CSV_COLUMNS:
+                        raise InvalidDataError(f"{path}: {len(header)} columns; at most {limits.CSV_COLUMNS}")
+                    continue
+                if not any(cell.strip() for cell in r):
+                    continue
+                if len(r) != len(header):
+                    raise InvalidDataError(f"{path}: line {reader.line_num} has a different number of columns than the header")
+                rows.append(_numbers(path, r, header, reader.line_num))
+                if len(rows) * len(header) * 8 > cap:
+                    raise InvalidDataError(f"{path}: more than {cap >> 20} MiB of numbers, over the array limit "
+                                           f"(raise it with {limits.env_name('array')})")
+    except csv.Error as exc:
+        raise InvalidDataError(f"{path}: not a readable CSV ({exc})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InvalidDataError(f"{path}: cannot read ({exc})") from None
+    if header is None:
+        raise InvalidDataError(f"{path}: empty file")
+    return header, np.array(rows, np.float64).reshape(len(rows), len(header))
+
+
+def _numbers(path: Path, row: list[str], header: list[str], line: int) -> np.ndarray:
+    try:
+        return np.array(row, dtype=np.float64)
+    except ValueError:
+        col = next(i for i, cell in enumerate(row) if not _is_number(cell))
+        # the column is named, never the cell: it may hold anything
+        raise InvalidDataError(f"{path}: line {line}, column {col + 1} ({header[col][:40]!r}): not a number") from None
+
+
+def _is_number(cell: str) -> bool:
+    try:
+        float(cell)
+    except ValueError:
+        return False
+    return True
+
+
 def _read_csv(path: Path, grid: tuple[int, int] | None, rate_hz: float | None) -> Capture:
     if grid is None:
         raise InvalidDataError(f"{path}: a .csv capture needs the grid (--grid ROWSxCOLS)")
-    try:
-        with path.open(newline="", encoding="utf-8") as f:
-            rows = list(csv.reader(f))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InvalidDataError(f"{path}: cannot read ({exc})") from None
-    if not rows:
-        raise InvalidDataError(f"{path}: empty file")
-    header = [h.strip() for h in rows[0]]
-    body = [r for r in rows[1:] if any(cell.strip() for cell in r)]
-    if any(len(r) != len(header) for r in body):
-        line = next(i for i, r in enumerate(rows[1:], start=2) if len(r) != len(header) and any(c.strip() for c in r))
-        raise InvalidDataError(f"{path}: line {line} has a different number of columns than the header")
-    try:
-        table = np.array([[float(cell) for cell in r] for r in body], dtype=np.float64).reshape(len(body), len(header))
-    except ValueError as exc:
-        raise InvalidDataError(f"{path}: a value is not a number ({exc})") from None
+    header, table = _read_csv_table(path)
     temp_cols = [i for i, h in enumerate(header) if h.lower().startswith(TEMPERATURE_PREFIX)]
     elec_cols = [i for i, h in enumerate(header) if h.lower().startswith(ELECTROSTATIC_PREFIX)]
     time_col = [i for i, h in enumerate(header) if h == "time_s"]
-    taxel_cols = [i for i in range(len(header)) if i not in {*temp_cols, *elec_cols, *time_col}]
+    other = {*temp_cols, *elec_cols, *time_col}  # once: a set per column is quadratic in a 70,000-wide file
+    taxel_cols = [i for i in range(len(header)) if i not in other]
     rows_n, cols_n = grid
     if len(taxel_cols) != rows_n * cols_n:
         raise InvalidDataError(
             f"{path}: {len(taxel_cols)} taxel columns, but the grid {rows_n}x{cols_n} needs {rows_n * cols_n}"
         )
-    time_s = _times(path, table[:, time_col[0]] if time_col else None, len(body), rate_hz)
+    time_s = _times(path, table[:, time_col[0]] if time_col else None, len(table), rate_hz)
     return Capture(
         path,
         time_s,
-        table[:, taxel_cols].reshape(len(body), rows_n, cols_n).astype(np.float32),
+        table[:, taxel_cols].reshape(len(table), rows_n, cols_n).astype(np.float32),
         table[:, temp_cols].astype(np.float32),
         table[:, elec_cols].astype(np.float32),
         {},
@@ -205,6 +290,11 @@ def check_capture(capture: Capture) -> None:
             )
     if time_s[0] < 0:
         raise InvalidDataError(f"{path}: time_s starts at {time_s[0]} s; times must be >= 0")
+    if time_s[-1] > MAX_TIME_S or time_s.max() > MAX_TIME_S:
+        raise InvalidDataError(f"{path}: time_s reaches {time_s.max():.6g} s; times must stay below {MAX_TIME_S} s (int32 seconds)")
+    _, rows, cols = capture.pressure.shape
+    if rows > MAX_GRID_SIDE or cols > MAX_GRID_SIDE:
+        raise InvalidDataError(f"{path}: a {rows}x{cols} grid; rows and cols must be at most {MAX_GRID_SIDE} (uint16)")
     steps = np.diff(time_s)
     if (steps <= 0).any():
         i = int(np.flatnonzero(steps <= 0)[0]) + 1

@@ -14,6 +14,26 @@ from typing import Any
 import numpy as np
 
 CDR_LE_HEADER = b"\x00\x01\x00\x00"
+# the range of each primitive written here (CDR, and MCAP's uint64 times)
+RANGES = {"B": (0, 2**8 - 1), "H": (0, 2**16 - 1), "I": (0, 2**32 - 1), "i": (-(2**31), 2**31 - 1),
+          "Q": (0, 2**64 - 1), "q": (-(2**63), 2**63 - 1)}
+_F32_MAX = float(np.finfo(np.float32).max)
+TYPE_NAMES = {"B": "uint8", "H": "uint16", "I": "uint32", "i": "int32", "Q": "uint64", "q": "int64"}
+
+
+def check_fits(name: str, value: Any, fmt: str) -> None:
+    """InvalidDataError (one line naming the field) when `value` does not fit the field's type."""
+    from etouch_tools.errors import InvalidDataError
+
+    lo, hi = RANGES[fmt]
+    if not lo <= value <= hi:
+        raise InvalidDataError(f"{name} {value} does not fit its field ({TYPE_NAMES[fmt]}, {lo}..{hi})")
+
+
+def check_stamp(name: str, stamp_ns: Any) -> None:
+    """A time in ns must be >= 0 (MCAP log times are uint64) and its seconds fit builtin_interfaces/Time (int32)."""
+    check_fits(f"{name} (s)", int(stamp_ns) // 1_000_000_000, "i")
+    check_fits(f"{name} (ns)", int(stamp_ns), "Q")
 _SEP = "=" * 80 + "\n"
 # the dependency section ros2msg embeds after a message whose only nested type is std_msgs/Header
 HEADER_DEPS = (f"{_SEP}MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n"
@@ -43,6 +63,7 @@ class CdrWriter:
 
     def __init__(self, stamp_ns: int, frame_id: str) -> None:
         self.out = bytearray(CDR_LE_HEADER)
+        check_stamp("header.stamp", stamp_ns)
         sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
         self.out += struct.pack("<iI", sec, nanosec)
         self.string(frame_id)
@@ -52,6 +73,13 @@ class CdrWriter:
         return self
 
     def pack(self, fmt: str, *values: Any, align: int) -> CdrWriter:
+        for code, value in zip(fmt, values):
+            if code in RANGES:
+                check_fits("a message field", value, code)
+            elif code == "f" and abs(value) > _F32_MAX and abs(value) != float("inf"):
+                from etouch_tools.errors import InvalidDataError
+
+                raise InvalidDataError(f"a message field {value} does not fit its field (float32)")
         self.align(align).out += struct.pack("<" + fmt, *values)
         return self
 

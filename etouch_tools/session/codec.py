@@ -18,7 +18,7 @@ import numpy as np
 
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError, SchemaMismatchError
-from etouch_tools.session.cdr import CDR_LE_HEADER, CdrReader, CdrWriter, own_msgdef
+from etouch_tools.session.cdr import CDR_LE_HEADER, CdrReader, CdrWriter, check_fits, check_stamp, own_msgdef
 from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
 
 _MSG_NAMES = ("TactileFrame", "SkinLayout", "TouchLabel", "SpikeRaster", "EmotionEstimate", "BehaviourCommand")
@@ -73,6 +73,7 @@ def decode(msgtype: str, raw: bytes | memoryview) -> Any:
 
 
 def make_header(stamp_ns: int, frame_id: str) -> Any:
+    check_stamp("header.stamp", stamp_ns)
     store = typestore()
     Time = store.types["builtin_interfaces/msg/Time"]
     Header = store.types["std_msgs/msg/Header"]
@@ -123,6 +124,10 @@ def frame_dtype(frame_id_len: int, taxels: int, temperatures: int, electrostatic
 def encode_frames(block: FrameBlock, *, frame_id: str) -> tuple[np.ndarray, int]:
     """Encode a block of frames; returns (buffer of n*itemsize bytes as uint8, itemsize)."""
     n, rows, cols = block.pressure_kpa.shape
+    _check_grid(rows, cols)
+    if n:
+        for t in (int(np.min(block.log_time_ns)), int(np.max(block.log_time_ns))):
+            check_stamp("a frame's time", t)
     fid = frame_id.encode() + b"\x00"
     dt = frame_dtype(len(fid), rows * cols, block.temperature_c.shape[1], block.electrostatic.shape[1])
     out = np.zeros(n, dt)
@@ -236,7 +241,14 @@ def _decode_frame_slow(raw: bytes) -> FrameBlock:
 # -- layout and labels ---------------------------------------------------------------------------
 
 
+def _check_grid(rows: int, cols: int) -> None:
+    check_fits("rows", rows, "H")
+    check_fits("cols", cols, "H")
+    check_fits("taxels (rows x cols)", rows * cols, "I")
+
+
 def encode_layout(layout: SkinLayout, *, stamp_ns: int, frame_id: str) -> bytes:
+    _check_grid(layout.rows, layout.cols)
     return encode(
         wk.MSG_SKIN_LAYOUT,
         header=(stamp_ns, frame_id),
@@ -298,6 +310,9 @@ UNKNOWN_CLASS_ID = 255  # TouchLabel.class_id on the wire for a class without an
 
 
 def encode_label(label: TouchLabel, *, frame_id: str) -> bytes:
+    check_stamp("label start", label.start_time_ns)
+    check_stamp("label end", label.end_time_ns)
+    check_fits("label source", label.source, "B")
     return encode(
         wk.MSG_TOUCH_LABEL,
         header=(label.start_time_ns, frame_id),

@@ -41,7 +41,7 @@ class Limits:
 
 def current() -> Limits:
     """The limits in force (read from the environment each time: cheap, and settable by the CLI)."""
-    return Limits(**{f"{kind}_bytes": _mib(kind) * MIB for kind in _SETTINGS})
+    return Limits(**{f"{kind}_bytes": int(_mib(kind) * MIB) for kind in _SETTINGS})
 
 
 def env_name(kind: str) -> str:

@@ -94,6 +94,7 @@ class SessionWriter:
         seq = self._sequence.get(topic, 0)
         self._sequence[topic] = seq + 1
         t = int(log_time_ns)
+        codec.check_stamp("log time", t)
         self._writer.add_message(Message(channel_id=channel, sequence=seq, log_time=t, publish_time=t, data=bytes(data)))
         self._writer.close_if_full()
         self._maybe_flush()
