@@ -79,14 +79,15 @@ def chunk_record(data: bytes, *, compression: str, usize: int, start_ns: int, en
     return FRAME.pack(Op.CHUNK, len(body)) + body
 
 
-def forge(src: Path, dst: Path, make: dict[int, object]) -> Path:
-    """A copy of `src` with chunk i replaced by `make[i](ref, records)` (a chunk record's bytes):
-    written with the project's writer, so the summary and indexes are consistent with the forgery."""
+def forge(src: Path, dst: Path, make: dict[int, object], *, schemas: dict | None = None) -> Path:
+    """A copy of `src` with chunk i replaced by `make[i](ref, records)` (a chunk record's bytes) and
+    schemas by `schemas`: written with the project's writer, so the summary and indexes are
+    consistent with the forgery."""
     with McapFile(src) as f, open(dst, "wb") as out:
         w = IndexedWriter(out)
         w.start(f.header.profile, "hostile")
         for sid in sorted(f.schemas):
-            w.add_schema(f.schemas[sid])
+            w.add_schema((schemas or {}).get(sid, f.schemas[sid]))
         for cid in sorted(f.channels):
             w.add_channel(f.channels[cid])
         for i, ref in enumerate(f.chunks):
@@ -514,3 +515,52 @@ def test_npz_bomb_3gib(tmp_path) -> None:
     print(json.dumps(RESULTS[-1]))
     assert "Traceback" not in err and code != 0 and peak < RSS_BOUND_MB, (code, err, peak)
     assert "array limit" in out + err
+
+
+def test_rosbags_mcap_cut_in_half_keeps_every_message_before_the_cut(tmp_path) -> None:
+    """Issue 21 item 5: a ROS 2 MCAP written by rosbags (one big uncompressed chunk), cut at 50 %:
+    the reader counts every complete message before the cut and `recover` writes them (exit 3)."""
+    from etouch_tools.session.reader import SessionReader
+    from tests.foreign_bags import write_multiarray_bag
+
+    write_multiarray_bag(tmp_path / "bag", n=700)  # ~780 KB: one chunk, as in the issue
+    (src,) = (tmp_path / "bag").glob("*.mcap")
+    with McapFile(src) as f:
+        (ref,) = f.chunks
+        assert ref.compression == ""
+        recs = bytes(f.chunk_records(ref))
+        cut_at = f.size // 2
+        before = sum(1 for op, at, length in records(recs, 0, len(recs))
+                     if op == Op.MESSAGE and ref.data_at + at + FRAME.size + length <= cut_at)
+    assert 250 < before < 450
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(src.read_bytes()[:cut_at])
+    with SessionReader(cut) as r:
+        assert r.channels()["/skin/pressure"][1] == before
+        assert r.data_lost and any("ends inside the chunk" in p for p in r.problems())
+    code, out, err, _peak = run_cli("recover", str(cut), "-o", str(tmp_path / "r.mcap"), "--json", cwd=tmp_path)
+    assert code == 3, err
+    assert json.loads(out)["messages"]["/skin/pressure"] == before
+    with SessionReader(tmp_path / "r.mcap") as r:
+        assert not r.data_lost and r.channels()["/skin/pressure"][1] == before
+
+
+def test_huge_schema_is_linear_or_skipped(session, tmp_path) -> None:
+    """A 12 MB schema (under the 16 MiB limit) reads in linear time; a 20 MB one is skipped, named."""
+    import time
+
+    from mcap.records import Schema
+
+    def with_schema(size: int) -> Path:
+        with McapFile(session) as f:
+            big = {sid: Schema(id=sid, name=sc.name, encoding=sc.encoding, data=sc.data + b"\n" + b"int32 a\n" * (size // 8))
+                   for sid, sc in f.schemas.items() if sc.name.endswith("TactileFrame")}
+        return forge(session, tmp_path / f"schema-{size >> 20}.mcap", {}, schemas=big)
+
+    ok = with_schema(12 << 20)
+    t0 = time.monotonic()
+    code, _out, err, peak = run_cli("info", str(ok), cwd=tmp_path)
+    assert code == 0 and not err.strip() and time.monotonic() - t0 < 30, err
+    code, _out, err, peak = run_cli("info", str(with_schema(20 << 20)), cwd=tmp_path)
+    assert_one_line(err)
+    assert code in (1, 3) and "schema" in err and "limit" in err, err

@@ -368,9 +368,10 @@ class SessionReader:
             expected = wk.TOPIC_TYPES.get(ch.topic)
             msgtype = self._msgtype(ch)
             if expected and (msgtype != expected or ch.message_encoding != "cdr"):
+                lost = f" ({self._mcap.skipped[0]})" if not msgtype and self._mcap.skipped else ""
                 raise SchemaMismatchError(
                     f"{self.path}: {ch.topic} carries {msgtype or 'no schema'} ({ch.message_encoding}), "
-                    f"expected {expected} (cdr)"
+                    f"expected {expected} (cdr){lost}"
                 )
 
 
