@@ -73,12 +73,13 @@ def test_a_damaged_packet_is_refused_with_its_reason(damage) -> None:
 
 
 names = st.text(st.characters(codec="utf-8", exclude_categories=["Cs"]), max_size=20).filter(lambda t: len(t.encode()) <= 255)
-f32 = st.floats(width=32, allow_nan=False)
+unit = st.floats(0.0, 1.0, width=32)  # a command outside the limits is never encoded (test_behaviour_limits.py)
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.integers(0, 2**64 - 1), st.integers(0, 2**64 - 1), st.lists(f32, min_size=1, max_size=16), names, names, names,
-       f32, f32, f32, f32, f32, st.integers(0, 255), st.integers(0, 255))
+@given(st.integers(0, 2**64 - 1), st.integers(0, 2**64 - 1), st.lists(unit, min_size=1, max_size=16), names, names, names,
+       unit, unit, st.floats(0.0, 1000.0, width=32), st.floats(0.0, 60.0, width=32), unit, st.integers(0, 255),
+       st.integers(0, 255))
 def test_every_command_round_trips(decision, seq, probs, a, b, c, conf, rconf, grip, delay, intensity, cid, rid) -> None:
     cmd = Command(decision, seq, seq // 3, seq // 2, cid, a, conf, tuple(probs), rid, b, rconf, c, grip, delay, intensity)
     assert decode_command(encode_command(cmd)) == cmd

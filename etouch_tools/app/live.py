@@ -114,7 +114,8 @@ def build_fanout(config: LiveConfig, *, wait_when_full_s: float) -> tuple[FanOut
         if config.send:
             from etouch_tools.app.send import CommandSender
 
-            sinks.append(CommandSender(config.send))
+            limit = classifier.options.behaviour.max_grip_force_n if classifier is not None else None
+            sinks.append(CommandSender(config.send, max_grip_force_n=limit))
     except BaseException:
         for sink in sinks:
             sink.close()

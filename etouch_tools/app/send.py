@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from etouch_tools.app.fanout import Sink
-from etouch_tools.record.commands import CommandLink, encode_command, open_link, parse_target
+from etouch_tools.record.commands import CommandLink, UnsafeCommand, encode_command, open_link, parse_target
 
 
 class CommandSender(Sink):
@@ -23,13 +23,19 @@ class CommandSender(Sink):
     wants_decisions = True
     inline = True  # its link never blocks: sent from the classifier's thread, as soon as decided
 
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, *, max_grip_force_n: float | None = None) -> None:
         self.link: CommandLink = open_link(parse_target(url))
+        self.max_grip_force_n = max_grip_force_n  # the classifier's configured limit, checked again here
         self.latency_ns: list[int] = []  # frame arrival -> command sent, per sent live decision
         self.snn_ns: list[int] = []
 
     def decision(self, decision: Any) -> None:
-        sent = self.link.send(encode_command(decision.command()))
+        try:
+            packet = encode_command(decision.command(), max_grip_force_n=self.max_grip_force_n)
+        except UnsafeCommand:
+            self.link.stats.drop("outside the limits")  # never sent; counted in the summary
+            return
+        sent = self.link.send(packet)
         if sent and decision.received_mono_ns is not None:
             self.latency_ns.append(time.monotonic_ns() - decision.received_mono_ns)
             self.snn_ns.append(decision.snn_ns)

@@ -19,8 +19,10 @@ an entry holds still.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -28,12 +30,33 @@ from etouch_tools import wellknown as wk
 from etouch_tools.classify.behaviour_map import HOLD_STILL, Gesture, default_map, resolve
 from etouch_tools.errors import InvalidDataError
 
-__all__ = ["GESTURES", "HOLD_STILL", "BehaviourCommand", "BehaviourConfig", "BehaviourGenerator", "Gesture", "touch_intensity"]
+__all__ = ["GESTURES", "HOLD_STILL", "LIMIT_CEILINGS", "BehaviourCommand", "BehaviourConfig", "BehaviourGenerator", "Gesture",
+           "check_command", "check_limit", "touch_intensity"]
 
 
 # emotion -> gesture, from behaviour_default.json. Stress: hold less the harder the person presses
 # (negative gain) and back off at once; affection: mirror the hug.
 GESTURES: dict[str, Gesture] = default_map()
+
+
+# Ceilings of the configurable limits: a limit must be a finite, positive number no larger than
+# these (1e308 N is not a limit; it overflows the force arithmetic). Documented in docs/classify.md.
+LIMIT_CEILINGS = {
+    "max_grip_force_n": 1000.0,
+    "force_rise_n_per_s": 10000.0,
+    "force_fall_n_per_s": 10000.0,
+}
+MAX_RESPONSE_DELAY_S = 60.0  # the behaviour map's own bound on response_delay_s
+
+
+def check_limit(name: str, value: object) -> float:
+    """`value` as a limit named `name` (a BehaviourConfig field); InvalidDataError in one line when
+    it is not a finite number in (0, ceiling]."""
+    ceiling = LIMIT_CEILINGS[name]
+    ok = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value) and 0 < value <= ceiling
+    if not ok:
+        raise InvalidDataError(f"behaviour limit {name} must be a finite number in (0, {ceiling:g}], got {value!r}")
+    return float(value)
 
 
 @dataclass(frozen=True)
@@ -48,18 +71,42 @@ class BehaviourConfig:
     min_confidence: float = 0.40  # at or below this smoothed confidence the targets are hold still's
 
     def __post_init__(self) -> None:
+        for name in LIMIT_CEILINGS:
+            check_limit(name, getattr(self, name))
+        numbers = ("initial_grip_force_n", "smoothing", "switch_margin", "min_confidence")
+        for name in numbers:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise InvalidDataError(f"behaviour config: {name} must be a finite number, got {value!r}")
         checks = {
-            "max_grip_force_n must be > 0": self.max_grip_force_n > 0,
-            "force rates must be > 0": self.force_rise_n_per_s > 0 and self.force_fall_n_per_s > 0,
             "initial_grip_force_n must be within [0, max_grip_force_n]": 0 <= self.initial_grip_force_n <= self.max_grip_force_n,
             "smoothing must be in (0, 1]": 0 < self.smoothing <= 1,
             "switch_margin must be >= 0": self.switch_margin >= 0,
-            "switch_decisions must be >= 1": self.switch_decisions >= 1,
+            "switch_decisions must be an integer >= 1": isinstance(self.switch_decisions, int) and self.switch_decisions >= 1,
             "min_confidence must be in [0, 1)": 0 <= self.min_confidence < 1,
         }
         for message, ok in checks.items():
             if not ok:
                 raise InvalidDataError(f"behaviour config: {message}")
+
+
+def check_command(values: Mapping[str, Any], config: BehaviourConfig) -> str | None:
+    """Why a command's values break the configured limits (None: within them). The last check
+    before a command is written or sent: every number finite, the grip force in
+    [0, max_grip_force_n], the delay in [0, 60] s, the intensity and confidence in [0, 1]."""
+    bounds = {
+        "grip_force_n": (0.0, config.max_grip_force_n),
+        "response_delay_s": (0.0, MAX_RESPONSE_DELAY_S),
+        "interaction_intensity": (0.0, 1.0),
+        "confidence": (0.0, 1.0),
+    }
+    for name, (lo, hi) in bounds.items():
+        if name not in values:
+            continue
+        x = values[name]
+        if isinstance(x, bool) or not isinstance(x, (int, float, np.floating)) or not math.isfinite(x) or not lo <= x <= hi:
+            return f"{name} {x!r} outside [{lo:g}, {hi:g}]"
+    return None
 
 
 @dataclass(frozen=True)
@@ -122,13 +169,15 @@ class BehaviourGenerator:
             raise InvalidDataError(f"behaviour: need {len(self.class_names)} finite probabilities, got {probs.tolist()}")
         if self._last_time_ns is not None and time_ns < self._last_time_ns:
             raise InvalidDataError("behaviour: decisions must come in time order")
+        if not np.isfinite(touch_intensity):
+            raise InvalidDataError(f"behaviour: touch intensity {touch_intensity!r} is not a finite number")
         self._update_emotion(probs)
         confidence = float(self._smoothed[self._current])
         cmd = self._targets(confidence, float(np.clip(touch_intensity, 0.0, 1.0)))
         dt_s = 0.0 if self._last_time_ns is None else (time_ns - self._last_time_ns) / 1e9
         self._force_n = self._rate_limited(cmd[0], dt_s)
         self._last_time_ns = int(time_ns)
-        return BehaviourCommand(
+        command = BehaviourCommand(
             time_ns=int(time_ns),
             emotion=self.emotion,
             confidence=confidence,
@@ -137,6 +186,15 @@ class BehaviourGenerator:
             interaction_intensity=cmd[2],
             gesture=self.table[self.emotion].name,
         )
+        return self.checked(command)
+
+    def checked(self, command: BehaviourCommand) -> BehaviourCommand:
+        """The command, after the last check against the configured limits: a command outside
+        them (a NaN among them) is never written; InvalidDataError instead."""
+        problem = check_command(command.fields(), self.config)
+        if problem:
+            raise InvalidDataError(f"behaviour: a command outside the limits was refused ({problem}) at {command.time_ns} ns")
+        return command
 
     def decide_class(self, time_ns: int, emotion: str, confidence: float, *, touch_intensity: float) -> BehaviourCommand:
         """As `decide`, from a class and its confidence (the rest spread evenly over the others)."""

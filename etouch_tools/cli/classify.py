@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_OK, app, console, err_console, guarded, warn
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_OK, EXIT_USAGE, app, console, err_console, fail, guarded, warn
 
 
 @app.command()
@@ -40,12 +40,17 @@ def classify(
     Exit code 0 when every file was classified, 1 when any file failed (the others still are),
     3 when a file was truncated or damaged (its complete part was classified).
     """
-    from etouch_tools.classify.behaviour import BehaviourConfig
+    from etouch_tools.classify.behaviour import BehaviourConfig, check_limit
     from etouch_tools.classify.behaviour_map import read_map_json
     from etouch_tools.classify.core import ClassifyOptions, plan
+    from etouch_tools.errors import InvalidDataError
     from etouch_tools.fleet import classify_many
     from etouch_tools.snn import load_model
 
+    try:  # a limit that is no limit (inf, nan, 1e308, <= 0) is a usage error, before any work
+        check_limit("max_grip_force_n", max_grip_force_n)
+    except InvalidDataError as exc:
+        fail(f"--max-grip-force-n: {exc}", code=EXIT_USAGE)
     loaded = load_model(model)  # a bad model is one line, before any work starts
     behaviour_map = read_map_json(behaviour) if behaviour is not None else None
     options = ClassifyOptions(window_s=window_s, hop_s=hop_s, seed=seed, behaviour=BehaviourConfig(max_grip_force_n=max_grip_force_n),

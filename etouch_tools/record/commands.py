@@ -91,11 +91,44 @@ def _f32(value: float) -> float:
     return float(np.float32(value))
 
 
-def encode_command(cmd: Command) -> bytes:
-    """One command packet (a UDP datagram)."""
+class UnsafeCommand(ValueError):
+    """A command whose values are outside the limits (a NaN among them): never encoded."""
+
+
+MAX_RESPONSE_DELAY_S = 60.0
+
+
+def command_problem(cmd: Command, *, max_grip_force_n: float | None = None) -> str | None:
+    """Why `cmd` must not leave (None: it may): every float finite and, as float32 on the wire,
+    within its range (grip force in [0, max_grip_force_n], delay in [0, 60] s, intensity,
+    confidences and probabilities in [0, 1])."""
+    grip_hi = float("inf") if max_grip_force_n is None else float(max_grip_force_n)
+    bounds = {
+        "grip_force_n": (cmd.grip_force_n, 0.0, grip_hi),
+        "response_delay_s": (cmd.response_delay_s, 0.0, MAX_RESPONSE_DELAY_S),
+        "interaction_intensity": (cmd.interaction_intensity, 0.0, 1.0),
+        "confidence": (cmd.confidence, 0.0, 1.0),
+        "response_confidence": (cmd.response_confidence, 0.0, 1.0),
+    }
+    for name, (value, lo, hi) in bounds.items():
+        x = _f32(value)
+        if not (np.isfinite(x) and lo <= x <= hi):  # a NaN fails every comparison
+            return f"{name} {value!r} outside [{lo:g}, {hi:g}]"
+    probs = np.asarray(cmd.probabilities, np.float32)
+    if not (np.isfinite(probs).all() and ((probs >= 0) & (probs <= 1)).all()):
+        return "probabilities not all in [0, 1]"
+    return None
+
+
+def encode_command(cmd: Command, *, max_grip_force_n: float | None = None) -> bytes:
+    """One command packet (a UDP datagram); UnsafeCommand when a value is outside the limits (the
+    last check before a command leaves)."""
     n = len(cmd.probabilities)
     if not 1 <= n <= MAX_CLASSES:
         raise ValueError(f"{n} classes: a command carries 1..{MAX_CLASSES}")
+    problem = command_problem(cmd, max_grip_force_n=max_grip_force_n)
+    if problem:
+        raise UnsafeCommand(f"command {cmd.decision} refused: {problem}")
     head = HEADER.pack(
         MAGIC, VERSION, 0, HEADER_BYTES, cmd.decision, cmd.frame_sequence, cmd.window_start_ns, cmd.window_end_ns,
         cmd.class_id, n, cmd.response_class_id, 0, cmd.confidence, cmd.response_confidence, cmd.grip_force_n,
