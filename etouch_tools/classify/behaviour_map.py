@@ -21,6 +21,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from etouch_tools import jsonio
 from etouch_tools.errors import InvalidDataError
 
 DEFAULT_MAP_FILE = "behaviour_default.json"
@@ -80,12 +81,7 @@ def parse_map(data: object, *, where: str = "behaviour map", defaults: Gesture |
 
 def load_map(path: Path | str) -> dict[str, Gesture]:
     path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InvalidDataError(f"{path}: behaviour map not found") from None
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise InvalidDataError(f"{path}: behaviour map is not readable JSON ({exc})") from None
+    data = jsonio.load_file(path, what="behaviour map")
     return parse_map(data, where=str(path))
 
 

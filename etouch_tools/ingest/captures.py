@@ -7,7 +7,6 @@ the importer reports it and goes on with the next capture.
 from __future__ import annotations
 
 import csv
-import json
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from etouch_tools import jsonio
 from etouch_tools.errors import InvalidDataError
 
 TEMPERATURE_PREFIX = "temperature"
@@ -168,10 +168,7 @@ def _channels(path: Path, name: str, values: np.ndarray | None, frames: int) -> 
 def _meta(path: Path, meta: np.ndarray | None) -> dict[str, Any]:
     if meta is None:
         return {}
-    try:
-        parsed = json.loads(str(meta.item() if isinstance(meta, np.ndarray) else meta))
-    except ValueError as exc:
-        raise InvalidDataError(f"{path}: meta is not a JSON string ({exc})") from None
+    parsed = jsonio.loads(str(meta.item() if isinstance(meta, np.ndarray) else meta), where=f"{path}: meta")
     if not isinstance(parsed, dict):
         raise InvalidDataError(f"{path}: meta must be a JSON object")
     return parsed

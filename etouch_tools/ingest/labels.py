@@ -5,11 +5,11 @@ of the four emotions is that emotion. Without a map the classes are the four emo
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from etouch_tools import wellknown as wk
+from etouch_tools import jsonio
 from etouch_tools.classes import check_class_name, check_class_names
 from etouch_tools.errors import InvalidDataError
 
@@ -26,12 +26,7 @@ class LabelMap:
     @classmethod
     def load(cls, path: Path | str) -> LabelMap:
         path = Path(path)
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise InvalidDataError(f"{path}: label map not found") from None
-        except (UnicodeDecodeError, ValueError) as exc:
-            raise InvalidDataError(f"{path}: label map is not JSON ({exc})") from None
+        data = jsonio.load_file(path, what="label map")
         return cls.from_dict(data, path=str(path))
 
     @classmethod

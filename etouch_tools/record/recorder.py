@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import heapq
-import json
 import threading
 import time
 from collections.abc import Callable
@@ -13,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from etouch_tools import jsonio
 from etouch_tools.errors import DeviceError, InvalidDataError
 from etouch_tools.record.parts import LiveTap, PartWriter, make_session_metadata
 from etouch_tools.record.sources import Arrival, LiveSource
@@ -79,14 +79,14 @@ def load_layout(path: Path) -> SkinLayout:
 
         with SessionReader(path) as reader:
             return reader.layout()
+    fields = jsonio.load_file(path, what="layout file")
+    if not isinstance(fields, dict):
+        raise InvalidDataError(f"{path}: not a layout (a JSON object with rows, cols, sample_rate_hz, sensor_model, ...)")
     try:
-        fields = json.loads(path.read_text())
         for key in ("temperature_names", "electrostatic_names", "taxel_x_mm", "taxel_y_mm"):
             if key in fields:
                 fields[key] = tuple(fields[key])
         return SkinLayout(**fields)
-    except FileNotFoundError:
-        raise InvalidDataError(f"{path}: no such layout file") from None
     except (ValueError, TypeError) as exc:
         raise InvalidDataError(f"{path}: not a layout (JSON with rows, cols, sample_rate_hz, sensor_model, ...): {exc}") from None
 

@@ -15,10 +15,12 @@ from typing import Any
 
 import numpy as np
 
+from etouch_tools import jsonio
 from etouch_tools.classes import check_class_names
 from etouch_tools.errors import InvalidDataError, ModelError
 from etouch_tools.session.model import SkinLayout
 from etouch_tools.snn import lif, lif_numba
+from etouch_tools.snn.card import check_card
 from etouch_tools.snn.encode import check_encoder, encode, n_inputs
 from etouch_tools.snn.features import N_FEATURES, Normalisation, Preprocessor
 
@@ -56,6 +58,7 @@ class SNNModel:
 
     def __init__(self, arrays: dict[str, np.ndarray], card: dict[str, Any], *, card_bytes: bytes = b"",
                  weights_sha256: str = "", path: Path | None = None) -> None:
+        check_card(card, where=str(path or "model"))
         try:
             names = check_class_names(card["class_names"], where=f"{path or 'model'}: model card")
         except (KeyError, TypeError):
@@ -71,6 +74,8 @@ class SNNModel:
             if name not in arrays or tuple(arrays[name].shape) != shape:
                 got = None if name not in arrays else tuple(arrays[name].shape)
                 raise ModelError(f"{path or 'model'}: weight {name} is {got}, expected {shape}")
+            if not np.isfinite(arrays[name]).all():
+                raise ModelError(f"{path or 'model'}: weight {name} holds values that are not finite (NaN or infinity)")
             if not lif.is_quantised(arrays[name]):
                 raise ModelError(f"{path or 'model'}: weight {name} is not quantised to 2^-{lif.QUANT_BITS}")
         self.arrays = {k: np.ascontiguousarray(arrays[k], np.float32) for k in shapes}
@@ -191,11 +196,8 @@ def load_model(model_dir: str | Path | None = None) -> SNNModel:
     for p in (card_path, weights_path):
         if not p.is_file():
             raise ModelError(f"{path}: not a model directory (no {p.name})")
+    card = jsonio.load_file(card_path, what="model card", error=ModelError)
     card_bytes = card_path.read_bytes()
-    try:
-        card = json.loads(card_bytes)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ModelError(f"{card_path}: not valid JSON ({exc})") from None
     if not isinstance(card, dict) or card.get("format") != CARD_FORMAT:
         raise ModelError(f"{card_path}: not an etouch SNN model card (format {CARD_FORMAT!r} expected)")
     digest = sha256_file(weights_path)
