@@ -75,7 +75,8 @@ def record_live(config: LiveConfig, *, stop: threading.Event | None = None,
     if on_ready is not None and notes:
         on_ready(notes)
     options = RecordOptions(split_s=config.split_s, max_size_bytes=config.max_size_bytes, fsync=config.fsync,
-                            stop=stop or threading.Event(), on_status=on_status, tap=fanout if fanout.sinks else None)
+                            stop=stop or threading.Event(), on_status=on_status, tap=fanout if fanout.sinks else None,
+                            on_note=(lambda line: on_ready([line])) if on_ready is not None else None)
     try:
         if spec.kind == "sim":
             from etouch_tools.synth import parse_script

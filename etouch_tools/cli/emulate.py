@@ -37,6 +37,7 @@ def emulate(
     malformed: Annotated[float, typer.Option("--malformed", help="Fault: probability that a frame is sent damaged (bad CRC, cut, bad magic).", min=0.0, max=1.0)] = 0.0,
     pause_at_s: Annotated[float | None, typer.Option("--pause-at-s", help="Fault: the device stalls at this time (s) ...", min=0.0, show_default=False)] = None,
     pause_s: Annotated[float, typer.Option("--pause-s", help="... for this many seconds (sequence numbers continue without a gap).", min=0.0)] = 0.0,
+    key_file: Annotated[Path | None, typer.Option("--key-file", help="Sign every packet with this shared key (32+ hex digits or 16+ bytes): the MAC of the wire format, for record --source ...?key-file=PATH.", show_default=False)] = None,
     clock_ppm: Annotated[float, typer.Option("--clock-ppm", help="Fault: the device clock runs fast by this many ppm.")] = 0.0,
     report_json: Annotated[Path | None, typer.Option("--report-json", help="Write what was sent (sequences dropped, damaged, ...) and, with --receive, every command received as JSON here.", show_default=False)] = None,
     receive: Annotated[bool, typer.Option("--receive", help="Play the robot: also receive the recorder's commands (record --classify --send), with their receive times, into --report-json; over UDP on --receive-port, over --pty on the same line.")] = False,
@@ -63,6 +64,18 @@ def emulate(
     if receive and serial_device is not None:
         raise InvalidDataError("--receive works with --udp or --pty")
     closers, encode, damage_fn, receiver = [], None, None, None
+    key = None
+    if key_file is not None:
+        from functools import partial
+
+        from etouch_tools.record.emulate import udp_packet
+        from etouch_tools.record.wire import read_key_file
+
+        try:
+            key = read_key_file(str(key_file))
+        except (OSError, ValueError) as exc:
+            raise InvalidDataError(f"--key-file {key_file}: {getattr(exc, 'strerror', None) or exc}") from None
+        encode = partial(udp_packet, key=key)
     if udp is not None:
         host, _, port = udp.rpartition(":")
         if not host or not port.isdigit():
@@ -74,7 +87,7 @@ def emulate(
         closers.append(close)
         link = f"udp://{host}:{port}"
     else:
-        encode, damage_fn = line_encoder(line_format), damage_line
+        encode, damage_fn = line_encoder(line_format, key=key), damage_line
         if pty:
             import os
 

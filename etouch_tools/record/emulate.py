@@ -237,10 +237,11 @@ def damage(data: bytes, rng: np.random.Generator) -> bytes:
     return b"XXXX" + data[4:]
 
 
-def udp_packet(frame: WireFrame) -> bytes:
+def udp_packet(frame: WireFrame, *, key: bytes | None = None) -> bytes:
     return encode_packet(
         sequence=frame.sequence, device_time_us=frame.device_time_us, pressure_kpa=frame.pressure_kpa,
         temperature_c=frame.temperature_c, electrostatic=frame.electrostatic, sample_rate_hz=frame.sample_rate_hz,
+        key=key,
     )
 
 
@@ -406,9 +407,11 @@ class CommandReceiver:
                                         "receive_mono_ns": got.receive_mono_ns})
 
 
-def line_encoder(line_format: str) -> Callable[[WireFrame], bytes]:
+def line_encoder(line_format: str, *, key: bytes | None = None) -> Callable[[WireFrame], bytes]:
     if line_format == "text":
+        if key is not None:
+            raise InvalidDataError("--key-file signs UDP packets: use --udp, or --line-format base64")
         return encode_line
     if line_format == "base64":
-        return lambda frame: encode_base64_line(udp_packet(frame))
+        return lambda frame: encode_base64_line(udp_packet(frame, key=key))
     raise InvalidDataError(f"unknown line format {line_format!r}: use text or base64")

@@ -14,6 +14,7 @@ import numpy as np
 
 from etouch_tools import jsonio
 from etouch_tools.errors import DeviceError, InvalidDataError
+from etouch_tools.record.guard import FrameGuard, Offered
 from etouch_tools.record.parts import LiveTap, PartWriter, make_session_metadata
 from etouch_tools.record.sources import Arrival, LiveSource
 from etouch_tools.record.stats import RecorderStats
@@ -51,6 +52,7 @@ class RecordOptions:
     fsync: bool = False
     stop: threading.Event = field(default_factory=threading.Event)
     on_status: Callable[[Status], None] | None = None
+    on_note: Callable[[str], None] | None = None  # what the user must know now (the sender pinned)
     tap: LiveTap | None = None
 
     def part_writer(self, output: Path, layout: SkinLayout, session: dict[str, Any],
@@ -151,6 +153,12 @@ class LiveRecorder:
         self.reorder_frames = reorder_frames
         self.session_extra = session_extra or {}
         self.stats = RecorderStats()
+        allowed = getattr(source, "allowed_from", None)
+        self.guard = FrameGuard(
+            layout_key=None if layout is None else (layout.rows, layout.cols, layout.temperature_count, layout.electrostatic_count),
+            pinned=allowed[0] if allowed else None,
+        )
+        self._notes_told = 0
         self.clock_jumps = 0
         self.parts: PartWriter | None = None
         self._heap: list[tuple[int, int, int, int, WireFrame]] = []  # (run, sequence, log ns, arrival ns, frame)
@@ -203,6 +211,8 @@ class LiveRecorder:
                     self.options.on_status(self._status(now - started, (written - frames_at_status) / (now - last_status)))
                     last_status, frames_at_status = now, written
         finally:
+            for reason in self.guard.finish():
+                self.stats.bad_packet(reason)
             self._emit(keep=0)
             if self.parts is not None:
                 self.parts.close()
@@ -232,13 +242,21 @@ class LiveRecorder:
 
     def stats_dict(self) -> dict[str, Any]:
         out = self.stats.as_dict()
+        foreign = getattr(self.source, "foreign", 0)  # dropped unread by the source once a sender is pinned
+        if foreign:
+            out["malformed"] += foreign
+            out["malformed_reasons"]["foreign sender"] = out["malformed_reasons"].get("foreign sender", 0) + foreign
         out.update(clock_jumps=self.clock_jumps, host_overflow=getattr(self.source, "overflowed", 0), source=self.source.url)
+        if self.guard.pinned:
+            out["sender"] = self.guard.pinned
+        if self.guard.confirmed_jumps:
+            out["confirmed_jumps"] = self.guard.confirmed_jumps
         return out
 
     def _status(self, elapsed_s: float, rate_hz: float) -> Status:
         return Status(
             elapsed_s, rate_hz, self.stats.frames_written, self.stats.drops, self.stats.duplicates,
-            self.stats.malformed, self._first_mono is None, self.parts.bytes_written() if self.parts else 0,
+            self.stats.malformed + getattr(self.source, "foreign", 0), self._first_mono is None, self.parts.bytes_written() if self.parts else 0,
         )
 
     def _recorded_s(self) -> float:
@@ -249,17 +267,38 @@ class LiveRecorder:
     # -- frames -------------------------------------------------------------------------------
 
     def _accept(self, arrival: Arrival) -> None:
-        frame = arrival.frame
-        if frame is None:
+        """One arrival through the guard (record/guard.py): only plausible frames of the pinned
+        sender, in step with the run, are taken; every other one is counted by its reason."""
+        if arrival.frame is None:
             self.stats.bad_packet(arrival.error)
             return
-        expected = self._layout_key()
-        if expected is not None and frame.shape_key != expected:
-            self.stats.bad_packet("layout mismatch")
-            return
-        if not (np.isfinite(frame.pressure_kpa).all() and np.isfinite(frame.temperature_c).all() and np.isfinite(frame.electrostatic).all()):
-            self.stats.bad_packet("non-finite values")
-            return
+        taken, refused = self.guard.offer(Offered(arrival.frame, arrival.sender, arrival))
+        for reason in refused:
+            self.stats.bad_packet(reason)
+        self._tell_notes()
+        if self.guard.new_run:
+            self.guard.new_run = False
+            self.stats.new_run()
+            self._resets_seen = self.stats.sequence_resets
+            self._run += 1
+            self._anchor = None
+        for offered in taken:
+            self._take(offered.item)  # type: ignore[arg-type]
+            if self._done:
+                return
+
+    def _tell_notes(self) -> None:
+        notes = self.guard.notes[self._notes_told:]
+        self._notes_told = len(self.guard.notes)
+        for note in notes:
+            if self.guard.pinned and hasattr(self.source, "pin"):
+                self.source.pin(self.guard.pinned)  # type: ignore[attr-defined]
+            if self.options.on_note is not None:
+                self.options.on_note(f"{self.source.url}: {note}")
+
+    def _take(self, arrival: Arrival) -> None:
+        frame = arrival.frame
+        assert frame is not None
         if self._end_log_ns is not None and self._anchor is not None:
             if self._anchor[0] + (frame.device_time_us - self._anchor[1]) * 1000 >= self._end_log_ns:
                 self._done = True  # the first frame past --duration ends the recording
@@ -282,12 +321,6 @@ class LiveRecorder:
             if self.duration_s is not None:
                 self._end_log_ns = log_ns + int(self.duration_s * 1e9)
         heapq.heappush(self._heap, (self._run, frame.sequence, log_ns, int(arrival.host_mono_s * 1e9), frame))
-
-    def _layout_key(self) -> tuple[int, int, int, int] | None:
-        layout = self.fixed_layout or (self.parts.layout if self.parts else None)
-        if layout is None:
-            return self._heap[0][4].shape_key if self._heap else None
-        return (layout.rows, layout.cols, layout.temperature_count, layout.electrostatic_count)
 
     def _emit_in_order(self) -> None:
         """Write the frames that continue the sequence at once; frames behind a gap wait, up to

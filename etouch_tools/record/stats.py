@@ -73,6 +73,13 @@ class RecorderStats:
                 self.longest_pause_s = max(self.longest_pause_s, gap_s)
         self._last_arrival_s = host_mono_s
 
+    def new_run(self) -> None:
+        """The device began a new run (a confirmed jump the sequence alone does not show)."""
+        if self._run_first is not None:
+            self._close_run()
+            self.sequence_resets += 1
+            self._clock.reset()
+
     def _close_run(self) -> None:
         self._closed_runs_drops += self._run_drops()
         self._run_first, self.last_sequence, self._run_unique = None, None, 0
