@@ -174,6 +174,8 @@ def _print_report(report: Any) -> None:
         warn(missing)
     if report.truncated:
         warn(f"{report.path}: truncated; the view shows every complete chunk")
+    for note in report.capped:
+        warn(f"{report.path}: {note}")
     if report.out_path and report.out_path.suffix == ".rrd":
         console.print(f"  open it with: rerun {report.out_path}", highlight=False, soft_wrap=True)
 

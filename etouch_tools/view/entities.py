@@ -49,6 +49,8 @@ class ClassColors:
 
     def __init__(self, names: list[str] | tuple[str, ...] = ()) -> None:
         self._colors: dict[str, int] = {}
+        self._rank: dict[str, int] = {}  # order first met: linear in the names, however many
+        self._own = 0  # names met that are not fixed
         for name in names:
             self.color(name)
 
@@ -57,14 +59,31 @@ class ClassColors:
             if name in FIXED_COLORS:
                 self._colors[name] = FIXED_COLORS[name]
             else:
-                used = sum(1 for n in self._colors if n not in FIXED_COLORS)
-                self._colors[name] = CLASS_COLORS[used % len(CLASS_COLORS)]
+                self._colors[name] = CLASS_COLORS[self._own % len(CLASS_COLORS)]
+                self._own += 1
+            self._rank[name] = len(self._rank)
         return self._colors[name]
 
     def order(self, names: list[str] | set[str]) -> list[str]:
         """Names in label-map order (names not yet met last, by name)."""
-        known = list(self._colors)
-        return sorted(names, key=lambda n: (known.index(n) if n in known else len(known), n))
+        last = len(self._rank)
+        return sorted(names, key=lambda n: (self._rank.get(n, last), n))
+
+
+# A lane (truth, estimate, gesture) shows at most this many distinct states; the rest are one
+# state, OTHER_STATE, with a note (a file of 10^6 distinct labels stays a view, not a hang).
+MAX_LANE_STATES = 64
+OTHER_STATE = "other (more than 64)"
+
+
+def cap_states(values: list[str], order: list[str], *, limit: int = MAX_LANE_STATES) -> tuple[list[str], list[str], int]:
+    """(values with names past the first `limit` of `order` as OTHER_STATE, the states shown, how
+    many distinct names were folded into OTHER_STATE)."""
+    shown = list(dict.fromkeys(order))
+    if len(shown) <= limit:
+        return values, shown, 0
+    keep = set(shown[:limit])
+    return [v if v in keep else OTHER_STATE for v in values], [*shown[:limit], OTHER_STATE], len(shown) - limit
 
 # Input-raster colours by modality (pressure taxels, then temperature, then electrostatic).
 PRESSURE_SPIKE_COLOR = 0xFF8F00FF

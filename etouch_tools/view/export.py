@@ -7,13 +7,13 @@ every `SPIKE_ROWS_PER_SEND` steps: memory stays bounded (only frame times, 8 byt
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from etouch_tools import jsonio
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import EtouchError, InvalidDataError, LayoutMismatchError
 from etouch_tools.session.codec import unpack_raster
@@ -24,6 +24,11 @@ from etouch_tools.view.rerun_log import PressureScale, RerunLog, event_line
 
 SPIKE_ROWS_PER_SEND = 4096  # steps per send_columns call: ~6 MiB of float64 for 192 neurons
 FRAMES_PER_BLOCK = 4096  # ~20 s of canonical frames, ~3 MiB decoded
+# A raster message the view shows: at most this many neurons, and steps x neurons cells (a window
+# of the shipped model: 40 x 480). Larger ones are skipped with a note, before they are unpacked
+# (a raster claiming 2^28 steps or 2^24 neurons would need 2-4.5 GB).
+MAX_RASTER_NEURONS = 4096
+MAX_RASTER_CELLS = 1 << 22  # 32 MiB as the float64 the plot needs
 
 Connect = Callable[[Any, Any], None]  # (RecordingStream, Blueprint) -> None: attach the stream's sink
 
@@ -103,7 +108,11 @@ class _Exporter:
         self.frames_per_block = frames_per_block
         self.on_frames = on_frames or (lambda n: None)
         self.frame_times_ns = np.zeros(0, np.int64)
-        self.log = RerunLog(rec, start_ns=plan.start_ns, class_names=_label_map_names(plan.metadata))
+        names = _label_map_names(plan.metadata)
+        if len(names) > ent.MAX_LANE_STATES:
+            report.cap(f"label map: {len(names)} classes; the view colours the first {ent.MAX_LANE_STATES}")
+            names = names[: ent.MAX_LANE_STATES]
+        self.log = RerunLog(rec, start_ns=plan.start_ns, class_names=names)
         self.colors = self.log.colors
 
     # -- driver --------------------------------------------------------------------------------
@@ -215,7 +224,11 @@ class _Exporter:
             if following is None or following > label.end_time_ns:
                 times.append(label.end_time_ns)
                 states.append(ent.UNLABELLED)
-        names = self.colors.order({lb.class_name for lb in labels})
+        order = self.colors.order({lb.class_name for lb in labels})
+        states, names, folded = ent.cap_states(states, order)
+        if folded:
+            self.report.cap(f"truth: {len(order)} distinct labels; the lane shows {ent.MAX_LANE_STATES}, "
+                                     f"the other {folded} as {ent.OTHER_STATE!r}")
         self.log.state_config(ent.TRUTH, [*names, ent.UNLABELLED], hidden=frozenset({ent.UNLABELLED}))
         self._send(ent.TRUTH, np.array(times, np.int64), self.rr.StateChange.columns(state=states))
         self.report.truth_labels = len(labels)
@@ -238,7 +251,12 @@ class _Exporter:
         neurons: int | None = None
         steps = 0
         miscounted = 0
+        oversized = 0
         for log_time_ns, msg in self.reader.decoded(topic):
+            claimed_steps, claimed_neurons = int(msg.step_count), int(msg.neuron_count)
+            if claimed_neurons > MAX_RASTER_NEURONS or claimed_steps * claimed_neurons > MAX_RASTER_CELLS:
+                oversized += 1  # never unpacked: what it claims is past what a view allocates
+                continue
             bits = unpack_raster(msg, self.reader.path, log_time_ns)
             if neurons is None:
                 neurons = int(msg.neuron_count)
@@ -267,6 +285,9 @@ class _Exporter:
         self.report.spike_steps[layer] = steps
         if miscounted:
             self.report.notes.append(f"{miscounted} {layer} raster(s) whose spike_count disagrees with their bits")
+        if oversized:
+            self.report.cap(f"{oversized} {layer} raster(s) larger than the view shows ({MAX_RASTER_NEURONS} "
+                                     f"neurons, {MAX_RASTER_CELLS} steps x neurons) skipped")
 
     def _raster_statics(self, entity: str, layer: str, neurons: int) -> None:
         if layer == "input" and neurons == wk.CANONICAL_FEATURES:
@@ -312,8 +333,15 @@ class _Exporter:
             return
         assert class_names is not None
         t = np.array(times, np.int64)
+        probabilities = np.stack(probs)
+        if len(class_names) > ent.MAX_LANE_STATES:
+            self.report.cap(f"emotion: {len(class_names)} classes; the view plots the first {ent.MAX_LANE_STATES}")
+            class_names, probabilities = class_names[: ent.MAX_LANE_STATES], probabilities[:, : ent.MAX_LANE_STATES]
+        states, _shown, folded = ent.cap_states(states, [*class_names, *states])
+        if folded:
+            self.report.cap(f"emotion: {folded} more estimated classes than the lane shows, as {ent.OTHER_STATE!r}")
         self.log.estimate_statics(class_names, extra_states=states)
-        self.log.estimates(t, states, np.stack(probs), self._frame_at(t))
+        self.log.estimates(t, states, probabilities, self._frame_at(t))
         self.report.emotion_windows = len(times)
 
     # -- behaviour commands --------------------------------------------------------------------
@@ -324,8 +352,13 @@ class _Exporter:
             return
         t = np.array([r[0] for r in rows], np.int64)
         commands = [m for _, m in rows]
-        self.log.behaviour_statics([*_mapped_gestures(self.plan.metadata), *(str(m.gesture) for m in commands)])
-        self.log.behaviour(t, commands, self._frame_at(t))
+        gestures = [str(m.gesture) for m in commands]
+        shown, order, folded = ent.cap_states(gestures, [*_mapped_gestures(self.plan.metadata), *gestures])
+        if folded:
+            self.report.cap(f"behaviour: {len(order) - 1 + folded} distinct gestures; the lane shows "
+                                     f"{ent.MAX_LANE_STATES}, the other {folded} as {ent.OTHER_STATE!r}")
+        self.log.behaviour_statics(order)
+        self.log.behaviour(t, commands, self._frame_at(t), gestures=shown)
         self.report.decisions = len(rows)
 
 
@@ -333,8 +366,8 @@ def _mapped_gestures(metadata: dict[str, dict[str, str]]) -> list[str]:
     """The behaviour map's gestures in class order (`provenance`), so a file and a live view of the
     same session colour them alike; none when the file does not say."""
     try:
-        gestures = json.loads(metadata.get(wk.METADATA_PROVENANCE, {}).get("gestures", "{}"))
-    except ValueError:
+        gestures = jsonio.loads(metadata.get(wk.METADATA_PROVENANCE, {}).get("gestures", "{}"), where="provenance gestures")
+    except EtouchError:
         return []
     return [str(g) for g in gestures.values()] if isinstance(gestures, dict) else []
 
@@ -342,7 +375,7 @@ def _mapped_gestures(metadata: dict[str, dict[str, str]]) -> list[str]:
 def _label_map_names(metadata: dict[str, dict[str, str]]) -> list[str]:
     """The file's class set (its `label_map`, id order); the four emotions when it has none."""
     mapping = metadata.get(wk.METADATA_LABEL_MAP) or {}
-    ids = sorted((int(k), str(v)) for k, v in mapping.items() if str(k).isdigit())
+    ids = sorted((int(k), str(v)) for k, v in mapping.items() if str(k).isdigit() and len(str(k)) <= 9)
     return [v for _, v in ids] or list(wk.EMOTIONS)
 
 

@@ -43,8 +43,14 @@ class ViewReport:
     truncated: bool = False
     missing: list[str] = field(default_factory=list)  # topics the view would show but the file lacks
     notes: list[str] = field(default_factory=list)
+    capped: list[str] = field(default_factory=list)  # of the notes: what the view left out (a cap), for the console
     out_path: Path | None = None
     stream: Any = field(default=None, repr=False)  # the open RecordingStream, with keep_open
+
+    def cap(self, note: str) -> None:
+        """A note on what a view limit left out: in the info panel and on the console."""
+        self.notes.append(note)
+        self.capped.append(note)
 
     def missing_line(self) -> str | None:
         """One line naming what the file lacks, or None when it has everything the view shows."""

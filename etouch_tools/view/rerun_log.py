@@ -137,14 +137,17 @@ class RerunLog:
             values=list(palette), labels=[g.replace("_", " ") or "(none)" for g in palette],
             colors=np.array(list(palette.values()), dtype=np.uint32)))
 
-    def behaviour(self, times_ns: np.ndarray, commands: list[Any], frames: np.ndarray | None) -> None:
-        """BehaviourCommand messages (decoded) at their decision times."""
+    def behaviour(self, times_ns: np.ndarray, commands: list[Any], frames: np.ndarray | None, *,
+                  gestures: list[str] | None = None) -> None:
+        """BehaviourCommand messages (decoded) at their decision times; `gestures`: the lane's
+        states (default: each command's gesture)."""
         rr = self.rr
         for entity, fieldname in ((ent.GRIP_FORCE, "grip_force_n"), (ent.RESPONSE_DELAY, "response_delay_s"),
                                   (ent.INTENSITY, "interaction_intensity")):
             values = np.array([float(getattr(m, fieldname)) for m in commands], np.float64)
             self.send(entity, times_ns, rr.Scalars.columns(scalars=values), frames)
-        self.send(ent.GESTURE, times_ns, rr.StateChange.columns(state=[str(m.gesture) for m in commands]), frames)
+        states = [str(m.gesture) for m in commands] if gestures is None else gestures
+        self.send(ent.GESTURE, times_ns, rr.StateChange.columns(state=states), frames)
         lines = [event_line(int(t) - self.start_ns, m) for t, m in zip(np.asarray(times_ns).tolist(), commands)]
         levels = ["WARN" if str(m.emotion) == "stress" else "INFO" for m in commands]
         self.send(ent.EVENTS, times_ns, rr.TextLog.columns(text=lines, level=levels), frames)
