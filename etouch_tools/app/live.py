@@ -75,7 +75,8 @@ def record_live(config: LiveConfig, *, stop: threading.Event | None = None,
     if on_ready is not None and notes:
         on_ready(notes)
     options = RecordOptions(split_s=config.split_s, max_size_bytes=config.max_size_bytes, fsync=config.fsync,
-                            stop=stop or threading.Event(), on_status=on_status, tap=fanout if fanout.sinks else None)
+                            stop=stop or threading.Event(), on_status=on_status, tap=fanout if fanout.sinks else None,
+                            on_note=(lambda line: on_ready([line])) if on_ready is not None else None)
     try:
         if spec.kind == "sim":
             from etouch_tools.synth import parse_script
@@ -114,7 +115,8 @@ def build_fanout(config: LiveConfig, *, wait_when_full_s: float) -> tuple[FanOut
         if config.send:
             from etouch_tools.app.send import CommandSender
 
-            sinks.append(CommandSender(config.send))
+            limit = classifier.options.behaviour.max_grip_force_n if classifier is not None else None
+            sinks.append(CommandSender(config.send, max_grip_force_n=limit))
     except BaseException:
         for sink in sinks:
             sink.close()
