@@ -14,6 +14,7 @@ from typing import Any
 from etouch_tools import wellknown as wk
 from etouch_tools.app.fanout import LiveFrames, Sink
 from etouch_tools.errors import EtouchError, InvalidDataError
+from etouch_tools.netbind import DEFAULT_BIND, exposed_line, reachable_addresses, url_host
 from etouch_tools.session import codec
 from etouch_tools.session.model import SkinLayout
 
@@ -21,7 +22,6 @@ FOXGLOVE_EXTRA_HINT = "pip install 'etouch-tools[foxglove]'"
 DEFAULT_PORT = 8765  # Foxglove's own default
 LIVE_TOPICS = (wk.TOPIC_LAYOUT, wk.TOPIC_FRAME, wk.TOPIC_INPUT_SPIKES, wk.TOPIC_HIDDEN_SPIKES, wk.TOPIC_EMOTION,
                wk.TOPIC_BEHAVIOUR)
-LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 
 def parse_port(text: str) -> int:
@@ -47,7 +47,7 @@ class FoxgloveLive(Sink):
     option = "--view foxglove"
     wants_decisions = True
 
-    def __init__(self, *, host: str = "127.0.0.1", port: int = DEFAULT_PORT, class_names: Sequence[str] = ()) -> None:
+    def __init__(self, *, host: str = DEFAULT_BIND, port: int = DEFAULT_PORT, class_names: Sequence[str] = ()) -> None:
         foxglove = require_foxglove()
         self.host = host
         self.context = foxglove.Context()  # ours alone: nothing global is touched
@@ -67,14 +67,12 @@ class FoxgloveLive(Sink):
 
     @property
     def url(self) -> str:
-        host = f"[{self.host}]" if ":" in self.host else self.host
-        return f"ws://{host}:{self.port}"
+        return f"ws://{url_host(self.host)}:{self.port}"
 
     def announcement(self) -> str:
         line = f"foxglove: serving the live session on {self.url} (Foxglove: Open connection > Foxglove WebSocket; layout docs/foxglove-layout.json)"
-        if self.host not in LOOPBACK:
-            line += f"; bound to {self.host}: the session is reachable from the network"
-        return line
+        exposed = exposed_line(self.host, "", urls=[f"ws://{url_host(h)}:{self.port}" for h in reachable_addresses(self.host)])
+        return line + (f";{exposed[1:]}" if exposed else "")  # one line: "...; bound to ADDR: the session is reachable ..."
 
     def _log(self, topic: str, data: bytes, log_time_ns: int) -> None:
         channel = self.channels.get(topic)

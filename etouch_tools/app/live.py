@@ -44,7 +44,7 @@ class LiveConfig:
     model_dir: str | None = None  # with classify: None is the shipped model
     hop_s: float | None = None  # with classify: a decision every this many seconds (None: a quarter window)
     views: tuple[str, ...] = ()  # live viewers: rerun (spawn), rerun+http://..., OUT.rrd, foxglove[:PORT]
-    bind: str = "127.0.0.1"  # the address a served view (foxglove) listens on
+    bind: str = "127.0.0.1"  # the address a served view (foxglove, the spawned rerun viewer) listens on
     send: str | None = None  # with classify: udp://HOST:PORT or serial:///dev/ttyX?baud=N
     session_extra: dict[str, Any] = field(default_factory=dict)
 
@@ -135,6 +135,12 @@ def open_view(text: str, *, class_names: tuple[str, ...], gestures: tuple[str, .
         from etouch_tools.app.rerun_live import RerunLive
         from etouch_tools.view.targets import RerunTarget
 
-        return RerunLive(RerunTarget.parse("spawn" if text == "rerun" else text), class_names=class_names,
-                         gestures=gestures), ""
+        from etouch_tools.netbind import exposed_line, reachable_addresses, url_host
+        from etouch_tools.view.targets import VIEWER_PORT
+
+        target = RerunTarget.parse("spawn" if text == "rerun" else text, bind=bind)
+        note = exposed_line(bind, "rerun: the native viewer's gRPC server",
+                            urls=[f"rerun+http://{url_host(h)}:{VIEWER_PORT}/proxy" for h in reachable_addresses(bind)]
+                            ) if target.kind == "spawn" else None
+        return RerunLive(target, class_names=class_names, gestures=gestures), note or ""
     raise InvalidDataError(f"--view {text!r}: use rerun, rerun+http://HOST:PORT/proxy, OUT.rrd or foxglove[:PORT]")

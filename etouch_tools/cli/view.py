@@ -10,7 +10,8 @@ import typer
 
 from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_USAGE, app, console, err_console, guarded, warn
 from etouch_tools.errors import EtouchError
-from etouch_tools.view.targets import DEFAULT_GRPC_URL, has_display
+from etouch_tools.netbind import DEFAULT_BIND, exposed_line, is_loopback, reachable_addresses, url_host
+from etouch_tools.view.targets import DEFAULT_GRPC_URL, VIEWER_PORT, has_display
 
 
 @app.command()
@@ -38,6 +39,9 @@ def view(
     ] = None,
     web_port: Annotated[int, typer.Option("--web-port", help="Port of the web viewer page (with --serve-web).")] = 9090,
     grpc_port: Annotated[int, typer.Option("--grpc-port", help="Port of the gRPC server the web viewer reads (with --serve-web).")] = 9876,
+    bind: Annotated[
+        str, typer.Option("--bind", help="Address the servers of --serve-web and --spawn listen on; anything but 127.0.0.1 makes the session reachable from the network (no authentication).")
+    ] = DEFAULT_BIND,
     frames_per_block: Annotated[
         int, typer.Option("--frames-per-block", min=1, help="Frames read and logged at a time; bounds memory.")
     ] = 4096,
@@ -72,7 +76,10 @@ def view(
 
     code = 0
     kind = "spawn" if spawn else ("connect" if connect else "serve")
-    sink = RerunTarget(kind, url=connect, grpc_port=grpc_port)
+    sink = RerunTarget(kind, url=connect, grpc_port=grpc_port, bind=bind)
+    if spawn and not is_loopback(bind):
+        warn(exposed_line(bind, "the native viewer's gRPC server",
+                          urls=[f"rerun+http://{url_host(h)}:{VIEWER_PORT}/proxy" for h in reachable_addresses(bind)]))
     streams: list[Any] = []  # served recordings stay open while the server runs
     for path in files:
         try:
@@ -91,7 +98,7 @@ def view(
         if report.truncated and code != EXIT_BAD_INPUT:
             code = EXIT_DATA_LOST
     if serve_web and sink.url:
-        _serve_forever(sink.url, web_port)
+        _serve_forever(sink.url, web_port=web_port, grpc_port=grpc_port, bind=bind)
     raise typer.Exit(code)
 
 
@@ -178,16 +185,36 @@ def _print_report(report: Any) -> None:
         console.print(f"  open it with: rerun {report.out_path}", highlight=False, soft_wrap=True)
 
 
-def _serve_forever(grpc_url: str, web_port: int) -> None:
+def _serve_forever(grpc_url: str, *, web_port: int, grpc_port: int, bind: str) -> None:
+    """The web viewer page beside the gRPC server until Ctrl-C or SIGTERM (both stop the page's process)."""
+    import signal
+    import webbrowser
     from urllib.parse import quote
 
-    import rerun as rr
+    from etouch_tools.view.targets import WebViewer
 
-    rr.serve_web_viewer(web_port=web_port, open_browser=has_display(), connect_to=grpc_url)
-    console.print(f"web viewer: http://localhost:{web_port}/?url={quote(grpc_url, safe='')}", highlight=False, soft_wrap=True)
-    console.print(f"gRPC: {grpc_url} (rerun --connect {grpc_url}); Ctrl-C to stop", highlight=False, soft_wrap=True)
+    remote = [] if is_loopback(bind) else reachable_addresses(bind)  # the addresses others open the page at
+    page_grpc = f"rerun+http://{url_host(remote[0])}:{grpc_port}/proxy" if remote else grpc_url
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        while True:
-            time.sleep(3600)
+        with WebViewer(bind=bind, port=web_port, grpc_url=page_grpc) as web:
+            urls = [f"http://{url_host(h)}:{web_port}/?url={quote(f'rerun+http://{url_host(h)}:{grpc_port}/proxy', safe='')}"
+                    for h in remote]
+            if line := exposed_line(bind, "the web viewer and its gRPC server", urls=urls):
+                warn(line)
+            page = f"http://localhost:{web_port}/?url={quote(grpc_url, safe='')}"
+            console.print(f"web viewer: {page}", highlight=False, soft_wrap=True)
+            console.print(f"gRPC: {grpc_url} (rerun --connect {grpc_url}); Ctrl-C to stop", highlight=False, soft_wrap=True)
+            if has_display():
+                webbrowser.open(page)
+            while web.alive():
+                time.sleep(0.5)
+            warn("the web viewer stopped")
     except KeyboardInterrupt:
         console.print("stopped")
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _raise_interrupt(_signum: int, _frame: Any) -> None:
+    raise KeyboardInterrupt
