@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from etouch_tools.cli._app import EXIT_OK, console, fail
+from etouch_tools.cli._app import EXIT_OK, console, fail, warn
 
 SHOWN_COMMANDS = 4
 
@@ -20,7 +20,8 @@ def is_log(path: Path) -> bool:
 
 def import_log(source: Path, out_dir: Path, *, topic: str | None, field: str | None, shape: str | None,
                temperature_topic: str | None, proximity_topic: str | None, time_base: str | None,
-               split_s: float | None, pressure_unit: str | None, pressure_full_scale: float | None) -> None:
+               split_s: float | None, pressure_unit: str | None, pressure_full_scale: float | None,
+               tare_s: float | None = None, invert: bool = False) -> None:
     from etouch_tools.ingest import parse_grid
     from etouch_tools.ingest.bagimport import BagImportOptions, import_bag
     from etouch_tools.ingest.inspect import describe, import_commands
@@ -32,7 +33,7 @@ def import_log(source: Path, out_dir: Path, *, topic: str | None, field: str | N
     options = BagImportOptions(
         topic=topic, field=field, shape=parse_grid(shape) if shape else None, temperature_topic=temperature_topic,
         proximity_topic=proximity_topic, time_base=time_base, split_s=split_s, pressure_unit=pressure_unit,
-        pressure_full_scale=pressure_full_scale,
+        pressure_full_scale=pressure_full_scale, tare_s=tare_s, invert=invert,
     )
     report = import_bag(source, out_dir, options)
     rows, cols = report.shape
@@ -43,6 +44,8 @@ def import_log(source: Path, out_dir: Path, *, topic: str | None, field: str | N
     )
     for path in report.sessions:
         console.print(f"  {path}", highlight=False, soft_wrap=True)
+    for note in report.notes:  # values that do not look like pressure, a tare: they change every result
+        warn(f"{source}: {note}")
     raise typer.Exit(EXIT_OK)
 
 

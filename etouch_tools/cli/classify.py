@@ -112,13 +112,14 @@ class _Progress:
 
 def _warn_notes(reports) -> None:
     """Notes a user must see (not only in --report): modalities not used or missing, unmapped classes,
+    pressure normalised per recording or scaled by a full scale,
     files retried after their worker died, decisions that could not be written."""
     from etouch_tools.fleet.work import RETRIED
 
     files: dict[str, list[str]] = {}  # note -> files (a batch of one robot's files says it once)
     for r in reports:
         for note in r.notes:
-            if note.startswith(("modalities:", "behaviour:")):
+            if note.startswith(("modalities:", "behaviour:", "pressure in")):  # each changes the result
                 files.setdefault(note, []).append(Path(r.input).name)
             elif note.startswith(RETRIED) or "decisions not written" in note:
                 warn(f"{r.input}: {note}")

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_OK, app, console, err_console, guarded, is_interactive
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_OK, app, console, err_console, guarded, is_interactive, warn
 
 
 @app.command("import")
@@ -44,12 +44,17 @@ def import_(
     ] = None,
     pressure_unit: Annotated[
         str | None,
-        typer.Option("--pressure-unit", help="Unit of the pressure values: 'kPa', or 'raw' (default, unless a capture's meta says)."),
+        typer.Option("--pressure-unit", help="Unit of the pressure values: kPa, Pa, MPa, bar, mbar, psi (converted to kPa), N, mN, g (force), V, mV, or raw (counts; the default, unless a capture's meta says).", show_default=False),
     ] = None,
     pressure_full_scale: Annotated[
         float | None,
-        typer.Option("--pressure-full-scale", help="Full scale of the pressure values in their unit (e.g. 255 for 8-bit counts)."),
+        typer.Option("--pressure-full-scale", help="Full scale of the pressure values in their unit, > 0 (e.g. 255 for 8-bit counts).", show_default=False),
     ] = None,
+    tare_s: Annotated[
+        float | None,
+        typer.Option("--tare-s", help="Subtract each taxel's rest level: its median over the first S seconds (after --invert).", show_default=False),
+    ] = None,
+    invert: Annotated[bool, typer.Option("--invert", help="Negate the values: for sensors whose reading falls when pressed.")] = False,
     topic: Annotated[str | None, typer.Option("--topic", help="Log: the pressure topic (numeric array or image).")] = None,
     field: Annotated[str | None, typer.Option("--field", help="Log: path of the array in the message (default: its only numeric array).")] = None,
     shape: Annotated[str | None, typer.Option("--shape", help="Log: taxel grid ROWSxCOLS (default: a MultiArray's dims, an Image's size).")] = None,
@@ -72,7 +77,7 @@ def import_(
     if is_log(dataset_dir):
         import_log(dataset_dir, out_dir, topic=topic, field=field, shape=shape, temperature_topic=temperature_topic,
                    proximity_topic=proximity_topic, time_base=time_base, split_s=split_s,
-                   pressure_unit=pressure_unit, pressure_full_scale=pressure_full_scale)
+                   pressure_unit=pressure_unit, pressure_full_scale=pressure_full_scale, tare_s=tare_s, invert=invert)
         return
 
     options = ImportOptions(
@@ -80,6 +85,8 @@ def import_(
         grid=parse_grid(grid) if grid else None,
         pressure_unit=pressure_unit,
         pressure_full_scale=pressure_full_scale,
+        tare_s=tare_s,
+        invert=invert,
     )
     with Progress(console=err_console, transient=True, disable=not is_interactive()) as progress:
         task = progress.add_task("importing", total=None)
@@ -100,6 +107,8 @@ def import_(
     if report.excluded:
         by_label = ", ".join(f"{label} {count}" for label, count in sorted(report.excluded.items()))
         console.print(f"excluded by the label map: {report.excluded_count} ({by_label})", highlight=False)
+    for note in report.notes:
+        warn(note)
     if report.problems:
         console.print(f"{len(report.problems)} capture(s) not imported (see the errors above)", highlight=False)
     raise typer.Exit(EXIT_BAD_INPUT if report.problems else EXIT_OK)

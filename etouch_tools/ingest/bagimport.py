@@ -22,6 +22,7 @@ from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.ingest.arrays import FieldPlan, get_path, make_plan
 from etouch_tools.ingest.bags import ForeignSource
+from etouch_tools.ingest.shaping import PressureShaper, PressureShaping, pressure_unit, uncalibrated_note
 from etouch_tools.session.model import FrameBlock, SkinLayout
 from etouch_tools.session.writer import SessionWriter, session_metadata
 
@@ -41,6 +42,12 @@ class BagImportOptions:
     pressure_unit: str | None = None
     pressure_full_scale: float | None = None
     sensor_model: str | None = None
+    tare_s: float | None = None  # subtract each taxel's median over the first tare_s seconds
+    invert: bool = False  # negate the values (a reading that falls when pressed)
+
+    def shaping(self) -> PressureShaping:
+        return PressureShaping(unit=self.pressure_unit, full_scale=self.pressure_full_scale, tare_s=self.tare_s,
+                               invert=self.invert)
 
 
 @dataclass
@@ -61,6 +68,8 @@ def import_bag(source: Path | str, out_dir: Path | str, options: BagImportOption
         raise InvalidDataError(f"--split-s must be a positive number of seconds; got {options.split_s}")
     if options.time_base not in (None, *TIME_BASES):
         raise InvalidDataError(f"--time must be one of {', '.join(TIME_BASES)}; got {options.time_base!r}")
+    options.shaping().check()
+    _check_distinct_topics(options)
     with ForeignSource(source) as src:
         if wk.TOPIC_FRAME in src.topics:
             raise InvalidDataError(f"{source}: already an etouch session (it has {wk.TOPIC_FRAME}); nothing to import")
@@ -74,13 +83,31 @@ def import_bag(source: Path | str, out_dir: Path | str, options: BagImportOption
         out_dir.mkdir(parents=True, exist_ok=True)
         sink = _Sessions(out_dir, _stem(source), source=source, options=options, plan=stream.plan,
                          time_base=time_base, aux=aux, msgtype=info.msgtype)
+        shaper = PressureShaper(options.shaping(), factor=sink.unit_factor)
         try:
             for block in stream.blocks(time_base):
-                sink.write(block)
+                for shaped in shaper.feed(*block):
+                    sink.write(shaped)
+            for shaped in shaper.flush():
+                sink.write(shaped)
             report = sink.finish()
+            report.notes += shaper.notes(sink.unit)
+            report.notes += [n for n in [uncalibrated_note(sink.unit, sink.full_scale)] if n]
         finally:
             sink.discard()
     return report
+
+
+def _check_distinct_topics(options: BagImportOptions) -> None:
+    """One topic, one role: the same topic as pressure and temperature is a typing slip, not data."""
+    roles = {"--topic": options.topic}
+    for name, spec in (("--temperature-topic", options.temperature_topic), ("--proximity-topic", options.proximity_topic)):
+        if spec:
+            topic = spec.partition(":")[0]
+            same = next((other for other, t in roles.items() if t == topic), None)
+            if same:
+                raise InvalidDataError(f"{name} {topic} is also given as {same}; each topic can have one role")
+            roles[name] = topic
 
 
 class _Stream:
@@ -196,6 +223,8 @@ class _Sessions:
         self.out_dir, self.stem, self.source, self.options = out_dir, stem, source, options
         self.plan, self.time_base, self.aux, self.msgtype = plan, time_base, aux, msgtype
         self.split_ns = int(round(options.split_s * 1e9)) if options.split_s else 0
+        self.unit, self.unit_factor = pressure_unit(options.pressure_unit)
+        self.full_scale = float(options.pressure_full_scale or plan.full_scale) * self.unit_factor
         self.report = BagImportReport(str(source), time_base=time_base, shape=tuple(plan.shape))
         self.first_ns: int | None = None
         self.last_ns: int | None = None
@@ -269,8 +298,8 @@ class _Sessions:
             taxel_pitch_mm=0.0,  # unknown
             temperature_names=tuple(f"T{i:02d}" for i in range(aux_width.get("temperature", 0))),
             electrostatic_names=tuple(f"E{i:02d}" for i in range(aux_width.get("proximity", 0))),
-            pressure_unit=self.options.pressure_unit or "raw",
-            pressure_full_scale=float(self.options.pressure_full_scale or self.plan.full_scale),
+            pressure_unit=self.unit,
+            pressure_full_scale=self.full_scale,
         )
 
     def _open(self, index: int, start_ns: int) -> None:
@@ -297,6 +326,8 @@ class _Sessions:
             shape=f"{self.plan.shape[0]}x{self.plan.shape[1]}", time_base=self.time_base,
             split_index=str(self.index), split_s=str(self.options.split_s or ""),
             frames=str(self.session_frames), start_time_ns=str(self.session_start_ns), **aux,
+            **({"tare_s": str(self.options.tare_s)} if self.options.tare_s else {}),
+            **({"inverted": "true"} if self.options.invert else {}),
         ))
         self.writer.close()
         self.writer = None

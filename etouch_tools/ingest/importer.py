@@ -20,6 +20,7 @@ from etouch_tools.errors import EtouchError, InvalidDataError
 from etouch_tools.ingest.captures import Capture, read_capture
 from etouch_tools.ingest.labels import LabelMap
 from etouch_tools.ingest.manifest import ordered_columns, read_manifest, write_manifest
+from etouch_tools.ingest.shaping import PRESSURE_UNITS, PressureShaper, PressureShaping, pressure_unit, uncalibrated_note
 from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
 from etouch_tools.session.writer import SessionWriter, session_metadata
 
@@ -38,6 +39,12 @@ class ImportOptions:
     grid: tuple[int, int] | None = None  # rows, cols of .csv captures
     pressure_unit: str | None = None  # default: the capture's meta, else "raw"
     pressure_full_scale: float | None = None  # in pressure_unit; default: meta, else 0 (unknown)
+    tare_s: float | None = None  # subtract each taxel's median over the first tare_s seconds
+    invert: bool = False  # negate the values (a reading that falls when pressed)
+
+    def shaping(self) -> PressureShaping:
+        return PressureShaping(unit=self.pressure_unit, full_scale=self.pressure_full_scale, tare_s=self.tare_s,
+                               invert=self.invert)
 
 
 @dataclass
@@ -53,6 +60,7 @@ class ImportReport:
     classes: Counter = field(default_factory=Counter)
     label_map_path: str = ""
     grids: Counter = field(default_factory=Counter)  # "19x27" -> captures
+    notes: list[str] = field(default_factory=list)  # for the console: values that do not look like pressure, ...
 
     @property
     def excluded_count(self) -> int:
@@ -70,6 +78,7 @@ class ImportReport:
             "problems": list(self.problems),
             "label_map": self.label_map_path,
             "grids": dict(self.grids),
+            "notes": list(self.notes),
             "tool_version": __version__,
         }
 
@@ -97,9 +106,9 @@ def import_dataset(
     """
     dataset_dir, out_dir = Path(dataset_dir), Path(out_dir)
     options = options or ImportOptions()
-    for name, value in (("--rate-hz", options.rate_hz), ("--pressure-full-scale", options.pressure_full_scale)):
-        if value is not None and not (np.isfinite(value) and value > 0):
-            raise InvalidDataError(f"{name} must be a positive number; got {value}")
+    if options.rate_hz is not None and not (np.isfinite(options.rate_hz) and options.rate_hz > 0):
+        raise InvalidDataError(f"--rate-hz must be a positive number; got {options.rate_hz}")
+    options.shaping().check()
     manifest_problems: list[str] = []
     lines: list[int] = []
     columns, rows = read_manifest(dataset_dir / MANIFEST_NAME, problems=manifest_problems, lines=lines)
@@ -113,6 +122,8 @@ def import_dataset(
     out_rows: list[dict[str, str]] = []
     used_names: set[str] = set()
     seen_files: set[str] = set()
+    odd: list[str] = []  # captures whose values do not look like pressure
+    uncalibrated: Counter = Counter()  # note -> captures
     for index, row in enumerate(rows):
         if on_capture:
             on_capture(index, len(rows))
@@ -137,6 +148,9 @@ def import_dataset(
             capture = read_capture(dataset_dir / name, grid=options.grid, rate_hz=options.rate_hz)
             session_name = _unique_name(Path(name), used_names)
             layout = capture_layout(capture, dataset_name=dataset_dir.resolve().name, options=options)
+            odd += _shape_pressure(capture, options, unit=layout.pressure_unit)
+            if (note := uncalibrated_note(layout.pressure_unit, layout.pressure_full_scale)):
+                uncalibrated[note] += 1
             write_session(
                 out_dir / SESSIONS_DIR / session_name,
                 capture,
@@ -158,6 +172,9 @@ def import_dataset(
         report.frames += capture.frame_count
         report.classes[class_name or UNLABELLED] += 1
         report.grids[f"{layout.rows}x{layout.cols}"] += 1
+    if odd:
+        report.notes.append(odd[0] if len(odd) == 1 else f"{len(odd)} captures do not look like pressure, e.g. {odd[0]}")
+    report.notes += [f"{count} capture(s): {note}" for note, count in uncalibrated.items()]
     out_columns = ordered_columns([*columns, "source_file", "source_label"])
     write_manifest(out_dir / MANIFEST_NAME, out_rows, out_columns)
     (out_dir / REPORT_NAME).write_text(json.dumps(report.as_dict(), indent=1) + "\n", encoding="utf-8")
@@ -175,10 +192,28 @@ def _unique_name(source: Path, used: set[str]) -> str:
     return name
 
 
+def _shape_pressure(capture: Capture, options: ImportOptions, *, unit: str) -> list[str]:
+    """Unit, sign and tare of one capture's pressure, in place; its notes (at most one)."""
+    shaper = PressureShaper(options.shaping(), factor=_unit_of(capture, options)[1], source=str(capture.path))
+    blocks = shaper.feed(np.round(capture.time_s * 1e9).astype(np.int64), capture.pressure) + shaper.flush()
+    capture.pressure = np.concatenate([v for _, v in blocks]) if blocks else capture.pressure
+    return [n for n in shaper.notes(unit) if "does not look like pressure" in n]
+
+
+def _unit_of(capture: Capture, options: ImportOptions) -> tuple[str, float]:
+    """The option's unit (one of the list), else the capture's meta (kept as written when unknown)."""
+    if options.pressure_unit is not None:
+        return pressure_unit(options.pressure_unit)
+    meta_unit = str(capture.meta.get("pressure_unit") or "raw")
+    return PRESSURE_UNITS.get(meta_unit.strip().lower(), (meta_unit, 1.0))
+
+
 def capture_layout(capture: Capture, *, dataset_name: str, options: ImportOptions) -> SkinLayout:
-    """The foreign skin as the capture describes it; pressure stays in its own unit."""
+    """The foreign skin as the capture describes it; pressure stays in its own unit (pressure
+    units other than kPa are converted to kPa by `_shape_pressure`)."""
     meta = capture.meta
     _, rows, cols = capture.pressure.shape
+    unit, factor = _unit_of(capture, options)
     rate_hz = options.rate_hz or _meta_number(capture, "sample_rate_hz") or _rate_from_times(capture.time_s)
     return SkinLayout(
         rows=rows,
@@ -188,8 +223,8 @@ def capture_layout(capture: Capture, *, dataset_name: str, options: ImportOption
         taxel_pitch_mm=_meta_number(capture, "taxel_pitch_mm"),  # 0: unknown
         temperature_names=capture.temperature_names,
         electrostatic_names=capture.electrostatic_names,
-        pressure_unit=str(options.pressure_unit or meta.get("pressure_unit") or "raw"),
-        pressure_full_scale=float(options.pressure_full_scale or _meta_number(capture, "pressure_full_scale")),
+        pressure_unit=unit,
+        pressure_full_scale=float(options.pressure_full_scale or _meta_number(capture, "pressure_full_scale")) * factor,
         temperature_unit=str(meta.get("temperature_unit", "degC")),
         electrostatic_unit=str(meta.get("electrostatic_unit", "1")),
     )
