@@ -265,16 +265,18 @@ def test_missing_manifest_and_missing_columns(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     ("args", "words"),
-    [(["--rate-hz", "0"], "--rate-hz must be a positive number"),
-     (["--rate-hz", "nan"], "--rate-hz must be a positive number"),
-     (["--pressure-full-scale", "-1"], "--pressure-full-scale must be a positive number"),
+    [(["--rate-hz", "0"], "Invalid value for '--rate-hz': must be a positive number"),
+     (["--rate-hz", "nan"], "Invalid value for '--rate-hz': must be a positive number"),
+     (["--pressure-full-scale", "-1"], "Invalid value for '--pressure-full-scale': must be a positive number"),
      (["--grid", "19by27"], "is not ROWSxCOLS")],
 )
-def test_bad_options_are_one_line(tmp_path: Path, args: list[str], words: str) -> None:
+def test_bad_options_are_usage_errors(tmp_path: Path, args: list[str], words: str) -> None:
+    """A malformed option value is wrong usage: exit 2 (README), named by the option."""
     save_npz(tmp_path / "src" / "a.npz")
     save_manifest(tmp_path / "src", [{"file": "a.npz", "label": "neutral", "subject": "x"}])
     result = runner.invoke(app, ["import", str(tmp_path / "src"), "-o", str(tmp_path / "out"), *args])
-    assert result.exit_code == 1 and words in result.stderr and "Traceback" not in result.output
+    assert result.exit_code == 2 and words in " ".join(result.stderr.replace("│", " ").split()), result.stderr
+    assert "Traceback" not in result.output and not (tmp_path / "out").exists()
 
 
 def test_bad_meta_is_one_problem(tmp_path: Path) -> None:

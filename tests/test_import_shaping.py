@@ -71,19 +71,29 @@ def test_tare_alone_on_an_inverted_sensor_still_points_at_invert(tmp_path):
     assert "--tare-s S" not in text  # already given
 
 
-@pytest.mark.parametrize("extra, message", [
-    (["--pressure-full-scale", "-5"], "--pressure-full-scale must be a positive number (> 0); got -5"),
-    (["--pressure-full-scale", "0"], "--pressure-full-scale must be a positive number (> 0)"),
-    (["--pressure-unit", "furlongs"], "--pressure-unit 'furlongs': not a known unit; use one of kPa, Pa"),
-    (["--tare-s", "0"], "--tare-s must be a positive number (> 0)"),
-    (["--temperature-topic", "/skin/pressure"], "--temperature-topic /skin/pressure is also given as --topic"),
-    (["--temperature-topic", "/t", "--proximity-topic", "/t:x"], "--proximity-topic /t is also given as --temperature-topic"),
+@pytest.mark.parametrize("extra, code, message", [
+    (["--pressure-full-scale", "-5"], 2, "Invalid value for '--pressure-full-scale': must be a positive number; got -5"),
+    (["--pressure-full-scale", "0"], 2, "'--pressure-full-scale': must be a positive number"),
+    (["--pressure-unit", "furlongs"], 2, "'--pressure-unit': 'furlongs' is not a known unit; use one of kPa, Pa"),
+    (["--tare-s", "0"], 2, "Invalid value for '--tare-s': must be a positive number"),
+    (["--temperature-topic", "/skin/pressure"], 1, "--temperature-topic /skin/pressure is also given as --topic"),
+    (["--temperature-topic", "/t", "--proximity-topic", "/t:x"], 1, "--proximity-topic /t is also given as --temperature-topic"),
 ])
-def test_bad_values_are_refused_before_anything_is_written(tmp_path, extra, message):
+def test_bad_values_are_refused_before_anything_is_written(tmp_path, extra, code, message):
     write_multiarray_bag(tmp_path / "bag", rows=4, cols=4, n=20)
     result = run("import", tmp_path / "bag", "-o", tmp_path / "out", "--topic", "/skin/pressure", *extra)
-    assert result.exit_code == 1 and message in one_line(result.output), result.output
+    assert result.exit_code == code and message in one_line(result.output.replace("│", " ")), result.output
     assert not (tmp_path / "out").exists() or not list((tmp_path / "out").iterdir())
+
+
+def test_the_library_refuses_the_same_values():
+    """Library callers (no CLI) get the domain error, one line."""
+    from etouch_tools.errors import InvalidDataError
+
+    for shaping, message in ((PressureShaping(full_scale=-5.0), "--pressure-full-scale must be a positive number (> 0)"),
+                             (PressureShaping(unit="psx"), "not a known unit"), (PressureShaping(tare_s=float("nan")), "--tare-s")):
+        with pytest.raises(InvalidDataError, match=re.escape(message)):
+            shaping.check()
 
 
 def test_psi_is_converted_to_kpa_in_values_and_full_scale(tmp_path):

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import functools
+import math
+import re
 import sys
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -27,11 +29,11 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
-    rich_markup_mode="rich",
+    rich_markup_mode="markdown",  # not "rich": its markup eats "[fleet]" in help text
 )
 
-console = Console()
-err_console = Console(stderr=True)
+console = Console(emoji=False)  # ":smile:" in a file name is text
+err_console = Console(stderr=True, emoji=False)
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -51,13 +53,64 @@ def guarded(fn: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
+def printable(text: object, *, newlines: bool = True) -> str:
+    """Text (from files too) as the console may show it: rich markup escaped ("[robot]" in a path is
+    text), control characters and bidi overrides escaped as \\xNN / \\uNNNN (an escape sequence in
+    metadata must not retitle or clear the terminal). `newlines`: keep line breaks and tabs."""
+    keep = "\n\t" if newlines else ""
+    return escape(_CONTROL.sub(lambda m: m.group() if m.group() in keep else _escaped(m.group()), str(text)))
+
+
+_CONTROL = re.compile("[\x00-\x1f\x7f-\x9f\u200b-\u200f\u202a-\u202e\u2066-\u2069]")
+
+
+def _escaped(char: str) -> str:
+    code = ord(char)
+    return f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}"
+
+
+def error(message: str) -> None:
+    """The one error line: every "error:" the CLI prints goes through here (escaped, one style)."""
+    err_console.print(f"[bold red]error:[/] {printable(message)}", highlight=False, soft_wrap=True)
+
+
 def fail(message: str, *, code: int = EXIT_BAD_INPUT) -> None:
-    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)  # "[fleet]" is text
+    error(message)
     raise typer.Exit(code)
 
 
 def warn(message: str) -> None:
-    err_console.print(f"[yellow]warning:[/] {escape(message)}", highlight=False, soft_wrap=True)
+    err_console.print(f"[yellow]warning:[/] {printable(message)}", highlight=False, soft_wrap=True)
+
+
+def positive_number(ctx: typer.Context, param: typer.CallbackParam, value: float | None) -> float | None:
+    """Option callback: a number > 0, else a usage error (exit 2) naming the option."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise typer.BadParameter(f"must be a positive number; got {value:g}", ctx=ctx, param=param)
+    return value
+
+
+def grid_text(ctx: typer.Context, param: typer.CallbackParam, value: str | None) -> str | None:
+    """Option callback: ROWSxCOLS with both at least 1, else a usage error (exit 2)."""
+    from etouch_tools.ingest import parse_grid
+
+    if value is not None:
+        try:
+            parse_grid(value)
+        except EtouchError as exc:
+            raise typer.BadParameter(str(exc), ctx=ctx, param=param) from None
+    return value
+
+
+def one_of(*choices: str) -> Callable[[typer.Context, typer.CallbackParam, str | None], str | None]:
+    """Option callback: one of `choices`, else a usage error (exit 2) listing them."""
+
+    def check(ctx: typer.Context, param: typer.CallbackParam, value: str | None) -> str | None:
+        if value is not None and value not in choices:
+            raise typer.BadParameter(f"{value!r} is not one of {', '.join(choices)}", ctx=ctx, param=param)
+        return value
+
+    return check
 
 
 def _version_callback(value: bool) -> None:

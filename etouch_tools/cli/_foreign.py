@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from etouch_tools.cli._app import EXIT_OK, console, fail, warn
+from etouch_tools.cli._app import EXIT_OK, console, error, fail, printable, warn
 
 SHOWN_COMMANDS = 4
 
@@ -37,13 +37,13 @@ def import_log(source: Path, out_dir: Path, *, topic: str | None, field: str | N
     )
     report = import_bag(source, out_dir, options)
     rows, cols = report.shape
-    console.print(
+    console.print(printable(
         f"imported {topic} of {source}: {report.frames} frames of {rows}x{cols} taxels, "
-        f"{report.duration_s:.1f} s ({report.time_base} times) -> {len(report.sessions)} session(s), unlabelled",
+        f"{report.duration_s:.1f} s ({report.time_base} times) -> {len(report.sessions)} session(s), unlabelled"),
         highlight=False, soft_wrap=True,
     )
     for path in report.sessions:
-        console.print(f"  {path}", highlight=False, soft_wrap=True)
+        console.print(f"  {printable(path)}", highlight=False, soft_wrap=True)
     for note in report.notes:  # values that do not look like pressure, a tare: they change every result
         warn(f"{source}: {note}")
     raise typer.Exit(EXIT_OK)
@@ -53,38 +53,39 @@ def describe_log(path: Path, *, as_json: bool):
     """Print what a foreign log holds (unless as_json); (description or None, readable)."""
     from rich.table import Table
 
-    from etouch_tools.cli._app import err_console
     from etouch_tools.errors import EtouchError
     from etouch_tools.ingest.inspect import describe, import_commands
 
     try:
         desc = describe(path)
     except EtouchError as exc:
-        err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        error(f"{exc}")
         return None, False
     if as_json:
         return desc, True
     total = sum(row.count for row in desc.topics)
-    console.rule(f"[bold]{path}")
+    console.rule(f"[bold]{printable(path, newlines=False)}")
     n = len(desc.topics)
     console.print(f"{desc.kind}, not an etouch session: {n} topic{'s' * (n != 1)}, {total} messages, "
                   f"{desc.duration_s:.2f} s", highlight=False)
     table = Table("topic", "type", "messages", "rate Hz", "importable", box=None, pad_edge=False)
     for row in desc.topics:
         if row.problem:
-            what = f"[dim]no: {row.problem}[/]"
+            what = f"[dim]no: {printable(row.problem, newlines=False)}[/]"
         elif row.candidates:
-            shown = [f"{c.field} ({c.values} values{', ' + c.shape if c.shape_known else ''})" for c in row.candidates]
+            shown = [printable(f"{c.field} ({c.values} values{', ' + c.shape if c.shape_known else ''})", newlines=False)
+                     for c in row.candidates]
             what = ", ".join(shown[:3]) + (f", and {len(shown) - 3} more arrays" if len(shown) > 3 else "")
         else:
             what = "[dim]no numeric array[/]" if row.count else "[dim]no messages[/]"
-        table.add_row(row.topic, row.msgtype, str(row.count), f"{row.rate_hz:.1f}" if row.rate_hz else "", what)
+        table.add_row(printable(row.topic, newlines=False), printable(row.msgtype, newlines=False), str(row.count),
+                      f"{row.rate_hz:.1f}" if row.rate_hz else "", what)
     console.print(table)
     commands = import_commands(desc)
     if commands:
         console.print("import a tactile topic with:", highlight=False)
         for command in commands[:SHOWN_COMMANDS]:
-            console.print(f"  {command}", highlight=False, soft_wrap=True, markup=False)
+            console.print(f"  {printable(command, newlines=False)}", highlight=False, soft_wrap=True)
         if len(commands) > SHOWN_COMMANDS:
             console.print(f"  ({len(commands) - SHOWN_COMMANDS} more: another --field; `info --json` lists them all)",
                           highlight=False)

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_OK, app, console, err_console, guarded, warn
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_OK, app, console, err_console, error, guarded, warn
 
 
 @app.command()
@@ -69,7 +69,7 @@ def classify(
             warn(f"{r.input}: {r.notes[-1]}")
     if failed:
         for r in failed:
-            err_console.print(f"[bold red]error:[/] {r.error}", highlight=False, soft_wrap=True)
+            error(f"{r.error}")
         raise typer.Exit(EXIT_BAD_INPUT)
     raise typer.Exit(EXIT_DATA_LOST if any(r.truncated for r in reports) else EXIT_OK)
 

@@ -13,7 +13,7 @@ from etouch_tools.cli._app import app, console, fail, guarded
 @app.command()
 @guarded
 def export(
-    files: Annotated[list[Path], typer.Argument(help="Session files: classified ones (NAME.etouch.mcap) for the decisions, any for --frames.", show_default=False)],
+    files: Annotated[list[Path], typer.Argument(help="Session files or directories of them (recursive): classified ones (NAME.etouch.mcap) for the decisions, any for --frames.", show_default=False)],
     *,
     csv: Annotated[Path | None, typer.Option("--csv", help="Write the table as CSV (header row; timestamps ISO 8601 UTC).")] = None,
     parquet: Annotated[Path | None, typer.Option("--parquet", help="Write the table as Parquet (needs the [fleet] extra: pyarrow).")] = None,
@@ -27,6 +27,7 @@ def export(
     """
     from etouch_tools.tables import Columns, decision_table, require_pyarrow, write_csv, write_parquet
 
+    files = _expand(files, classified=not frames)
     if frames:
         _export_frames(files, parquet=parquet, npz=npz, csv=csv)
         return
@@ -39,6 +40,28 @@ def export(
     table = Columns.concat([decision_table(f) for f in files])
     out = write_csv(table, csv) if csv is not None else write_parquet(table, parquet)
     console.print(f"{out}: {len(table)} decisions from {len(files)} file(s)", highlight=False)
+
+
+def _expand(paths: list[Path], *, classified: bool) -> list[Path]:
+    """Files as given; a directory -> its classified files (NAME.etouch.mcap) for the decisions, its
+    sessions for --frames (as `classify` reads a directory; its outputs when it holds only those)."""
+    from etouch_tools.classify.batch import expand_inputs
+    from etouch_tools.errors import InvalidDataError
+
+    out: list[Path] = []
+    for path in paths:
+        if not path.is_dir():
+            out.append(path)
+            continue
+        found = sorted(p for p in path.rglob("*.etouch.mcap") if not p.name.startswith("."))
+        if not classified:
+            sessions = sorted(p for p in path.rglob("*.mcap") if not p.name.startswith(".") and p not in set(found))
+            found = expand_inputs([path]) if sessions else found
+        if not found:
+            what = "classified files (NAME.etouch.mcap; run classify first)" if classified else ".mcap session files"
+            raise InvalidDataError(f"{path}: directory holds no {what}")
+        out.extend(found)
+    return list(dict.fromkeys(out))
 
 
 def _export_frames(files: list[Path], *, parquet: Path | None, npz: Path | None, csv: Path | None) -> None:

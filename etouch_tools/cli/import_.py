@@ -8,7 +8,16 @@ from typing import Annotated
 
 import typer
 
-from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_OK, app, console, err_console, guarded, is_interactive, warn
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_OK, app, console, err_console, error, grid_text, guarded, is_interactive, one_of, positive_number, warn
+
+
+def _known_unit(ctx: typer.Context, param: typer.CallbackParam, value: str | None) -> str | None:
+    """A unit of the documented list (ingest/shaping.py), else a usage error (exit 2) listing them."""
+    from etouch_tools.ingest.shaping import PRESSURE_UNITS, UNIT_LIST
+
+    if value is not None and value.strip().lower() not in (*PRESSURE_UNITS, ""):
+        raise typer.BadParameter(f"{value!r} is not a known unit; use one of {UNIT_LIST}", ctx=ctx, param=param)
+    return value
 
 
 @app.command("import")
@@ -37,31 +46,31 @@ def import_(
     ] = None,
     rate_hz: Annotated[
         float | None,
-        typer.Option("--rate-hz", help="Nominal frame rate (Hz) for the layout; times frames of captures without time_s."),
+        typer.Option("--rate-hz", help="Nominal frame rate (Hz) for the layout; times frames of captures without time_s.", callback=positive_number),
     ] = None,
     grid: Annotated[
-        str | None, typer.Option("--grid", help="Taxel grid ROWSxCOLS of .csv captures (taxel columns in row-major order).")
+        str | None, typer.Option("--grid", help="Taxel grid ROWSxCOLS of .csv captures (taxel columns in row-major order).", callback=grid_text)
     ] = None,
     pressure_unit: Annotated[
         str | None,
-        typer.Option("--pressure-unit", help="Unit of the pressure values: kPa, Pa, MPa, bar, mbar, psi (converted to kPa), N, mN, g (force), V, mV, or raw (counts; the default, unless a capture's meta says).", show_default=False),
+        typer.Option("--pressure-unit", help="Unit of the pressure values: kPa, Pa, MPa, bar, mbar, psi (converted to kPa), N, mN, g (force), V, mV, or raw (counts; the default, unless a capture's meta says).", show_default=False, callback=_known_unit),
     ] = None,
     pressure_full_scale: Annotated[
         float | None,
-        typer.Option("--pressure-full-scale", help="Full scale of the pressure values in their unit, > 0 (e.g. 255 for 8-bit counts).", show_default=False),
+        typer.Option("--pressure-full-scale", help="Full scale of the pressure values in their unit, > 0 (e.g. 255 for 8-bit counts).", show_default=False, callback=positive_number),
     ] = None,
     tare_s: Annotated[
         float | None,
-        typer.Option("--tare-s", help="Subtract each taxel's rest level: its median over the first S seconds (after --invert).", show_default=False),
+        typer.Option("--tare-s", help="Subtract each taxel's rest level: its median over the first S seconds (after --invert).", show_default=False, callback=positive_number),
     ] = None,
     invert: Annotated[bool, typer.Option("--invert", help="Negate the values: for sensors whose reading falls when pressed.")] = False,
     topic: Annotated[str | None, typer.Option("--topic", help="Log: the pressure topic (numeric array or image).")] = None,
     field: Annotated[str | None, typer.Option("--field", help="Log: path of the array in the message (default: its only numeric array).")] = None,
-    shape: Annotated[str | None, typer.Option("--shape", help="Log: taxel grid ROWSxCOLS (default: a MultiArray's dims, an Image's size).")] = None,
+    shape: Annotated[str | None, typer.Option("--shape", help="Log: taxel grid ROWSxCOLS (default: a MultiArray's dims, an Image's size).", callback=grid_text)] = None,
     temperature_topic: Annotated[str | None, typer.Option("--temperature-topic", help="Log: temperature topic, TOPIC or TOPIC:FIELD.")] = None,
     proximity_topic: Annotated[str | None, typer.Option("--proximity-topic", help="Log: proximity (electrostatic) topic, TOPIC or TOPIC:FIELD.")] = None,
-    time_base: Annotated[str | None, typer.Option("--time", help="Log: frame times from the message 'header' stamp or the 'log' time (default: header when there is one).")] = None,
-    split_s: Annotated[float | None, typer.Option("--split-s", help="Log: one session per this many seconds (default: one per log).")] = None,
+    time_base: Annotated[str | None, typer.Option("--time", help="Log: frame times from the message 'header' stamp or the 'log' time (default: header when there is one).", callback=one_of("header", "log"))] = None,
+    split_s: Annotated[float | None, typer.Option("--split-s", help="Log: one session per this many seconds (default: one per log).", callback=positive_number)] = None,
 ) -> None:
     """Write one session file per capture (frames, layout, truth label) and a manifest for train/evaluate.
 
@@ -96,7 +105,7 @@ def import_(
 
         report = import_dataset(dataset_dir, out_dir, label_map=label_map, options=options, on_capture=on_capture)
     for problem in report.problems:
-        err_console.print(f"[bold red]error:[/] {problem}", highlight=False, soft_wrap=True)
+        error(f"{problem}")
     if report.label_map_path:
         console.print(f"label map: {report.label_map_path}", highlight=False)
     classes = ", ".join(f"{name} {count}" for name, count in sorted(report.classes.items()))

@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 from rich.table import Column, Table
 
-from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, app, console, err_console
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, app, console, error, printable, warn
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import EtouchError
 
@@ -38,17 +38,16 @@ def info(
         try:
             summary = summarize(path)
         except EtouchError as exc:
-            err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+            error(f"{exc}")
             code = EXIT_BAD_INPUT
             continue
         if summary.nonfinite_frames:
-            err_console.print(f"[bold red]error:[/] {path}: {summary.nonfinite_frames} frame(s) hold NaN or infinite values", highlight=False)
+            error(f"{path}: {summary.nonfinite_frames} frame(s) hold NaN or infinite values")
             code = EXIT_BAD_INPUT
         if summary.truncated:
-            err_console.print(
-                f"[yellow]warning:[/] {path}: truncated or damaged ({summary.damage}); the numbers below count "
-                f"every complete chunk. Rebuild an indexed file with `etouch-tools recover {path} -o FIXED.mcap`",
-                highlight=False, soft_wrap=True,
+            warn(
+                f"{path}: truncated or damaged ({summary.damage}); the numbers below count "
+                f"every complete chunk. Rebuild an indexed file with `etouch-tools recover {path} -o FIXED.mcap`"
             )
             code = code if code == EXIT_BAD_INPUT else EXIT_DATA_LOST
         results.append(summary)
@@ -59,56 +58,62 @@ def info(
     raise typer.Exit(code)
 
 
+def _shown(text: object) -> str:
+    """A string from the file, as one line of console text (markup and control characters escaped)."""
+    return printable(text, newlines=False)
+
+
 def _heading(path: str) -> None:
     """A rule titled with the path, or the whole path on its own line when a rule would cut it."""
     if len(path) + 6 <= console.width:
-        console.rule(f"[bold]{path}", characters="─")
+        console.rule(f"[bold]{_shown(path)}", characters="─")
     else:
         console.rule(characters="─")
-        console.print(f"[bold]{path}[/]", overflow="fold", highlight=False)
+        console.print(f"[bold]{_shown(path)}[/]", overflow="fold", highlight=False)
 
 
 def _print_summary(s) -> None:
     _heading(str(s.path))
     console.print(
-        f"duration {s.duration_s:.2f} s · {s.frames} frames · {s.frame_rate_hz:.1f} Hz · "
+        f"duration {s.duration_s:.2f} s · {s.frames} frames · {s.frame_rate_hz:.5g} Hz (median) · "
         f"{s.size_bytes / 1e6:.2f} MB" + (" · [yellow]TRUNCATED[/]" if s.truncated else "")
     )
     if s.layout:
         lay = s.layout
         console.print(
-            f"skin {lay['sensor_model']}: {lay['grid']} taxels ({lay['pressure_unit']}), "
+            f"skin {_shown(lay['sensor_model'])}: {lay['grid']} taxels ({_shown(lay['pressure_unit'])}), "
             f"{lay['temperature_channels']} temperature, {lay['electrostatic_channels']} electrostatic channels"
         )
     drops = f"{s.sequence_gaps} sequence gaps ({s.dropped_frames} frames dropped), {s.duplicate_frames} duplicates"
     console.print(drops if (s.sequence_gaps or s.duplicate_frames) else "no dropped or duplicate frames")
     table = Table(*(Column(h, overflow="fold") for h in ("topic", "type", "messages")), box=None, pad_edge=False)
     for topic, count in s.channels.items():
-        table.add_row(topic, s.channel_types.get(topic, ""), str(count))
+        table.add_row(_shown(topic), _shown(s.channel_types.get(topic, "")), str(count))
     console.print(table)
     if s.labels:
-        console.print("labels: " + ", ".join(f"{k} {v:.1f} s" for k, v in s.labels.items()))
+        console.print("labels: " + ", ".join(f"{_shown(k)} {v:.1f} s" for k, v in s.labels.items()), highlight=False)
     if not s.annotated:
         console.print("[dim]not classified yet: run `etouch-tools classify` for spikes, emotion and behaviour channels[/]")
     for name, values in s.metadata.items():
-        shown = ", ".join(f"{k}={v}" for k, v in values.items())
-        console.print(f"metadata [bold]{name}[/]: {shown}", highlight=False, soft_wrap=True)
+        shown = ", ".join(f"{_shown(k)}={_shown(v)}" for k, v in values.items())
+        console.print(f"metadata [bold]{_shown(name)}[/]: {shown}", highlight=False, soft_wrap=True)
     if s.attachments:
-        console.print("attachments: " + ", ".join(s.attachments))
+        console.print("attachments: " + ", ".join(_shown(a) for a in s.attachments), highlight=False)
 
 
 def _print_other(s) -> None:
     """A file without etouch frames (another tool's MCAP): what it holds, and no frame facts
     (drops, rates, `classify`), which would be wrong for it."""
-    console.rule(f"[bold]{s.path}")
+    console.rule(f"[bold]{_shown(s.path)}")
     console.print(f"{sum(s.channels.values())} messages on {len(s.channels)} topics · {s.size_bytes / 1e6:.2f} MB"
                   + (" · [yellow]TRUNCATED[/]" if s.truncated else ""), highlight=False)
     console.print(f"not an etouch session: no tactile frames ({wk.TOPIC_FRAME})", highlight=False)
     topics = Table("topic", "type", "messages", box=None, pad_edge=False)
     for topic, count in s.channels.items():
-        topics.add_row(topic, s.channel_types.get(topic, ""), str(count))
+        topics.add_row(_shown(topic), _shown(s.channel_types.get(topic, "")), str(count))
     console.print(topics)
     for name, values in s.metadata.items():
-        console.print(f"metadata [bold]{name}[/]: " + ", ".join(f"{k}={v}" for k, v in values.items()), highlight=False, soft_wrap=True)
+        console.print(f"metadata [bold]{_shown(name)}[/]: " + ", ".join(f"{_shown(k)}={_shown(v)}" for k, v in values.items()),
+                      highlight=False, soft_wrap=True)
     if s.attachments:
-        console.print("attachments: " + ", ".join(s.attachments))
+        console.print("attachments: " + ", ".join(_shown(a) for a in s.attachments), highlight=False)

@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_USAGE, app, console, err_console, guarded, warn
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_USAGE, app, console, err_console, error, guarded, warn
 from etouch_tools.errors import EtouchError
 from etouch_tools.netbind import DEFAULT_BIND, exposed_line, is_loopback, reachable_addresses, url_host
 from etouch_tools.view.targets import DEFAULT_GRPC_URL, VIEWER_PORT, has_display
@@ -60,12 +60,12 @@ def view(
     modes = [m for m, on in (("--save", save is not None), ("--spawn", spawn), ("--connect", connect), ("--serve-web", serve_web),
                              ("--screenshot", screenshot is not None)) if on]
     if len(modes) > 1:
-        err_console.print(f"[bold red]error:[/] choose one of {', '.join(modes)}", highlight=False)
+        error(f"choose one of {', '.join(modes)}")
         raise typer.Exit(EXIT_USAGE)
     if screenshot is not None:
         raise typer.Exit(_screenshot(files, screenshot, at_s=at_s, frames_per_block=frames_per_block))
     if at_s is not None:
-        err_console.print("[bold red]error:[/] --at-s goes with --screenshot", highlight=False)
+        error("--at-s goes with --screenshot")
         raise typer.Exit(EXIT_USAGE)
     if not modes:
         if has_display():
@@ -91,7 +91,7 @@ def view(
                 )
                 streams.append(report.stream)
         except EtouchError as exc:
-            err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+            error(f"{exc}")
             code = EXIT_BAD_INPUT
             continue
         _print_report(report)
@@ -107,13 +107,13 @@ def _screenshot(files: list[Path], out: Path, *, at_s: float | None, frames_per_
     from etouch_tools.view.screenshot import screenshot_session
 
     if len(files) != 1:
-        err_console.print("[bold red]error:[/] --screenshot OUT.png takes one input", highlight=False, soft_wrap=True)
+        error("--screenshot OUT.png takes one input")
         return EXIT_USAGE
     if out.suffix.lower() != ".png":
-        err_console.print(f"[bold red]error:[/] --screenshot {out}: the output is a .png file", highlight=False, soft_wrap=True)
+        error(f"--screenshot {out}: the output is a .png file")
         return EXIT_USAGE
     if out.exists() and files[0].exists() and out.resolve() == files[0].resolve():
-        err_console.print(f"[bold red]error:[/] {out}: would overwrite the input file", highlight=False, soft_wrap=True)
+        error(f"{out}: would overwrite the input file")
         return EXIT_USAGE
     report = screenshot_session(files[0], out, time_s=at_s, frames_per_block=frames_per_block)
     _print_report(report)
@@ -124,7 +124,7 @@ def _save_targets(files: list[Path], save: Path | None) -> dict[Path, Path]:
     """Input -> .rrd path. A --save ending in .rrd is one file; anything else is a directory."""
     if save is not None and save.suffix == ".rrd":
         if len(files) > 1:
-            err_console.print("[bold red]error:[/] --save OUT.rrd takes one input; give a directory for several", highlight=False)
+            error("--save OUT.rrd takes one input; give a directory for several")
             raise typer.Exit(EXIT_USAGE)
         targets = {files[0]: save}
     else:
@@ -133,12 +133,12 @@ def _save_targets(files: list[Path], save: Path | None) -> dict[Path, Path]:
         targets = {f: (save if save is not None else f.parent) / (_stem(f) + ".rrd") for f in files}
     outs = list(targets.values())
     if len(set(o.resolve() for o in outs)) < len(outs):
-        err_console.print("[bold red]error:[/] two inputs have the same name; their .rrd files would collide", highlight=False)
+        error("two inputs have the same name; their .rrd files would collide")
         raise typer.Exit(EXIT_USAGE)
     inputs = {f.resolve() for f in files if f.exists()}
     for out in outs:
         if out.resolve() in inputs:
-            err_console.print(f"[bold red]error:[/] {out}: would overwrite an input file", highlight=False)
+            error(f"{out}: would overwrite an input file")
             raise typer.Exit(EXIT_USAGE)
     return targets
 

@@ -24,6 +24,7 @@ from etouch_tools.ingest.arrays import FieldPlan, get_path, make_plan
 from etouch_tools.ingest.bags import ForeignSource
 from etouch_tools.ingest.shaping import PressureShaper, PressureShaping, pressure_unit, uncalibrated_note
 from etouch_tools.session.model import FrameBlock, SkinLayout
+from etouch_tools.session.timing import median_rate_hz
 from etouch_tools.session.writer import SessionWriter, session_metadata
 
 BLOCK_MESSAGES = 4096
@@ -241,7 +242,7 @@ class _Sessions:
         self._check(times, values)
         if self.first_ns is None:
             self.first_ns = int(times[0])
-            self.rate_hz = float(1e9 / np.median(np.diff(times))) if len(times) > 1 and np.median(np.diff(times)) > 0 else 0.0
+            self.rate_hz = median_rate_hz(times)  # the first block's: the layout is written before the rest is read
         session_of = (times - self.first_ns) // self.split_ns if self.split_ns else np.zeros(len(times), np.int64)
         for index in np.unique(session_of):
             rows = np.flatnonzero(session_of == index)

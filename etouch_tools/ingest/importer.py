@@ -22,6 +22,7 @@ from etouch_tools.ingest.labels import LabelMap
 from etouch_tools.ingest.manifest import ordered_columns, read_manifest, write_manifest
 from etouch_tools.ingest.shaping import PRESSURE_UNITS, PressureShaper, PressureShaping, pressure_unit, uncalibrated_note
 from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
+from etouch_tools.session.timing import median_rate_hz
 from etouch_tools.session.writer import SessionWriter, session_metadata
 
 MANIFEST_NAME = "manifest.csv"
@@ -243,9 +244,7 @@ def _meta_number(capture: Capture, key: str) -> float:
 
 
 def _rate_from_times(time_s: np.ndarray) -> float:
-    if len(time_s) < 2:
-        return 0.0
-    return float(1.0 / np.median(np.diff(time_s)))
+    return median_rate_hz(np.round(np.asarray(time_s, np.float64) * 1e9).astype(np.int64))
 
 
 def capture_frames(capture: Capture) -> FrameBlock:

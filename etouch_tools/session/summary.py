@@ -10,6 +10,7 @@ import numpy as np
 
 from etouch_tools import wellknown as wk
 from etouch_tools.session.reader import SessionReader
+from etouch_tools.session.timing import IntervalSample
 
 
 @dataclass
@@ -23,7 +24,7 @@ class SessionSummary:
     start_time_ns: int | None = None
     end_time_ns: int | None = None
     duration_s: float = 0.0
-    frame_rate_hz: float = 0.0
+    frame_rate_hz: float = 0.0  # the median of the frame intervals (session/timing.py), as the layout's
     sequence_gaps: int = 0  # places where the device counter jumps forward
     dropped_frames: int = 0  # frames missing in those jumps
     duplicate_frames: int = 0
@@ -80,7 +81,9 @@ def summarize(path: Path | str) -> SessionSummary:
 
 def _add_frame_stats(summary: SessionSummary, reader: SessionReader) -> None:
     first_t = last_t = prev_seq = None
+    intervals = IntervalSample()
     for block in reader.iter_frame_blocks(check_finite=False):
+        intervals.add(block.log_time_ns)
         summary.frames += len(block)
         summary.nonfinite_frames += len(block.nonfinite_rows())
         seq = block.sequence.astype(np.int64)
@@ -98,5 +101,5 @@ def _add_frame_stats(summary: SessionSummary, reader: SessionReader) -> None:
     summary.start_time_ns, summary.end_time_ns = first_t, last_t
     if summary.frames > 1:
         span_s = (last_t - first_t) / 1e9
-        summary.frame_rate_hz = (summary.frames - 1) / span_s if span_s > 0 else 0.0
+        summary.frame_rate_hz = intervals.rate_hz()
         summary.duration_s = span_s + (1.0 / summary.frame_rate_hz if summary.frame_rate_hz else 0.0)

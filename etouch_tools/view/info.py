@@ -20,7 +20,7 @@ def info_markdown(path: Path, plan: Any, report: Any) -> str:
             "",
             f"skin `{layout.sensor_model}`: {layout.rows}x{layout.cols} taxels ({layout.pressure_unit}), "
             f"{layout.temperature_count} temperature, {layout.electrostatic_count} electrostatic channels, "
-            f"{layout.sample_rate_hz:g} Hz",
+            f"{layout.sample_rate_hz:.5g} Hz (median)",
         ]
     if report.frames:
         lines.append(f"{report.frames} frames over {report.duration_s:.2f} s")

@@ -1,0 +1,113 @@
+"""The CLI skin (issue 21 item 8, issue 25 item 7): brackets survive in help and in every error line,
+usage errors exit 2, one frame rate (the median), `export DIR`, strings from files escaped on the
+console."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from etouch_tools.cli import app
+from etouch_tools.cli._app import printable
+from etouch_tools.session.model import SkinLayout
+
+from conftest import make_block, write_session
+
+runner = CliRunner()
+
+
+def flat(text: str) -> str:
+    return " ".join(text.replace("│", " ").split())
+
+
+@pytest.mark.parametrize("command, text", [(["classify"], "extra [fleet]"), (["export"], "needs the [fleet] extra")])
+def test_square_brackets_survive_in_help(command, text):
+    result = runner.invoke(app, [*command, "--help"], env={"COLUMNS": "300"})
+    assert result.exit_code == 0 and text in flat(result.output), result.output
+
+
+def test_square_brackets_survive_in_error_lines(tmp_path):
+    robot = tmp_path / "[robot]"
+    robot.mkdir()
+    bad = robot / "s.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    for command in (["info", str(bad)], ["view", str(bad), "--save", str(tmp_path / "o.rrd")],
+                    ["classify", str(bad), "--out-dir", str(tmp_path / "c")]):
+        result = runner.invoke(app, command)
+        assert result.exit_code == 1, (command, result.output)
+        errors = [ln for ln in result.output.splitlines() if ln.startswith("error:")]
+        assert errors and all("[robot]/s.mcap" in ln for ln in errors), (command, result.output)
+
+
+@pytest.mark.parametrize("option", [["--time", "wall"], ["--shape", "3"], ["--shape", "0x3"], ["--split-s", "0"],
+                                    ["--pressure-unit", "[psx]"]])
+def test_usage_errors_exit_2_and_keep_brackets(tmp_path, option):
+    result = runner.invoke(app, ["import", str(tmp_path / "robot.bag"), "-o", str(tmp_path / "out"), "--topic", "/p", *option])
+    assert result.exit_code == 2, result.output
+    assert f"Invalid value for '{option[0]}'" in flat(result.output)
+    if option[1] == "[psx]":
+        assert "'[psx]'" in flat(result.output)
+
+
+def test_one_frame_rate_the_median_everywhere(tmp_path):
+    """Frames at 100 Hz with a burst at 1 kHz: the mean would say 181 Hz, the median says 100."""
+    times = np.concatenate([np.arange(300) * 10_000_000, 3_000_000_000 + np.arange(300) * 1_000_000])
+    layout = dataclasses.replace(SkinLayout.canonical(), sample_rate_hz=100.0)
+    block = make_block(len(times), layout=layout)
+    block = dataclasses.replace(block, log_time_ns=block.log_time_ns[0] + times.astype(np.int64))
+    path = write_session(tmp_path / "s.mcap", block, layout=layout)
+    result = runner.invoke(app, ["info", str(path), "--json"])
+    assert json.loads(result.output)[0]["frame_rate_hz"] == pytest.approx(100.0)
+    result = runner.invoke(app, ["info", str(path)], env={"COLUMNS": "200"})
+    assert "100 Hz (median)" in result.output and "181" not in result.output
+
+
+def test_export_takes_a_directory_as_classify_does(tmp_path):
+    from conftest import write_random_model
+
+    model = write_random_model(tmp_path / "model", steps_per_window=8)
+    block = make_block(600)
+    write_session(tmp_path / "in" / "a.mcap", block) if (tmp_path / "in").mkdir() is None else None
+    write_session(tmp_path / "in" / "sub" / "b.mcap", block) if (tmp_path / "in" / "sub").mkdir() is None else None
+    result = runner.invoke(app, ["classify", str(tmp_path / "in"), "--model", str(model), "--out-dir", str(tmp_path / "cl")])
+    assert result.exit_code == 0, result.output
+    shutil.copy(tmp_path / "in" / "a.mcap", tmp_path / "cl" / "a.mcap")  # an unclassified file beside: not a decision source
+    by_dir = runner.invoke(app, ["export", str(tmp_path / "cl"), "--csv", str(tmp_path / "dir.csv")])
+    files = sorted(str(p) for p in (tmp_path / "cl").glob("*.etouch.mcap"))
+    by_files = runner.invoke(app, ["export", *files, "--csv", str(tmp_path / "files.csv")])
+    assert by_dir.exit_code == 0 and by_files.exit_code == 0, by_dir.output + by_files.output
+    assert (tmp_path / "dir.csv").read_bytes() == (tmp_path / "files.csv").read_bytes()
+    assert "from 2 file(s)" in by_dir.output
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    result = runner.invoke(app, ["export", str(empty), "--csv", str(tmp_path / "e.csv")])
+    assert result.exit_code == 1 and "holds no classified files" in result.output
+
+
+def test_control_characters_from_files_are_escaped_on_the_console(tmp_path):
+    from etouch_tools.session.writer import SessionWriter, session_metadata
+
+    layout = SkinLayout.canonical()
+    block = make_block(50)
+    path = tmp_path / "hostile.mcap"
+    with SessionWriter(path) as w:
+        w.write_metadata("session", session_metadata(session_id="x\x1b]0;owned\x07", source="test\x1b[2J", layout=layout,
+                                                     note="[bold]not markup[/] \u202eevil"))
+        w.write_layout(layout, log_time_ns=int(block.log_time_ns[0]))
+        w.write_frames(block)
+    result = runner.invoke(app, ["info", str(path)], env={"COLUMNS": "300"})
+    assert result.exit_code == 0, result.output
+    assert "\x1b" not in result.output and "\x07" not in result.output and "\u202e" not in result.output
+    assert "x\\x1b]0;owned\\x07" in result.output and "test\\x1b[2J" in result.output
+    assert "[bold]not markup[/] \\u202eevil" in result.output
+
+
+def test_printable_keeps_text_and_line_breaks_only_when_asked():
+    assert printable("a [b] c") == "a \\[b] c"  # rich shows "\[" as "["
+    assert printable("one\ntwo") == "one\ntwo" and printable("one\ntwo", newlines=False) == "one\\x0atwo"
+    assert printable("\x9b31m") == "\\x9b31m"  # the 8-bit CSI too
