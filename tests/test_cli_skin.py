@@ -111,3 +111,19 @@ def test_printable_keeps_text_and_line_breaks_only_when_asked():
     assert printable("a [b] c") == "a \\[b] c"  # rich shows "\[" as "["
     assert printable("one\ntwo") == "one\ntwo" and printable("one\ntwo", newlines=False) == "one\\x0atwo"
     assert printable("\x9b31m") == "\\x9b31m"  # the 8-bit CSI too
+
+
+def test_square_brackets_survive_in_file_names_on_stdout(tmp_path):
+    from conftest import write_random_model
+
+    robot = tmp_path / "[robot]"
+    robot.mkdir()
+    path = write_session(robot / "[a].mcap", make_block(600))
+    model = write_random_model(tmp_path / "model", steps_per_window=8)
+    result = runner.invoke(app, ["classify", str(path), "--model", str(model)], env={"COLUMNS": "200"})
+    assert result.exit_code == 0 and "[a].etouch.mcap" in result.output, result.output
+    out = robot / "[a].etouch.mcap"
+    result = runner.invoke(app, ["export", str(out), "--csv", str(robot / "[d].csv")])
+    assert result.exit_code == 0 and f"{robot}/[d].csv:" in result.output, result.output
+    result = runner.invoke(app, ["view", str(out), "--save", str(robot / "[v].rrd")])
+    assert result.exit_code == 0 and f"{out} -> {robot}/[v].rrd" in flat(result.output), result.output

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_OK, app, console, err_console, error, guarded, warn
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_OK, app, console, err_console, error, guarded, printable, warn
 
 
 @app.command()
@@ -136,15 +136,15 @@ def _print_table(reports, class_names) -> None:
     rows = []
     for r in reports:
         if not r.ok:
-            rows.append([Path(r.input).name, "", "", *([""] * len(class_names)), "", "", "[red]failed[/]"])
+            rows.append([printable(Path(r.input).name), "", "", *([""] * len(class_names)), "", "", "[red]failed[/]"])
             continue
         if r.skipped:  # nothing was done: no figures to show
-            rows.append([Path(r.output).name, "", "", *([""] * len(class_names)), "", "", "[dim]skipped[/]"])
+            rows.append([printable(Path(r.output).name), "", "", *([""] * len(class_names)), "", "", "[dim]skipped[/]"])
             continue
         shares = [f"{100 * r.emotion_share.get(c, 0.0):.0f} %" for c in class_names]
         agree = "" if r.truth_agreement is None else f"{100 * r.truth_agreement:.1f} %"
         status = "[yellow]truncated[/]" if r.truncated else "ok"
-        rows.append([Path(r.output).name, f"{r.duration_s:.1f}", str(r.windows), *shares, r.dominant_emotion or "", agree, status])
+        rows.append([printable(Path(r.output).name), f"{r.duration_s:.1f}", str(r.windows), *shares, r.dominant_emotion or "", agree, status])
     print_named_rows(console, ["output", "dur s", "windows", *short, "dominant", "truth", "status"], rows)
     console.print("[dim]class columns: share of decision time; truth: agreement with /etouch/label/truth "
                   "(one window after each change excluded)[/]", soft_wrap=True)

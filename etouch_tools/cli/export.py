@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from etouch_tools.cli._app import app, console, fail, guarded
+from etouch_tools.cli._app import app, console, fail, guarded, printable
 
 
 @app.command()
@@ -39,7 +39,7 @@ def export(
         require_pyarrow()  # before reading anything: a missing extra is one line
     table = Columns.concat([decision_table(f) for f in files])
     out = write_csv(table, csv) if csv is not None else write_parquet(table, parquet)
-    console.print(f"{out}: {len(table)} decisions from {len(files)} file(s)", highlight=False)
+    console.print(f"{printable(out)}: {len(table)} decisions from {len(files)} file(s)", highlight=False)
 
 
 def _expand(paths: list[Path], *, classified: bool) -> list[Path]:
@@ -78,5 +78,5 @@ def _export_frames(files: list[Path], *, parquet: Path | None, npz: Path | None,
     else:
         report = export_frames_npz(files, npz)
     rows, cols, k, m = report.shape
-    console.print(f"{report.out}: {report.frames} frames ({rows}x{cols} taxels, {k} temperature, {m} electrostatic) "
+    console.print(f"{printable(report.out)}: {report.frames} frames ({rows}x{cols} taxels, {k} temperature, {m} electrostatic) "
                   f"from {report.sessions} session(s)", highlight=False)

@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_USAGE, app, console, err_console, error, guarded, warn
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_USAGE, app, console, err_console, error, guarded, printable, warn
 from etouch_tools.errors import EtouchError
 from etouch_tools.netbind import DEFAULT_BIND, exposed_line, is_loopback, reachable_addresses, url_host
 from etouch_tools.view.targets import DEFAULT_GRPC_URL, VIEWER_PORT, has_display
@@ -175,14 +175,14 @@ def _print_report(report: Any) -> None:
     if report.truth_labels:
         shown.append(f"{report.truth_labels} truth labels")
     where = f" -> {report.out_path}" if report.out_path else ""
-    console.print(f"{report.path}{where}: " + ", ".join(shown), highlight=False, soft_wrap=True)
+    console.print(printable(f"{report.path}{where}: " + ", ".join(shown)), highlight=False, soft_wrap=True)
     missing = report.missing_line()
     if missing:
         warn(missing)
     if report.truncated:
         warn(f"{report.path}: truncated; the view shows every complete chunk")
     if report.out_path and report.out_path.suffix == ".rrd":
-        console.print(f"  open it with: rerun {report.out_path}", highlight=False, soft_wrap=True)
+        console.print(printable(f"  open it with: rerun {report.out_path}"), highlight=False, soft_wrap=True)
 
 
 def _serve_forever(grpc_url: str, *, web_port: int, grpc_port: int, bind: str) -> None:
