@@ -127,3 +127,34 @@ def test_square_brackets_survive_in_file_names_on_stdout(tmp_path):
     assert result.exit_code == 0 and f"{robot}/[d].csv:" in result.output, result.output
     result = runner.invoke(app, ["view", str(out), "--save", str(robot / "[v].rrd")])
     assert result.exit_code == 0 and f"{out} -> {robot}/[v].rrd" in flat(result.output), result.output
+
+
+def test_csv_cells_that_a_spreadsheet_would_run_are_escaped(tmp_path):
+    import csv
+
+    from etouch_tools.tables.columns import Columns
+    from etouch_tools.tables.writers import write_csv
+
+    t = Columns()
+    t.add("text", "string", ["=HYPERLINK(\"http://x\")", "+1", "-2+3", "@SUM(A1)", "\tx", "plain", "a=b", None])
+    t.add("number", "float64", [-0.5, 1.0, -2.0, 3.0, 4.0, 5.0, 6.0, 7.0])
+    write_csv(t, tmp_path / "t.csv")
+    with open(tmp_path / "t.csv", newline="") as f:
+        rows = list(csv.reader(f))
+    assert [r[0] for r in rows[1:]] == ["'=HYPERLINK(\"http://x\")", "'+1", "'-2+3", "'@SUM(A1)", "'\tx", "plain", "a=b", ""]
+    assert rows[1][1] == "-0.5"  # numbers are numbers: a negative one stays as it is
+
+
+def test_export_csv_escapes_names_from_files(tmp_path):
+    import csv
+
+    from conftest import write_random_model
+
+    path = write_session(tmp_path / "=SUM(1+1).mcap", make_block(600))
+    model = write_random_model(tmp_path / "model", steps_per_window=8)
+    assert runner.invoke(app, ["classify", str(path), "--model", str(model)]).exit_code == 0
+    result = runner.invoke(app, ["export", str(tmp_path / "=SUM(1+1).etouch.mcap"), "--csv", str(tmp_path / "d.csv")])
+    assert result.exit_code == 0, result.output
+    with open(tmp_path / "d.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert rows and all(r["session_id"] == "'=SUM(1+1)" and r["source_file"].startswith("'=SUM") for r in rows)

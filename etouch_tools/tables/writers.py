@@ -51,9 +51,20 @@ def _atomic(path: Path, mode: str = "w", **kw: Any):
 # -- CSV -------------------------------------------------------------------------------------------
 
 
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")  # a spreadsheet runs a cell starting so as a formula
+
+
+def _csv_text(text: str) -> str:
+    """A text cell as spreadsheets must not execute it: one leading ' before a formula start (OWASP's
+    CSV-injection rule; Excel, LibreOffice and Google Sheets show the text, without the quote)."""
+    return "'" + text if text.startswith(FORMULA_STARTS) else text
+
+
 def _csv_value(value: Any, type_name: str) -> str:
     if value is None:
         return ""
+    if type_name == "string":
+        return _csv_text(str(value))
     if type_name == "bool":
         return "true" if value else "false"
     if type_name == "date":
@@ -65,12 +76,13 @@ def _csv_value(value: Any, type_name: str) -> str:
 
 
 def write_csv(table: Columns, path: Path | str) -> Path:
-    """A header row, then one row per table row; nulls are empty fields, timestamps ISO 8601 UTC."""
+    """A header row, then one row per table row; nulls are empty fields, timestamps ISO 8601 UTC, text
+    that a spreadsheet would run as a formula prefixed with ' (`_csv_text`)."""
     path = Path(path)
     types = list(table.types.values())
     with _atomic(path, "w", newline="", encoding="utf-8") as f:
         out = csv.writer(f)
-        out.writerow(table.names)
+        out.writerow([_csv_text(n) for n in table.names])
         for row in table.rows():
             out.writerow([_csv_value(v, t) for v, t in zip(row, types)])
     return path
