@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_OK, EXIT_USAGE, app, console, err_console, fail, guarded, warn
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_OK, EXIT_USAGE, app, console, err_console, error, fail, guarded, printable, warn
 
 
 @app.command()
@@ -74,7 +74,7 @@ def classify(
             warn(f"{r.input}: {r.notes[-1]}")
     if failed:
         for r in failed:
-            err_console.print(f"[bold red]error:[/] {r.error}", highlight=False, soft_wrap=True)
+            error(f"{r.error}")
         raise typer.Exit(EXIT_BAD_INPUT)
     raise typer.Exit(EXIT_DATA_LOST if any(r.truncated for r in reports) else EXIT_OK)
 
@@ -117,13 +117,14 @@ class _Progress:
 
 def _warn_notes(reports) -> None:
     """Notes a user must see (not only in --report): modalities not used or missing, unmapped classes,
+    pressure normalised per recording or scaled by a full scale,
     files retried after their worker died, decisions that could not be written."""
     from etouch_tools.fleet.work import RETRIED
 
     files: dict[str, list[str]] = {}  # note -> files (a batch of one robot's files says it once)
     for r in reports:
         for note in r.notes:
-            if note.startswith(("modalities:", "behaviour:")):
+            if note.startswith(("modalities:", "behaviour:", "pressure in")):  # each changes the result
                 files.setdefault(note, []).append(Path(r.input).name)
             elif note.startswith(RETRIED) or "decisions not written" in note:
                 warn(f"{r.input}: {note}")
@@ -140,15 +141,15 @@ def _print_table(reports, class_names) -> None:
     rows = []
     for r in reports:
         if not r.ok:
-            rows.append([Path(r.input).name, "", "", *([""] * len(class_names)), "", "", "[red]failed[/]"])
+            rows.append([printable(Path(r.input).name), "", "", *([""] * len(class_names)), "", "", "[red]failed[/]"])
             continue
         if r.skipped:  # nothing was done: no figures to show
-            rows.append([Path(r.output).name, "", "", *([""] * len(class_names)), "", "", "[dim]skipped[/]"])
+            rows.append([printable(Path(r.output).name), "", "", *([""] * len(class_names)), "", "", "[dim]skipped[/]"])
             continue
         shares = [f"{100 * r.emotion_share.get(c, 0.0):.0f} %" for c in class_names]
         agree = "" if r.truth_agreement is None else f"{100 * r.truth_agreement:.1f} %"
         status = "[yellow]truncated[/]" if r.truncated else "ok"
-        rows.append([Path(r.output).name, f"{r.duration_s:.1f}", str(r.windows), *shares, r.dominant_emotion or "", agree, status])
+        rows.append([printable(Path(r.output).name), f"{r.duration_s:.1f}", str(r.windows), *shares, r.dominant_emotion or "", agree, status])
     print_named_rows(console, ["output", "dur s", "windows", *short, "dominant", "truth", "status"], rows)
     console.print("[dim]class columns: share of decision time; truth: agreement with /etouch/label/truth "
                   "(one window after each change excluded)[/]", soft_wrap=True)

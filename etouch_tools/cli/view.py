@@ -8,9 +8,10 @@ from typing import Annotated, Any
 
 import typer
 
-from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_USAGE, app, console, err_console, guarded, warn
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_USAGE, app, console, err_console, error, guarded, printable, warn
 from etouch_tools.errors import EtouchError
-from etouch_tools.view.targets import DEFAULT_GRPC_URL, has_display
+from etouch_tools.netbind import DEFAULT_BIND, exposed_line, is_loopback, reachable_addresses, url_host
+from etouch_tools.view.targets import DEFAULT_GRPC_URL, VIEWER_PORT, has_display
 
 
 @app.command()
@@ -38,6 +39,9 @@ def view(
     ] = None,
     web_port: Annotated[int, typer.Option("--web-port", help="Port of the web viewer page (with --serve-web).")] = 9090,
     grpc_port: Annotated[int, typer.Option("--grpc-port", help="Port of the gRPC server the web viewer reads (with --serve-web).")] = 9876,
+    bind: Annotated[
+        str, typer.Option("--bind", help="Address the servers of --serve-web and --spawn listen on; anything but 127.0.0.1 makes the session reachable from the network (no authentication).")
+    ] = DEFAULT_BIND,
     frames_per_block: Annotated[
         int, typer.Option("--frames-per-block", min=1, help="Frames read and logged at a time; bounds memory.")
     ] = 4096,
@@ -56,12 +60,12 @@ def view(
     modes = [m for m, on in (("--save", save is not None), ("--spawn", spawn), ("--connect", connect), ("--serve-web", serve_web),
                              ("--screenshot", screenshot is not None)) if on]
     if len(modes) > 1:
-        err_console.print(f"[bold red]error:[/] choose one of {', '.join(modes)}", highlight=False)
+        error(f"choose one of {', '.join(modes)}")
         raise typer.Exit(EXIT_USAGE)
     if screenshot is not None:
         raise typer.Exit(_screenshot(files, screenshot, at_s=at_s, frames_per_block=frames_per_block))
     if at_s is not None:
-        err_console.print("[bold red]error:[/] --at-s goes with --screenshot", highlight=False)
+        error("--at-s goes with --screenshot")
         raise typer.Exit(EXIT_USAGE)
     if not modes:
         if has_display():
@@ -72,7 +76,10 @@ def view(
 
     code = 0
     kind = "spawn" if spawn else ("connect" if connect else "serve")
-    sink = RerunTarget(kind, url=connect, grpc_port=grpc_port)
+    sink = RerunTarget(kind, url=connect, grpc_port=grpc_port, bind=bind)
+    if spawn and not is_loopback(bind):
+        warn(exposed_line(bind, "the native viewer's gRPC server",
+                          urls=[f"rerun+http://{url_host(h)}:{VIEWER_PORT}/proxy" for h in reachable_addresses(bind)]))
     streams: list[Any] = []  # served recordings stay open while the server runs
     for path in files:
         try:
@@ -84,14 +91,14 @@ def view(
                 )
                 streams.append(report.stream)
         except EtouchError as exc:
-            err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+            error(f"{exc}")
             code = EXIT_BAD_INPUT
             continue
         _print_report(report)
         if report.truncated and code != EXIT_BAD_INPUT:
             code = EXIT_DATA_LOST
     if serve_web and sink.url:
-        _serve_forever(sink.url, web_port)
+        _serve_forever(sink.url, web_port=web_port, grpc_port=grpc_port, bind=bind)
     raise typer.Exit(code)
 
 
@@ -100,13 +107,13 @@ def _screenshot(files: list[Path], out: Path, *, at_s: float | None, frames_per_
     from etouch_tools.view.screenshot import screenshot_session
 
     if len(files) != 1:
-        err_console.print("[bold red]error:[/] --screenshot OUT.png takes one input", highlight=False, soft_wrap=True)
+        error("--screenshot OUT.png takes one input")
         return EXIT_USAGE
     if out.suffix.lower() != ".png":
-        err_console.print(f"[bold red]error:[/] --screenshot {out}: the output is a .png file", highlight=False, soft_wrap=True)
+        error(f"--screenshot {out}: the output is a .png file")
         return EXIT_USAGE
     if out.exists() and files[0].exists() and out.resolve() == files[0].resolve():
-        err_console.print(f"[bold red]error:[/] {out}: would overwrite the input file", highlight=False, soft_wrap=True)
+        error(f"{out}: would overwrite the input file")
         return EXIT_USAGE
     report = screenshot_session(files[0], out, time_s=at_s, frames_per_block=frames_per_block)
     _print_report(report)
@@ -117,7 +124,7 @@ def _save_targets(files: list[Path], save: Path | None) -> dict[Path, Path]:
     """Input -> .rrd path. A --save ending in .rrd is one file; anything else is a directory."""
     if save is not None and save.suffix == ".rrd":
         if len(files) > 1:
-            err_console.print("[bold red]error:[/] --save OUT.rrd takes one input; give a directory for several", highlight=False)
+            error("--save OUT.rrd takes one input; give a directory for several")
             raise typer.Exit(EXIT_USAGE)
         targets = {files[0]: save}
     else:
@@ -126,12 +133,12 @@ def _save_targets(files: list[Path], save: Path | None) -> dict[Path, Path]:
         targets = {f: (save if save is not None else f.parent) / (_stem(f) + ".rrd") for f in files}
     outs = list(targets.values())
     if len(set(o.resolve() for o in outs)) < len(outs):
-        err_console.print("[bold red]error:[/] two inputs have the same name; their .rrd files would collide", highlight=False)
+        error("two inputs have the same name; their .rrd files would collide")
         raise typer.Exit(EXIT_USAGE)
     inputs = {f.resolve() for f in files if f.exists()}
     for out in outs:
         if out.resolve() in inputs:
-            err_console.print(f"[bold red]error:[/] {out}: would overwrite an input file", highlight=False)
+            error(f"{out}: would overwrite an input file")
             raise typer.Exit(EXIT_USAGE)
     return targets
 
@@ -168,7 +175,7 @@ def _print_report(report: Any) -> None:
     if report.truth_labels:
         shown.append(f"{report.truth_labels} truth labels")
     where = f" -> {report.out_path}" if report.out_path else ""
-    console.print(f"{report.path}{where}: " + ", ".join(shown), highlight=False, soft_wrap=True)
+    console.print(printable(f"{report.path}{where}: " + ", ".join(shown)), highlight=False, soft_wrap=True)
     missing = report.missing_line()
     if missing:
         warn(missing)
@@ -177,19 +184,39 @@ def _print_report(report: Any) -> None:
     for note in report.capped:
         warn(f"{report.path}: {note}")
     if report.out_path and report.out_path.suffix == ".rrd":
-        console.print(f"  open it with: rerun {report.out_path}", highlight=False, soft_wrap=True)
+        console.print(printable(f"  open it with: rerun {report.out_path}"), highlight=False, soft_wrap=True)
 
 
-def _serve_forever(grpc_url: str, web_port: int) -> None:
+def _serve_forever(grpc_url: str, *, web_port: int, grpc_port: int, bind: str) -> None:
+    """The web viewer page beside the gRPC server until Ctrl-C or SIGTERM (both stop the page's process)."""
+    import signal
+    import webbrowser
     from urllib.parse import quote
 
-    import rerun as rr
+    from etouch_tools.view.targets import WebViewer
 
-    rr.serve_web_viewer(web_port=web_port, open_browser=has_display(), connect_to=grpc_url)
-    console.print(f"web viewer: http://localhost:{web_port}/?url={quote(grpc_url, safe='')}", highlight=False, soft_wrap=True)
-    console.print(f"gRPC: {grpc_url} (rerun --connect {grpc_url}); Ctrl-C to stop", highlight=False, soft_wrap=True)
+    remote = [] if is_loopback(bind) else reachable_addresses(bind)  # the addresses others open the page at
+    page_grpc = f"rerun+http://{url_host(remote[0])}:{grpc_port}/proxy" if remote else grpc_url
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        while True:
-            time.sleep(3600)
+        with WebViewer(bind=bind, port=web_port, grpc_url=page_grpc) as web:
+            urls = [f"http://{url_host(h)}:{web_port}/?url={quote(f'rerun+http://{url_host(h)}:{grpc_port}/proxy', safe='')}"
+                    for h in remote]
+            if line := exposed_line(bind, "the web viewer and its gRPC server", urls=urls):
+                warn(line)
+            page = f"http://localhost:{web_port}/?url={quote(grpc_url, safe='')}"
+            console.print(f"web viewer: {page}", highlight=False, soft_wrap=True)
+            console.print(f"gRPC: {grpc_url} (rerun --connect {grpc_url}); Ctrl-C to stop", highlight=False, soft_wrap=True)
+            if has_display():
+                webbrowser.open(page)
+            while web.alive():
+                time.sleep(0.5)
+            warn("the web viewer stopped")
     except KeyboardInterrupt:
         console.print("stopped")
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _raise_interrupt(_signum: int, _frame: Any) -> None:
+    raise KeyboardInterrupt
