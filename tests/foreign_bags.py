@@ -96,3 +96,68 @@ def _header(ts, t_ns: int):
     Header = ts.types["std_msgs/msg/Header"]
     Time = ts.types["builtin_interfaces/msg/Time"]
     return Header(stamp=Time(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000), frame_id="skin")
+
+
+TAXEL_PKG = "arduino_magnetic_sensor"
+TAXEL_ARRAY = f"{TAXEL_PKG}/msg/xSensorArray"
+TAXEL_DATA = f"{TAXEL_PKG}/msg/xSensorData"
+TAXEL_DEFS = {
+    TAXEL_DATA: "geometry_msgs/Point point\nfloat32 force\nuint8 id\n",
+    TAXEL_ARRAY: "std_msgs/Header header\nxSensorData[] points\n",
+}
+
+
+def taxel_typestore(*, ros1: bool):
+    """A standard type store with the tactile driver's own types (an array of per-taxel structs)."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    for name, text in TAXEL_DEFS.items():
+        ts.register(get_types_from_msg(text, name))
+    return ts
+
+
+def write_taxel_struct_bag(path: Path, *, ros1: bool = False, storage: str = "mcap", n: int = 200, taxels: int = 64,
+                           rate_hz: float = 100.0, forces: np.ndarray | None = None, topic: str = "/xServTopic",
+                           chunk_threshold: int | None = None, frame_ids: list[str] | None = None) -> np.ndarray:
+    """A bag of `xSensorArray` messages: `points[k]` holds taxel k's force and a Point (x=k, y=-k, z=force/100).
+
+    ROS 1 (`.bag`) or ROS 2 (a bag folder, mcap or sqlite3). Returns the forces (n, taxels)."""
+    ts = taxel_typestore(ros1=ros1)
+    Arr, Data = ts.types[TAXEL_ARRAY], ts.types[TAXEL_DATA]
+    Point = ts.types["geometry_msgs/msg/Point"]
+    forces = pressure_values(n, 1, taxels, seed=3) if forces is None else forces
+    period_ns = int(round(1e9 / rate_hz))
+    serialize = ts.serialize_ros1 if ros1 else ts.serialize_cdr
+
+    def message(i: int):
+        t = T0_NS + i * period_ns
+        Header, Time = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
+        stamp = Time(sec=t // 1_000_000_000, nanosec=t % 1_000_000_000)
+        frame_id = frame_ids[i % len(frame_ids)] if frame_ids else "skin"
+        header = Header(seq=i, stamp=stamp, frame_id=frame_id) if ros1 else Header(stamp=stamp, frame_id=frame_id)
+        points = [Data(point=Point(x=float(k), y=-float(k), z=float(forces[i, k]) / 100), force=float(forces[i, k]),
+                       id=k % 256) for k in range(taxels)]
+        return t, serialize(Arr(header=header, points=points), TAXEL_ARRAY)
+
+    if ros1:
+        from rosbags.rosbag1 import Writer as Writer1
+
+        writer = Writer1(path)
+        if chunk_threshold:
+            writer.set_chunk_size_threshold(chunk_threshold)
+        with writer as w:
+            conn = w.add_connection(topic, TAXEL_ARRAY, typestore=ts)
+            for i in range(len(forces)):
+                t, raw = message(i)
+                w.write(conn, t, raw)
+        return forces
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    with Writer(path, version=9, storage_plugin=plugin) as w:
+        conn = w.add_connection(topic, TAXEL_ARRAY, typestore=ts)
+        for i in range(len(forces)):
+            t, raw = message(i)
+            w.write(conn, t, raw)
+    return forces

@@ -48,7 +48,8 @@ def import_log(source: Path, out_dir: Path, *, topic: str | None, field: str | N
 
 def describe_log(path: Path, *, as_json: bool):
     """Print what a foreign log holds (unless as_json); (description or None, readable)."""
-    from rich.table import Table
+    from rich.markup import escape
+    from rich.table import Column, Table
 
     from etouch_tools.cli._app import err_console
     from etouch_tools.errors import EtouchError
@@ -62,24 +63,25 @@ def describe_log(path: Path, *, as_json: bool):
     if as_json:
         return desc, True
     total = sum(row.count for row in desc.topics)
-    console.rule(f"[bold]{path}")
+    console.rule(f"[bold]{escape(str(path))}")
     n = len(desc.topics)
-    console.print(f"{desc.kind}, not an etouch session: {n} topic{'s' * (n != 1)}, {total} messages, "
-                  f"{desc.duration_s:.2f} s", highlight=False)
-    table = Table("topic", "type", "messages", "rate Hz", "importable", box=None, pad_edge=False)
+    console.print(f"{desc.kind}, not an etouch session: {n} topic{'s' * (n != 1)}, {total} messages", highlight=False)
+    console.print(_extent(desc), highlight=False)
+    table = Table("topic", Column("type", overflow="fold"), "messages", "rate Hz", Column("importable", overflow="fold"),
+                  box=None, pad_edge=False)
     for row in desc.topics:
         if row.problem:
-            what = f"[dim]no: {row.problem}[/]"
+            what = f"[dim]no: {escape(row.problem)}[/]"
         elif row.candidates:
             shown = [f"{c.field} ({c.values} values{', ' + c.shape if c.shape_known else ''})" for c in row.candidates]
-            what = ", ".join(shown[:3]) + (f", and {len(shown) - 3} more arrays" if len(shown) > 3 else "")
+            what = escape(", ".join(shown[:3]) + (f", and {len(shown) - 3} more" if len(shown) > 3 else ""))
         else:
             what = "[dim]no numeric array[/]" if row.count else "[dim]no messages[/]"
-        table.add_row(row.topic, row.msgtype, str(row.count), f"{row.rate_hz:.1f}" if row.rate_hz else "", what)
+        table.add_row(escape(row.topic), escape(row.msgtype), str(row.count), f"{row.rate_hz:.1f}" if row.rate_hz else "", what)
     console.print(table)
     commands = import_commands(desc)
     if commands:
-        console.print("import a tactile topic with:", highlight=False)
+        console.print("import the most likely tactile array with:", highlight=False)
         for command in commands[:SHOWN_COMMANDS]:
             console.print(f"  {command}", highlight=False, soft_wrap=True, markup=False)
         if len(commands) > SHOWN_COMMANDS:
@@ -88,3 +90,24 @@ def describe_log(path: Path, *, as_json: bool):
     else:
         console.print("no topic with a numeric array or an image: nothing to import", highlight=False)
     return desc, True
+
+
+def _extent(desc) -> str:
+    """Start, end, duration and size, as `ros2 bag info` shows them."""
+    from datetime import datetime, timezone
+
+    def stamp(ns: int) -> str:
+        when = datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+        return f"{when} UTC ({ns // 1_000_000_000}.{ns % 1_000_000_000:09d})"
+
+    size = f"size {_size_text(desc.size_bytes)}"
+    if desc.start_ns is None:
+        return f"no messages · {size}"
+    return f"duration {desc.duration_s:.3f} s · {size}\nstart {stamp(desc.start_ns)}\nend   {stamp(desc.end_ns)}"
+
+
+def _size_text(size: int) -> str:
+    for unit, scale in (("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
+        if size >= scale:
+            return f"{size / scale:.1f} {unit}"
+    return f"{size} B"

@@ -19,13 +19,18 @@ from typing import Any
 import numpy as np
 
 from etouch_tools.errors import InvalidDataError
+from etouch_tools.ingest.msgpaths import (
+    NUMERIC_TYPES,
+    ByteLayout,
+    Step,
+    byte_layout,
+    check_path,
+    display_type,
+    leaf_paths,
+    parse_path,
+    values_of,
+)
 
-NUMERIC_TYPES = {
-    "bool": np.bool_, "byte": np.uint8, "char": np.uint8, "octet": np.uint8,
-    "int8": np.int8, "uint8": np.uint8, "int16": np.int16, "uint16": np.uint16,
-    "int32": np.int32, "uint32": np.uint32, "int64": np.int64, "uint64": np.uint64,
-    "float32": np.float32, "float64": np.float64,
-}
 IMAGE_ENCODINGS = {"mono8": (np.uint8, 255.0), "8uc1": (np.uint8, 255.0), "mono16": (np.uint16, 65535.0),
                    "16uc1": (np.uint16, 65535.0), "32fc1": (np.float32, 0.0)}
 _BASE, _NAME, _ARRAY, _SEQUENCE = 1, 2, 3, 4  # rosbags' Nodetype values
@@ -35,22 +40,9 @@ def is_image(msgtype: str) -> bool:
     return msgtype.endswith("sensor_msgs/msg/Image") or msgtype == "sensor_msgs/Image"
 
 
-def numeric_fields(fields_of: Callable[[str], list], msgtype: str, *, depth: int = 3) -> list[tuple[str, bool]]:
-    """Paths of numeric fields of a type: (path, is_array), arrays and sequences first found."""
-    out: list[tuple[str, bool]] = []
-
-    def walk(typename: str, prefix: str, level: int) -> None:
-        for name, (node, spec) in fields_of(typename):
-            path = f"{prefix}{name}"
-            if node == _BASE and spec[0] in NUMERIC_TYPES:
-                out.append((path, False))
-            elif node in (_ARRAY, _SEQUENCE) and spec[0][0] == _BASE and spec[0][1][0] in NUMERIC_TYPES:
-                out.append((path, True))
-            elif node == _NAME and level < depth and not spec.endswith(("/Header", "/Time", "/Duration")):
-                walk(spec, f"{path}.", level + 1)
-
-    walk(msgtype, "", 0)
-    return out
+def numeric_fields(fields_of: Callable[[str], list], msgtype: str) -> list[tuple[str, bool]]:
+    """Numeric leaf paths of a type: (path, is_array), `[:]` where an array of structs is."""
+    return leaf_paths(fields_of, msgtype)
 
 
 def get_path(msg: Any, path: str) -> Any:
@@ -72,6 +64,8 @@ class FieldPlan:
     prefix_from_end: int = 0  # bytes from the array's element count (uint32) to the message end
     image_step: int = 0  # Image: bytes per row as stored (may exceed width * itemsize)
     full_scale: float = 0.0  # a natural full scale (255 for mono8), 0 when unknown
+    steps: tuple[Step, ...] = ()  # the parsed path
+    layout: ByteLayout | None = None  # where the values sit in messages of the first one's size
 
     def values(self, msg: Any) -> np.ndarray:
         """The array of one decoded message, flat, as float32 (checked against the plan)."""
@@ -82,7 +76,7 @@ class FieldPlan:
                 raise InvalidDataError(f"{self.topic}: an image of {len(data)} bytes; the first was {rows * self.image_step}")
             pixels = data.reshape(rows, self.image_step)[:, : cols * self.dtype.itemsize]
             return np.ascontiguousarray(pixels).view(self.dtype).reshape(-1).astype(np.float32)
-        value = np.asarray(get_path(msg, self.field))
+        value = values_of(msg, self.steps)
         if value.size != self.count:
             raise InvalidDataError(
                 f"{self.topic}: field {self.field} has {value.size} values in one message; the first had {self.count}"
@@ -92,6 +86,8 @@ class FieldPlan:
     def decode_block(self, raws: list[bytes], deserialize: Callable[[bytes], Any]) -> np.ndarray:
         """(n, count) float32 for n serialized messages."""
         fast = self._fast(raws)
+        if fast is None:
+            fast = self._gathered(raws)
         if fast is not None:
             check = self.values(deserialize(raws[-1]))
             if np.array_equal(check, fast[-1], equal_nan=True):
@@ -115,6 +111,15 @@ class FieldPlan:
             body = body.reshape(len(raws), rows, self.image_step)[:, :, : cols * self.dtype.itemsize]
         return np.ascontiguousarray(body).view(self.dtype).reshape(len(raws), -1).astype(np.float32)
 
+    def _gathered(self, raws: list[bytes]) -> np.ndarray | None:
+        """Values at the byte offsets of the first message's layout (nested structs, non-last arrays)."""
+        layout = self.layout
+        if layout is None or any(len(r) != layout.size for r in raws):
+            return None
+        table = np.frombuffer(b"".join(raws), np.uint8).reshape(len(raws), layout.size)
+        values = layout.gather(table)
+        return None if values is None or values.shape[1] != self.count else values.astype(np.float32)
+
     @property
     def stored_count(self) -> int:
         """The element count serialized before the array (bytes for an image)."""
@@ -122,33 +127,43 @@ class FieldPlan:
 
 
 def make_plan(topic: str, msgtype: str, msg: Any, raw: bytes, *, field: str | None,
-              shape: tuple[int, int] | None, fields_of: Callable[[str], list], grid: bool = True) -> FieldPlan:
+              shape: tuple[int, int] | None, fields_of: Callable[[str], list], grid: bool = True,
+              ros1: bool = False) -> FieldPlan:
     """The plan for a topic, from its first message; InvalidDataError says what does not fit."""
     if is_image(msgtype) and field in (None, "data"):
         return _image_plan(topic, msg, raw, shape)
     field = field or _only_array(topic, msgtype, fields_of)
+    steps = parse_path(field)
     try:
-        value = get_path(msg, field)
-    except AttributeError:
-        names = ", ".join(p for p, _ in numeric_fields(fields_of, msgtype)) or "none"
-        raise InvalidDataError(f"{topic}: {msgtype} has no field {field!r} (numeric fields: {names})") from None
-    array = np.asarray(value)
+        check_path(fields_of, msgtype, steps, field)
+        array = values_of(msg, steps)
+    except InvalidDataError as exc:
+        raise InvalidDataError(f"{topic}: {exc}") from None
+    except (AttributeError, IndexError):
+        raise InvalidDataError(f"{topic}: the first message has no {field} (an index past its array?)") from None
     if not (np.issubdtype(array.dtype, np.number) or array.dtype == np.bool_) or array.dtype.kind == "c":
-        what = f"a list of {type(value[0]).__name__}" if isinstance(value, list) and value else type(value).__name__
-        raise InvalidDataError(f"{topic}: field {field} of {msgtype} holds {what}, not numbers")
+        raise InvalidDataError(f"{topic}: field {field} of {display_type(msgtype)} does not hold numbers")
     count = int(array.size)
     if count == 0:
         raise InvalidDataError(f"{topic}: field {field} is empty in the first message")
+    layout = byte_layout(fields_of, msgtype, raw, steps, ros1=ros1)
+    if layout is not None and len(layout.offsets) != count:
+        layout = None
     if not grid:
-        return FieldPlan(topic, field, (count,), count, array.dtype, 0)
+        return FieldPlan(topic, field, (count,), count, array.dtype, 0, steps=steps, layout=layout)
     shape = shape or _layout_shape(msg, count) or _no_shape(topic, field, count)
     if shape[0] * shape[1] != count:
         raise InvalidDataError(
             f"{topic}: --shape {shape[0]}x{shape[1]} needs {shape[0] * shape[1]} values, but {field} holds {count} "
             f"per message (shapes that fit: {', '.join(fitting_shapes(count))})"
         )
-    from_end = _offset_from_end(array, raw, count, msgtype, field, fields_of)
-    return _with_prefix(FieldPlan(topic, field, shape, count, array.dtype, from_end), raw)
+    from_end = _offset_from_end(array, raw, count, msgtype, field, fields_of) if is_simple_path(steps) else 0
+    plan = FieldPlan(topic, field, shape, count, array.dtype, from_end, steps=steps, layout=layout)
+    return _with_prefix(plan, raw)
+
+
+def is_simple_path(steps: tuple[Step, ...]) -> bool:
+    return all(s.index is None for s in steps)
 
 
 def _with_prefix(plan: FieldPlan, raw: bytes) -> FieldPlan:
@@ -184,11 +199,13 @@ def _image_plan(topic: str, msg: Any, raw: bytes, shape: tuple[int, int] | None)
 
 def _only_array(topic: str, msgtype: str, fields_of: Callable[[str], list]) -> str:
     arrays = [p for p, is_array in numeric_fields(fields_of, msgtype) if is_array]
-    if len(arrays) == 1:
-        return arrays[0]
+    plain = [p for p in arrays if "[" not in p]  # a numeric array field, not a leaf of per-element structs
+    if len(arrays) == 1 or len(plain) == 1:
+        return (plain or arrays)[0]
     if not arrays:
-        raise InvalidDataError(f"{topic}: {msgtype} has no numeric array field (not a tactile topic)")
-    raise InvalidDataError(f"{topic}: {msgtype} has several numeric arrays; choose one with --field ({', '.join(arrays)})")
+        raise InvalidDataError(f"{topic}: {display_type(msgtype)} has no numeric array field (not a tactile topic)")
+    shown = ", ".join(arrays[:8]) + (f", and {len(arrays) - 8} more" if len(arrays) > 8 else "")
+    raise InvalidDataError(f"{topic}: {display_type(msgtype)} has several numeric arrays; choose one with --field ({shown})")
 
 
 def _layout_shape(msg: Any, count: int) -> tuple[int, int] | None:

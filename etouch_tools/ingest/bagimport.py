@@ -95,7 +95,7 @@ class _Stream:
         self.first = first
         try:
             self.plan: FieldPlan = make_plan(topic, self.msgtype, first, first_raw, field=field_path,
-                                             shape=shape, fields_of=src.fields, grid=grid)
+                                             shape=shape, fields_of=src.fields, grid=grid, ros1=src.is_ros1)
         except InvalidDataError as exc:
             raise InvalidDataError(f"{src.path}: {exc}") from None
 

@@ -62,6 +62,7 @@ class ForeignSource:
         self._mcap_file: Any = None
         self.topics: dict[str, TopicInfo] = {}
         self._connections: dict[str, list[Any]] = {}  # topic -> rosbags connections / mcap channels
+        self.damage = ""  # what of the file could not be read (a cut ROS 1 bag), '' when whole
 
     # -- opening ---------------------------------------------------------------------------------
 

@@ -41,6 +41,10 @@ class LogDescription:
     kind: str
     duration_s: float
     topics: list[TopicRow]
+    start_ns: int | None = None  # the first message's log time
+    end_ns: int | None = None
+    size_bytes: int = 0  # the file, or every file of a bag folder
+    damage: str = ""  # what could not be read (a cut bag), '' when whole
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -100,7 +104,14 @@ def describe(path: Path | str) -> LogDescription:
         starts = [i.start_ns for i in src.topics.values() if i.start_ns is not None]
         ends = [i.end_ns for i in src.topics.values() if i.end_ns is not None]
         duration_s = (max(ends) - min(starts)) / 1e9 if starts else 0.0
-        return LogDescription(str(path), src.kind, duration_s, rows)
+        return LogDescription(str(path), src.kind, duration_s, rows, min(starts) if starts else None,
+                              max(ends) if ends else None, _size_bytes(path), src.damage)
+
+
+def _size_bytes(path: Path) -> int:
+    if path.is_dir():
+        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+    return path.stat().st_size
 
 
 def _row(src: ForeignSource, info) -> TopicRow:
@@ -119,24 +130,38 @@ def _row(src: ForeignSource, info) -> TopicRow:
         candidate = _candidate(src, info, msg, bytes(raw), path)
         if candidate is not None:
             row.candidates.append(candidate)
+    row.candidates.sort(key=_rank)
     return row
+
+
+PREFERRED_LEAVES = ("pressure", "force", "data", "values", "value", "taxels", "z", "fz")
+
+
+def _rank(c: Candidate) -> tuple:
+    """Most likely the tactile reading first: a leaf named like one, a known grid, then more values."""
+    leaf = c.field.rsplit(".", 1)[-1].split("[")[0].lower()
+    named = PREFERRED_LEAVES.index(leaf) if leaf in PREFERRED_LEAVES else len(PREFERRED_LEAVES)
+    counter = leaf in ("id", "ids", "index", "seq", "count")
+    return (counter, named, not c.shape_known, -c.values)
 
 
 def _candidate(src: ForeignSource, info, msg, raw: bytes, path: str) -> Candidate | None:
     try:
-        plan = make_plan(info.topic, info.msgtype, msg, raw, field=path, shape=None, fields_of=src.fields)
+        plan = make_plan(info.topic, info.msgtype, msg, raw, field=path, shape=None, fields_of=src.fields,
+                         ros1=src.is_ros1)
         return Candidate(info.topic, path, plan.count, f"{plan.shape[0]}x{plan.shape[1]}", True)
     except EtouchError:
         pass
     try:
-        plan = make_plan(info.topic, info.msgtype, msg, raw, field=path, shape=None, fields_of=src.fields, grid=False)
+        plan = make_plan(info.topic, info.msgtype, msg, raw, field=path, shape=None, fields_of=src.fields, grid=False,
+                         ros1=src.is_ros1)
     except EtouchError:
         return None  # empty, or not numbers
     return Candidate(info.topic, path, plan.count, fitting_shapes(plan.count, limit=1)[0], False)
 
 
 def import_commands(desc: LogDescription, *, out_dir: str = "OUT_DIR") -> list[str]:
-    """One `etouch-tools import` command per importable array."""
+    """One `etouch-tools import` command per importable array, the most likely first."""
     commands = []
     for row in desc.topics:
         for c in row.candidates:
