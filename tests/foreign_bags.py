@@ -119,7 +119,8 @@ def taxel_typestore(*, ros1: bool):
 
 def write_taxel_struct_bag(path: Path, *, ros1: bool = False, storage: str = "mcap", n: int = 200, taxels: int = 64,
                            rate_hz: float = 100.0, forces: np.ndarray | None = None, topic: str = "/xServTopic",
-                           chunk_threshold: int | None = None, frame_ids: list[str] | None = None) -> np.ndarray:
+                           chunk_threshold: int | None = None, frame_ids: list[str] | None = None,
+                           compression: str | None = None) -> np.ndarray:
     """A bag of `xSensorArray` messages: `points[k]` holds taxel k's force and a Point (x=k, y=-k, z=force/100).
 
     ROS 1 (`.bag`) or ROS 2 (a bag folder, mcap or sqlite3). Returns the forces (n, taxels)."""
@@ -145,7 +146,9 @@ def write_taxel_struct_bag(path: Path, *, ros1: bool = False, storage: str = "mc
 
         writer = Writer1(path)
         if chunk_threshold:
-            writer.set_chunk_size_threshold(chunk_threshold)
+            writer.chunk_threshold = chunk_threshold
+        if compression:
+            writer.set_compression(Writer1.CompressionFormat[compression.upper()])
         with writer as w:
             conn = w.add_connection(topic, TAXEL_ARRAY, typestore=ts)
             for i in range(len(forces)):

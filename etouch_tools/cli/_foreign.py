@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from etouch_tools.cli._app import EXIT_OK, console, fail
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_OK, console, fail, warn
 
 SHOWN_COMMANDS = 4
 
@@ -43,11 +43,13 @@ def import_log(source: Path, out_dir: Path, *, topic: str | None, field: str | N
     )
     for path in report.sessions:
         console.print(f"  {path}", highlight=False, soft_wrap=True)
-    raise typer.Exit(EXIT_OK)
+    if report.damage:
+        warn(f"{source}: damaged or cut ({report.damage}); the sessions hold every complete message before it")
+    raise typer.Exit(EXIT_DATA_LOST if report.damage else EXIT_OK)
 
 
 def describe_log(path: Path, *, as_json: bool):
-    """Print what a foreign log holds (unless as_json); (description or None, readable)."""
+    """Print what a foreign log holds (unless as_json); (description or None, exit code: 0, 1 or 3 when damaged)."""
     from rich.markup import escape
     from rich.table import Column, Table
 
@@ -58,10 +60,13 @@ def describe_log(path: Path, *, as_json: bool):
     try:
         desc = describe(path)
     except EtouchError as exc:
-        err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
-        return None, False
+        err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
+        return None, EXIT_BAD_INPUT
+    code = EXIT_DATA_LOST if desc.damage else EXIT_OK
+    if desc.damage:
+        warn(f"{path}: damaged or cut ({desc.damage}); the numbers below count what could be read")
     if as_json:
-        return desc, True
+        return desc, code
     total = sum(row.count for row in desc.topics)
     console.rule(f"[bold]{escape(str(path))}")
     n = len(desc.topics)
@@ -89,7 +94,7 @@ def describe_log(path: Path, *, as_json: bool):
                           highlight=False)
     else:
         console.print("no topic with a numeric array or an image: nothing to import", highlight=False)
-    return desc, True
+    return desc, code
 
 
 def _extent(desc) -> str:

@@ -31,9 +31,9 @@ def info(
     results, code = [], 0
     for path in files:
         if is_foreign_log(path):  # a bag or another tool's MCAP: its topics and how to import them
-            described, ok = describe_log(path, as_json=as_json)
+            described, log_code = describe_log(path, as_json=as_json)
             results += [described] if described is not None else []
-            code = code if ok else EXIT_BAD_INPUT
+            code = EXIT_BAD_INPUT if EXIT_BAD_INPUT in (code, log_code) else max(code, log_code)  # 1 over 3 over 0
             continue
         try:
             summary = summarize(path)

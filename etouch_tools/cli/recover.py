@@ -27,6 +27,9 @@ def recover(
     """
     from etouch_tools.recover import recover as run_recover
 
+    if _is_ros1_bag(file):
+        _recover_ros1(file, output, overwrite=overwrite, as_json=as_json)
+        return
     report = run_recover(file, output, overwrite=overwrite)
     if as_json:
         print(json.dumps({
@@ -45,6 +48,37 @@ def recover(
         for problem in report.problems:
             warn(problem)
         if not report.data_lost:
+            console.print("the input was whole: nothing lost", highlight=False)
+    if report.data_lost:
+        raise typer.Exit(EXIT_DATA_LOST)
+
+
+def _is_ros1_bag(path: Path) -> bool:
+    from etouch_tools.ingest.bag1 import MAGIC
+
+    try:
+        with path.open("rb") as f:
+            head = f.read(len(MAGIC))
+    except OSError:
+        return False  # the MCAP path says what is wrong with it
+    return bool(head) and (head == MAGIC or (len(head) < len(MAGIC) and MAGIC.startswith(head)))
+
+
+def _recover_ros1(file: Path, output: str, *, overwrite: bool, as_json: bool) -> None:
+    """A ROS 1 bag: every complete message into a fresh, indexed ROS 1 bag (`rosbag reindex`)."""
+    from etouch_tools.ingest.bag1 import recover_bag1
+
+    report = recover_bag1(file, output, overwrite=overwrite)
+    if as_json:
+        print(json.dumps({"source": str(report.source), "output": str(report.output), "messages": report.messages,
+                          "data_lost": report.data_lost, "problems": report.problems}, indent=2))
+    else:
+        kept = ", ".join(f"{t} {n}" for t, n in report.messages.items()) or "none"
+        console.print(f"wrote {report.output}: an indexed ROS 1 bag, {report.messages_kept} messages ({kept})",
+                      highlight=False, soft_wrap=True)
+        if report.problems:
+            warn(f"{file}: {'; '.join(report.problems)}")
+        else:
             console.print("the input was whole: nothing lost", highlight=False)
     if report.data_lost:
         raise typer.Exit(EXIT_DATA_LOST)

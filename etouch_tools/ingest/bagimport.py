@@ -52,6 +52,7 @@ class BagImportReport:
     time_base: str = ""
     shape: tuple[int, int] = (0, 0)
     notes: list[str] = field(default_factory=list)
+    damage: str = ""  # what of the source could not be read (a cut ROS 1 bag); '' when whole
 
 
 def import_bag(source: Path | str, out_dir: Path | str, options: BagImportOptions) -> BagImportReport:
@@ -80,6 +81,7 @@ def import_bag(source: Path | str, out_dir: Path | str, options: BagImportOption
             report = sink.finish()
         finally:
             sink.discard()
+        report.damage = src.damage
     return report
 
 

@@ -113,9 +113,24 @@ class ForeignSource:
         from rosbags.rosbag2 import Reader as Reader2
 
         self._reader = (Reader1 if self.is_ros1 else Reader2)(self.path)
-        self._reader.open()
+        try:
+            self._reader.open()
+        except Exception:  # noqa: BLE001 - rosbags needs the index; without it, walk the records like `rosbag reindex`
+            if not self.is_ros1:
+                raise
+            self._salvage()
         for conn in self._reader.connections:
             self._add(conn.topic, conn.msgtype, conn.msgcount, conn, _definition(conn.msgdef))
+
+    def _salvage(self) -> None:
+        from etouch_tools.ingest.bag1 import SalvageReader
+
+        with contextlib.suppress(Exception):
+            self._reader.close()
+        self._reader = SalvageReader(self.path).open()
+        reason = self._reader.damage or "its index does not read"
+        self.damage = (f"{reason}; {self._reader.message_count} complete message(s) read in file order"
+                       + (f", {self._reader.messages_cut} cut" if self._reader.messages_cut else ""))
 
     def _open_mcap(self) -> None:
         from mcap.reader import make_reader
