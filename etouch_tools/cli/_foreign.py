@@ -6,7 +6,9 @@ from pathlib import Path
 
 import typer
 
-from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_OK, console, fail, warn
+from rich.markup import escape
+
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_OK, console, err_console, fail, warn
 
 SHOWN_COMMANDS = 4
 
@@ -18,9 +20,55 @@ def is_log(path: Path) -> bool:
     return not (path.is_dir() and (path / "manifest.csv").is_file()) and is_foreign_path(path)
 
 
+def find_logs(source: Path) -> list[Path]:
+    """The logs a source names: itself, or the bags in a folder (bag folders whole, sessions skipped)."""
+    from etouch_tools.ingest.inspect import is_foreign_log
+
+    if is_log(source):
+        return [source]
+    if not source.is_dir() or (source / "manifest.csv").is_file():
+        return []
+    found: list[Path] = []
+    for path in sorted(source.iterdir()):
+        if path.is_dir():
+            found += [path] if (path / "metadata.yaml").is_file() else find_logs(path)
+        elif path.suffix.lower() in (".bag", ".db3") or (path.suffix.lower() == ".mcap" and is_foreign_log(path)):
+            found.append(path)
+    return found
+
+
+def import_logs(sources: list[Path], out_dir: Path, **options) -> int:
+    """Import every log the sources name (one session per log, or per --split-s); the exit code."""
+    from etouch_tools.errors import EtouchError
+    from etouch_tools.ingest.bagimport import output_stem
+
+    logs = [log for source in sources for log in (find_logs(source) or [source])]
+    by_stem: dict[str, Path] = {}
+    for log in logs:
+        other = by_stem.setdefault(output_stem(log), log)
+        if other != log:
+            fail(f"{other} and {log} would both be written as {output_stem(log)}.mcap in {out_dir}; "
+                 "import them with separate calls and -o folders")
+    code = EXIT_OK
+    for log in logs:
+        try:
+            log_code = import_log(log, out_dir, **options)
+        except EtouchError as exc:
+            if len(logs) == 1:
+                raise
+            err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
+            log_code = EXIT_BAD_INPUT
+        code = EXIT_BAD_INPUT if EXIT_BAD_INPUT in (code, log_code) else max(code, log_code)
+    if len(logs) > 1:
+        console.print(f"{len(logs)} logs: {'all imported' if code == EXIT_OK else 'see the lines above'}", highlight=False)
+    return code
+
+
 def import_log(source: Path, out_dir: Path, *, topic: str | None, field: str | None, shape: str | None,
                temperature_topic: str | None, proximity_topic: str | None, time_base: str | None,
-               split_s: float | None, pressure_unit: str | None, pressure_full_scale: float | None) -> None:
+               split_s: float | None, pressure_unit: str | None, pressure_full_scale: float | None) -> int:
+    """One log; the exit code (0, or 3 when it was cut or damaged). Errors raise EtouchError."""
+    from etouch_tools.errors import InvalidDataError
     from etouch_tools.ingest import parse_grid
     from etouch_tools.ingest.bagimport import BagImportOptions, import_bag
     from etouch_tools.ingest.inspect import describe, import_commands
@@ -28,7 +76,7 @@ def import_log(source: Path, out_dir: Path, *, topic: str | None, field: str | N
     if topic is None:
         commands = import_commands(describe(source), out_dir=str(out_dir))
         hint = f"; for example: {commands[0]}" if commands else "; this log has no importable topic"
-        fail(f"{source}: a log needs --topic{hint}")
+        raise InvalidDataError(f"{source}: a log needs --topic{hint}")
     options = BagImportOptions(
         topic=topic, field=field, shape=parse_grid(shape) if shape else None, temperature_topic=temperature_topic,
         proximity_topic=proximity_topic, time_base=time_base, split_s=split_s, pressure_unit=pressure_unit,
@@ -45,15 +93,13 @@ def import_log(source: Path, out_dir: Path, *, topic: str | None, field: str | N
         console.print(f"  {path}", highlight=False, soft_wrap=True)
     if report.damage:
         warn(f"{source}: damaged or cut ({report.damage}); the sessions hold every complete message before it")
-    raise typer.Exit(EXIT_DATA_LOST if report.damage else EXIT_OK)
+    return EXIT_DATA_LOST if report.damage else EXIT_OK
 
 
 def describe_log(path: Path, *, as_json: bool):
     """Print what a foreign log holds (unless as_json); (description or None, exit code: 0, 1 or 3 when damaged)."""
-    from rich.markup import escape
     from rich.table import Column, Table
 
-    from etouch_tools.cli._app import err_console
     from etouch_tools.errors import EtouchError
     from etouch_tools.ingest.inspect import describe, import_commands
 

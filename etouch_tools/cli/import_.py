@@ -14,12 +14,13 @@ from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_OK, app, console, err_con
 @app.command("import")
 @guarded
 def import_(
-    dataset_dir: Annotated[
-        Path,
+    sources: Annotated[
+        list[Path],
         typer.Argument(
-            metavar="SOURCE",
-            help="Dataset directory holding manifest.csv and the captures it names, or a foreign log: "
-            "a ROS 1 .bag, a ROS 2 bag (folder, .db3, .mcap) or an MCAP with ROS message definitions.",
+            metavar="SOURCE...",
+            help="Dataset directory holding manifest.csv and the captures it names, or foreign logs: "
+            "ROS 1 .bag files, ROS 2 bags (folder, .db3, .mcap), MCAP files with ROS message definitions, "
+            "or folders of them (one session per log).",
             show_default=False,
         ),
     ],
@@ -66,14 +67,15 @@ def import_(
     """
     from rich.progress import Progress
 
-    from etouch_tools.cli._foreign import import_log, is_log
+    from etouch_tools.cli._foreign import find_logs, import_logs
     from etouch_tools.ingest import ImportOptions, import_dataset, parse_grid
 
-    if is_log(dataset_dir):
-        import_log(dataset_dir, out_dir, topic=topic, field=field, shape=shape, temperature_topic=temperature_topic,
-                   proximity_topic=proximity_topic, time_base=time_base, split_s=split_s,
-                   pressure_unit=pressure_unit, pressure_full_scale=pressure_full_scale)
-        return
+    if len(sources) > 1 or find_logs(sources[0]):
+        raise typer.Exit(import_logs(
+            sources, out_dir, topic=topic, field=field, shape=shape, temperature_topic=temperature_topic,
+            proximity_topic=proximity_topic, time_base=time_base, split_s=split_s,
+            pressure_unit=pressure_unit, pressure_full_scale=pressure_full_scale))
+    dataset_dir = sources[0]
 
     options = ImportOptions(
         rate_hz=rate_hz,

@@ -76,6 +76,7 @@ def view(
     streams: list[Any] = []  # served recordings stay open while the server runs
     for path in files:
         try:
+            _refuse_foreign_log(path)
             if path in targets:
                 report = _with_progress(path, lambda cb, p=path: export_rrd(p, targets[p], frames_per_block=frames_per_block, on_frames=cb))
             else:
@@ -93,6 +94,16 @@ def view(
     if serve_web and sink.url:
         _serve_forever(sink.url, web_port)
     raise typer.Exit(code)
+
+
+def _refuse_foreign_log(path: Path) -> None:
+    """A ROS log is not a session: viewing it would show nothing (say to import it)."""
+    from etouch_tools.errors import InvalidDataError
+    from etouch_tools.ingest.inspect import not_a_session
+
+    refusal = not_a_session(path)
+    if refusal:
+        raise InvalidDataError(refusal)
 
 
 def _screenshot(files: list[Path], out: Path, *, at_s: float | None, frames_per_block: int) -> int:

@@ -73,7 +73,7 @@ def import_bag(source: Path | str, out_dir: Path | str, options: BagImportOption
         aux = {name: _channel_series(src, spec, time_base) for name, spec in
                (("temperature", options.temperature_topic), ("proximity", options.proximity_topic)) if spec}
         out_dir.mkdir(parents=True, exist_ok=True)
-        sink = _Sessions(out_dir, _stem(source), source=source, options=options, plan=stream.plan,
+        sink = _Sessions(out_dir, output_stem(source), source=source, options=options, plan=stream.plan,
                          time_base=time_base, aux=aux, msgtype=info.msgtype)
         try:
             for block in stream.blocks(time_base):
@@ -323,7 +323,9 @@ class _Sessions:
             tmp.unlink(missing_ok=True)
 
 
-def _stem(source: Path) -> str:
+def output_stem(source: Path | str) -> str:
+    """NAME of the session NAME.mcap a log is imported as (a bag folder's name, a file's stem)."""
+    source = Path(source)
     return source.name if source.is_dir() else source.stem
 
 

@@ -72,6 +72,16 @@ def is_foreign_log(path: Path | str) -> bool:
     return bool(topics) and wk.TOPIC_FRAME not in topics and bool(encodings & set(ROS_SCHEMA_ENCODINGS))
 
 
+def not_a_session(path: Path | str) -> str:
+    """'' for a session file; for a ROS log given where a session belongs, the line saying to import it."""
+    from etouch_tools.session.reader import import_hint
+
+    path = Path(path)
+    if path.suffix.lower() == ".mcap" and path.is_file() and is_foreign_log(path):
+        return f"{path}: {import_hint(path, 'a ROS log (MCAP)')}"
+    return ""
+
+
 def _first_channels(path: Path, *, records: int = 2000) -> tuple[set[str], set[str]]:
     """Topics and schema encodings among an unindexed MCAP's first records (channels come early)."""
     from mcap.records import Channel, Schema

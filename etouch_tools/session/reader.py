@@ -10,6 +10,7 @@ chunks skipped and counted, and `truncated` says data may be missing.
 from __future__ import annotations
 
 import json
+import shlex
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -185,6 +186,9 @@ class SessionReader:
     def layout(self) -> SkinLayout:
         for msg in self.iter_raw([wk.TOPIC_LAYOUT]):
             return self._decoded(codec.decode_layout, msg)
+        profile = getattr(self._mcap.header, "profile", "") or ""
+        if profile in ("ros1", "ros2"):  # a robot log written by ROS tools: say how to import it
+            raise SchemaMismatchError(f"{self.path}: {import_hint(self.path, f'a ROS {profile[-1]} MCAP')}")
         raise SchemaMismatchError(f"{self.path}: no skin layout ({wk.TOPIC_LAYOUT}); not an etouch session file")
 
     def labels(self, topic: str = wk.TOPIC_LABEL_TRUTH) -> list[TouchLabel]:
@@ -333,10 +337,19 @@ def _check_path(path: Path) -> None:
     if not path.exists():
         raise CorruptRecordingError(f"{path}: no such file")
     if path.is_dir():
-        raise CorruptRecordingError(f"{path}: is a directory, not a session file")
+        bag = "a ROS 2 bag folder" if (path / "metadata.yaml").is_file() else ""
+        raise CorruptRecordingError(f"{path}: {import_hint(path, bag)}" if bag else f"{path}: is a directory, not a session file")
     with open(path, "rb") as f:
         head = f.read(len(MAGIC))
     if not head:
         raise CorruptRecordingError(f"{path}: empty file")
     if head != MAGIC:
-        raise CorruptRecordingError(f"{path}: not an MCAP file (starts with {head[:8]!r})")
+        bag = "a ROS 1 bag" if head.startswith(b"#ROSBAG") else "a ROS 2 bag (.db3)" if head.startswith(b"SQLite f") else ""
+        raise CorruptRecordingError(f"{path}: {import_hint(path, bag)}" if bag else f"{path}: not an MCAP file (starts with {head[:8]!r})")
+
+
+def import_hint(path: Path, what: str) -> str:
+    """A foreign log given where a session belongs: how to make one (ingest reads bags, not this layer)."""
+    quoted = shlex.quote(str(path))
+    return (f"{what}, not an etouch session; import it first: etouch-tools import {quoted} -o DIR --topic TOPIC "
+            f"(etouch-tools info {quoted} lists its topics and the exact command)")
