@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from etouch_tools.cli._app import EXIT_OK, console, error, fail, printable, warn
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_OK, console, error, fail, printable, warn
 
 SHOWN_COMMANDS = 4
 
@@ -18,10 +18,56 @@ def is_log(path: Path) -> bool:
     return not (path.is_dir() and (path / "manifest.csv").is_file()) and is_foreign_path(path)
 
 
+def find_logs(source: Path) -> list[Path]:
+    """The logs a source names: itself, or the bags in a folder (bag folders whole, sessions skipped)."""
+    from etouch_tools.ingest.inspect import is_foreign_log
+
+    if is_log(source):
+        return [source]
+    if not source.is_dir() or (source / "manifest.csv").is_file():
+        return []
+    found: list[Path] = []
+    for path in sorted(source.iterdir()):
+        if path.is_dir():
+            found += [path] if (path / "metadata.yaml").is_file() else find_logs(path)
+        elif path.suffix.lower() in (".bag", ".db3") or (path.suffix.lower() == ".mcap" and is_foreign_log(path)):
+            found.append(path)
+    return found
+
+
+def import_logs(sources: list[Path], out_dir: Path, **options) -> int:
+    """Import every log the sources name (one session per log, or per --split-s); the exit code."""
+    from etouch_tools.errors import EtouchError
+    from etouch_tools.ingest.bagimport import output_stem
+
+    logs = [log for source in sources for log in (find_logs(source) or [source])]
+    by_stem: dict[str, Path] = {}
+    for log in logs:
+        other = by_stem.setdefault(output_stem(log), log)
+        if other != log:
+            fail(f"{other} and {log} would both be written as {output_stem(log)}.mcap in {out_dir}; "
+                 "import them with separate calls and -o folders")
+    code = EXIT_OK
+    for log in logs:
+        try:
+            log_code = import_log(log, out_dir, **options)
+        except EtouchError as exc:
+            if len(logs) == 1:
+                raise
+            error(f"{exc}")
+            log_code = EXIT_BAD_INPUT
+        code = EXIT_BAD_INPUT if EXIT_BAD_INPUT in (code, log_code) else max(code, log_code)
+    if len(logs) > 1:
+        console.print(f"{len(logs)} logs: {'all imported' if code == EXIT_OK else 'see the lines above'}", highlight=False)
+    return code
+
+
 def import_log(source: Path, out_dir: Path, *, topic: str | None, field: str | None, shape: str | None,
                temperature_topic: str | None, proximity_topic: str | None, time_base: str | None,
                split_s: float | None, pressure_unit: str | None, pressure_full_scale: float | None,
-               tare_s: float | None = None, invert: bool = False) -> None:
+               tare_s: float | None = None, invert: bool = False) -> int:
+    """One log; the exit code (0, or 3 when it was cut or damaged). Errors raise EtouchError."""
+    from etouch_tools.errors import InvalidDataError
     from etouch_tools.ingest import parse_grid
     from etouch_tools.ingest.bagimport import BagImportOptions, import_bag
     from etouch_tools.ingest.inspect import describe, import_commands
@@ -29,7 +75,7 @@ def import_log(source: Path, out_dir: Path, *, topic: str | None, field: str | N
     if topic is None:
         commands = import_commands(describe(source), out_dir=str(out_dir))
         hint = f"; for example: {commands[0]}" if commands else "; this log has no importable topic"
-        fail(f"{source}: a log needs --topic{hint}")
+        raise InvalidDataError(f"{source}: a log needs --topic{hint}")
     options = BagImportOptions(
         topic=topic, field=field, shape=parse_grid(shape) if shape else None, temperature_topic=temperature_topic,
         proximity_topic=proximity_topic, time_base=time_base, split_s=split_s, pressure_unit=pressure_unit,
@@ -46,12 +92,14 @@ def import_log(source: Path, out_dir: Path, *, topic: str | None, field: str | N
         console.print(f"  {printable(path)}", highlight=False, soft_wrap=True)
     for note in report.notes:  # values that do not look like pressure, a tare: they change every result
         warn(f"{source}: {note}")
-    raise typer.Exit(EXIT_OK)
+    if report.damage:
+        warn(f"{source}: damaged or cut ({report.damage}); the sessions hold every complete message before it")
+    return EXIT_DATA_LOST if report.damage else EXIT_OK
 
 
 def describe_log(path: Path, *, as_json: bool):
-    """Print what a foreign log holds (unless as_json); (description or None, readable)."""
-    from rich.table import Table
+    """Print what a foreign log holds (unless as_json); (description or None, exit code: 0, 1 or 3 when damaged)."""
+    from rich.table import Column, Table
 
     from etouch_tools.errors import EtouchError
     from etouch_tools.ingest.inspect import describe, import_commands
@@ -60,22 +108,25 @@ def describe_log(path: Path, *, as_json: bool):
         desc = describe(path)
     except EtouchError as exc:
         error(f"{exc}")
-        return None, False
+        return None, EXIT_BAD_INPUT
+    code = EXIT_DATA_LOST if desc.damage else EXIT_OK
+    if desc.damage:
+        warn(f"{path}: damaged or cut ({desc.damage}); the numbers below count what could be read")
     if as_json:
-        return desc, True
+        return desc, code
     total = sum(row.count for row in desc.topics)
     console.rule(f"[bold]{printable(path, newlines=False)}")
     n = len(desc.topics)
-    console.print(f"{desc.kind}, not an etouch session: {n} topic{'s' * (n != 1)}, {total} messages, "
-                  f"{desc.duration_s:.2f} s", highlight=False)
-    table = Table("topic", "type", "messages", "rate Hz", "importable", box=None, pad_edge=False)
+    console.print(f"{desc.kind}, not an etouch session: {n} topic{'s' * (n != 1)}, {total} messages", highlight=False)
+    console.print(_extent(desc), highlight=False)
+    table = Table("topic", Column("type", overflow="fold"), "messages", "rate Hz", Column("importable", overflow="fold"),
+                  box=None, pad_edge=False)
     for row in desc.topics:
         if row.problem:
             what = f"[dim]no: {printable(row.problem, newlines=False)}[/]"
         elif row.candidates:
-            shown = [printable(f"{c.field} ({c.values} values{', ' + c.shape if c.shape_known else ''})", newlines=False)
-                     for c in row.candidates]
-            what = ", ".join(shown[:3]) + (f", and {len(shown) - 3} more arrays" if len(shown) > 3 else "")
+            shown = [f"{c.field} ({c.values} values{', ' + c.shape if c.shape_known else ''})" for c in row.candidates]
+            what = printable(", ".join(shown[:3]) + (f", and {len(shown) - 3} more" if len(shown) > 3 else ""), newlines=False)
         else:
             what = "[dim]no numeric array[/]" if row.count else "[dim]no messages[/]"
         table.add_row(printable(row.topic, newlines=False), printable(row.msgtype, newlines=False), str(row.count),
@@ -83,7 +134,7 @@ def describe_log(path: Path, *, as_json: bool):
     console.print(table)
     commands = import_commands(desc)
     if commands:
-        console.print("import a tactile topic with:", highlight=False)
+        console.print("import the most likely tactile array with:", highlight=False)
         for command in commands[:SHOWN_COMMANDS]:
             console.print(f"  {printable(command, newlines=False)}", highlight=False, soft_wrap=True)
         if len(commands) > SHOWN_COMMANDS:
@@ -91,4 +142,25 @@ def describe_log(path: Path, *, as_json: bool):
                           highlight=False)
     else:
         console.print("no topic with a numeric array or an image: nothing to import", highlight=False)
-    return desc, True
+    return desc, code
+
+
+def _extent(desc) -> str:
+    """Start, end, duration and size, as `ros2 bag info` shows them."""
+    from datetime import datetime, timezone
+
+    def stamp(ns: int) -> str:
+        when = datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+        return f"{when} UTC ({ns // 1_000_000_000}.{ns % 1_000_000_000:09d})"
+
+    size = f"size {_size_text(desc.size_bytes)}"
+    if desc.start_ns is None:
+        return f"no messages · {size}"
+    return f"duration {desc.duration_s:.3f} s · {size}\nstart {stamp(desc.start_ns)}\nend   {stamp(desc.end_ns)}"
+
+
+def _size_text(size: int) -> str:
+    for unit, scale in (("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
+        if size >= scale:
+            return f"{size / scale:.1f} {unit}"
+    return f"{size} B"

@@ -60,6 +60,7 @@ class BagImportReport:
     time_base: str = ""
     shape: tuple[int, int] = (0, 0)
     notes: list[str] = field(default_factory=list)
+    damage: str = ""  # what of the source could not be read (a cut ROS 1 bag); '' when whole
 
 
 def import_bag(source: Path | str, out_dir: Path | str, options: BagImportOptions) -> BagImportReport:
@@ -82,7 +83,7 @@ def import_bag(source: Path | str, out_dir: Path | str, options: BagImportOption
         aux = {name: _channel_series(src, spec, time_base) for name, spec in
                (("temperature", options.temperature_topic), ("proximity", options.proximity_topic)) if spec}
         out_dir.mkdir(parents=True, exist_ok=True)
-        sink = _Sessions(out_dir, _stem(source), source=source, options=options, plan=stream.plan,
+        sink = _Sessions(out_dir, output_stem(source), source=source, options=options, plan=stream.plan,
                          time_base=time_base, aux=aux, msgtype=info.msgtype)
         shaper = PressureShaper(options.shaping(), factor=sink.unit_factor)
         try:
@@ -96,6 +97,7 @@ def import_bag(source: Path | str, out_dir: Path | str, options: BagImportOption
             report.notes += [n for n in [uncalibrated_note(sink.unit, sink.full_scale)] if n]
         finally:
             sink.discard()
+        report.damage = src.damage
     return report
 
 
@@ -123,7 +125,7 @@ class _Stream:
         self.first = first
         try:
             self.plan: FieldPlan = make_plan(topic, self.msgtype, first, first_raw, field=field_path,
-                                             shape=shape, fields_of=src.fields, grid=grid)
+                                             shape=shape, fields_of=src.fields, grid=grid, ros1=src.is_ros1)
         except InvalidDataError as exc:
             raise InvalidDataError(f"{src.path}: {exc}") from None
 
@@ -353,7 +355,9 @@ class _Sessions:
             tmp.unlink(missing_ok=True)
 
 
-def _stem(source: Path) -> str:
+def output_stem(source: Path | str) -> str:
+    """NAME of the session NAME.mcap a log is imported as (a bag folder's name, a file's stem)."""
+    source = Path(source)
     return source.name if source.is_dir() else source.stem
 
 
