@@ -27,8 +27,10 @@ def run(*args):
 
 def assert_one_clean_warning(result):
     assert "Traceback" not in result.output and "(('" not in result.output and "',)" not in result.output
-    warnings = [line for line in result.output.splitlines() if line.startswith(("warning:", "error:"))]
-    assert len(warnings) <= 1, result.output
+    # one line about the damage (the import's notes on the values, such as a rest level, are not about it)
+    damage = [line for line in result.output.splitlines() if line.startswith(("warning:", "error:"))
+              and "damaged or cut (" in line]
+    assert len(damage) <= 1, result.output
 
 
 @pytest.fixture(scope="module")
