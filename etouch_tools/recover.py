@@ -18,7 +18,8 @@ from mcap.records import Message
 
 from etouch_tools import __version__
 from etouch_tools.errors import CorruptRecordingError, InvalidDataError
-from etouch_tools.outpath import check_writable_file, output_file
+from etouch_tools.outpath import output_file
+from etouch_tools.session.atomic import atomic_path, check_new_output
 from etouch_tools.session.mcap_io import MAGIC, McapDamage, McapFile, Msg
 from etouch_tools.session.mcap_out import IndexedWriter
 
@@ -62,16 +63,12 @@ def recover(source: Path | str, output: Path | str, *, overwrite: bool = False) 
         raise CorruptRecordingError(f"{source}: empty file")
     if head != MAGIC:
         raise CorruptRecordingError(f"{source}: not an MCAP file")
-    partial = output.with_name(f".{output.name}.{os.getpid()}.partial")
-    try:
+    with atomic_path(output, overwrite=overwrite) as partial:
         with McapFile(source, resync=True) as mf, open(partial, "wb") as out:
             kept = _collect(mf, report)
             if not kept and not mf.channels and not mf.metadata and not mf.attachments and report.data_lost:
                 raise CorruptRecordingError(f"{source}: nothing recoverable ({'; '.join(report.problems) or 'no records'})")
             _write(mf, kept, out, report)
-        os.replace(partial, output)
-    finally:
-        partial.unlink(missing_ok=True)
     return report
 
 
@@ -87,9 +84,7 @@ def _check_paths(source: Path, output: Path, *, overwrite: bool) -> None:
     if output.exists():
         if output.resolve() == source.resolve() or os.path.samefile(output, source):
             raise InvalidDataError(f"{output}: is the input; recover never writes over its input")
-        if not overwrite:
-            raise InvalidDataError(f"{output}: exists; pass --overwrite to replace it")
-    check_writable_file(output)
+    check_new_output(output, overwrite=overwrite)
 
 
 def _collect(mf: McapFile, report: RecoverReport) -> list[Msg]:

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from etouch_tools import wellknown as wk
 from etouch_tools.cli import app
-from etouch_tools.ingest.manifest import read_manifest
+from etouch_tools.dataset_dir import read_manifest
 from etouch_tools.session.reader import SessionReader
 
 runner = CliRunner()

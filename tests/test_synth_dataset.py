@@ -17,7 +17,12 @@ from etouch_tools import wellknown as wk
 from etouch_tools.cli import app
 from etouch_tools.session.reader import SessionReader
 from etouch_tools.synth import SkinSimulator
-from etouch_tools.synth.dataset import plan_dataset, read_manifest, subjects_for, write_dataset
+from etouch_tools.dataset_dir import read_manifest as _read_manifest
+from etouch_tools.synth.dataset import plan_dataset, subjects_for, write_dataset
+
+
+def read_manifest(path):
+    return _read_manifest(path)[1]
 
 runner = CliRunner()
 

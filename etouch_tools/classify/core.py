@@ -18,7 +18,8 @@ from etouch_tools.classify.provenance import write_provenance
 from etouch_tools.classify.rewrite import DerivedMessage, Rewriter
 from etouch_tools.classify.stream import ClassifierStream, ProgressFn
 from etouch_tools.errors import EtouchError, InvalidDataError
-from etouch_tools.outpath import check_writable_file, output_file
+from etouch_tools.outpath import output_file
+from etouch_tools.session.atomic import atomic_path, check_new_output
 from etouch_tools.session.reader import SessionReader
 
 
@@ -39,6 +40,7 @@ class ClassifyOptions:
     # --fsync: the output is derived (the input is never touched) and a cut one reads as damaged;
     # the fsync waits for ~130 MB per 30-min session to reach the disk, most of classify's I/O wait
     fsync: bool = False
+    overwrite: bool = False  # replace an existing output (`--overwrite`); else it is refused, left as it is
 
 
 @dataclass(frozen=True)
@@ -92,7 +94,7 @@ def classify_file(src: Path | str, dst: Path | str, model, options: ClassifyOpti
     src, options = Path(src), options or ClassifyOptions()
     dst = output_file(dst, default_output(src).name)  # a directory: the default name inside it
     started = time.perf_counter()
-    _check_paths(src, dst)
+    _check_paths(src, dst, overwrite=options.overwrite)
     p = plan(model, options)
     report = FileReport(input=str(src), output=str(dst), notes=list(p.notes))
     with SessionReader(src) as reader:
@@ -102,14 +104,10 @@ def classify_file(src: Path | str, dst: Path | str, model, options: ClassifyOpti
         report.notes.extend(prep.notes)
         report.notes.extend(run.behaviour.notes)  # the behaviour map, resolved once, by the stream
         labels = reader.labels()
-        tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
-        try:
+        with atomic_path(dst, overwrite=options.overwrite) as tmp:
             stats, report.one_pass = _rewrite(tmp, run, p, options, reader, src)
             if run.frames == 0:
                 raise InvalidDataError(f"{src}: holds no tactile frames ({wk.TOPIC_FRAME}); nothing to classify")
-            os.replace(tmp, dst)
-        finally:
-            tmp.unlink(missing_ok=True)
         report.truncated = reader.data_lost or stats.chunks_damaged > 0
         if report.truncated:
             report.exit_code = 3
@@ -154,14 +152,14 @@ def _rewrite(tmp: Path, stream: ClassifierStream, p: Plan, options: ClassifyOpti
     return stats, rewriter.one_pass
 
 
-def _check_paths(src: Path, dst: Path) -> None:
+def _check_paths(src: Path, dst: Path, *, overwrite: bool) -> None:
     if not src.is_file():
         from etouch_tools.errors import CorruptRecordingError
 
         raise CorruptRecordingError(f"{src}: no such file" if not src.exists() else f"{src}: not a file")
     if dst.resolve() == src.resolve() or (dst.exists() and os.path.samefile(dst, src)):
         raise InvalidDataError(f"{src}: the output would overwrite the input; pass -o OUT or --out-dir DIR")
-    check_writable_file(dst)
+    check_new_output(dst, overwrite=overwrite)
 
 
 def _finish(out, model, p: Plan, options: ClassifyOptions, stream: ClassifierStream, src: Path) -> None:

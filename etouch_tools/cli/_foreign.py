@@ -15,12 +15,15 @@ def is_log(path: Path) -> bool:
     """A bag or MCAP, not a dataset directory (those hold a manifest.csv)."""
     from etouch_tools.ingest.bags import is_foreign_path
 
-    return not (path.is_dir() and (path / "manifest.csv").is_file()) and is_foreign_path(path)
+    from etouch_tools.dataset_dir import has_manifest
+
+    return not (path.is_dir() and has_manifest(path)) and is_foreign_path(path)
 
 
 def import_log(source: Path, out_dir: Path, *, topic: str | None, field: str | None, shape: str | None,
                temperature_topic: str | None, proximity_topic: str | None, time_base: str | None,
-               split_s: float | None, pressure_unit: str | None, pressure_full_scale: float | None) -> None:
+               split_s: float | None, pressure_unit: str | None, pressure_full_scale: float | None,
+               overwrite: bool = False) -> None:
     from etouch_tools.ingest import parse_grid
     from etouch_tools.ingest.bagimport import BagImportOptions, import_bag
     from etouch_tools.ingest.inspect import describe, import_commands
@@ -34,7 +37,7 @@ def import_log(source: Path, out_dir: Path, *, topic: str | None, field: str | N
         proximity_topic=proximity_topic, time_base=time_base, split_s=split_s, pressure_unit=pressure_unit,
         pressure_full_scale=pressure_full_scale,
     )
-    report = import_bag(source, out_dir, options)
+    report = import_bag(source, out_dir, options, overwrite=overwrite)
     rows, cols = report.shape
     console.print(
         f"imported {topic} of {source}: {report.frames} frames of {rows}x{cols} taxels, "

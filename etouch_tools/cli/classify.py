@@ -32,11 +32,13 @@ def classify(
     workers: Annotated[int | None, typer.Option("--workers", min=1, help="With --engine ray: actors (one model each); default: the cluster's CPUs.")] = None,
     skip_existing: Annotated[bool, typer.Option("--skip-existing", help="Skip files whose output is up to date (same input size and mtime, model and options in its provenance).")] = False,
     decisions: Annotated[Path | None, typer.Option("--decisions", help="Also write every decision as a Parquet dataset (partitioned by date) plus sessions.parquet into this directory.")] = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace existing outputs (and --report). Without it an existing NAME.etouch.mcap is refused, left as it is; --skip-existing replaces only outdated ones.")] = False,
 ) -> None:
     """Slide the SNN over each session and write NAME.etouch.mcap: every input record unchanged, plus
     input/hidden spike rasters per window, an emotion estimate per hop, a behaviour command per
     decision, `provenance` metadata and the model card (model.json) as an attachment.
 
+    An existing output is refused (that file fails, its output left as it is) unless --overwrite.
     Exit code 0 when every file was classified, 1 when any file failed (the others still are),
     3 when a file was truncated or damaged (its complete part was classified).
     """
@@ -46,10 +48,14 @@ def classify(
     from etouch_tools.fleet import classify_many
     from etouch_tools.snn import load_model
 
+    from etouch_tools.session.atomic import check_new_output, write_text
+
+    if report is not None:
+        check_new_output(report, overwrite=overwrite)  # before any work
     loaded = load_model(model)  # a bad model is one line, before any work starts
     behaviour_map = read_map_json(behaviour) if behaviour is not None else None
     options = ClassifyOptions(window_s=window_s, hop_s=hop_s, seed=seed, behaviour=BehaviourConfig(max_grip_force_n=max_grip_force_n),
-                              behaviour_map=behaviour_map, fsync=fsync)
+                              behaviour_map=behaviour_map, fsync=fsync, overwrite=overwrite)
     for note in plan(loaded, options).notes:
         warn(note)
     with _Progress() as progress:
@@ -62,7 +68,7 @@ def classify(
         warn(f"{skipped} of {len(reports)} file(s) skipped: their outputs are up to date (--skip-existing)")
     _warn_notes(reports)
     if report is not None:
-        report.write_text(json.dumps([r.to_json() for r in reports], indent=2) + "\n")
+        write_text(report, json.dumps([r.to_json() for r in reports], indent=2) + "\n", overwrite=overwrite)
     failed = [r for r in reports if not r.ok]
     for r in reports:
         if r.ok and r.truncated:

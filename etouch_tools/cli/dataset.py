@@ -17,14 +17,16 @@ def dataset(
     *,
     out_dir: Annotated[Path, typer.Option("--out", "-o", help="Dataset directory: sessions/*.mcap, manifest.csv, label_map.json.", show_default=False)],
     min_s: Annotated[float, typer.Option("--min-s", help="Leave out segments shorter than this (seconds).")] = 0.0,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing output directory (it then holds exactly the new dataset).")] = False,
 ) -> None:
     """Cut every labelled segment into its own session file, with a manifest that `train` and `evaluate` read.
 
-    The subject comes from the segment's subject column, else the session's metadata.
+    The subject comes from the segment's subject column, else the session's metadata. An existing,
+    non-empty output directory is refused (exit 1, left as it is) unless --overwrite.
     """
     from etouch_tools.ingest.cutting import cut_dataset
 
-    report = cut_dataset(sessions, out_dir, min_s=min_s)
+    report = cut_dataset(sessions, out_dir, min_s=min_s, overwrite=overwrite)
     for path in report.unlabelled:
         warn(f"{path}: no labels; left out (label it with `etouch-tools label {path} --segments SEGMENTS.csv`)")
     if report.uncalibrated:

@@ -19,16 +19,19 @@ def export(
     parquet: Annotated[Path | None, typer.Option("--parquet", help="Write the table as Parquet (needs the [fleet] extra: pyarrow).")] = None,
     frames: Annotated[bool, typer.Option("--frames", help="Export the frames instead of the decisions: one row per frame (--parquet) or arrays (--npz); columns in docs/export.md.")] = False,
     npz: Annotated[Path | None, typer.Option("--npz", help="With --frames: write the frames as NumPy arrays (.npz) with their time and truth-label vectors.")] = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing output file.")] = False,
 ) -> None:
     """One row per decision of every file: session, robot, window start/end, class probabilities,
     estimate, behaviour command and the truth label where the file has one. Readable by pandas,
     Polars and DuckDB; the columns are listed in docs/fleet.md. With --frames: one row per frame
-    (pressure grid, temperature, electrostatic, truth label), or the same as arrays.
+    (pressure grid, temperature, electrostatic, truth label), or the same as arrays. An existing
+    output is refused (exit 1, left as it is) unless --overwrite.
     """
+    from etouch_tools.session.atomic import check_new_output
     from etouch_tools.tables import Columns, decision_table, require_pyarrow, write_csv, write_parquet
 
     if frames:
-        _export_frames(files, parquet=parquet, npz=npz, csv=csv)
+        _export_frames(files, parquet=parquet, npz=npz, csv=csv, overwrite=overwrite)
         return
     if npz is not None:
         fail("--npz writes frames: add --frames (decisions go to --csv or --parquet)")
@@ -36,12 +39,15 @@ def export(
         fail("give exactly one of --csv OUT.csv or --parquet OUT.parquet")
     if parquet is not None:
         require_pyarrow()  # before reading anything: a missing extra is one line
+    check_new_output(csv if csv is not None else parquet, overwrite=overwrite)  # before reading the inputs
     table = Columns.concat([decision_table(f) for f in files])
-    out = write_csv(table, csv) if csv is not None else write_parquet(table, parquet)
+    out = (write_csv(table, csv, overwrite=overwrite) if csv is not None
+           else write_parquet(table, parquet, overwrite=overwrite))
     console.print(f"{out}: {len(table)} decisions from {len(files)} file(s)", highlight=False)
 
 
-def _export_frames(files: list[Path], *, parquet: Path | None, npz: Path | None, csv: Path | None) -> None:
+def _export_frames(files: list[Path], *, parquet: Path | None, npz: Path | None, csv: Path | None,
+                   overwrite: bool) -> None:
     from etouch_tools.tables.frames import export_frames_npz, export_frames_parquet
     from etouch_tools.tables.writers import require_pyarrow
 
@@ -51,9 +57,9 @@ def _export_frames(files: list[Path], *, parquet: Path | None, npz: Path | None,
         fail("with --frames give exactly one of --parquet OUT.parquet or --npz OUT.npz")
     if parquet is not None:
         require_pyarrow()  # before reading anything: a missing extra is one line
-        report = export_frames_parquet(files, parquet)
+        report = export_frames_parquet(files, parquet, overwrite=overwrite)
     else:
-        report = export_frames_npz(files, npz)
+        report = export_frames_npz(files, npz, overwrite=overwrite)
     rows, cols, k, m = report.shape
     console.print(f"{report.out}: {report.frames} frames ({rows}x{cols} taxels, {k} temperature, {m} electrostatic) "
                   f"from {report.sessions} session(s)", highlight=False)

@@ -57,11 +57,13 @@ def import_(
     proximity_topic: Annotated[str | None, typer.Option("--proximity-topic", help="Log: proximity (electrostatic) topic, TOPIC or TOPIC:FIELD.")] = None,
     time_base: Annotated[str | None, typer.Option("--time", help="Log: frame times from the message 'header' stamp or the 'log' time (default: header when there is one).")] = None,
     split_s: Annotated[float | None, typer.Option("--split-s", help="Log: one session per this many seconds (default: one per log).")] = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace existing outputs (a dataset: the whole output directory; a log: its NAME.mcap or NAME-NNN.mcap).")] = False,
 ) -> None:
     """Write one session file per capture (frames, layout, truth label) and a manifest for train/evaluate.
 
     A foreign log (bag or MCAP) gives one unlabelled session per log (or per --split-s): see
     `etouch-tools info LOG` for its topics and the command to use, `etouch-tools label` for labels.
+    An existing output is refused (exit 1, left as it is) unless --overwrite.
     Bad captures (missing file, inconsistent shapes, non-monotonic times, NaN, a label with no map entry) get one line each and the rest are imported; the exit code is then 1. Captures whose label maps to null are excluded and counted; a capture with an empty label is imported unlabelled.
     """
     from rich.progress import Progress
@@ -72,7 +74,7 @@ def import_(
     if is_log(dataset_dir):
         import_log(dataset_dir, out_dir, topic=topic, field=field, shape=shape, temperature_topic=temperature_topic,
                    proximity_topic=proximity_topic, time_base=time_base, split_s=split_s,
-                   pressure_unit=pressure_unit, pressure_full_scale=pressure_full_scale)
+                   pressure_unit=pressure_unit, pressure_full_scale=pressure_full_scale, overwrite=overwrite)
         return
 
     options = ImportOptions(
@@ -87,7 +89,8 @@ def import_(
         def on_capture(index: int, total: int) -> None:
             progress.update(task, completed=index, total=total)
 
-        report = import_dataset(dataset_dir, out_dir, label_map=label_map, options=options, on_capture=on_capture)
+        report = import_dataset(dataset_dir, out_dir, label_map=label_map, options=options, on_capture=on_capture,
+                                overwrite=overwrite)
     for problem in report.problems:
         err_console.print(f"[bold red]error:[/] {problem}", highlight=False, soft_wrap=True)
     if report.label_map_path:

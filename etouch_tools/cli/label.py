@@ -22,6 +22,7 @@ def label(
     export: Annotated[Path | None, typer.Option("--export", help="Write the file's truth labels to this CSV (same columns).")] = None,
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Labelled copy to write (with --segments).")] = None,
     in_place: Annotated[bool, typer.Option("--in-place", help="Replace FILE (atomically: a temporary file renamed over it).")] = False,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing -o OUT or --export CSV.")] = False,
     absolute: Annotated[
         bool,
         typer.Option("--absolute", help="Times are epoch seconds (default: seconds from the session start, "
@@ -31,13 +32,14 @@ def label(
     """Write labelled segments into a recording's truth channel, or export them as CSV.
 
     Segments may not overlap and must lie within the recording; labels are free text. Exit 1 on a bad CSV (one line says which line and why), nothing written.
+    An existing -o OUT or --export CSV is refused (exit 1, left as it is) unless --overwrite.
     """
     from etouch_tools.ingest.segments import export_segments, label_file
 
     if (segments is None) == (export is None):
         fail("give exactly one of --segments CSV (write labels) or --export CSV (read them out)", code=EXIT_USAGE)
     if export is not None:
-        count = export_segments(file, export, absolute=absolute)
+        count = export_segments(file, export, absolute=absolute, overwrite=overwrite)
         console.print(f"exported {count} segment(s) of {file} -> {export}", highlight=False, soft_wrap=True)
         return
     if (out is None) == (not in_place):
@@ -45,7 +47,7 @@ def label(
     target = file if in_place else out
     if out is not None and out.resolve() == file.resolve():
         fail(f"{out}: the output is the input; use --in-place to replace it", code=EXIT_USAGE)
-    labels = label_file(file, segments, out=target, absolute=True if absolute else None)
+    labels = label_file(file, segments, out=target, absolute=True if absolute else None, overwrite=overwrite or in_place)
     names = sorted({lab.class_name for lab in labels})
     seconds = sum(lab.end_time_ns - lab.start_time_ns for lab in labels) / 1e9
     console.print(f"labelled {len(labels)} segment(s), {seconds:.1f} s ({', '.join(names)}) -> {target}",

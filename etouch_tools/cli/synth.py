@@ -62,6 +62,7 @@ def dataset(
     electrostatic_channels: ElecOpt = 24,
     rate_hz: RateOpt = 200.0,
     classes: Annotated[str | None, typer.Option("--classes", help="Your own classes, NAME=EMOTION,... e.g. tap=neutral,stroke=comfort,pat=affection: each class is played with that emotion's touch; labels and label map name your classes.", show_default=False)] = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing, non-empty OUT_DIR (it then holds exactly the new dataset).")] = False,
 ) -> None:
     """Write a labelled dataset: one session file per interaction, a manifest with a stratified 70/15/15 split."""
     import time
@@ -85,9 +86,11 @@ def dataset(
             info = write_dataset(
                 out_dir, seed=seed, per_class=per_class, subjects=subjects, duration_s=duration_s, layout=layout,
                 jobs=jobs, progress=lambda done, total: bar.update(task, completed=done), classes=class_map,
+                overwrite=overwrite,
             )
         except KeyboardInterrupt:
-            fail(f"interrupted: {out_dir} is incomplete (no manifest written)", code=EXIT_INTERRUPTED)
+            fail(f"interrupted: nothing written to {out_dir} (the dataset is renamed into place only when whole)",
+                 code=EXIT_INTERRUPTED)
     elapsed = time.perf_counter() - started
     console.print(
         f"wrote {info['sessions']} sessions ({len(info['subjects'])} subjects, seed {seed}) to {out_dir} "
@@ -108,14 +111,18 @@ def session(
     temperature_channels: TempOpt = 24,
     electrostatic_channels: ElecOpt = 24,
     rate_hz: RateOpt = 200.0,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing OUT.")] = False,
 ) -> None:
-    """Write one scripted session (as fast as possible) with a truth label per segment."""
+    """Write one scripted session (as fast as possible) with a truth label per segment; an existing OUT is refused unless --overwrite."""
     from etouch_tools.synth import parse_script
     from etouch_tools.synth.dataset import write_scripted_session
 
+    from etouch_tools.session.atomic import check_new_output
+
+    check_new_output(out, overwrite=overwrite)  # before synthesizing
     segments = parse_script(script)
     layout = _layout(rows, cols, pitch_mm, temperature_channels, electrostatic_channels, rate_hz)
-    block, labels = write_scripted_session(out, segments, seed=seed, layout=layout)
+    block, labels = write_scripted_session(out, segments, seed=seed, layout=layout, overwrite=overwrite)
     console.print(f"wrote {out}: {len(block)} frames, {len(labels)} segments")
     for label in labels:
         console.print(f"  {label.class_name:<9} {label.start_time_ns / 1e9:7.2f}-{label.end_time_ns / 1e9:7.2f} s  {label.gesture}")
@@ -127,9 +134,10 @@ def examples(
     out_dir: Annotated[Path, typer.Argument(help="Directory for the example sessions.")] = Path("recordings"),
     *,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the examples.")] = 7,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace existing example files.")] = False,
 ) -> None:
     """Write the small example sessions shipped in recordings/: one 5-s session per class and one mixed session."""
     from etouch_tools.synth.dataset import write_examples
 
-    for path in write_examples(out_dir, seed=seed):
+    for path in write_examples(out_dir, seed=seed, overwrite=overwrite):
         console.print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB)")

@@ -17,6 +17,8 @@ what was in progress.
 
 from __future__ import annotations
 
+import dataclasses
+
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -83,6 +85,8 @@ def classify_many(inputs: Sequence[Path | str], *, model, options: ClassifyOptio
     try:
         key = RunKey(model, options) if skip_existing else None
         todo = [i for i in range(len(pairs)) if key is None or not key.up_to_date(*pairs[i])]
+        if skip_existing:  # asked to bring outputs up to date: an outdated one is replaced
+            options = dataclasses.replace(options, overwrite=True)
         if todo:
             eng = _start(engine, jobs=jobs, address=address, workers=workers, files=len(todo), model=model,
                          model_dir=model_dir, options=options, decisions=decisions, on_progress=on_progress)

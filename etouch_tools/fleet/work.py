@@ -115,18 +115,17 @@ def retried_note(attempts: int, reason: str) -> str:
 
 
 def sweep_temps(dst: Path) -> None:
-    """Remove temp files an earlier, killed attempt at `dst` left (`.NAME.<pid>.tmp`)."""
-    for tmp in Path(dst).parent.glob(f".{Path(dst).name}.*.tmp"):
-        try:
-            tmp.unlink()
-        except FileNotFoundError:
-            pass
+    """Remove temp files an earlier, killed attempt at `dst` left (session/atomic names them)."""
+    from etouch_tools.session.atomic import sweep_temps as sweep
+
+    sweep(dst)
 
 
 def sweep_dataset_temps(decisions: Path) -> None:
     """After a run: temp files left in the decisions dataset by killed workers (all work is done)."""
-    for tmp in Path(decisions).rglob(".*.parquet.*.tmp"):
-        tmp.unlink(missing_ok=True)
+    from etouch_tools.session.atomic import sweep_dir_temps
+
+    sweep_dir_temps(decisions, recursive=True)
 
 
 def probe_writable(dirs: list[str]) -> str | None:

@@ -7,7 +7,7 @@
 from etouch_tools.ingest.captures import Capture, parse_grid, read_capture
 from etouch_tools.ingest.importer import ImportOptions, ImportReport, capture_frames, import_dataset
 from etouch_tools.ingest.labels import LabelMap
-from etouch_tools.ingest.manifest import read_manifest, write_manifest
+from etouch_tools.dataset_dir import read_manifest, write_manifest
 
 __all__ = [
     "Capture",

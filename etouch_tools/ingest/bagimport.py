@@ -10,7 +10,6 @@ Every output is written to a temporary file and renamed only when the whole impo
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +21,7 @@ from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.ingest.arrays import FieldPlan, get_path, make_plan
 from etouch_tools.ingest.bags import ForeignSource
+from etouch_tools.session.atomic import check_new_output, publish, temp_path
 from etouch_tools.session.model import FrameBlock, SkinLayout
 from etouch_tools.session.writer import SessionWriter, session_metadata
 
@@ -54,9 +54,15 @@ class BagImportReport:
     notes: list[str] = field(default_factory=list)
 
 
-def import_bag(source: Path | str, out_dir: Path | str, options: BagImportOptions) -> BagImportReport:
-    """Import `options.topic` of SOURCE into OUT_DIR/<name>.mcap (or <name>-NNN.mcap when split)."""
+def import_bag(source: Path | str, out_dir: Path | str, options: BagImportOptions, *,
+               overwrite: bool = False) -> BagImportReport:
+    """Import `options.topic` of SOURCE into OUT_DIR/<name>.mcap (or <name>-NNN.mcap when split).
+
+    An existing output (any <name>-NNN.mcap when split) is refused before any work unless
+    `overwrite`; then the new sessions replace it and split parts the new import did not write
+    are removed, so OUT_DIR holds this import's sessions only."""
     source, out_dir = Path(source), Path(out_dir)
+    _check_outputs(out_dir, _stem(source), split=options.split_s is not None, overwrite=overwrite)
     if options.split_s is not None and not (np.isfinite(options.split_s) and options.split_s > 0):
         raise InvalidDataError(f"--split-s must be a positive number of seconds; got {options.split_s}")
     if options.time_base not in (None, *TIME_BASES):
@@ -73,7 +79,7 @@ def import_bag(source: Path | str, out_dir: Path | str, options: BagImportOption
                (("temperature", options.temperature_topic), ("proximity", options.proximity_topic)) if spec}
         out_dir.mkdir(parents=True, exist_ok=True)
         sink = _Sessions(out_dir, _stem(source), source=source, options=options, plan=stream.plan,
-                         time_base=time_base, aux=aux, msgtype=info.msgtype)
+                         time_base=time_base, aux=aux, msgtype=info.msgtype, overwrite=overwrite)
         try:
             for block in stream.blocks(time_base):
                 sink.write(block)
@@ -81,6 +87,27 @@ def import_bag(source: Path | str, out_dir: Path | str, options: BagImportOption
         finally:
             sink.discard()
     return report
+
+
+def _split_parts(out_dir: Path, stem: str) -> list[Path]:
+    return sorted(p for p in out_dir.glob(f"{_glob_escape(stem)}-[0-9][0-9][0-9].mcap") if p.is_file())
+
+
+def _glob_escape(name: str) -> str:
+    return "".join(f"[{c}]" if c in "*?[" else c for c in name)
+
+
+def _check_outputs(out_dir: Path, stem: str, *, split: bool, overwrite: bool) -> None:
+    if not out_dir.is_dir():
+        return
+    if not split:
+        check_new_output(out_dir / f"{stem}.mcap", overwrite=overwrite)
+        return
+    parts = _split_parts(out_dir, stem)
+    if parts and not overwrite:
+        more = f" and {len(parts) - 1} more" if len(parts) > 1 else ""
+        check_new_output(parts[0], overwrite=False, hint=f"an earlier split import ({parts[0].name}{more}); "
+                         "pass --overwrite to replace them")
 
 
 class _Stream:
@@ -192,8 +219,9 @@ class _Sessions:
     """Writes the frames into one session per `split_s`, all renamed into place at the end."""
 
     def __init__(self, out_dir: Path, stem: str, *, source: Path, options: BagImportOptions, plan: FieldPlan,
-                 time_base: str, aux: dict, msgtype: str) -> None:
+                 time_base: str, aux: dict, msgtype: str, overwrite: bool = False) -> None:
         self.out_dir, self.stem, self.source, self.options = out_dir, stem, source, options
+        self.overwrite = overwrite
         self.plan, self.time_base, self.aux, self.msgtype = plan, time_base, aux, msgtype
         self.split_ns = int(round(options.split_s * 1e9)) if options.split_s else 0
         self.report = BagImportReport(str(source), time_base=time_base, shape=tuple(plan.shape))
@@ -278,7 +306,7 @@ class _Sessions:
         self.index = index
         name = f"{self.stem}-{index:03d}.mcap" if self.split_ns else f"{self.stem}.mcap"
         final = self.out_dir / name
-        tmp = final.with_name(final.name + ".part")
+        tmp = temp_path(final)
         self.parts.append((tmp, final))
         self.writer = SessionWriter(tmp)
         self.writer.write_layout(self._layout(), log_time_ns=start_ns)
@@ -303,9 +331,15 @@ class _Sessions:
 
     def finish(self) -> BagImportReport:
         self._close()
+        for _, final in self.parts:  # all checked before the first is published: none or all
+            check_new_output(final, overwrite=self.overwrite)
+        stale = set(_split_parts(self.out_dir, self.stem)) if self.split_ns and self.overwrite else set()
         for tmp, final in self.parts:
-            os.replace(tmp, final)
+            publish(tmp, final, overwrite=self.overwrite)
             self.report.sessions.append(str(final))
+            stale.discard(final)
+        for path in stale:  # parts of an earlier, longer split import
+            path.unlink(missing_ok=True)
         self.parts = []
         self.report.frames = self.sequence
         if self.first_ns is not None and self.last_ns is not None:

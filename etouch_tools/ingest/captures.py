@@ -101,9 +101,12 @@ def _read_csv(path: Path, grid: tuple[int, int] | None, rate_hz: float | None) -
         raise InvalidDataError(f"{path}: a .csv capture needs the grid (--grid ROWSxCOLS)")
     try:
         with path.open(newline="", encoding="utf-8") as f:
-            rows = list(csv.reader(f))
+            reader = csv.reader(f)
+            rows = list(reader)
     except (OSError, UnicodeDecodeError) as exc:
-        raise InvalidDataError(f"{path}: cannot read ({exc})") from None
+        raise InvalidDataError(f"{path}: cannot read ({type(exc).__name__})") from None
+    except csv.Error:  # its message may quote the file's text: name the line only
+        raise InvalidDataError(f"{path}: not a readable CSV (line {reader.line_num})") from None
     if not rows:
         raise InvalidDataError(f"{path}: empty file")
     header = [h.strip() for h in rows[0]]
@@ -111,10 +114,7 @@ def _read_csv(path: Path, grid: tuple[int, int] | None, rate_hz: float | None) -
     if any(len(r) != len(header) for r in body):
         line = next(i for i, r in enumerate(rows[1:], start=2) if len(r) != len(header) and any(c.strip() for c in r))
         raise InvalidDataError(f"{path}: line {line} has a different number of columns than the header")
-    try:
-        table = np.array([[float(cell) for cell in r] for r in body], dtype=np.float64).reshape(len(body), len(header))
-    except ValueError as exc:
-        raise InvalidDataError(f"{path}: a value is not a number ({exc})") from None
+    table = _numbers(path, rows, header)
     temp_cols = [i for i, h in enumerate(header) if h.lower().startswith(TEMPERATURE_PREFIX)]
     elec_cols = [i for i, h in enumerate(header) if h.lower().startswith(ELECTROSTATIC_PREFIX)]
     time_col = [i for i, h in enumerate(header) if h == "time_s"]
@@ -163,6 +163,29 @@ def _channels(path: Path, name: str, values: np.ndarray | None, frames: int) -> 
     if values.ndim != 2 or values.shape[0] != frames:
         raise InvalidDataError(f"{path}: {name} must be (T, k) with T = {frames} frames; got shape {values.shape}")
     return values.astype(np.float32)
+
+
+def _numbers(path: Path, rows: list[list[str]], header: list[str]) -> np.ndarray:
+    """The body as floats; a cell that is no number is named by line and column, never quoted
+    (a capture may hold anything, and the message goes to the console and import.json)."""
+    out = []
+    for line, r in enumerate(rows[1:], start=2):
+        if not any(cell.strip() for cell in r):
+            continue
+        try:
+            out.append([float(cell) for cell in r])
+        except ValueError:
+            column = next(i for i, cell in enumerate(r) if not _is_number(cell))
+            raise InvalidDataError(f"{path}: line {line}, column {column + 1}: not a number") from None
+    return np.array(out, dtype=np.float64).reshape(len(out), len(header))
+
+
+def _is_number(cell: str) -> bool:
+    try:
+        float(cell)
+    except ValueError:
+        return False
+    return True
 
 
 def _meta(path: Path, meta: np.ndarray | None) -> dict[str, Any]:

@@ -9,7 +9,6 @@ the segment's (set by `label --segments` from a subject column), else the sessio
 from __future__ import annotations
 
 import json
-import os
 import re
 from collections import Counter
 from dataclasses import dataclass, field
@@ -20,15 +19,12 @@ import numpy as np
 from etouch_tools import __version__
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import EtouchError, InvalidDataError
-from etouch_tools.ingest.manifest import write_manifest
+from etouch_tools.dataset_dir import LABEL_MAP_NAME, MANIFEST_NAME, SESSIONS_DIR, output_folder_overwrite, write_manifest
 from etouch_tools.ingest.segments import METADATA_SEGMENTS, label_map_for
+from etouch_tools.session.atomic import atomic_directory, write_text
 from etouch_tools.session.model import FrameBlock, TouchLabel
 from etouch_tools.session.reader import SessionReader
 from etouch_tools.session.writer import SessionWriter, session_metadata
-
-MANIFEST_NAME = "manifest.csv"
-LABEL_MAP_NAME = "label_map.json"
-SESSIONS_DIR = "sessions"
 COLUMNS = ["file", "label", "subject", "gesture", "source_file", "start_s", "end_s"]
 
 
@@ -42,42 +38,37 @@ class DatasetReport:
     uncalibrated: list[str] = field(default_factory=list)  # cut sessions whose pressure has no scale
 
 
-def cut_dataset(sessions: list[Path], out_dir: Path | str, *, min_s: float = 0.0) -> DatasetReport:
+def cut_dataset(sessions: list[Path], out_dir: Path | str, *, min_s: float = 0.0, overwrite: bool = False) -> DatasetReport:
     """Cut every labelled segment of SESSIONS into OUT_DIR (sessions/*.mcap, manifest.csv, label_map.json).
 
-    Nothing is renamed into place until every session was cut: a bad input leaves no dataset.
+    The dataset is made whole in a temporary folder and renamed into place: a bad input leaves no
+    dataset; an existing OUT_DIR with anything in it is refused (OutputExistsError) unless
+    `overwrite`, and then replaced, so it holds exactly the files its manifest lists.
     """
     out_dir = Path(out_dir)
     if not (np.isfinite(min_s) and min_s >= 0):
         raise InvalidDataError(f"--min-s must be a number of seconds >= 0; got {min_s}")
+    replace = output_folder_overwrite(out_dir, overwrite=overwrite, inputs=[Path(p) for p in sessions])
     report = DatasetReport(str(out_dir))
-    (out_dir / SESSIONS_DIR).mkdir(parents=True, exist_ok=True)
-    pending: list[tuple[Path, Path]] = []
-    rows: list[dict[str, str]] = []
-    try:
+    with atomic_directory(out_dir, overwrite=replace) as tmp_dir:
+        (tmp_dir / SESSIONS_DIR).mkdir()
+        rows: list[dict[str, str]] = []
+        used: set[str] = set()
         for path in sessions:
-            rows += _cut_session(Path(path), out_dir, min_s=min_s, report=report, pending=pending)
+            rows += _cut_session(Path(path), tmp_dir, min_s=min_s, report=report, used=used)
         if not rows:
             raise InvalidDataError(
                 f"no labelled segment of at least {min_s:g} s in {len(sessions)} session(s)"
                 + (f" ({len(report.unlabelled)} without labels: run `etouch-tools label` first)" if report.unlabelled else "")
             )
-        for tmp, final in pending:
-            os.replace(tmp, final)
-        pending.clear()
-    finally:
-        for tmp, _ in pending:
-            tmp.unlink(missing_ok=True)
-    write_manifest(out_dir / MANIFEST_NAME, rows, COLUMNS)
-    names = sorted(report.classes)
-    map_tmp = out_dir / f".{LABEL_MAP_NAME}.part"
-    map_tmp.write_text(json.dumps({name: name for name in names}, indent=1) + "\n", encoding="utf-8")
-    os.replace(map_tmp, out_dir / LABEL_MAP_NAME)
+        write_manifest(tmp_dir / MANIFEST_NAME, rows, COLUMNS)
+        names = sorted(report.classes)
+        write_text(tmp_dir / LABEL_MAP_NAME, json.dumps({name: name for name in names}, indent=1) + "\n")
     return report
 
 
 def _cut_session(path: Path, out_dir: Path, *, min_s: float, report: DatasetReport,
-                 pending: list[tuple[Path, Path]]) -> list[dict[str, str]]:
+                 used: set[str]) -> list[dict[str, str]]:
     with SessionReader(path) as reader:
         labels = sorted(reader.labels(), key=lambda lab: lab.start_time_ns)
         if not labels:
@@ -104,11 +95,9 @@ def _cut_session(path: Path, out_dir: Path, *, min_s: float, report: DatasetRepo
             continue
         piece = frames[int(np.argmax(inside)) : int(len(inside) - np.argmax(inside[::-1]))]
         subject = str(subject or session.get("subject", ""))
-        name = _unique(f"{path.stem}-{index:03d}-{_slug(label.class_name)}", {f.name for _, f in pending})
-        final = out_dir / SESSIONS_DIR / name
-        tmp = final.with_name(f".{name}.part")
-        pending.append((tmp, final))
-        _write_piece(tmp, piece, layout=layout, label=label, label_map=label_map, source=path,
+        name = _unique(f"{path.stem}-{index:03d}-{_slug(label.class_name)}", used)
+        used.add(name)
+        _write_piece(out_dir / SESSIONS_DIR / name, piece, layout=layout, label=label, label_map=label_map, source=path,
                      subject=subject, index=index)
         rows.append({
             "file": f"{SESSIONS_DIR}/{name}", "label": label.class_name, "subject": subject,
@@ -120,12 +109,12 @@ def _cut_session(path: Path, out_dir: Path, *, min_s: float, report: DatasetRepo
     return rows
 
 
-def _write_piece(tmp: Path, piece: FrameBlock, *, layout, label: TouchLabel, label_map: dict[str, str],
+def _write_piece(path: Path, piece: FrameBlock, *, layout, label: TouchLabel, label_map: dict[str, str],
                  source: Path, subject: str, index: int) -> None:
     try:
-        with SessionWriter(tmp) as writer:
+        with SessionWriter(path) as writer:  # inside the dataset's temporary folder
             writer.write_metadata(wk.METADATA_SESSION, session_metadata(
-                session_id=tmp.name.strip(".").removesuffix(".part").removesuffix(".mcap"), source="dataset",
+                session_id=path.name.removesuffix(".mcap"), source="dataset",
                 layout=layout, generator=f"etouch-tools dataset {__version__}", source_file=str(source),
                 segment_index=str(index), subject=subject, gesture=label.gesture,
             ))

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -19,14 +18,15 @@ from etouch_tools.classes import label_map_of
 from etouch_tools.errors import EtouchError, InvalidDataError
 from etouch_tools.ingest.captures import Capture, read_capture
 from etouch_tools.ingest.labels import LabelMap
-from etouch_tools.ingest.manifest import ordered_columns, read_manifest, write_manifest
+from etouch_tools.dataset_dir import (
+    LABEL_MAP_NAME, MANIFEST_NAME, SESSIONS_DIR, member_path, ordered_columns, output_folder_overwrite, read_manifest,
+    write_manifest,
+)
+from etouch_tools.session.atomic import atomic_directory, atomic_path, write_text
 from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
 from etouch_tools.session.writer import SessionWriter, session_metadata
 
-MANIFEST_NAME = "manifest.csv"
-LABEL_MAP_NAME = "label_map.json"
 REPORT_NAME = "import.json"
-SESSIONS_DIR = "sessions"
 UNLABELLED = "(unlabelled)"  # the report's name for captures without a label
 
 
@@ -75,11 +75,14 @@ class ImportReport:
 
 
 def find_label_map(dataset_dir: Path, label_map: Path | None) -> Path | None:
-    """The label map to use: the one given, else DATASET_DIR/label_map.json when it exists."""
+    """The label map to use: the one given, else DATASET_DIR/label_map.json when it exists (and
+    stays inside the dataset folder)."""
     if label_map is not None:
         return label_map
     default = dataset_dir / LABEL_MAP_NAME
-    return default if default.is_file() else None
+    if not (default.is_file() or default.is_symlink()):
+        return None
+    return member_path(dataset_dir, LABEL_MAP_NAME)
 
 
 def import_dataset(
@@ -89,11 +92,15 @@ def import_dataset(
     label_map: Path | None = None,
     options: ImportOptions | None = None,
     on_capture: Callable[[int, int], None] | None = None,
+    overwrite: bool = False,
 ) -> ImportReport:
-    """Import every capture of DATASET_DIR/manifest.csv into OUT_DIR (sessions/, manifest.csv).
+    """Import every capture of DATASET_DIR/manifest.csv into OUT_DIR (sessions/, manifest.csv, import.json).
 
-    Raises EtouchError only when nothing can be done (no manifest, a bad label map, the output
-    would overwrite the input); a bad capture becomes one line in `report.problems`.
+    OUT_DIR is made whole in a temporary folder and renamed into place: an existing OUT_DIR with
+    anything in it is refused (OutputExistsError) unless `overwrite`, and then replaced, so it
+    holds exactly what this import wrote. Raises EtouchError only when nothing can be done (no
+    manifest, a bad label map, the output would overwrite the input); a bad capture becomes one
+    line in `report.problems`.
     """
     dataset_dir, out_dir = Path(dataset_dir), Path(out_dir)
     options = options or ImportOptions()
@@ -107,9 +114,21 @@ def import_dataset(
     labels = LabelMap.load(map_path) if map_path else LabelMap()
     if out_dir.resolve() == dataset_dir.resolve():
         raise InvalidDataError(f"{out_dir}: the output directory is the dataset itself; choose another")
-    (out_dir / SESSIONS_DIR).mkdir(parents=True, exist_ok=True)
-
+    replace = output_folder_overwrite(out_dir, overwrite=overwrite, inputs=[dataset_dir])
     report = ImportReport(str(dataset_dir), str(out_dir), label_map_path=str(map_path or ""), problems=manifest_problems)
+    with atomic_directory(out_dir, overwrite=replace) as tmp_dir:
+        (tmp_dir / SESSIONS_DIR).mkdir()
+        out_rows = _import_rows(dataset_dir, tmp_dir, rows, lines, labels=labels, options=options, report=report,
+                                on_capture=on_capture)
+        out_columns = ordered_columns([*columns, "source_file", "source_label"])
+        write_manifest(tmp_dir / MANIFEST_NAME, out_rows, out_columns)
+        write_text(tmp_dir / REPORT_NAME, json.dumps(report.as_dict(), indent=1) + "\n")
+    return report
+
+
+def _import_rows(dataset_dir: Path, out_dir: Path, rows: list[dict[str, str]], lines: list[int], *,
+                 labels: LabelMap, options: ImportOptions, report: ImportReport,
+                 on_capture: Callable[[int, int], None] | None) -> list[dict[str, str]]:
     out_rows: list[dict[str, str]] = []
     used_names: set[str] = set()
     seen_files: set[str] = set()
@@ -134,7 +153,8 @@ def import_dataset(
             report.excluded[row["label"]] += 1
             continue
         try:
-            capture = read_capture(dataset_dir / name, grid=options.grid, rate_hz=options.rate_hz)
+            source = member_path(dataset_dir, name, where=where)
+            capture = read_capture(source, grid=options.grid, rate_hz=options.rate_hz)
             session_name = _unique_name(Path(name), used_names)
             layout = capture_layout(capture, dataset_name=dataset_dir.resolve().name, options=options)
             write_session(
@@ -158,10 +178,7 @@ def import_dataset(
         report.frames += capture.frame_count
         report.classes[class_name or UNLABELLED] += 1
         report.grids[f"{layout.rows}x{layout.cols}"] += 1
-    out_columns = ordered_columns([*columns, "source_file", "source_label"])
-    write_manifest(out_dir / MANIFEST_NAME, out_rows, out_columns)
-    (out_dir / REPORT_NAME).write_text(json.dumps(report.as_dict(), indent=1) + "\n", encoding="utf-8")
-    return report
+    return out_rows
 
 
 def _unique_name(source: Path, used: set[str]) -> str:
@@ -250,8 +267,7 @@ def write_session(
         class_id=labels.class_names.index(class_name),
     )
     extra = {k: v for k, v in row.items() if k not in ("file", "label")}
-    tmp = path.with_name(path.name + ".part")
-    try:
+    with atomic_path(path) as tmp:
         with SessionWriter(tmp) as writer:
             writer.write_metadata(
                 wk.METADATA_SESSION,
@@ -277,9 +293,6 @@ def write_session(
             writer.write_frames(block)
             if label is not None:
                 writer.write_label(label)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def _sha256(path: Path) -> str:

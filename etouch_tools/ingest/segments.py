@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import csv
 import io
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,6 +20,7 @@ import numpy as np
 from etouch_tools import __version__
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError
+from etouch_tools.session.atomic import atomic_open, atomic_path, check_new_output
 from etouch_tools.session.model import TouchLabel
 from etouch_tools.session.reader import SessionReader
 from etouch_tools.session.writer import SessionWriter
@@ -143,28 +143,30 @@ def _when(seg: Segment) -> str:
     return f"{seg.start_s:g}-{seg.end_s:g} s"
 
 
-def label_file(path: Path | str, segments_csv: Path | str, *, out: Path | str, absolute: bool | None = None) -> list[TouchLabel]:
+def label_file(path: Path | str, segments_csv: Path | str, *, out: Path | str, absolute: bool | None = None,
+               overwrite: bool = False) -> list[TouchLabel]:
     """Write a copy of PATH to OUT with the segments as its truth channel (earlier labels dropped).
 
-    OUT may be PATH itself: the copy goes to a temporary file renamed over it at the end.
+    An existing OUT is refused (OutputExistsError) unless `overwrite`; OUT may be PATH itself
+    (with `overwrite`: `label --in-place`). The copy goes to a temporary file renamed onto OUT.
     """
     path, out = Path(path), Path(out)
+    check_new_output(out, overwrite=overwrite)
     segments = read_segments(segments_csv)
     with SessionReader(path) as reader:
         labels, absolute = to_labels(segments, recording_span(reader), absolute=absolute, where=str(segments_csv))
         subjects = [s.subject for s in sorted(segments, key=lambda s: s.start_s)]
         extra = {"time_base": "epoch" if absolute else "session", "subjects": subjects,
                  "segments_file": str(Path(segments_csv).name), "tool_version": __version__}
-        _rewrite(reader, out, labels, label_map_for([s.label for s in segments]), extra)
+        _rewrite(reader, out, labels, label_map_for([s.label for s in segments]), extra, overwrite=overwrite)
     return labels
 
 
 def _rewrite(reader: SessionReader, out: Path, labels: list[TouchLabel], label_map: dict[str, str],
-             segments_meta: dict) -> None:
+             segments_meta: dict, *, overwrite: bool) -> None:
     from mcap.reader import make_reader
 
-    tmp = out.with_name(f".{out.name}.part")
-    try:
+    with atomic_path(out, overwrite=overwrite) as tmp:
         with SessionWriter(tmp) as writer:
             for msg in reader.iter_raw():
                 if msg.topic != wk.TOPIC_LABEL_TRUTH:
@@ -179,14 +181,13 @@ def _rewrite(reader: SessionReader, out: Path, labels: list[TouchLabel], label_m
             with reader.path.open("rb") as f:
                 for att in make_reader(f).iter_attachments():
                     writer.write_attachment(att.name, att.data, media_type=att.media_type, log_time_ns=att.log_time)
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
-def export_segments(path: Path | str, csv_out: Path | str, *, absolute: bool = False) -> int:
-    """Write the truth labels of PATH as SEGMENTS.csv (seconds from the session start, or epoch)."""
+def export_segments(path: Path | str, csv_out: Path | str, *, absolute: bool = False, overwrite: bool = False) -> int:
+    """Write the truth labels of PATH as SEGMENTS.csv (seconds from the session start, or epoch);
+    an existing CSV only with `overwrite`."""
     path, csv_out = Path(path), Path(csv_out)
+    check_new_output(csv_out, overwrite=overwrite)
     with SessionReader(path) as reader:
         labels = sorted(reader.labels(), key=lambda lab: lab.start_time_ns)
         if not labels:
@@ -195,14 +196,12 @@ def export_segments(path: Path | str, csv_out: Path | str, *, absolute: bool = F
         subjects = reader.metadata_json(METADATA_SEGMENTS).get("subjects", [])
         if not isinstance(subjects, list) or len(subjects) != len(labels):
             subjects = [str(reader.metadata_json(wk.METADATA_SESSION).get("subject", ""))] * len(labels)
-    tmp = csv_out.with_name(f".{csv_out.name}.part")
-    with tmp.open("w", newline="", encoding="utf-8") as f:
+    with atomic_open(csv_out, "w", overwrite=overwrite, newline="", encoding="utf-8") as f:
         writer = csv.writer(f, lineterminator="\n")
         writer.writerow([*REQUIRED, *OPTIONAL])
         for label, subject in zip(labels, subjects):
             writer.writerow([_seconds(label.start_time_ns - base_ns), _seconds(label.end_time_ns - base_ns),
                              label.class_name, label.gesture, subject])
-    os.replace(tmp, csv_out)
     return len(labels)
 
 

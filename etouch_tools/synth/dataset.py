@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 from collections.abc import Callable, Iterator
@@ -14,7 +13,9 @@ import numpy as np
 
 from etouch_tools import wellknown as wk
 from etouch_tools.classes import check_class_names, label_map_of
+from etouch_tools.dataset_dir import MANIFEST_NAME, SESSIONS_DIR, output_folder_overwrite, write_manifest
 from etouch_tools.errors import InvalidDataError
+from etouch_tools.session.atomic import atomic_directory, atomic_path, check_new_output, write_text
 from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
 from etouch_tools.session.writer import SessionWriter, session_metadata
 from etouch_tools.synth.script import synthesize_session
@@ -36,10 +37,12 @@ def write_session(
     session_id: str,
     script: str = "",
     class_names: tuple[str, ...] = wk.EMOTIONS,
+    overwrite: bool = False,
 ) -> None:
-    """One session file: layout first, metadata, truth labels, frames."""
+    """One session file: layout first, metadata, truth labels, frames (atomically; an existing
+    file only with `overwrite`)."""
     start_ns = int(block.log_time_ns[0]) if len(block) else 0
-    with SessionWriter(path) as w:
+    with atomic_path(path, overwrite=overwrite) as tmp, SessionWriter(tmp) as w:
         w.write_layout(layout, log_time_ns=start_ns)
         w.write_metadata(
             wk.METADATA_SESSION,
@@ -66,7 +69,7 @@ def script_text(script: list[tuple[str, float]]) -> str:
 
 def write_scripted_session(
     path: Path | str, script: list[tuple[str, float]], *, seed: int, layout: SkinLayout | None = None,
-    subject: Subject | None = None, start_time_ns: int = 0, classes: Classes | None = None,
+    subject: Subject | None = None, start_time_ns: int = 0, classes: Classes | None = None, overwrite: bool = False,
 ) -> tuple[FrameBlock, list[TouchLabel]]:
     """Synthesize a scripted session and write it; returns what was written.
 
@@ -80,7 +83,7 @@ def write_scripted_session(
     if classes:
         labels = [replace(lab, class_name=name, class_id=names.index(name)) for lab, (name, _) in zip(labels, script)]
     write_session(path, block, labels, layout=layout, seed=seed, subject=subject,
-                  session_id=Path(path).stem, script=script_text(script), class_names=names)
+                  session_id=Path(path).stem, script=script_text(script), class_names=names, overwrite=overwrite)
     return block, labels
 
 
@@ -162,25 +165,34 @@ def write_dataset(
     jobs: int = 1,
     progress: Callable[[int, int], None] | None = None,
     classes: Classes | None = None,
+    overwrite: bool = False,
 ) -> dict:
     """Write OUT_DIR/sessions/*.mcap, manifest.csv and dataset.json; returns dataset.json's content.
 
-    `classes` (name -> emotion played) makes a dataset of your own classes (default: the emotions)."""
-    out = Path(out_dir)
+    `classes` (name -> emotion played) makes a dataset of your own classes (default: the emotions).
+    The folder is made whole under a temporary name and renamed into place: an existing, non-empty
+    OUT_DIR is refused (OutputExistsError) unless `overwrite`, and then replaced."""
+    replace_dir = output_folder_overwrite(out_dir, overwrite=overwrite)
+    with atomic_directory(out_dir, overwrite=replace_dir) as tmp:
+        return _write_dataset(tmp, seed=seed, per_class=per_class, subjects=subjects, duration_s=duration_s,
+                              layout=layout, jobs=jobs, progress=progress, classes=classes)
+
+
+def _write_dataset(out: Path, *, seed: int, per_class: int, subjects: int, duration_s: float,
+                   layout: SkinLayout | None, jobs: int, progress: Callable[[int, int], None] | None,
+                   classes: Classes | None) -> dict:
     layout = layout or SkinLayout.canonical()
     items = plan_dataset(seed=seed, per_class=per_class, subjects=subjects, classes=classes)
     names = tuple(classes) if classes else wk.EMOTIONS
-    (out / "sessions").mkdir(parents=True, exist_ok=True)
+    (out / SESSIONS_DIR).mkdir(parents=True, exist_ok=True)
     gestures: dict[str, str] = {}
     for i, (file, gesture) in enumerate(_run(items, str(out), duration_s, layout, jobs, classes)):
         gestures[file] = gesture
         if progress:
             progress(i + 1, len(items))
-    with open(out / "manifest.csv", "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(MANIFEST_COLUMNS)
-        for it in items:
-            writer.writerow([it.file, it.label, it.subject.subject_id, it.seed, it.split, gestures[it.file]])
+    rows = [{"file": it.file, "label": it.label, "subject": it.subject.subject_id, "seed": str(it.seed),
+             "split": it.split, "gesture": gestures[it.file]} for it in items]
+    write_manifest(out / MANIFEST_NAME, rows, MANIFEST_COLUMNS)
     counts = {name: {s: 0 for s, _ in SPLITS} for name in names}
     for it in items:
         counts[it.label][it.split] += 1
@@ -201,7 +213,7 @@ def write_dataset(
         "counts": counts,
         "subjects": [s.as_dict() for s in subjects_for(seed, subjects)],
     }
-    (out / "dataset.json").write_text(json.dumps(info, indent=2) + "\n")
+    write_text(out / "dataset.json", json.dumps(info, indent=2) + "\n")
     return info
 
 
@@ -226,23 +238,18 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def read_manifest(path: Path | str) -> list[dict[str, str]]:
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
-
-
 EXAMPLE_SCRIPT = [("neutral", 5.0), ("stress", 5.0), ("comfort", 5.0), ("affection", 5.0)]
 
 
-def write_examples(out_dir: Path | str, *, seed: int = 7) -> list[Path]:
+def write_examples(out_dir: Path | str, *, seed: int = 7, overwrite: bool = False) -> list[Path]:
     """recordings/: one 5-s session per class (<class>.mcap) and one mixed scripted session (mixed.mcap)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for i, name in enumerate(wk.EMOTIONS):
-        path = out / f"{name}.mcap"
-        write_scripted_session(path, [(name, 5.0)], seed=seed + i)
-        paths.append(path)
+    paths = [out / f"{name}.mcap" for name in wk.EMOTIONS]
     mixed = out / "mixed.mcap"
-    write_scripted_session(mixed, EXAMPLE_SCRIPT, seed=seed + len(wk.EMOTIONS))
+    for path in [*paths, mixed]:  # all refused before any is written
+        check_new_output(path, overwrite=overwrite)
+    for i, (name, path) in enumerate(zip(wk.EMOTIONS, paths)):
+        write_scripted_session(path, [(name, 5.0)], seed=seed + i, overwrite=overwrite)
+    write_scripted_session(mixed, EXAMPLE_SCRIPT, seed=seed + len(wk.EMOTIONS), overwrite=overwrite)
     return paths + [mixed]

@@ -1,21 +1,21 @@
 """Writers: CSV (stdlib) and Parquet (pyarrow, extra `[fleet]`); a decisions dataset by date.
 
-Every file is written to a temp name beside its target and renamed, so a reader (or a killed
-worker) never sees half a table.
+Every file is written through session/atomic (a temp name beside its target, renamed), so a
+reader (or a killed worker) never sees half a table; an existing table is replaced only with
+`overwrite` (the decisions dataset's own files are, by design: a re-run replaces its rows).
 """
 
 from __future__ import annotations
 
 import csv
 import hashlib
-import os
 from collections import Counter
-from contextlib import contextmanager
 from datetime import date, datetime, timezone
 from pathlib import Path
 from typing import Any
 
 from etouch_tools.errors import EtouchError
+from etouch_tools.session.atomic import atomic_open
 from etouch_tools.tables.columns import Columns
 
 FLEET_EXTRA_HINT = "pip install 'etouch-tools[fleet]'"
@@ -30,22 +30,6 @@ def require_pyarrow() -> Any:
     except ImportError:
         raise EtouchError(f"Parquet output needs pyarrow, which is not installed: {FLEET_EXTRA_HINT}") from None
     return pyarrow
-
-
-@contextmanager
-def _atomic(path: Path, mode: str = "w", **kw: Any):
-    """Open a temp file beside `path`; renamed onto it only when the block finishes."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, mode, **kw) as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 # -- CSV -------------------------------------------------------------------------------------------
@@ -64,11 +48,11 @@ def _csv_value(value: Any, type_name: str) -> str:
     return repr(value) if isinstance(value, float) else str(value)
 
 
-def write_csv(table: Columns, path: Path | str) -> Path:
+def write_csv(table: Columns, path: Path | str, *, overwrite: bool = False) -> Path:
     """A header row, then one row per table row; nulls are empty fields, timestamps ISO 8601 UTC."""
     path = Path(path)
     types = list(table.types.values())
-    with _atomic(path, "w", newline="", encoding="utf-8") as f:
+    with atomic_open(path, "w", overwrite=overwrite, fsync=True, newline="", encoding="utf-8") as f:
         out = csv.writer(f)
         out.writerow(table.names)
         for row in table.rows():
@@ -97,13 +81,13 @@ def arrow_table(table: Columns) -> Any:
     return pa.Table.from_arrays(arrays, schema=pa.schema(fields))
 
 
-def write_parquet(table: Columns, path: Path | str) -> Path:
+def write_parquet(table: Columns, path: Path | str, *, overwrite: bool = False) -> Path:
     path = Path(path)
     require_pyarrow()
     import pyarrow.parquet as pq
 
     arrow = arrow_table(table)
-    with _atomic(path, "wb") as f:
+    with atomic_open(path, "wb", overwrite=overwrite, fsync=True) as f:
         pq.write_table(arrow, f, compression="zstd")
     return path
 
@@ -134,7 +118,7 @@ def write_fragment(root: Path | str, decisions: Columns, *, output: Path) -> Pat
     """Write one file's decisions into the dataset (hive partition `date`; the column lives in the path)."""
     path = fragment_path(Path(root), decisions, output=output)
     path.parent.mkdir(parents=True, exist_ok=True)
-    return write_parquet(decisions.drop("date"), path)
+    return write_parquet(decisions.drop("date"), path, overwrite=True)
 
 
 def read_sessions(root: Path | str) -> dict[str, Columns]:
@@ -167,4 +151,4 @@ def _type_name(pa: Any, arrow_type: Any) -> str:
 def write_sessions(root: Path | str, rows: list[Columns]) -> Path:
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
-    return write_parquet(Columns.concat(rows), root / SESSIONS_FILE)
+    return write_parquet(Columns.concat(rows), root / SESSIONS_FILE, overwrite=True)

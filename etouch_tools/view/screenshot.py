@@ -219,11 +219,8 @@ def screenshot_session(path: Path | str, out_png: Path | str, *, time_s: float |
             raise EtouchError(f"{path}: the headless viewer did not render the view ({exc})") from None
         except Exception as exc:  # noqa: BLE001 - the viewer client's errors are not typed; one line, not a traceback
             raise EtouchError(f"{path}: the headless viewer failed ({type(exc).__name__}: {exc})") from None
-    tmp = out_png.with_name(f".{out_png.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_bytes(whole)
-        os.replace(tmp, out_png)
-    finally:
-        tmp.unlink(missing_ok=True)
+    from etouch_tools.session.atomic import write_bytes
+
+    write_bytes(out_png, whole, overwrite=True)  # replacing a screenshot is this command's own rule (not changed here)
     report.out_path = out_png
     return report
