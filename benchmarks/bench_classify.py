@@ -84,7 +84,7 @@ def child(stage: str, src: Path, model_dir: str | None, out: Path, process_start
             for _ in make_reader(f).iter_messages():
                 frames += 1
     elif stage == "classify":
-        report = classify_file(src, out, model, ClassifyOptions())
+        report = classify_file(src, out, model, ClassifyOptions(overwrite=True))  # each round replaces its scratch output
         frames = report.frames
         assert report.one_pass, "the benchmark file should take the one-pass path"
     else:

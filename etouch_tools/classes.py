@@ -44,14 +44,22 @@ def label_map_of(names: Iterable[str]) -> dict[str, str]:
 
 
 def names_of_label_map(mapping: Mapping[str, object], *, where: str = "label_map") -> tuple[str, ...]:
-    """{'0': 'tap', '1': 'pat'} -> ('tap', 'pat'); the ids must be 0..n-1."""
-    try:
-        ids = sorted(int(k) for k in mapping)
-    except (TypeError, ValueError):
-        raise InvalidDataError(f"{where}: label map keys must be class ids 0..n-1, got {sorted(mapping)}") from None
+    """{'0': 'tap', '1': 'pat'} -> ('tap', 'pat'); the keys must be exactly '0'..'n-1' (decimal,
+    no sign, spaces or leading zeros: '+1' or '01' is no id) and the names strings."""
+    if not isinstance(mapping, Mapping):
+        raise InvalidDataError(f"{where}: a label map is an object of class id -> name")
+    keys = list(mapping)
+    bad = [k for k in keys if not (isinstance(k, str) and k.isascii() and k.isdigit() and str(int(k)) == k)]
+    if bad:
+        shown = ", ".join(repr(k)[:40] for k in bad[:3])
+        raise InvalidDataError(f"{where}: label map keys must be class ids 0..n-1 written as plain numbers; got {shown}")
+    ids = sorted(int(k) for k in keys)
     if ids != list(range(len(ids))):
-        raise InvalidDataError(f"{where}: label map ids must be 0..{len(ids) - 1}, got {ids}")
-    return tuple(str(mapping[str(i)]) for i in ids)
+        raise InvalidDataError(f"{where}: label map ids must be 0..{len(ids) - 1}, got {ids[:20]}")
+    names = [mapping[str(i)] for i in ids]
+    if not all(isinstance(n, str) for n in names):
+        raise InvalidDataError(f"{where}: label map names must be strings")
+    return tuple(names)
 
 
 def union_of_label_maps(maps: Iterable[tuple[str, ...]]) -> tuple[str, ...]:
@@ -67,6 +75,30 @@ def union_of_label_maps(maps: Iterable[tuple[str, ...]]) -> tuple[str, ...]:
         for i, name in enumerate(m):
             best[name] = min(i, best.get(name, i))
     return tuple(sorted(best, key=lambda n: (best[n], n)))
+
+
+def label_key(label: str) -> str:
+    """What two label spellings share when they name one class: case and whitespace ignored
+    ('Rest', 'REST', ' rest' and 'rest' are one class; 'light  tap' is 'light tap')."""
+    return " ".join(str(label).split()).casefold()
+
+
+def unify_labels(labels: Iterable[str]) -> tuple[dict[str, str], list[str]]:
+    """(spelling -> the one spelling of its class, notes). The class keeps its most frequent
+    spelling (ties: the first seen), spaces collapsed; one note per class written several ways."""
+    counts: dict[str, dict[str, int]] = {}
+    for label in labels:
+        spellings = counts.setdefault(label_key(label), {})
+        spellings[label] = spellings.get(label, 0) + 1
+    mapping: dict[str, str] = {}
+    notes: list[str] = []
+    for spellings in counts.values():
+        best = " ".join(max(spellings, key=lambda s: (spellings[s], -list(spellings).index(s))).split())
+        mapping.update({spelling: best for spelling in spellings})
+        if len(spellings) > 1:
+            shown = ", ".join(repr(s) for s in spellings)
+            notes.append(f"labels {shown} are one class (case and spaces are ignored): written as {best!r}")
+    return mapping, notes
 
 
 def default_classes() -> tuple[str, ...]:

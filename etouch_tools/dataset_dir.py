@@ -128,8 +128,10 @@ def write_manifest(path: Path | str, rows: list[dict[str, str]], columns: list[s
 def output_folder_overwrite(out_dir: Path | str, *, overwrite: bool, inputs: list[Path] = ()) -> bool:
     """Whether `atomic_directory(out_dir)` may replace what is there: an empty folder always; a
     folder with anything in it only with `overwrite`, and never when an input lies inside it
-    (replacing the folder would delete the input)."""
+    (replacing the folder would delete the input). Creates OUT_DIR's parent folders, as `-o a/b/c`
+    always did."""
     out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
     if not out_dir.is_dir():
         return overwrite
     if not any(out_dir.iterdir()):

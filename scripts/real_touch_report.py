@@ -72,7 +72,8 @@ def measure(args: argparse.Namespace, work: Path) -> dict:
     # normalises per recording) and with the counts' full scale (255) given.
     variants = {}
     for key, full_scale in (("per-recording", None), ("full-scale", args.full_scale)):
-        report = import_dataset(args.data, work / f"imported-{key}", options=ImportOptions(pressure_full_scale=full_scale))
+        report = import_dataset(args.data, work / f"imported-{key}", options=ImportOptions(pressure_full_scale=full_scale),
+                                overwrite=True)
         if report.problems:
             raise SystemExit("import problems: " + "; ".join(report.problems))
         variants[key] = (report, load_sessions(work / f"imported-{key}"))

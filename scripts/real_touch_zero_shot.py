@@ -68,7 +68,7 @@ def classify_predictions(model, sessions: list[Session], out_dir: Path, *, seed:
     preds = []
     for s in sessions:
         dst = out_dir / (s.path.stem + ".etouch.mcap")
-        classify_file(s.path, dst, model, ClassifyOptions(seed=seed))
+        classify_file(s.path, dst, model, ClassifyOptions(seed=seed, overwrite=True))
         with SessionReader(dst) as reader:
             probs = [np.asarray(msg.probabilities, np.float64) for _, msg in reader.decoded(wk.TOPIC_EMOTION)]
         dst.unlink()

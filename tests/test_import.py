@@ -238,7 +238,7 @@ def test_bad_captures_one_line_each_rest_imported(tmp_path: Path) -> None:
     _, rows = read_manifest(tmp_path / "out" / "manifest.csv")
     assert [r["file"] for r in rows] == ["sessions/good.mcap", "sessions/good2.mcap"]
     assert tree_digest(src) == before  # the input is never modified
-    assert not list((tmp_path / "out" / "sessions").glob("*.part"))
+    assert not [p for p in (tmp_path / "out").rglob("*") if p.name.endswith((".part", ".etouch-tmp"))]
 
 
 def test_malformed_manifest_row_is_one_problem(tmp_path: Path) -> None:

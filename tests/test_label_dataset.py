@@ -60,7 +60,7 @@ def test_label_round_trip_and_replaces(session, tmp_path):
         (only,) = reader.labels()
         assert only.class_name == "stress" and only.class_id == 0
         assert abs(only.start_time_ns - (T0_NS + 1_000_000_000)) < 1_000_000
-    assert not list(tmp_path.glob(".*.part"))
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith((".part", ".etouch-tmp"))]
 
 
 @pytest.mark.parametrize("text, message", [
@@ -78,7 +78,8 @@ def test_bad_segments_one_line_input_untouched(session, tmp_path, text, message)
     result = run("label", session, "--segments", seg, "--in-place")
     assert result.exit_code == 1 and message in " ".join(result.output.split()), result.output
     assert len(result.output.strip().splitlines()) == 1 and "Traceback" not in result.output
-    assert session.read_bytes() == before and not list(session.parent.glob(".*.part"))
+    assert session.read_bytes() == before
+    assert not [p for p in session.parent.iterdir() if p.name.endswith((".part", ".etouch-tmp"))]
 
 
 def test_dataset_cuts_segments_with_manifest(session, tmp_path):

@@ -226,3 +226,10 @@ def test_synth_session_and_dataset_refuse_existing_outputs(tmp_path: Path) -> No
     assert result.exit_code == 0, result.output
     _, rows = read_manifest(ds / "manifest.csv")
     assert set(tree(ds)) == {row["file"] for row in rows} | {"manifest.csv", "dataset.json"}
+
+
+def test_folder_outputs_create_their_parent_folders(tmp_path: Path) -> None:
+    out = tmp_path / "a" / "b" / "ds"
+    result = run("synth", "dataset", out, "--per-class", "1", "--subjects", "2", "--duration-s", "0.5")
+    assert result.exit_code == 0, result.output
+    assert (out / "manifest.csv").is_file() and not [p for p in out.parent.iterdir() if p.name != "ds"]

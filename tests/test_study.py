@@ -39,12 +39,15 @@ def data(tmp_path_factory) -> Path:
 
 
 def rewrite_manifest(src: Path, dst: Path, change) -> Path:
-    """A dataset in `dst` naming `src`'s sessions, each row passed through change(index, row)."""
+    """A dataset in `dst` holding `src`'s sessions (hard links: a manifest may not name files outside
+    its folder), each row passed through change(index, row)."""
     with (src / "manifest.csv").open() as f:
         rows = list(csv.DictReader(f))
     dst.mkdir(parents=True, exist_ok=True)
     for i, row in enumerate(rows):
-        row["file"] = os.path.relpath(src / row["file"], dst)
+        (dst / row["file"]).parent.mkdir(parents=True, exist_ok=True)
+        if not (dst / row["file"]).exists():
+            os.link(src / row["file"], dst / row["file"])
         change(i, row)
     with (dst / "manifest.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -187,13 +190,18 @@ def test_preset_paper_is_the_papers_network(data: Path, tmp_path: Path) -> None:
 
 def test_named_subjects_and_plot(data: Path, tmp_path: Path) -> None:
     png = tmp_path / "curves.png"
-    result = runner.invoke(app, ["train", str(data), "--out", str(tmp_path / "m"), "--epochs", "2", "--val-subjects", "d11-s00",
+    result = runner.invoke(app, ["train", str(data), "--out", str(tmp_path / "m"), "--epochs", "2", "--val-subjects", "d11-s01",
                                  "--test-subjects", "d11-s02", "--plot", str(png)])
     assert result.exit_code == 0, result.output
-    assert "val" in result.output and "subjects: d11-s00" in result.output and "subjects: d11-s02" in result.output
+    assert "val" in result.output and "subjects: d11-s01" in result.output and "subjects: d11-s02" in result.output
     assert png.read_bytes()[:4] == b"\x89PNG"
     card = load_model(tmp_path / "m").card
-    assert card["data"]["split_subjects"] == {"train": ["d11-s01"], "val": ["d11-s00"], "test": ["d11-s02"]}
+    assert card["data"]["split_subjects"] == {"train": ["d11-s00"], "val": ["d11-s01"], "test": ["d11-s02"]}
+    # holding out d11-s00 would leave d11-s01 to train on, who never touched with stress: refused
+    held = runner.invoke(app, ["train", str(data), "--out", str(tmp_path / "h"), "--val-subjects", "d11-s00",
+                               "--test-subjects", "d11-s02"])
+    assert held.exit_code == 1 and "has no training session under --split subject" in held.output
+    assert not (tmp_path / "h").exists()
     bad = runner.invoke(app, ["train", str(data), "--out", str(tmp_path / "n"), "--test-subjects", "nobody"])
     assert bad.exit_code == 1 and "no subject 'nobody'" in bad.output
 

@@ -43,10 +43,10 @@ def run_demo(
     session, classified, rrd = out_dir / "demo.mcap", out_dir / "demo.etouch.mcap", out_dir / "demo.rrd"
     steps = parse_script(script)  # bad text: one InvalidDataError line, before anything is written
     progress(f"synthesizing {script} (seed {seed}) -> {session}")
-    write_scripted_session(session, steps, seed=seed)
+    write_scripted_session(session, steps, seed=seed, overwrite=True)  # the demo folder is the demo's own: re-runs replace it
     model = load_model(model_dir)
     progress(f"classifying with model {model.model_id} -> {classified}")
-    report = classify_file(session, classified, model, ClassifyOptions())
+    report = classify_file(session, classified, model, ClassifyOptions(overwrite=True))
     progress(f"exporting the Rerun view -> {rrd}")
     view = export_rrd(classified, rrd)
     share = ", ".join(f"{k} {v:.0%}" for k, v in report.emotion_share.items() if v > 0)

@@ -13,7 +13,7 @@ import numpy as np
 
 from etouch_tools import wellknown as wk
 from etouch_tools.classify.behaviour import BehaviourConfig
-from etouch_tools.classify.report import FileReport, emotion_share, truth_agreement
+from etouch_tools.classify.report import FileReport, emotion_share, left_out_note, truth_agreement, truth_left_out
 from etouch_tools.classify.provenance import write_provenance
 from etouch_tools.classify.rewrite import DerivedMessage, Rewriter
 from etouch_tools.classify.stream import ClassifierStream, ProgressFn
@@ -125,6 +125,9 @@ def classify_file(src: Path | str, dst: Path | str, model, options: ClassifyOpti
     report.truth_agreement, report.truth_time_s = truth_agreement(
         t, ids, hop_ns=p.hop_ns, window_ns=p.window_ns, labels=labels, class_names=model.class_names
     )
+    report.truth_left_out, report.truth_left_out_share = truth_left_out(labels, model.class_names)
+    if report.truth_left_out:
+        report.notes.append(left_out_note(report.truth_left_out, report.truth_left_out_share))
     report.seconds = time.perf_counter() - started
     return report
 

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from etouch_tools.classes import label_key
 from etouch_tools.session.model import TouchLabel
 
 
@@ -28,6 +29,9 @@ class FileReport:
     dominant_emotion: str | None = None
     truth_agreement: float | None = None
     truth_time_s: float = 0.0  # decision time the agreement was measured over
+    # truth labels that are no class of the model (so not in the agreement): label -> labelled seconds
+    truth_left_out: dict[str, float] = field(default_factory=dict)
+    truth_left_out_share: float = 0.0  # their share of the file's labelled time
     notes: list[str] = field(default_factory=list)
     seconds: float = 0.0  # wall time spent on the file
 
@@ -64,7 +68,7 @@ def truth_agreement(
     t = np.asarray(decision_ns, np.int64)
     lab_start = np.array([lab.start_time_ns for lab in labels], np.int64)
     lab_end = np.array([lab.end_time_ns for lab in labels], np.int64)
-    lab_class = np.array([class_names.index(lab.class_name) if lab.class_name in class_names else -1 for lab in labels])
+    lab_class = np.array([class_index(lab.class_name, class_names) for lab in labels])
     changes = [
         int(lab_start[i]) for i in range(len(labels))
         if i == 0 or lab_class[i] != lab_class[i - 1] or lab_start[i] != lab_end[i - 1]
@@ -89,3 +93,30 @@ def truth_agreement(
     est = np.asarray(class_ids)[np.clip(k, 0, None)]
     agree = use & (est == lab_class[np.clip(j, 0, None)])
     return float(length[agree].sum()) / total, total / 1e9
+
+
+def class_index(label: str, class_names: Sequence[str]) -> int:
+    """The model class a truth label names (case and spaces ignored, as `label`/`dataset` compare
+    them), or -1."""
+    keys = [label_key(name) for name in class_names]
+    key = label_key(label)
+    return keys.index(key) if key in keys else -1
+
+
+def truth_left_out(labels: Sequence[TouchLabel], class_names: Sequence[str]) -> tuple[dict[str, float], float]:
+    """(truth label -> labelled seconds, share of all labelled time) of the labels that are no
+    class of the model: the agreement cannot count them, so a user must see what it left out."""
+    total = sum(max(0, lab.end_time_ns - lab.start_time_ns) for lab in labels)
+    out: dict[str, float] = {}
+    for lab in labels:
+        if class_index(lab.class_name, class_names) < 0:
+            out[lab.class_name] = out.get(lab.class_name, 0.0) + max(0, lab.end_time_ns - lab.start_time_ns) / 1e9
+    share = sum(out.values()) * 1e9 / total if total else 0.0
+    return out, share
+
+
+def left_out_note(left_out: dict[str, float], share: float) -> str:
+    shown = ", ".join(f"{name!r} ({seconds:.1f} s)" for name, seconds in sorted(left_out.items(), key=lambda kv: -kv[1])[:8])
+    more = f" and {len(left_out) - 8} more" if len(left_out) > 8 else ""
+    return (f"truth: agreement measured without the labels {shown}{more}, {100 * share:.1f} % of the labelled time "
+            "(they are no class of the model)")

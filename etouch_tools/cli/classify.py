@@ -126,7 +126,7 @@ def _warn_notes(reports) -> None:
         for note in r.notes:
             if note.startswith(("modalities:", "behaviour:")):
                 files.setdefault(note, []).append(Path(r.input).name)
-            elif note.startswith(RETRIED) or "decisions not written" in note:
+            elif note.startswith(RETRIED) or "decisions not written" in note or note.startswith("truth:"):
                 warn(f"{r.input}: {note}")
     for note, names in files.items():
         warn(f"{names[0] if len(names) == 1 else f'{len(names)} files'}: {note}")

@@ -27,6 +27,8 @@ def dataset(
     from etouch_tools.ingest.cutting import cut_dataset
 
     report = cut_dataset(sessions, out_dir, min_s=min_s, overwrite=overwrite)
+    for note in report.notes:
+        warn(note)
     for path in report.unlabelled:
         warn(f"{path}: no labels; left out (label it with `etouch-tools label {path} --segments SEGMENTS.csv`)")
     if report.uncalibrated:

@@ -39,6 +39,8 @@ def evaluate(
         task = progress.add_task("reading sessions", total=None)
         report = run(model, data_dir, split=split, seed=seed, by_column=by_column,
                      progress=lambda done, total: progress.update(task, completed=done, total=total))
+    for line in report.get("label_notes", []):
+        warn(line)
     for line in report["skipped"]:
         warn(f"skipped {line}")
     if plot:

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_OK, app, console, err_console, guarded, is_interactive
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_OK, app, console, err_console, guarded, is_interactive, warn
 
 
 @app.command("import")
@@ -93,6 +93,8 @@ def import_(
                                 overwrite=overwrite)
     for problem in report.problems:
         err_console.print(f"[bold red]error:[/] {problem}", highlight=False, soft_wrap=True)
+    for note in report.notes:
+        warn(note)
     if report.label_map_path:
         console.print(f"label map: {report.label_map_path}", highlight=False)
     classes = ", ".join(f"{name} {count}" for name, count in sorted(report.classes.items()))

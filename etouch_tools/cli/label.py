@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from etouch_tools.cli._app import EXIT_USAGE, app, console, fail, guarded
+from etouch_tools.cli._app import EXIT_USAGE, app, console, fail, guarded, warn
 
 
 @app.command()
@@ -31,7 +31,7 @@ def label(
 ) -> None:
     """Write labelled segments into a recording's truth channel, or export them as CSV.
 
-    Segments may not overlap and must lie within the recording; labels are free text. Exit 1 on a bad CSV (one line says which line and why), nothing written.
+    Segments may not overlap and must lie within the recording; labels are free text, compared ignoring case and spaces (Rest, REST and rest are one class, with a note). Exit 1 on a bad CSV (one line says which line and why), nothing written.
     An existing -o OUT or --export CSV is refused (exit 1, left as it is) unless --overwrite.
     """
     from etouch_tools.ingest.segments import export_segments, label_file
@@ -47,7 +47,11 @@ def label(
     target = file if in_place else out
     if out is not None and out.resolve() == file.resolve():
         fail(f"{out}: the output is the input; use --in-place to replace it", code=EXIT_USAGE)
-    labels = label_file(file, segments, out=target, absolute=True if absolute else None, overwrite=overwrite or in_place)
+    notes: list[str] = []
+    labels = label_file(file, segments, out=target, absolute=True if absolute else None, overwrite=overwrite or in_place,
+                        notes=notes)
+    for note in notes:
+        warn(note)
     names = sorted({lab.class_name for lab in labels})
     seconds = sum(lab.end_time_ns - lab.start_time_ns for lab in labels) / 1e9
     console.print(f"labelled {len(labels)} segment(s), {seconds:.1f} s ({', '.join(names)}) -> {target}",

@@ -107,6 +107,8 @@ def train(
             raise typer.Exit(EXIT_INTERRUPTED) from None
         finally:
             signal.signal(signal.SIGINT, previous)
+    for line in report.get("label_notes", []):
+        warn(line)
     for line in report["skipped"]:
         warn(f"skipped {line}")
     tr = model.card["training"]

@@ -11,13 +11,14 @@ from __future__ import annotations
 import json
 import re
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from etouch_tools import __version__
 from etouch_tools import wellknown as wk
+from etouch_tools.classes import unify_labels
 from etouch_tools.errors import EtouchError, InvalidDataError
 from etouch_tools.dataset_dir import LABEL_MAP_NAME, MANIFEST_NAME, SESSIONS_DIR, output_folder_overwrite, write_manifest
 from etouch_tools.ingest.segments import METADATA_SEGMENTS, label_map_for
@@ -36,6 +37,7 @@ class DatasetReport:
     too_short: int = 0  # segments under min_s
     unlabelled: list[str] = field(default_factory=list)  # sessions without truth labels
     uncalibrated: list[str] = field(default_factory=list)  # cut sessions whose pressure has no scale
+    notes: list[str] = field(default_factory=list)  # labels spelt several ways, made one class
 
 
 def cut_dataset(sessions: list[Path], out_dir: Path | str, *, min_s: float = 0.0, overwrite: bool = False) -> DatasetReport:
@@ -48,14 +50,15 @@ def cut_dataset(sessions: list[Path], out_dir: Path | str, *, min_s: float = 0.0
     out_dir = Path(out_dir)
     if not (np.isfinite(min_s) and min_s >= 0):
         raise InvalidDataError(f"--min-s must be a number of seconds >= 0; got {min_s}")
-    replace = output_folder_overwrite(out_dir, overwrite=overwrite, inputs=[Path(p) for p in sessions])
+    replace_dir = output_folder_overwrite(out_dir, overwrite=overwrite, inputs=[Path(p) for p in sessions])
     report = DatasetReport(str(out_dir))
-    with atomic_directory(out_dir, overwrite=replace) as tmp_dir:
+    spelling, report.notes = unify_labels(_all_labels(sessions))
+    with atomic_directory(out_dir, overwrite=replace_dir) as tmp_dir:
         (tmp_dir / SESSIONS_DIR).mkdir()
         rows: list[dict[str, str]] = []
         used: set[str] = set()
         for path in sessions:
-            rows += _cut_session(Path(path), tmp_dir, min_s=min_s, report=report, used=used)
+            rows += _cut_session(Path(path), tmp_dir, min_s=min_s, report=report, used=used, spelling=spelling)
         if not rows:
             raise InvalidDataError(
                 f"no labelled segment of at least {min_s:g} s in {len(sessions)} session(s)"
@@ -67,10 +70,20 @@ def cut_dataset(sessions: list[Path], out_dir: Path | str, *, min_s: float = 0.0
     return report
 
 
+def _all_labels(sessions: list[Path]) -> list[str]:
+    """Every truth label of the sessions (a first, cheap pass: the class set spans all of them)."""
+    names: list[str] = []
+    for path in sessions:
+        with SessionReader(path) as reader:
+            names += [lab.class_name for lab in reader.labels()]
+    return names
+
+
 def _cut_session(path: Path, out_dir: Path, *, min_s: float, report: DatasetReport,
-                 used: set[str]) -> list[dict[str, str]]:
+                 used: set[str], spelling: dict[str, str]) -> list[dict[str, str]]:
     with SessionReader(path) as reader:
-        labels = sorted(reader.labels(), key=lambda lab: lab.start_time_ns)
+        labels = sorted((replace(lab, class_name=spelling.get(lab.class_name, lab.class_name)) for lab in reader.labels()),
+                        key=lambda lab: lab.start_time_ns)
         if not labels:
             report.unlabelled.append(str(path))
             return []
@@ -84,6 +97,8 @@ def _cut_session(path: Path, out_dir: Path, *, min_s: float, report: DatasetRepo
         subjects = [""] * len(labels)
     start_ns = int(frames.log_time_ns[0])
     label_map = label_map_for([lab.class_name for lab in labels])
+    ids = {name: int(i) for i, name in label_map.items()}
+    labels = [replace(lab, class_id=ids[lab.class_name]) for lab in labels]  # the piece's label map's ids
     rows = []
     for index, (label, subject) in enumerate(zip(labels, subjects)):
         if (label.end_time_ns - label.start_time_ns) / 1e9 < min_s:

@@ -53,6 +53,7 @@ class ImportReport:
     classes: Counter = field(default_factory=Counter)
     label_map_path: str = ""
     grids: Counter = field(default_factory=Counter)  # "19x27" -> captures
+    notes: list[str] = field(default_factory=list)  # labels spelt several ways, made one class
 
     @property
     def excluded_count(self) -> int:
@@ -70,6 +71,7 @@ class ImportReport:
             "problems": list(self.problems),
             "label_map": self.label_map_path,
             "grids": dict(self.grids),
+            "notes": list(self.notes),
             "tool_version": __version__,
         }
 
@@ -115,7 +117,8 @@ def import_dataset(
     if out_dir.resolve() == dataset_dir.resolve():
         raise InvalidDataError(f"{out_dir}: the output directory is the dataset itself; choose another")
     replace = output_folder_overwrite(out_dir, overwrite=overwrite, inputs=[dataset_dir])
-    report = ImportReport(str(dataset_dir), str(out_dir), label_map_path=str(map_path or ""), problems=manifest_problems)
+    report = ImportReport(str(dataset_dir), str(out_dir), label_map_path=str(map_path or ""), problems=manifest_problems,
+                          notes=list(labels.notes))
     with atomic_directory(out_dir, overwrite=replace) as tmp_dir:
         (tmp_dir / SESSIONS_DIR).mkdir()
         out_rows = _import_rows(dataset_dir, tmp_dir, rows, lines, labels=labels, options=options, report=report,

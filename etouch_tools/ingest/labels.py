@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from etouch_tools import wellknown as wk
-from etouch_tools.classes import check_class_name, check_class_names
+from etouch_tools.classes import check_class_name, check_class_names, label_key, unify_labels
 from etouch_tools.errors import InvalidDataError
 
 _CLASS_BY_LOWER = {name.lower(): name for name in wk.EMOTIONS}
@@ -22,6 +22,7 @@ class LabelMap:
 
     entries: dict[str, str | None] = field(default_factory=dict)
     path: str = ""
+    notes: tuple[str, ...] = ()  # class names the map spells several ways (made one class)
 
     @classmethod
     def load(cls, path: Path | str) -> LabelMap:
@@ -45,9 +46,11 @@ class LabelMap:
                 continue
             if not isinstance(target, str):
                 raise InvalidDataError(f"{path}: {source!r} maps to {target!r}: a class name (string) or null expected")
-            name = _CLASS_BY_LOWER.get(target.strip().lower(), target.strip())
+            name = _CLASS_BY_LOWER.get(label_key(target), " ".join(target.split()))
             entries[str(source)] = check_class_name(name, where=f"{path}: {source!r}")
-        found = cls(entries, path)
+        spelling, notes = unify_labels(t for t in entries.values() if t is not None)
+        entries = {k: (None if t is None else spelling[t]) for k, t in entries.items()}
+        found = cls(entries, path, tuple(f"{path}: {note}" for note in notes))
         if entries:
             check_class_names(found.class_names, where=f"{path}: the label map's classes")
         return found
@@ -63,8 +66,11 @@ class LabelMap:
         """(class name or None when excluded, '' or why the label is unusable)."""
         if label in self.entries:
             return self.entries[label], ""
-        by_lower = {name.lower(): name for name in self.class_names}
-        name = by_lower.get(label.strip().lower())
+        by_key = {label_key(source): target for source, target in self.entries.items()}
+        if label_key(label) in by_key:  # 'Rest', 'REST', ' rest': one label
+            return by_key[label_key(label)], ""
+        by_lower = {label_key(name): name for name in self.class_names}
+        name = by_lower.get(label_key(label))
         if name is not None:
             return name, ""
         if self.entries:

@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import csv
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from etouch_tools import __version__
 from etouch_tools import wellknown as wk
+from etouch_tools.classes import unify_labels
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.session.atomic import atomic_open, atomic_path, check_new_output
 from etouch_tools.session.model import TouchLabel
@@ -144,15 +145,21 @@ def _when(seg: Segment) -> str:
 
 
 def label_file(path: Path | str, segments_csv: Path | str, *, out: Path | str, absolute: bool | None = None,
-               overwrite: bool = False) -> list[TouchLabel]:
+               overwrite: bool = False, notes: list[str] | None = None) -> list[TouchLabel]:
     """Write a copy of PATH to OUT with the segments as its truth channel (earlier labels dropped).
 
     An existing OUT is refused (OutputExistsError) unless `overwrite`; OUT may be PATH itself
     (with `overwrite`: `label --in-place`). The copy goes to a temporary file renamed onto OUT.
+    Labels spelt differently ('Rest', 'REST', 'rest') are one class: one spelling is written and
+    `notes` receives a line naming the spellings.
     """
     path, out = Path(path), Path(out)
     check_new_output(out, overwrite=overwrite)
     segments = read_segments(segments_csv)
+    spelling, found = unify_labels(s.label for s in segments)
+    segments = [replace(s, label=spelling[s.label]) for s in segments]
+    if notes is not None:
+        notes.extend(f"{segments_csv}: {note}" for note in found)
     with SessionReader(path) as reader:
         labels, absolute = to_labels(segments, recording_span(reader), absolute=absolute, where=str(segments_csv))
         subjects = [s.subject for s in sorted(segments, key=lambda s: s.start_s)]

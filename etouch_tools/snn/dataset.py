@@ -8,7 +8,6 @@ file's truth label (`/etouch/label/truth`) is its label.
 
 from __future__ import annotations
 
-import csv
 import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -17,12 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from etouch_tools import wellknown as wk
-from etouch_tools.classes import check_class_names, names_of_label_map, union_of_label_maps
+from etouch_tools.classes import check_class_names, label_key, names_of_label_map, union_of_label_maps, unify_labels
+from etouch_tools.dataset_dir import MANIFEST_NAME, has_manifest, member_path
+from etouch_tools.dataset_dir import read_manifest as _read_manifest
 from etouch_tools.errors import EtouchError, InvalidDataError
 from etouch_tools.session.reader import SessionReader
 from etouch_tools.snn.features import N_FEATURES, Preprocessor
 
-MANIFEST = "manifest.csv"
 SPLIT_NAMES = ("train", "val", "test")
 SPLIT_FRACTIONS = (0.70, 0.15, 0.15)
 
@@ -51,6 +51,7 @@ class Dataset:
     columns: list[str]
     skipped: list[str] = field(default_factory=list)  # one line per session that could not be used
     class_names: tuple[str, ...] = wk.EMOTIONS  # the class set: label id = index
+    notes: list[str] = field(default_factory=list)  # labels spelt several ways, made one class
 
     def labels(self) -> np.ndarray:
         return np.array([self.class_names.index(it.label) for it in self.items], dtype=np.int64)
@@ -59,47 +60,47 @@ class Dataset:
         return self.class_names.index(label)
 
 
-def read_manifest(root: Path) -> tuple[list[str], list[dict[str, str]], str]:
-    path = root / MANIFEST
-    data = path.read_bytes()
-    try:
-        rows = list(csv.DictReader(data.decode("utf-8-sig").splitlines()))
-    except (UnicodeDecodeError, csv.Error) as exc:
-        raise InvalidDataError(f"{path}: not a readable CSV manifest ({exc})") from None
-    columns = list(rows[0].keys()) if rows else []
-    for need in ("file", "label"):
-        if need not in columns:
-            raise InvalidDataError(f"{path}: manifest has no {need!r} column (columns: {', '.join(columns) or 'none'})")
-    return columns, rows, hashlib.sha256(data).hexdigest()
+def read_manifest(root: Path, manifest: Path | None = None) -> tuple[list[str], list[dict[str, str]], str, list[int]]:
+    """(columns, rows, sha256 of the manifest, file line of each row): the dataset folder's one
+    reader, needing the columns file and label (subject is optional here). `manifest`: another
+    manifest over the folder's files (a study's fold), else ROOT/manifest.csv."""
+    path = manifest or root / MANIFEST_NAME
+    lines: list[int] = []
+    columns, rows = _read_manifest(path, lines=lines, required=("file", "label"))
+    return columns, rows, hashlib.sha256(path.read_bytes()).hexdigest(), lines
 
 
 def load_dataset(root: Path | str, *, step_ns: int, sub_steps: int, uncalibrated_peak_kpa: float = 0.0,
                  progress: Callable[[int, int], None] | None = None,
-                 class_names: tuple[str, ...] | None = None) -> Dataset:
+                 class_names: tuple[str, ...] | None = None, manifest: Path | None = None) -> Dataset:
     """Read every labelled session of a dataset directory into raw step features (kPa; sessions
     in uncalibrated units are scaled per recording so their peak is `uncalibrated_peak_kpa`).
 
     The class set is `class_names` when given (a model's, for evaluation; sessions whose label
     is not in it are skipped); else the sessions' `label_map` metadata (`_class_set`); else the
-    four emotions when every label is one, else the sorted labels."""
+    four emotions when every label is one, else the sorted labels. Every file the manifest names
+    must lie inside ROOT (`dataset_dir.member_path`); `manifest` names another manifest of ROOT's
+    files (a study's fold) instead of ROOT/manifest.csv."""
     root = Path(root)
     if not root.is_dir():
         raise InvalidDataError(f"{root}: not a directory")
-    if (root / MANIFEST).is_file():
-        columns, rows, digest = read_manifest(root)
+    if manifest is not None or has_manifest(root):
+        columns, rows, digest, lines = read_manifest(root, manifest)
     else:
         columns, rows, digest = ["file", "label", "subject"], _rows_from_sessions(root), ""
+        lines = [i + 2 for i in range(len(rows))]
         if not rows:
-            raise InvalidDataError(f"{root}: no {MANIFEST} and no labelled .mcap sessions")
+            raise InvalidDataError(f"{root}: no {MANIFEST_NAME} and no labelled .mcap sessions")
     loaded, skipped = [], []
     for i, row in enumerate(rows):
         file, label = (row.get("file") or "").strip(), (row.get("label") or "").strip()
-        where = f"{root / MANIFEST}: row {i + 2} ({file or 'no file'})"
+        where = f"{manifest or root / MANIFEST_NAME}: line {lines[i]} ({file or 'no file'})"
         if not label:
             skipped.append(f"{where}: no label")
             continue
+        path = member_path(root, file, where=f"{manifest or root / MANIFEST_NAME}: line {lines[i]}")  # outside: refused
         try:
-            item = _load_item(root / file, step_ns=step_ns, sub_steps=sub_steps, peak_kpa=uncalibrated_peak_kpa)
+            item = _load_item(path, step_ns=step_ns, sub_steps=sub_steps, peak_kpa=uncalibrated_peak_kpa)
         except (EtouchError, OSError) as exc:
             skipped.append(f"{where}: {exc}")
             continue
@@ -109,6 +110,7 @@ def load_dataset(root: Path | str, *, step_ns: int, sub_steps: int, uncalibrated
         loaded.append((where, item))
         if progress:
             progress(i + 1, len(rows))
+    notes = _unify(root, [it for _, it in loaded], class_names)
     names, source = _class_set(root, [it for _, it in loaded], class_names)
     items = []
     for where, item in loaded:
@@ -118,7 +120,19 @@ def load_dataset(root: Path | str, *, step_ns: int, sub_steps: int, uncalibrated
             skipped.append(f"{where}: label {item.label!r} is not one of {', '.join(names)} ({source})")
     if not items:
         raise InvalidDataError(f"{root}: no usable labelled session" + (f" ({skipped[0]})" if skipped else ""))
-    return Dataset(root, items, digest, columns, skipped, names)
+    return Dataset(root, items, digest, columns, skipped, names, notes)
+
+
+def _unify(root: Path, items: list[Item], given: tuple[str, ...] | None) -> list[str]:
+    """One spelling per class: labels (and session label maps) are compared ignoring case and
+    spaces ('Rest', 'REST', 'rest'); a model's class names, when given, are the spellings."""
+    spelling, notes = unify_labels(it.label for it in items)
+    by_key = {label_key(name): name for name in given or ()}
+    for it in items:
+        it.label = by_key.get(label_key(it.label), spelling[it.label])
+        if it.label_map:
+            it.label_map = tuple(by_key.get(label_key(n), spelling.get(n, n)) for n in it.label_map)
+    return [f"{root}: {note}" for note in notes]
 
 
 def _class_set(root: Path, items: list[Item], given: tuple[str, ...] | None) -> tuple[tuple[str, ...], str]:
@@ -144,6 +158,10 @@ def _class_set(root: Path, items: list[Item], given: tuple[str, ...] | None) -> 
 def _rows_from_sessions(root: Path) -> list[dict[str, str]]:
     rows = []
     for path in sorted(root.rglob("*.mcap")):
+        try:
+            member_path(root, str(path.relative_to(root)))  # a symlink out of the folder is refused
+        except InvalidDataError:
+            continue
         try:
             with SessionReader(path) as reader:
                 labels = reader.labels()

@@ -39,6 +39,7 @@ def evaluate(model: SNNModel, data_dir: Path | str, *, split: str = "test", seed
     report.update({
         "model_id": model.model_id, "weights_sha256": model.weights_sha256, "data_dir": str(data_dir),
         "split": split, "encoder_seed": seed, "sessions": len(idx), "skipped": ds.skipped,
+        "label_notes": list(ds.notes),
         "chance": 1.0 / len(ds.class_names),
         "paper": {"per_class_accuracy": metrics.PAPER_ACCURACY, "f1_range": list(metrics.PAPER_F1_RANGE)},
         "notes": sorted({n for i in idx for n in ds.items[i].notes}),

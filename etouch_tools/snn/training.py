@@ -206,9 +206,13 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
           on_epoch: Callable[[dict[str, Any]], None] | None = None, command: str = "",
           val_subjects: tuple[str, ...] = (), test_subjects: tuple[str, ...] = (),
           on_split: Callable[[dict[str, list[str]], dict[str, int]], None] | None = None,
-          stop: StopRequest | None = None) -> tuple[SNNModel, dict[str, Any]]:
+          stop: StopRequest | None = None, manifest: Path | None = None,
+          every_class_trains: bool = True) -> tuple[SNNModel, dict[str, Any]]:
     """Train on a dataset directory and write the model; returns (model, report). Named val/test
-    subjects choose those parts. `stop.requested` ends training after the current batch with the
+    subjects choose those parts; `manifest` names another manifest of the directory's files (a
+    study's fold) instead of DATA_DIR/manifest.csv. A split leaving a class without a training
+    session is refused (InvalidDataError naming the class) unless `every_class_trains` is False
+    (a study's fold, whose scores count such a class as missed). `stop.requested` ends training after the current batch with the
     best model so far (report["interrupted_epoch"] names the epoch cut short)."""
     import torch
     import torch.nn.functional as F
@@ -226,22 +230,25 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
         if base.encoder_kind == "rate+delta":
             cfg.delta_threshold = base.delta_threshold
     peak = base.normalisation.pressure_typical_peak_kpa if base is not None else 0.0
-    ds = load_dataset(data_dir, step_ns=cfg.step_ns, sub_steps=cfg.sub_steps, uncalibrated_peak_kpa=peak, progress=on_load)
-    if base is not None and base.class_names != ds.class_names:
-        raise ModelError(f"{init}: the model's classes ({', '.join(base.class_names)}) differ from the dataset's "
-                         f"({', '.join(ds.class_names)}); fine-tuning keeps the classes")
+    ds = load_dataset(data_dir, step_ns=cfg.step_ns, sub_steps=cfg.sub_steps, uncalibrated_peak_kpa=peak, progress=on_load,
+                      manifest=manifest)
+    # other classes than the model's: transfer (its hidden layer kept, frozen; a new readout trained)
+    transfer = base is not None and tuple(base.class_names) != tuple(ds.class_names)
     split = assign_splits(ds, mode=cfg.split, seed=cfg.seed)
     if val_subjects or test_subjects:
         split = assign_splits(ds, mode="subject", seed=cfg.seed, val_subjects=val_subjects, test_subjects=test_subjects)
     if not split["train"] or not split["val"]:
         raise InvalidDataError(f"{data_dir}: the split leaves no training or no validation sessions")
+    if every_class_trains:
+        check_every_class_trains(ds, split, mode="subject" if val_subjects or test_subjects else cfg.split)
     fitted_to_s = None  # the median training session the window was fitted to
     if base is None:  # fine-tuning keeps the model's window
         lengths = [len(ds.items[i].raw) for i in split["train"]]
         fitted = fitted_window(cfg, lengths)
         if fitted != cfg:
             fitted_to_s = round(float(np.median(lengths)) * cfg.step_ms / 1000, 3)
-            other = load_dataset(data_dir, step_ns=fitted.step_ns, sub_steps=fitted.sub_steps, progress=on_load)
+            other = load_dataset(data_dir, step_ns=fitted.step_ns, sub_steps=fitted.sub_steps, progress=on_load,
+                                 manifest=manifest)
             remap = index_map(ds, other)
             ds, cfg, split = other, fitted, {part: [int(remap[i]) for i in idx] for part, idx in split.items()}
     subjects = {s: sorted({ds.items[i].subject for i in split[s]}) for s in SPLIT_NAMES}
@@ -264,9 +271,11 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x7EA1]))
     net = SpikingNet(n_in=n_inputs(cfg.encoder), n_out=len(ds.class_names))
     class_weight = _class_weight(tr.y, len(ds.class_names)) if cfg.class_weighted else None
-    if base is not None:
+    if transfer:
+        _keep_hidden_layer(net, base, init)
+    elif base is not None:
         net.load_arrays(base.arrays)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    opt = torch.optim.Adam([p for p in net.parameters() if p.requires_grad], lr=cfg.lr)
     card_base = make_card(cfg, norm, class_names=ds.class_names, modalities=mods)
     best: dict[str, Any] = {"score": (-1.0, -np.inf), "arrays": net.arrays(), "epoch": 0, "val_acc": None}
     history: list[dict[str, Any]] = []
@@ -348,6 +357,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
         "interrupted_epoch": interrupted, "window_fitted_to_median_s": fitted_to_s,
         "seconds": round(time.perf_counter() - t_start, 2),
         "median_epoch_s": float(np.median(epoch_s)), "init_model": None if base is None else base.model_id,
+        "init_mode": None if base is None else ("transfer: hidden layer kept, new readout" if transfer else "fine-tune"),
         "command": command,
     }
     card["data"] = {
@@ -361,7 +371,37 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     card["metrics"] = {k: _brief(v) for k, v in evaluation.items() if v}
     saved = save_model(out_dir, best["arrays"], card)
     return saved, {"evaluation": evaluation, "history": history, "split": split, "skipped": ds.skipped,
+                   "label_notes": list(ds.notes),
                    "interrupted_epoch": interrupted, "subjects": subjects}
+
+
+def _keep_hidden_layer(net, base: SNNModel, init) -> None:
+    """Transfer to other classes: the model's input->hidden weights, frozen; the readout starts fresh."""
+    import torch
+
+    weight, bias = (np.asarray(base.arrays[k], np.float32) for k in ("fc1.weight", "fc1.bias"))
+    if tuple(weight.shape) != tuple(net.fc1.weight.shape):
+        raise ModelError(f"{init}: its hidden layer is {weight.shape[1]} -> {weight.shape[0]}; this training needs "
+                         f"{net.fc1.weight.shape[1]} -> {net.fc1.weight.shape[0]}")
+    with torch.no_grad():
+        net.fc1.weight.copy_(torch.from_numpy(weight))
+        net.fc1.bias.copy_(torch.from_numpy(bias))
+    net.fc1.requires_grad_(False)
+
+
+def check_every_class_trains(ds, split: dict[str, list[int]], *, mode: str) -> None:
+    """A model cannot learn a class it never sees: refuse a split whose training part lacks one
+    (as `--split subject` did when one class's every segment came from the held-out people)."""
+    labels = ds.labels()
+    trained = set(labels[split["train"]].tolist())
+    for c, name in enumerate(ds.class_names):
+        if c in trained or not (labels == c).any():  # a class the dataset has no session of is not the split's doing
+            continue
+        where = {part: int((labels[idx] == c).sum()) for part, idx in split.items() if len(idx)}
+        held = ", ".join(f"{n} in {part}" for part, n in where.items() if n)
+        raise InvalidDataError(
+            f"{ds.root}: class {name!r} has no training session under --split {mode} ({held}); label more "
+            "sessions of it (from more subjects), choose another --split, or leave the class out")
 
 
 def _class_weight(y: np.ndarray, n_classes: int) -> Any:

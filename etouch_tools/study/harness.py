@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import tempfile
 import time
@@ -15,6 +14,7 @@ import numpy as np
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.snn import metrics
+from etouch_tools.dataset_dir import MANIFEST_NAME, write_manifest
 from etouch_tools.snn.dataset import Dataset, index_map, load_dataset
 from etouch_tools.snn.recipes import DESCRIPTIONS, RECIPES, recipe_config
 from etouch_tools.snn.training import TrainConfig, make_windows, session_predictions
@@ -135,13 +135,12 @@ def _snn_fold(ds: Dataset, fold: Fold, cfg: TrainConfig,
     part = {**{i: "train" for i in fold.train}, **{i: "val" for i in fold.val}, **{i: "test" for i in fold.test}}
     with tempfile.TemporaryDirectory(prefix="etouch-study-") as tmp:
         root = Path(tmp)
-        with (root / "manifest.csv").open("w", newline="", encoding="utf-8") as f:
-            writer = csv.writer(f)
-            writer.writerow(["file", "label", "subject", "split"])
-            for i, it in enumerate(ds.items):
-                writer.writerow([str(it.path.resolve()), it.label, it.subject, part.get(i, "none")])
-        # The fold decides the parts, whatever split the recipe names.
-        model, report = train(root, dataclasses.replace(cfg, split="manifest"), out_dir=root / "model")
+        rows = [{"file": it.file, "label": it.label, "subject": it.subject, "split": part.get(i, "none")}
+                for i, it in enumerate(ds.items)]
+        write_manifest(root / MANIFEST_NAME, rows, ("file", "label", "subject", "split"))
+        # The fold decides the parts, whatever split the recipe names; its files stay inside the dataset.
+        model, report = train(ds.root, dataclasses.replace(cfg, split="manifest"), out_dir=root / "model",
+                              manifest=root / MANIFEST_NAME, every_class_trains=False)
     mds, remap = at_step(model.step_ns, model.sub_steps)
     fold = _mapped(fold, remap)
     if {k: sorted(v) for k, v in report["split"].items()} != {k: sorted(v) for k, v in fold.splits().items()} \

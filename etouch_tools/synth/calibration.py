@@ -106,12 +106,15 @@ def capture_trials(root: Path | str, *, full_scale: float = RAW_FULL_SCALE) -> I
     """Real-format captures (manifest.csv + *.npz, label_map.json), mapped to classes; the
     development set's values are raw 0-255."""
     root = Path(root)
-    label_map = json.loads((root / "label_map.json").read_text())
-    for row in _csv_rows(root / "manifest.csv"):
+    from etouch_tools.dataset_dir import LABEL_MAP_NAME, MANIFEST_NAME, member_path, read_manifest
+
+    label_map = json.loads(member_path(root, LABEL_MAP_NAME).read_text())
+    _, rows = read_manifest(root / MANIFEST_NAME)
+    for row in rows:
         cls = label_map.get(row["label"])
         if cls is None:
             continue
-        yield Trial(row["subject"], cls, capture_stats(root / row["file"], full_scale=full_scale))
+        yield Trial(row["subject"], cls, capture_stats(member_path(root, row["file"]), full_scale=full_scale))
 
 
 def capture_stats(path: Path | str, *, full_scale: float = RAW_FULL_SCALE) -> dict[str, float]:
@@ -210,7 +213,9 @@ def compare_sources(shared_data: Path | str, *, seed: int = 1, per_class: int = 
         if (root / "real-calib" / CALIB_FILES[robot]).is_file():
             tables[f"real-calib {robot}"] = relative_table(calib_trials(root / "real-calib", robot))
     dev = root / "real-dev" / "mdethmers"
-    if (dev / "manifest.csv").is_file():
+    from etouch_tools.dataset_dir import has_manifest
+
+    if has_manifest(dev):
         tables["real-dev"] = relative_table(capture_trials(dev))
     from etouch_tools.synth.simulator import GENERATOR_VERSION
 
