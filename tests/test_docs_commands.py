@@ -42,8 +42,10 @@ def test_shipped_model_recipe_runs(small_dataset: Path, tmp_path: Path) -> None:
     _ok(["synth", "dataset", str(again), "--per-class", "1", "--seed", "1"])
     first = sorted(p.name for p in (again / "sessions").iterdir())
     assert len(first) == 4 and (again / "manifest.csv").is_file()
-    out = tmp_path / "default_model"
-    _ok(["train", str(small_dataset), "--out", str(out), "--preset", "shipped", "--epochs", "1"])
+    from conftest import write_random_model
+
+    out = write_random_model(tmp_path / "default_model")  # the shipped model is there: replaced, as asked
+    _ok(["train", str(small_dataset), "--out", str(out), "--preset", "shipped", "--epochs", "1", "--overwrite"])
     card = json.loads((out / "model.json").read_text())
     config = card["training"]["config"]
     assert (config["warmth_prob"], config["flip_prob"], config["max_shift_taxels"], config["seed"]) == (0.3, 0.5, 1, 0)

@@ -233,3 +233,16 @@ def test_folder_outputs_create_their_parent_folders(tmp_path: Path) -> None:
     result = run("synth", "dataset", out, "--per-class", "1", "--subjects", "2", "--duration-s", "0.5")
     assert result.exit_code == 0, result.output
     assert (out / "manifest.csv").is_file() and not [p for p in out.parent.iterdir() if p.name != "ds"]
+
+
+def test_train_refuses_a_model_already_in_out_before_training(tmp_path: Path) -> None:
+    data = tmp_path / "ds"
+    assert run("synth", "dataset", data, "--per-class", "4", "--subjects", "3", "--duration-s", "1").exit_code == 0
+    model = write_random_model(tmp_path / "m")
+    before = tree(model)
+    result = run("train", data, "--out", model, "--epochs", "1")
+    assert_refused(result, model / "model.json")
+    assert tree(model) == before and "epoch" not in result.output
+    result = run("train", data, "--out", model, "--epochs", "1", "--overwrite")
+    assert result.exit_code in (0, 3), result.output
+    assert tree(model) != before and not [p for p in model.iterdir() if p.name.endswith(".etouch-tmp")]

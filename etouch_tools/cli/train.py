@@ -28,7 +28,8 @@ def train(
     val_subjects: Annotated[str | None, typer.Option(help="Comma-separated subjects for validation (implies a split by subject).")] = None,
     test_subjects: Annotated[str | None, typer.Option(help="Comma-separated subjects for test (implies a split by subject).")] = None,
     plot: Annotated[Path | None, typer.Option(help="Draw the training curves beside the confusion matrix (test, else validation) to this PNG.")] = None,
-    init: Annotated[Path | None, typer.Option(help="Fine-tune from this model directory instead of a fresh network.")] = None,
+    init: Annotated[Path | None, typer.Option(help="Fine-tune from this model directory instead of a fresh network; with other classes, keep its hidden layer and train a new readout (transfer).")] = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a model already in --out (else refused before training).")] = False,
     seed: Annotated[int, typer.Option(help="Seed of the split, initial weights, augmentation and encoding during training.")] = 0,
     epochs: Annotated[int, typer.Option(min=1, help="Maximum number of epochs.")] = 120,
     patience: Annotated[int, typer.Option(min=1, help="Stop after this many epochs without a better validation accuracy.")] = 20,
@@ -101,7 +102,8 @@ def train(
         try:
             model, report = run_training(data_dir, cfg, out_dir=out, init=init, on_load=on_load, on_epoch=on_epoch,
                                          command=command, val_subjects=tuple(_names(val_subjects)),
-                                         test_subjects=tuple(_names(test_subjects)), on_split=on_split, stop=stop)
+                                         test_subjects=tuple(_names(test_subjects)), on_split=on_split, stop=stop,
+                                         overwrite=overwrite)
         except KeyboardInterrupt:
             err_console.print("interrupted: nothing saved", highlight=False)
             raise typer.Exit(EXIT_INTERRUPTED) from None

@@ -212,13 +212,16 @@ def save_model(model_dir: str | Path, arrays: dict[str, np.ndarray], card: dict[
     """Write model.safetensors and model.json (card completed with the weights' sha256 and id)."""
     from safetensors.numpy import save_file
 
+    from etouch_tools.session.atomic import atomic_path, write_text
+
     path = Path(model_dir)
     path.mkdir(parents=True, exist_ok=True)
-    weights_path = path / WEIGHTS_FILE
-    save_file({k: np.ascontiguousarray(arrays[k], np.float32) for k in weight_shapes()}, str(weights_path),
-              metadata={"format": CARD_FORMAT})
-    weights_path.chmod(0o644)  # safetensors writes 0600; a model is meant to be shared
-    digest = sha256_file(weights_path)
+    # each file whole or not at all (session/atomic); replacing a model is the caller's decision (train --overwrite)
+    with atomic_path(path / WEIGHTS_FILE, overwrite=True) as tmp:
+        save_file({k: np.ascontiguousarray(arrays[k], np.float32) for k in weight_shapes()}, str(tmp),
+                  metadata={"format": CARD_FORMAT})
+        tmp.chmod(0o644)  # safetensors writes 0600; a model is meant to be shared
+        digest = sha256_file(tmp)
     card = dict(card, format=CARD_FORMAT, weights_sha256=digest, model_id=card.get("model_id") or f"etouch-snn-{digest[:12]}")
-    (path / CARD_FILE).write_text(json.dumps(card, indent=2, sort_keys=True) + "\n")
+    write_text(path / CARD_FILE, json.dumps(card, indent=2, sort_keys=True) + "\n", overwrite=True)
     return load_model(path)

@@ -207,18 +207,20 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
           val_subjects: tuple[str, ...] = (), test_subjects: tuple[str, ...] = (),
           on_split: Callable[[dict[str, list[str]], dict[str, int]], None] | None = None,
           stop: StopRequest | None = None, manifest: Path | None = None,
-          every_class_trains: bool = True) -> tuple[SNNModel, dict[str, Any]]:
+          every_class_trains: bool = True, overwrite: bool = False) -> tuple[SNNModel, dict[str, Any]]:
     """Train on a dataset directory and write the model; returns (model, report). Named val/test
     subjects choose those parts; `manifest` names another manifest of the directory's files (a
     study's fold) instead of DATA_DIR/manifest.csv. A split leaving a class without a training
     session is refused (InvalidDataError naming the class) unless `every_class_trains` is False
-    (a study's fold, whose scores count such a class as missed). `stop.requested` ends training after the current batch with the
+    (a study's fold, whose scores count such a class as missed). A model already in OUT_DIR is
+    refused before any work (OutputExistsError) unless `overwrite`. `stop.requested` ends training after the current batch with the
     best model so far (report["interrupted_epoch"] names the epoch cut short)."""
     import torch
     import torch.nn.functional as F
 
     from etouch_tools.snn.network import SpikingNet
 
+    check_model_output(out_dir, overwrite=overwrite)
     torch.set_num_threads(1)
     t_start = time.perf_counter()
     check_encoder(cfg.encoder)
@@ -373,6 +375,20 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     return saved, {"evaluation": evaluation, "history": history, "split": split, "skipped": ds.skipped,
                    "label_notes": list(ds.notes),
                    "interrupted_epoch": interrupted, "subjects": subjects}
+
+
+def check_model_output(out_dir: Path | str, *, overwrite: bool) -> None:
+    """OUT_DIR may receive a model: it holds none (an empty or new folder), or `overwrite`."""
+    from etouch_tools.snn.model import CARD_FILE, WEIGHTS_FILE
+    from etouch_tools.session.atomic import check_new_output
+
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InvalidDataError(f"{out_dir}: is a file, not a model directory")
+    for name in (CARD_FILE, WEIGHTS_FILE):
+        if (out_dir / name).exists():
+            check_new_output(out_dir / name, overwrite=overwrite,
+                             hint="a model is there; pass --overwrite to replace it (or choose another --out)")
 
 
 def _keep_hidden_layer(net, base: SNNModel, init) -> None:
