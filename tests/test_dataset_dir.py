@@ -178,3 +178,21 @@ def test_a_session_whose_label_map_has_a_signed_key_is_skipped_with_one_line(sma
     assert len(ds.items) == len(rows) - 1
     (skipped,) = ds.skipped
     assert rows[0]["file"] in skipped and "plain numbers" in skipped and "'+1'" in skipped
+
+
+PACKAGE = Path(__file__).resolve().parents[1] / "etouch_tools"
+
+
+def _sources():
+    return {str(p.relative_to(PACKAGE)): p.read_text(encoding="utf-8") for p in PACKAGE.rglob("*.py")}
+
+
+def test_one_home_for_the_dataset_folder_names_and_the_atomic_rename() -> None:
+    """A second copy coming back fails here: the folder's names live in dataset_dir.py, renames in session/."""
+    sources = _sources()
+    assert [m for m, text in sources.items() if '"manifest.csv"' in text or "'manifest.csv'" in text] == ["dataset_dir.py"]
+    assert [m for m, text in sources.items() if '"label_map.json"' in text] == ["dataset_dir.py"]
+    assert [m for m, text in sources.items() if "os.replace(" in text and not m.startswith("session/")] == []
+    # CSV readers: manifests (dataset_dir), segment files (label), real-calib's feature tables (calibration)
+    assert sorted(m for m, text in sources.items() if "csv.DictReader" in text) == [
+        "dataset_dir.py", "ingest/segments.py", "synth/calibration.py"]
