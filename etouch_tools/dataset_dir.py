@@ -96,9 +96,9 @@ def read_manifest(
         raise InvalidDataError(f"{path}: the header has a cell over {MAX_CELL_CHARS} characters")
     missing = [c for c in required if c not in columns]
     if missing:
-        raise InvalidDataError(f"{path}: manifest lacks column(s) {', '.join(missing)} (has {len(columns)} column(s))"
-                               if len(", ".join(columns)) > 200 else
-                               f"{path}: manifest lacks column(s) {', '.join(missing)} (has {', '.join(columns) or 'none'})")
+        has = ", ".join(columns) or "none"
+        has = has if len(has) <= 200 else f"{len(columns)} column(s)"  # a header is short; a long one is no header
+        raise InvalidDataError(f"{path}: manifest lacks column(s) {', '.join(missing)} (has {has})")
     return columns, rows
 
 
