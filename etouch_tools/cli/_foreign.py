@@ -15,7 +15,9 @@ def is_log(path: Path) -> bool:
     """A bag or MCAP, not a dataset directory (those hold a manifest.csv)."""
     from etouch_tools.ingest.bags import is_foreign_path
 
-    return not (path.is_dir() and (path / "manifest.csv").is_file()) and is_foreign_path(path)
+    from etouch_tools.dataset_dir import has_manifest
+
+    return not (path.is_dir() and has_manifest(path)) and is_foreign_path(path)
 
 
 def find_logs(source: Path) -> list[Path]:
@@ -24,7 +26,9 @@ def find_logs(source: Path) -> list[Path]:
 
     if is_log(source):
         return [source]
-    if not source.is_dir() or (source / "manifest.csv").is_file():
+    from etouch_tools.dataset_dir import has_manifest
+
+    if not source.is_dir() or has_manifest(source):
         return []
     found: list[Path] = []
     for path in sorted(source.iterdir()):
@@ -65,7 +69,7 @@ def import_logs(sources: list[Path], out_dir: Path, **options) -> int:
 def import_log(source: Path, out_dir: Path, *, topic: str | None, field: str | None, shape: str | None,
                temperature_topic: str | None, proximity_topic: str | None, time_base: str | None,
                split_s: float | None, pressure_unit: str | None, pressure_full_scale: float | None,
-               tare_s: float | None = None, invert: bool = False) -> int:
+               tare_s: float | None = None, invert: bool = False, overwrite: bool = False) -> int:
     """One log; the exit code (0, or 3 when it was cut or damaged). Errors raise EtouchError."""
     from etouch_tools.errors import InvalidDataError
     from etouch_tools.ingest import parse_grid
@@ -81,7 +85,7 @@ def import_log(source: Path, out_dir: Path, *, topic: str | None, field: str | N
         proximity_topic=proximity_topic, time_base=time_base, split_s=split_s, pressure_unit=pressure_unit,
         pressure_full_scale=pressure_full_scale, tare_s=tare_s, invert=invert,
     )
-    report = import_bag(source, out_dir, options)
+    report = import_bag(source, out_dir, options, overwrite=overwrite)
     rows, cols = report.shape
     console.print(printable(
         f"imported {topic} of {source}: {report.frames} frames of {rows}x{cols} taxels, "

@@ -10,7 +10,6 @@ Every output is written to a temporary file and renamed only when the whole impo
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +22,7 @@ from etouch_tools.errors import InvalidDataError
 from etouch_tools.ingest.arrays import FieldPlan, get_path, make_plan
 from etouch_tools.ingest.bags import ForeignSource
 from etouch_tools.ingest.shaping import PressureShaper, PressureShaping, pressure_unit, uncalibrated_note
+from etouch_tools.session.atomic import check_new_output, publish, temp_path
 from etouch_tools.session.model import FrameBlock, SkinLayout
 from etouch_tools.session.timing import median_rate_hz
 from etouch_tools.session.writer import SessionWriter, session_metadata
@@ -63,9 +63,15 @@ class BagImportReport:
     damage: str = ""  # what of the source could not be read (a cut ROS 1 bag); '' when whole
 
 
-def import_bag(source: Path | str, out_dir: Path | str, options: BagImportOptions) -> BagImportReport:
-    """Import `options.topic` of SOURCE into OUT_DIR/<name>.mcap (or <name>-NNN.mcap when split)."""
+def import_bag(source: Path | str, out_dir: Path | str, options: BagImportOptions, *,
+               overwrite: bool = False) -> BagImportReport:
+    """Import `options.topic` of SOURCE into OUT_DIR/<name>.mcap (or <name>-NNN.mcap when split).
+
+    An existing output (any <name>-NNN.mcap when split) is refused before any work unless
+    `overwrite`; then the new sessions replace it and split parts the new import did not write
+    are removed, so OUT_DIR holds this import's sessions only."""
     source, out_dir = Path(source), Path(out_dir)
+    _check_outputs(out_dir, output_stem(source), split=options.split_s is not None, overwrite=overwrite)
     if options.split_s is not None and not (np.isfinite(options.split_s) and options.split_s > 0):
         raise InvalidDataError(f"--split-s must be a positive number of seconds; got {options.split_s}")
     if options.time_base not in (None, *TIME_BASES):
@@ -84,7 +90,7 @@ def import_bag(source: Path | str, out_dir: Path | str, options: BagImportOption
                (("temperature", options.temperature_topic), ("proximity", options.proximity_topic)) if spec}
         out_dir.mkdir(parents=True, exist_ok=True)
         sink = _Sessions(out_dir, output_stem(source), source=source, options=options, plan=stream.plan,
-                         time_base=time_base, aux=aux, msgtype=info.msgtype)
+                         time_base=time_base, aux=aux, msgtype=info.msgtype, overwrite=overwrite)
         shaper = PressureShaper(options.shaping(), factor=sink.unit_factor)
         try:
             for block in stream.blocks(time_base):
@@ -111,6 +117,27 @@ def _check_distinct_topics(options: BagImportOptions) -> None:
             if same:
                 raise InvalidDataError(f"{name} {topic} is also given as {same}; each topic can have one role")
             roles[name] = topic
+
+
+def _split_parts(out_dir: Path, stem: str) -> list[Path]:
+    return sorted(p for p in out_dir.glob(f"{_glob_escape(stem)}-[0-9][0-9][0-9].mcap") if p.is_file())
+
+
+def _glob_escape(name: str) -> str:
+    return "".join(f"[{c}]" if c in "*?[" else c for c in name)
+
+
+def _check_outputs(out_dir: Path, stem: str, *, split: bool, overwrite: bool) -> None:
+    if not out_dir.is_dir():
+        return
+    if not split:
+        check_new_output(out_dir / f"{stem}.mcap", overwrite=overwrite)
+        return
+    parts = _split_parts(out_dir, stem)
+    if parts and not overwrite:
+        more = f" and {len(parts) - 1} more" if len(parts) > 1 else ""
+        check_new_output(parts[0], overwrite=False, hint=f"an earlier split import ({parts[0].name}{more}); "
+                         "pass --overwrite to replace them")
 
 
 class _Stream:
@@ -222,8 +249,9 @@ class _Sessions:
     """Writes the frames into one session per `split_s`, all renamed into place at the end."""
 
     def __init__(self, out_dir: Path, stem: str, *, source: Path, options: BagImportOptions, plan: FieldPlan,
-                 time_base: str, aux: dict, msgtype: str) -> None:
+                 time_base: str, aux: dict, msgtype: str, overwrite: bool = False) -> None:
         self.out_dir, self.stem, self.source, self.options = out_dir, stem, source, options
+        self.overwrite = overwrite
         self.plan, self.time_base, self.aux, self.msgtype = plan, time_base, aux, msgtype
         self.split_ns = int(round(options.split_s * 1e9)) if options.split_s else 0
         self.unit, self.unit_factor = pressure_unit(options.pressure_unit)
@@ -310,7 +338,7 @@ class _Sessions:
         self.index = index
         name = f"{self.stem}-{index:03d}.mcap" if self.split_ns else f"{self.stem}.mcap"
         final = self.out_dir / name
-        tmp = final.with_name(final.name + ".part")
+        tmp = temp_path(final)
         self.parts.append((tmp, final))
         self.writer = SessionWriter(tmp)
         self.writer.write_layout(self._layout(), log_time_ns=start_ns)
@@ -337,9 +365,15 @@ class _Sessions:
 
     def finish(self) -> BagImportReport:
         self._close()
+        for _, final in self.parts:  # all checked before the first is published: none or all
+            check_new_output(final, overwrite=self.overwrite)
+        stale = set(_split_parts(self.out_dir, self.stem)) if self.split_ns and self.overwrite else set()
         for tmp, final in self.parts:
-            os.replace(tmp, final)
+            publish(tmp, final, overwrite=self.overwrite)
             self.report.sessions.append(str(final))
+            stale.discard(final)
+        for path in stale:  # parts of an earlier, longer split import
+            path.unlink(missing_ok=True)
         self.parts = []
         self.report.frames = self.sequence
         if self.first_ns is not None and self.last_ns is not None:

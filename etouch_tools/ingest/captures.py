@@ -250,6 +250,29 @@ def _channels(path: Path, name: str, values: np.ndarray | None, frames: int) -> 
     return values.astype(np.float32)
 
 
+def _numbers(path: Path, rows: list[list[str]], header: list[str]) -> np.ndarray:
+    """The body as floats; a cell that is no number is named by line and column, never quoted
+    (a capture may hold anything, and the message goes to the console and import.json)."""
+    out = []
+    for line, r in enumerate(rows[1:], start=2):
+        if not any(cell.strip() for cell in r):
+            continue
+        try:
+            out.append([float(cell) for cell in r])
+        except ValueError:
+            column = next(i for i, cell in enumerate(r) if not _is_number(cell))
+            raise InvalidDataError(f"{path}: line {line}, column {column + 1}: not a number") from None
+    return np.array(out, dtype=np.float64).reshape(len(out), len(header))
+
+
+def _is_number(cell: str) -> bool:
+    try:
+        float(cell)
+    except ValueError:
+        return False
+    return True
+
+
 def _meta(path: Path, meta: np.ndarray | None) -> dict[str, Any]:
     if meta is None:
         return {}
