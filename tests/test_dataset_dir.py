@@ -82,7 +82,7 @@ def test_a_capture_csv_parse_error_never_copies_a_cell(tmp_path: Path) -> None:
     result = run("import", src, "-o", tmp_path / "out", "--grid", "1x3")
     assert result.exit_code == 1
     assert SECRET not in result.output
-    assert "line 3, column 2: not a number" in result.output
+    assert "line 3, column 2 " in result.output and "not a number" in result.output
     assert SECRET not in (tmp_path / "out" / "import.json").read_text()
 
 

@@ -16,6 +16,7 @@ LAYER_OF = {
     "jsonio": 1,   # above errors only: the one bounded JSON reader
     # 1: the file layer and the vocabulary
     "session": 1, "outpath": 1, "classes": 1,
+    "dataset_dir": 1.5,   # the dataset folder: above the file layer (its atomic writes), below every reader of datasets
     # 2: what reads, makes, recognises or shows one session
     "ingest": 2, "synth": 2, "snn": 2, "view": 2, "recover": 2,
     # 3: what uses the model or the simulator

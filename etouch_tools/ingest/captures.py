@@ -169,10 +169,10 @@ def _read_csv_table(path: Path) -> tuple[list[str], np.ndarray]:
                 if len(rows) * len(header) * 8 > cap:
                     raise InvalidDataError(f"{path}: more than {cap >> 20} MiB of numbers, over the array limit "
                                            f"(raise it with {limits.env_name('array')})")
-    except csv.Error as exc:
-        raise InvalidDataError(f"{path}: not a readable CSV ({exc})") from None
+    except csv.Error as exc:  # the csv module's messages name the fault, never the cell
+        raise InvalidDataError(f"{path}: not a readable CSV (line {reader.line_num}: {exc})") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise InvalidDataError(f"{path}: cannot read ({exc})") from None
+        raise InvalidDataError(f"{path}: cannot read ({type(exc).__name__})") from None
     if header is None:
         raise InvalidDataError(f"{path}: empty file")
     return header, np.array(rows, np.float64).reshape(len(rows), len(header))
@@ -248,29 +248,6 @@ def _channels(path: Path, name: str, values: np.ndarray | None, frames: int) -> 
     if values.ndim != 2 or values.shape[0] != frames:
         raise InvalidDataError(f"{path}: {name} must be (T, k) with T = {frames} frames; got shape {values.shape}")
     return values.astype(np.float32)
-
-
-def _numbers(path: Path, rows: list[list[str]], header: list[str]) -> np.ndarray:
-    """The body as floats; a cell that is no number is named by line and column, never quoted
-    (a capture may hold anything, and the message goes to the console and import.json)."""
-    out = []
-    for line, r in enumerate(rows[1:], start=2):
-        if not any(cell.strip() for cell in r):
-            continue
-        try:
-            out.append([float(cell) for cell in r])
-        except ValueError:
-            column = next(i for i, cell in enumerate(r) if not _is_number(cell))
-            raise InvalidDataError(f"{path}: line {line}, column {column + 1}: not a number") from None
-    return np.array(out, dtype=np.float64).reshape(len(out), len(header))
-
-
-def _is_number(cell: str) -> bool:
-    try:
-        float(cell)
-    except ValueError:
-        return False
-    return True
 
 
 def _meta(path: Path, meta: np.ndarray | None) -> dict[str, Any]:
