@@ -158,3 +158,18 @@ def test_export_csv_escapes_names_from_files(tmp_path):
     with open(tmp_path / "d.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert rows and all(r["session_id"] == "'=SUM(1+1)" and r["source_file"].startswith("'=SUM") for r in rows)
+
+
+@pytest.mark.parametrize("entry, words", [
+    ({"stress": {"gesture": "w" * 5_000_000}}, "'gesture' is 5000000 characters long; at most 128"),
+    ({"x" * 1000: {"gesture": "withdraw"}}, "a class name is 1000 characters long"),
+    ({"stress": {"gesture": "wave\x1b[2J"}}, "holds control characters"),
+])
+def test_behaviour_map_strings_are_bounded_where_the_map_is_loaded(tmp_path, entry, words):
+    """A 5 MB gesture would be written into every decision (10 s -> 59 MB): refused at load, one line."""
+    path = write_session(tmp_path / "s.mcap", make_block(600))
+    (tmp_path / "map.json").write_text(json.dumps(entry))
+    result = runner.invoke(app, ["classify", str(path), "--behaviour", str(tmp_path / "map.json")])
+    assert result.exit_code == 1 and words in flat(result.output), result.output[:500]
+    assert len(result.output.strip().splitlines()) == 1 and len(result.output) < 1000
+    assert not (tmp_path / "s.etouch.mcap").exists()

@@ -24,6 +24,7 @@ from typing import Any
 from etouch_tools.errors import InvalidDataError
 
 DEFAULT_MAP_FILE = "behaviour_default.json"
+MAX_NAME_CHARS = 128  # a gesture or class name is written into every decision and command: bounded
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,7 @@ def parse_entry(value: object, *, where: str, defaults: Gesture | None = None) -
     gesture = value.get("gesture")
     if not isinstance(gesture, str) or not gesture.strip():
         raise InvalidDataError(f"{where}: 'gesture' must be a non-empty string")
+    _check_name(gesture.strip(), what="'gesture'", where=where)
     numbers = {}
     for key, (lo, hi) in _LIMITS.items():
         if key not in value and defaults is None:
@@ -75,7 +77,17 @@ def parse_map(data: object, *, where: str = "behaviour map", defaults: Gesture |
     if not isinstance(data, Mapping):
         raise InvalidDataError(f"{where}: a behaviour map is a JSON object of class name -> entry")
     defaults = defaults or HOLD_STILL
+    for name in data:
+        _check_name(str(name), what="a class name", where=where)
     return {str(name): parse_entry(entry, where=f"{where}: class {name!r}", defaults=defaults) for name, entry in data.items()}
+
+
+def _check_name(text: str, *, what: str, where: str) -> None:
+    """Names are short printable text: never megabytes copied into every decision, nor control characters."""
+    if len(text) > MAX_NAME_CHARS:
+        raise InvalidDataError(f"{where}: {what} is {len(text)} characters long; at most {MAX_NAME_CHARS}")
+    if not text.isprintable():
+        raise InvalidDataError(f"{where}: {what} {text[:40]!r} holds control characters")
 
 
 def load_map(path: Path | str) -> dict[str, Gesture]:
