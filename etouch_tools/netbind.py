@@ -11,6 +11,37 @@ DEFAULT_BIND = "127.0.0.1"
 ANY_ADDRESS = ("0.0.0.0", "::", "")  # noqa: S104 - named, to recognise it
 
 
+def check_bind(bind: str) -> str:
+    """An address to listen on: an IPv4 or IPv6 address, or `localhost`; InvalidDataError otherwise."""
+    import ipaddress
+
+    from etouch_tools.errors import InvalidDataError
+
+    if bind != "localhost":
+        try:
+            ipaddress.ip_address(bind)
+        except ValueError:
+            raise InvalidDataError(f"--bind {bind!r}: not an IP address (127.0.0.1, 0.0.0.0, ::, or one of this machine's)") from None
+    return bind
+
+
+def check_port_free(bind: str, port: int, *, what: str) -> None:
+    """Refuse (one line) a port another program listens on: a server that cannot bind must not print
+    the address as if it served there. Port 0 (any free port) always passes."""
+    import socket
+
+    from etouch_tools.errors import DeviceError
+
+    if port == 0:
+        return
+    family = socket.AF_INET6 if ":" in bind else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((local_host(bind) if bind == "localhost" else bind, port))
+        except OSError as exc:
+            raise DeviceError(f"{what}: cannot listen on {bind}:{port} ({exc.strerror or exc}); choose another port") from None
+
+
 def is_loopback(host: str) -> bool:
     return host in ("localhost", "::1") or host.startswith("127.")
 

@@ -123,3 +123,32 @@ def test_exposed_line_names_where_from() -> None:
     line = exposed_line("10.0.0.7", "the web viewer")
     assert line.startswith("the web viewer: bound to 10.0.0.7: the session is reachable from the network, at 10.0.0.7")
     assert "127.0.0.1" not in reachable_addresses("0.0.0.0")
+
+
+@pytest.mark.parametrize("which", ["--grpc-port", "--web-port"])
+def test_a_taken_port_is_one_line_not_a_false_address(session, which) -> None:
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        other = free_port()
+        ports = {"--grpc-port": port, "--web-port": other} if which == "--grpc-port" else {"--grpc-port": other, "--web-port": port}
+        res = subprocess.run([*CLI, "view", str(session), "--serve-web", *[str(x) for kv in ports.items() for x in kv]],
+                             capture_output=True, text=True, timeout=90, env=ENV)
+    assert res.returncode == 1, res.stdout + res.stderr
+    errors = [ln for ln in res.stderr.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and f"({which})" in errors[0] and f"127.0.0.1:{port}" in errors[0], res.stderr
+    assert "Traceback" not in res.stderr and "web viewer: http" not in res.stdout
+
+
+@pytest.mark.parametrize("command", [["view", "X.mcap", "--serve-web"], ["record", "-o", "X.mcap", "--fast"]])
+def test_a_bind_that_is_no_address_is_a_usage_error(tmp_path, command) -> None:
+    from typer.testing import CliRunner
+
+    from etouch_tools.cli import app
+
+    result = CliRunner().invoke(app, [*[str(tmp_path / c) if c == "X.mcap" else c for c in command], "--bind", "nonsense"])
+    assert result.exit_code == 2 and "not an IP address" in result.output, result.output
+    assert not list(tmp_path.iterdir())

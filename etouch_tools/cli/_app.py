@@ -128,3 +128,13 @@ def _root(
 
 def is_interactive() -> bool:
     return sys.stderr.isatty()
+
+
+def bind_address(ctx: typer.Context, param: typer.CallbackParam, value: str) -> str:
+    """Option callback for --bind: an IP address (or localhost), else a usage error (exit 2)."""
+    from etouch_tools.netbind import check_bind
+
+    try:
+        return check_bind(value)
+    except EtouchError as exc:
+        raise typer.BadParameter(str(exc).split(": ", 1)[1], ctx=ctx, param=param) from None

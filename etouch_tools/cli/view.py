@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_USAGE, app, console, err_console, error, guarded, printable, warn
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_USAGE, app, bind_address, console, err_console, error, guarded, printable, warn
 from etouch_tools.errors import EtouchError
 from etouch_tools.netbind import DEFAULT_BIND, exposed_line, is_loopback, reachable_addresses, url_host
 from etouch_tools.view.targets import DEFAULT_GRPC_URL, VIEWER_PORT, has_display
@@ -40,7 +40,7 @@ def view(
     web_port: Annotated[int, typer.Option("--web-port", help="Port of the web viewer page (with --serve-web).")] = 9090,
     grpc_port: Annotated[int, typer.Option("--grpc-port", help="Port of the gRPC server the web viewer reads (with --serve-web).")] = 9876,
     bind: Annotated[
-        str, typer.Option("--bind", help="Address the servers of --serve-web and --spawn listen on; anything but 127.0.0.1 makes the session reachable from the network (no authentication).")
+        str, typer.Option("--bind", help="Address the servers of --serve-web and --spawn listen on; anything but 127.0.0.1 makes the session reachable from the network (no authentication).", callback=bind_address)
     ] = DEFAULT_BIND,
     frames_per_block: Annotated[
         int, typer.Option("--frames-per-block", min=1, help="Frames read and logged at a time; bounds memory.")

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from etouch_tools.errors import EtouchError
-from etouch_tools.netbind import DEFAULT_BIND, local_host, url_host
+from etouch_tools.netbind import DEFAULT_BIND, check_port_free, local_host, url_host
 
 DEFAULT_GRPC_URL = "rerun+http://127.0.0.1:9876/proxy"
 VIEWER_PORT = 9876  # the native viewer's gRPC port (Rerun's default)
@@ -53,6 +53,7 @@ class RerunTarget:
         elif self.kind == "serve" and self.url is None:
             import rerun as rr
 
+            check_port_free(self.bind, self.grpc_port, what="the gRPC server (--grpc-port)")
             rec.set_sinks(rr.GrpcServerSink(bind_ip=self.bind, port=self.grpc_port), default_blueprint=blueprint)
             self.url = f"rerun+http://{url_host(local_host(self.bind))}:{self.grpc_port}/proxy"
         else:
@@ -82,6 +83,7 @@ class WebViewer:
         import subprocess
 
         self.bind, self.port = bind, port
+        check_port_free(bind, port, what="the web viewer (--web-port)")
         self.process = subprocess.Popen(  # noqa: S603 - the rerun-sdk binary, our arguments
             [rerun_executable(), "--serve-web", "--bind", bind, "--web-viewer-port", str(port), grpc_url],
             env={**os.environ, "RERUN_APP_ONLY": "true"}, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
