@@ -173,3 +173,19 @@ def test_behaviour_map_strings_are_bounded_where_the_map_is_loaded(tmp_path, ent
     assert result.exit_code == 1 and words in flat(result.output), result.output[:500]
     assert len(result.output.strip().splitlines()) == 1 and len(result.output) < 1000
     assert not (tmp_path / "s.etouch.mcap").exists()
+
+
+def test_long_strings_from_files_are_bounded_on_the_console(tmp_path):
+    from etouch_tools.session.writer import SessionWriter, session_metadata
+
+    layout = SkinLayout.canonical()
+    block = make_block(50)
+    path = tmp_path / "long.mcap"
+    with SessionWriter(path) as w:
+        w.write_metadata("session", session_metadata(session_id="s", source="test", layout=layout, note="n" * 1_000_000))
+        w.write_layout(layout, log_time_ns=int(block.log_time_ns[0]))
+        w.write_frames(block)
+    result = runner.invoke(app, ["info", str(path)], env={"COLUMNS": "300"})
+    assert result.exit_code == 0 and len(result.output) < 5000, len(result.output)
+    assert "... (999600 more characters)" in result.output
+    assert printable("x" * 10, max_chars=4) == "xxxx... (6 more characters)"

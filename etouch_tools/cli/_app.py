@@ -53,12 +53,19 @@ def guarded(fn: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
-def printable(text: object, *, newlines: bool = True) -> str:
+MESSAGE_MAX_CHARS = 4000  # an error or warning line quoting a file is bounded (a 10 MB label is not echoed)
+
+
+def printable(text: object, *, newlines: bool = True, max_chars: int | None = None) -> str:
     """Text (from files too) as the console may show it: rich markup escaped ("[robot]" in a path is
     text), control characters and bidi overrides escaped as \\xNN / \\uNNNN (an escape sequence in
-    metadata must not retitle or clear the terminal). `newlines`: keep line breaks and tabs."""
+    metadata must not retitle or clear the terminal). `newlines`: keep line breaks and tabs.
+    `max_chars`: longer text is cut there, saying how much was left out."""
+    text = str(text)
+    if max_chars is not None and len(text) > max_chars:
+        text = f"{text[:max_chars]}... ({len(text) - max_chars} more characters)"
     keep = "\n\t" if newlines else ""
-    return escape(_CONTROL.sub(lambda m: m.group() if m.group() in keep else _escaped(m.group()), str(text)))
+    return escape(_CONTROL.sub(lambda m: m.group() if m.group() in keep else _escaped(m.group()), text))
 
 
 _CONTROL = re.compile("[\x00-\x1f\x7f-\x9f\u200b-\u200f\u202a-\u202e\u2066-\u2069]")
@@ -71,7 +78,7 @@ def _escaped(char: str) -> str:
 
 def error(message: str) -> None:
     """The one error line: every "error:" the CLI prints goes through here (escaped, one style)."""
-    err_console.print(f"[bold red]error:[/] {printable(message)}", highlight=False, soft_wrap=True)
+    err_console.print(f"[bold red]error:[/] {printable(message, max_chars=MESSAGE_MAX_CHARS)}", highlight=False, soft_wrap=True)
 
 
 def fail(message: str, *, code: int = EXIT_BAD_INPUT) -> None:
@@ -80,7 +87,7 @@ def fail(message: str, *, code: int = EXIT_BAD_INPUT) -> None:
 
 
 def warn(message: str) -> None:
-    err_console.print(f"[yellow]warning:[/] {printable(message)}", highlight=False, soft_wrap=True)
+    err_console.print(f"[yellow]warning:[/] {printable(message, max_chars=MESSAGE_MAX_CHARS)}", highlight=False, soft_wrap=True)
 
 
 def positive_number(ctx: typer.Context, param: typer.CallbackParam, value: float | None) -> float | None:

@@ -58,9 +58,12 @@ def info(
     raise typer.Exit(code)
 
 
+VALUE_MAX_CHARS = 400  # a metadata value longer than this is cut on the console (`--json` has it whole)
+
+
 def _shown(text: object) -> str:
-    """A string from the file, as one line of console text (markup and control characters escaped)."""
-    return printable(text, newlines=False)
+    """A string from the file, as one line of console text (markup and control characters escaped, bounded)."""
+    return printable(text, newlines=False, max_chars=VALUE_MAX_CHARS)
 
 
 def _heading(path: str) -> None:
