@@ -152,3 +152,16 @@ def test_a_bind_that_is_no_address_is_a_usage_error(tmp_path, command) -> None:
     result = CliRunner().invoke(app, [*[str(tmp_path / c) if c == "X.mcap" else c for c in command], "--bind", "nonsense"])
     assert result.exit_code == 2 and "not an IP address" in result.output, result.output
     assert not list(tmp_path.iterdir())
+
+
+def test_opening_a_saved_view_binds_the_viewer_to_loopback(monkeypatch, tmp_path) -> None:
+    """`demo` opens its .rrd with `rerun FILE`, whose viewer listens for SDKs on 0.0.0.0:9876 unless told."""
+    import shutil as shutil_mod
+
+    import etouch_tools.view.targets as targets
+
+    started = []
+    monkeypatch.setattr(shutil_mod, "which", lambda name: "/usr/bin/rerun")
+    monkeypatch.setattr(subprocess, "Popen", lambda args, **kw: started.append(args))
+    assert targets.open_rrd(tmp_path / "demo.rrd")
+    assert started == [["/usr/bin/rerun", "--bind", "127.0.0.1", str(tmp_path / "demo.rrd")]]

@@ -158,12 +158,13 @@ def has_display() -> bool:
 
 
 def open_rrd(path: Path | str) -> bool:
-    """Open a saved view in the native viewer, detached; False when `rerun` is not on PATH."""
+    """Open a saved view in the native viewer, detached; False when `rerun` is not on PATH. The
+    viewer also opens its gRPC port for SDKs (every interface by Rerun's default): loopback here."""
     import shutil
     import subprocess
 
     exe = shutil.which("rerun")
     if exe is None:
         return False
-    subprocess.Popen([exe, str(path)], start_new_session=True)  # noqa: S603 - our own file
+    subprocess.Popen([exe, "--bind", DEFAULT_BIND, str(path)], start_new_session=True)  # noqa: S603 - our own file
     return True
