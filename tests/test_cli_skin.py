@@ -189,3 +189,12 @@ def test_long_strings_from_files_are_bounded_on_the_console(tmp_path):
     assert result.exit_code == 0 and len(result.output) < 5000, len(result.output)
     assert "... (999600 more characters)" in result.output
     assert printable("x" * 10, max_chars=4) == "xxxx... (6 more characters)"
+
+
+def test_label_names_from_a_csv_print_as_text(tmp_path):
+    """Free-text labels ("[Rest]", an escape sequence) reach the console as written, never as markup or control."""
+    path = write_session(tmp_path / "long.mcap", make_block(2000))
+    (tmp_path / "seg.csv").write_text("start_s,end_s,label\n0,2,[Rest]\n2,4,tap\x1b[2J\n")
+    result = runner.invoke(app, ["label", str(path), "--segments", str(tmp_path / "seg.csv"), "-o", str(tmp_path / "l.mcap")])
+    assert result.exit_code == 0, result.output
+    assert "[Rest]" in result.output and "\x1b" not in result.output and "tap\\x1b[2J" in result.output

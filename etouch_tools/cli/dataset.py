@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from etouch_tools.cli._app import app, console, guarded, warn
+from etouch_tools.cli._app import app, console, guarded, printable, warn
 
 
 @app.command()
@@ -34,6 +34,6 @@ def dataset(
              "segment by its own peak, `classify` a whole recording by its running peak, so a model trained on these "
              "segments meets another scale; import with --pressure-unit kPa or --pressure-full-scale N")
     classes = ", ".join(f"{name} {count}" for name, count in sorted(report.classes.items()))
-    console.print(f"{report.segments} segment(s) ({classes}) -> {out_dir}", highlight=False, soft_wrap=True)
+    console.print(printable(f"{report.segments} segment(s) ({classes}) -> {out_dir}"), highlight=False, soft_wrap=True)
     if report.too_short:
         console.print(f"left out {report.too_short} segment(s) shorter than {min_s:g} s", highlight=False)

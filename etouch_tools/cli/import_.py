@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_OK, app, console, err_console, error, grid_text, guarded, is_interactive, one_of, positive_number, warn
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_OK, app, console, err_console, error, grid_text, guarded, is_interactive, one_of, positive_number, printable, warn
 
 
 def _known_unit(ctx: typer.Context, param: typer.CallbackParam, value: str | None) -> str | None:
@@ -107,15 +107,15 @@ def import_(
     for problem in report.problems:
         error(f"{problem}")
     if report.label_map_path:
-        console.print(f"label map: {report.label_map_path}", highlight=False)
+        console.print(printable(f"label map: {report.label_map_path}"), highlight=False)
     classes = ", ".join(f"{name} {count}" for name, count in sorted(report.classes.items()))
     console.print(
-        f"imported {report.imported} capture(s), {report.frames} frames ({classes or 'none'}) -> {out_dir}",
+        printable(f"imported {report.imported} capture(s), {report.frames} frames ({classes or 'none'}) -> {out_dir}"),
         highlight=False,
     )
     if report.excluded:
         by_label = ", ".join(f"{label} {count}" for label, count in sorted(report.excluded.items()))
-        console.print(f"excluded by the label map: {report.excluded_count} ({by_label})", highlight=False)
+        console.print(printable(f"excluded by the label map: {report.excluded_count} ({by_label})"), highlight=False)
     for note in report.notes:
         warn(note)
     if report.problems:

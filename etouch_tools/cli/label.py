@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from etouch_tools.cli._app import EXIT_USAGE, app, console, fail, guarded
+from etouch_tools.cli._app import EXIT_USAGE, app, console, fail, guarded, printable
 
 
 @app.command()
@@ -38,7 +38,7 @@ def label(
         fail("give exactly one of --segments CSV (write labels) or --export CSV (read them out)", code=EXIT_USAGE)
     if export is not None:
         count = export_segments(file, export, absolute=absolute)
-        console.print(f"exported {count} segment(s) of {file} -> {export}", highlight=False, soft_wrap=True)
+        console.print(printable(f"exported {count} segment(s) of {file} -> {export}"), highlight=False, soft_wrap=True)
         return
     if (out is None) == (not in_place):
         fail("with --segments give -o OUT or --in-place", code=EXIT_USAGE)
@@ -48,5 +48,5 @@ def label(
     labels = label_file(file, segments, out=target, absolute=True if absolute else None)
     names = sorted({lab.class_name for lab in labels})
     seconds = sum(lab.end_time_ns - lab.start_time_ns for lab in labels) / 1e9
-    console.print(f"labelled {len(labels)} segment(s), {seconds:.1f} s ({', '.join(names)}) -> {target}",
+    console.print(printable(f"labelled {len(labels)} segment(s), {seconds:.1f} s ({', '.join(names)}) -> {target}"),
                   highlight=False, soft_wrap=True)
