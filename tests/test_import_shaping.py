@@ -151,3 +151,17 @@ def test_per_recording_normalisation_is_said_on_import_and_classify(tmp_path):
     result = run("import", tmp_path / "bag", "-o", tmp_path / "scaled", "--topic", "/skin/pressure", "--tare-s", "1",
                  "--invert", "--pressure-full-scale", "600")
     assert "normalise it per recording" not in one_line(result.output)
+
+
+def test_a_huge_capture_meta_is_one_problem_not_copied_into_the_session(tmp_path):
+    import json
+
+    ds = tmp_path / "ds"
+    ds.mkdir()
+    np.savez(ds / "a.npz", pressure=np.ones((10, 2, 2), np.float32), time_s=np.arange(10) / 100,
+             meta=json.dumps({"note": "x" * 5_000_000}))
+    np.savez(ds / "b.npz", pressure=np.ones((10, 2, 2), np.float32), time_s=np.arange(10) / 100)
+    (ds / "manifest.csv").write_text("file,label,subject\na.npz,,s\nb.npz,,s\n")
+    result = run("import", ds, "-o", tmp_path / "out")
+    assert result.exit_code == 1 and "meta is 5000012 characters of JSON; at most 65536" in one_line(result.output)
+    assert len(result.output) < 2000 and sorted(p.name for p in (tmp_path / "out" / "sessions").iterdir()) == ["b.mcap"]

@@ -165,11 +165,17 @@ def _channels(path: Path, name: str, values: np.ndarray | None, frames: int) -> 
     return values.astype(np.float32)
 
 
+MAX_META_CHARS = 65_536  # the meta JSON is copied into every session's metadata: bounded
+
+
 def _meta(path: Path, meta: np.ndarray | None) -> dict[str, Any]:
     if meta is None:
         return {}
+    text = str(meta.item() if isinstance(meta, np.ndarray) and meta.size == 1 else meta)
+    if len(text) > MAX_META_CHARS:
+        raise InvalidDataError(f"{path}: meta is {len(text)} characters of JSON; at most {MAX_META_CHARS}")
     try:
-        parsed = json.loads(str(meta.item() if isinstance(meta, np.ndarray) else meta))
+        parsed = json.loads(text)
     except ValueError as exc:
         raise InvalidDataError(f"{path}: meta is not a JSON string ({exc})") from None
     if not isinstance(parsed, dict):
