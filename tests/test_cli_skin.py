@@ -158,3 +158,43 @@ def test_export_csv_escapes_names_from_files(tmp_path):
     with open(tmp_path / "d.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert rows and all(r["session_id"] == "'=SUM(1+1)" and r["source_file"].startswith("'=SUM") for r in rows)
+
+
+@pytest.mark.parametrize("entry, words", [
+    ({"stress": {"gesture": "w" * 5_000_000}}, "'gesture' is 5000000 characters long; at most 128"),
+    ({"x" * 1000: {"gesture": "withdraw"}}, "a class name is 1000 characters long"),
+    ({"stress": {"gesture": "wave\x1b[2J"}}, "holds control characters"),
+])
+def test_behaviour_map_strings_are_bounded_where_the_map_is_loaded(tmp_path, entry, words):
+    """A 5 MB gesture would be written into every decision (10 s -> 59 MB): refused at load, one line."""
+    path = write_session(tmp_path / "s.mcap", make_block(600))
+    (tmp_path / "map.json").write_text(json.dumps(entry))
+    result = runner.invoke(app, ["classify", str(path), "--behaviour", str(tmp_path / "map.json")])
+    assert result.exit_code == 1 and words in flat(result.output), result.output[:500]
+    assert len(result.output.strip().splitlines()) == 1 and len(result.output) < 1000
+    assert not (tmp_path / "s.etouch.mcap").exists()
+
+
+def test_long_strings_from_files_are_bounded_on_the_console(tmp_path):
+    from etouch_tools.session.writer import SessionWriter, session_metadata
+
+    layout = SkinLayout.canonical()
+    block = make_block(50)
+    path = tmp_path / "long.mcap"
+    with SessionWriter(path) as w:
+        w.write_metadata("session", session_metadata(session_id="s", source="test", layout=layout, note="n" * 1_000_000))
+        w.write_layout(layout, log_time_ns=int(block.log_time_ns[0]))
+        w.write_frames(block)
+    result = runner.invoke(app, ["info", str(path)], env={"COLUMNS": "300"})
+    assert result.exit_code == 0 and len(result.output) < 5000, len(result.output)
+    assert "... (999600 more characters)" in result.output
+    assert printable("x" * 10, max_chars=4) == "xxxx... (6 more characters)"
+
+
+def test_label_names_from_a_csv_print_as_text(tmp_path):
+    """Free-text labels ("[Rest]", an escape sequence) reach the console as written, never as markup or control."""
+    path = write_session(tmp_path / "long.mcap", make_block(2000))
+    (tmp_path / "seg.csv").write_text("start_s,end_s,label\n0,2,[Rest]\n2,4,tap\x1b[2J\n")
+    result = runner.invoke(app, ["label", str(path), "--segments", str(tmp_path / "seg.csv"), "-o", str(tmp_path / "l.mcap")])
+    assert result.exit_code == 0, result.output
+    assert "[Rest]" in result.output and "\x1b" not in result.output and "tap\\x1b[2J" in result.output

@@ -250,10 +250,16 @@ def _channels(path: Path, name: str, values: np.ndarray | None, frames: int) -> 
     return values.astype(np.float32)
 
 
+MAX_META_CHARS = 65_536  # the meta JSON is copied into every session's metadata: bounded
+
+
 def _meta(path: Path, meta: np.ndarray | None) -> dict[str, Any]:
     if meta is None:
         return {}
-    parsed = jsonio.loads(str(meta.item() if isinstance(meta, np.ndarray) else meta), where=f"{path}: meta")
+    text = str(meta.item() if isinstance(meta, np.ndarray) and meta.size == 1 else meta)
+    if len(text) > MAX_META_CHARS:
+        raise InvalidDataError(f"{path}: meta is {len(text)} characters of JSON; at most {MAX_META_CHARS}")
+    parsed = jsonio.loads(text, where=f"{path}: meta")
     if not isinstance(parsed, dict):
         raise InvalidDataError(f"{path}: meta must be a JSON object")
     return parsed
