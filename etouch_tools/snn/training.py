@@ -384,11 +384,12 @@ def baseline_scores(ds: Dataset, train_idx: list[int], eval_idx: list[int], norm
 
 def _dataset_info(data_dir: Path) -> dict[str, Any] | None:
     """What made the data (synth's dataset.json), so the card says how to regenerate it."""
-    import json
+    from etouch_tools import jsonio
+    from etouch_tools.errors import EtouchError
 
     try:
-        info = json.loads((data_dir / "dataset.json").read_text())
-    except (OSError, ValueError):
+        info = jsonio.load_file(data_dir / "dataset.json", what="dataset description")
+    except EtouchError:
         return None
     keys = ("generator", "generator_version", "seed", "per_class", "sessions", "duration_s", "sample_rate_hz", "skin_model")
     return {k: info[k] for k in keys if k in info} if isinstance(info, dict) else None

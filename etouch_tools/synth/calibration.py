@@ -14,13 +14,13 @@ are mapped onto the same names (`CALIB_COLUMNS`) and normalised the same way.
 from __future__ import annotations
 
 import csv
-import json
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from etouch_tools import jsonio
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError
 
@@ -106,7 +106,9 @@ def capture_trials(root: Path | str, *, full_scale: float = RAW_FULL_SCALE) -> I
     """Real-format captures (manifest.csv + *.npz, label_map.json), mapped to classes; the
     development set's values are raw 0-255."""
     root = Path(root)
-    label_map = json.loads((root / "label_map.json").read_text())
+    label_map = jsonio.load_file(root / "label_map.json", what="label map")
+    if not isinstance(label_map, dict):
+        raise InvalidDataError(f"{root / 'label_map.json'}: a label map is a JSON object of label -> class")
     for row in _csv_rows(root / "manifest.csv"):
         cls = label_map.get(row["label"])
         if cls is None:
