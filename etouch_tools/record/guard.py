@@ -38,6 +38,7 @@ MAX_RATE_HZ = 100_000.0
 PRESSURE_KPA = (-1e3, 1e5)
 TEMPERATURE_C = (-100.0, 500.0)
 ELECTROSTATIC = (-1e3, 1e3)
+FAST_LO, FAST_HI = -100.0, 500.0  # inside every bound above: a frame all within them needs no other check
 
 Key = tuple[int, int, int, int]
 
@@ -55,8 +56,11 @@ def static_problem(frame: WireFrame) -> str | None:
     """Why a frame is unusable on its own (None: it may be), as a malformed-reason key."""
     if not (0 <= frame.sequence < MAX_COUNTER and 0 <= frame.device_time_us < MAX_COUNTER):
         return "implausible counter"
-    if not (np.isfinite(frame.sample_rate_hz) and 0 <= frame.sample_rate_hz <= MAX_RATE_HZ):
+    if not 0 <= frame.sample_rate_hz <= MAX_RATE_HZ:  # NaN fails too
         return "implausible rate"
+    flat = frame.values
+    if flat is not None and flat.size and FAST_LO <= flat.min() and flat.max() <= FAST_HI:
+        return None  # every value within the narrowest bounds (a NaN fails the comparison): two reductions
     values = ((frame.pressure_kpa, PRESSURE_KPA), (frame.temperature_c, TEMPERATURE_C), (frame.electrostatic, ELECTROSTATIC))
     if not all(np.isfinite(v).all() for v, _ in values):
         return "non-finite values"

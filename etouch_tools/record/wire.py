@@ -74,6 +74,7 @@ class WireFrame:
     pressure_kpa: np.ndarray  # (rows, cols) float32
     temperature_c: np.ndarray  # (k,) float32
     electrostatic: np.ndarray  # (m,) float32
+    values: np.ndarray | None = None  # all of them, flat, as on the wire (the three above are views of it)
 
     @property
     def shape_key(self) -> tuple[int, int, int, int]:
@@ -161,7 +162,7 @@ def decode_packet(data: bytes | memoryview, *, key: bytes | None = None) -> Wire
     p = rows * cols
     return WireFrame(
         seq, dev_us, rows, cols, float(rate),
-        values[:p].reshape(rows, cols), values[p : p + nt], values[p + nt :],
+        values[:p].reshape(rows, cols), values[p : p + nt], values[p + nt :], values,
     )
 
 
@@ -214,4 +215,4 @@ def decode_line(line: bytes, *, key: bytes | None = None) -> WireFrame | None:
     p = rows * cols
     if len(values) != p + nt + ne:
         raise MalformedPacket(f"wrong length ({len(values)} values for {rows}x{cols}+{nt}+{ne})")
-    return WireFrame(seq, dev_us, rows, cols, rate, values[:p].reshape(rows, cols), values[p : p + nt], values[p + nt :])
+    return WireFrame(seq, dev_us, rows, cols, rate, values[:p].reshape(rows, cols), values[p : p + nt], values[p + nt :], values)
