@@ -82,7 +82,8 @@ def test_a_hundred_thousand_truth_labels_and_classes_view_in_bounded_time(tmp_pa
     assert "Traceback" not in proc.stderr and (tmp_path / "many.rrd").stat().st_size > 0
     assert f"truth: {N_LABELS} distinct labels; the lane shows 64" in proc.stdout + proc.stderr
     assert f"label map: {N_LABELS} classes" in proc.stdout + proc.stderr
-    assert peak_mib < 1024
+    assert f"metadata label_map: {N_LABELS} keys" in proc.stdout + proc.stderr
+    assert peak_mib < 600  # measured 340 MiB (and 9 s; was: killed at 150 s)
 
 
 @pytest.mark.parametrize(("steps", "neurons"), [(1 << 28, 1), (1, 1 << 24), (1 << 23, 1)])
@@ -92,3 +93,36 @@ def test_an_oversized_raster_is_skipped_with_a_note(tmp_path: Path, steps: int, 
     assert proc.returncode == 0, proc.stderr
     assert "1 input raster(s) larger than the view shows" in proc.stdout + proc.stderr
     assert peak_mib < 1024  # the 32 MiB packed message is read; nothing the size it claims is made
+
+
+def test_truth_labels_and_metadata_keys_are_capped_with_notes(tmp_path: Path, monkeypatch) -> None:
+    from etouch_tools.view import export
+    from etouch_tools.view.info import MAX_INFO_KEYS
+
+    monkeypatch.setattr(export, "MAX_TRUTH_LABELS", 50)
+    monkeypatch.setattr(export, "MAX_PROPERTY_KEYS", 20)
+    start = int(make_block(1).log_time_ns[0])
+    labels = [TouchLabel("comfort" if i % 2 else "stress", start + i * 10_000_000, start + i * 10_000_000 + 5_000_000)
+              for i in range(80)]
+    path = _session(tmp_path / "s.mcap", labels=labels, label_map={str(i): f"c{i}" for i in range(300)})
+    report = export.export_rrd(path, tmp_path / "s.rrd")
+    assert report.truth_labels == 50
+    assert any("more than 50 labels" in n for n in report.capped)
+    assert any("metadata label_map: 300 keys" in n for n in report.capped)
+    assert any("label map: 300 classes" in n for n in report.capped)
+    from etouch_tools.view.info import info_markdown
+    from etouch_tools.view.plan import _plan
+    from etouch_tools.session.reader import SessionReader
+
+    with SessionReader(path) as reader:
+        text = info_markdown(path, _plan(reader), report)
+    assert f"... and {300 - MAX_INFO_KEYS} more" in text and text.count("\n- ") < MAX_INFO_KEYS + 40
+
+
+def test_deep_json_in_metadata_does_not_break_the_info_panel() -> None:
+    from etouch_tools.view.info import _short
+
+    deep = "[" * 50_000 + "]" * 50_000
+    assert _short(deep).endswith("…")  # shown cut, not parsed into a RecursionError
+    assert _short("[" * 5000 + "]" * 5000).endswith("…")  # parsed within the bounds: too deep, shown as text
+    assert _short('{"a": [1, 2]}') == '{"a":[1,2]}'

@@ -9,6 +9,7 @@ chunks skipped and counted, and `truncated` says data may be missing.
 
 from __future__ import annotations
 
+import itertools
 import json
 import struct
 from collections.abc import Iterable, Iterator
@@ -187,8 +188,10 @@ class SessionReader:
             return self._decoded(codec.decode_layout, msg)
         raise SchemaMismatchError(f"{self.path}: no skin layout ({wk.TOPIC_LAYOUT}); not an etouch session file")
 
-    def labels(self, topic: str = wk.TOPIC_LABEL_TRUTH) -> list[TouchLabel]:
-        return [self._decoded(codec.decode_label, m) for m in self.iter_raw([topic])]
+    def labels(self, topic: str = wk.TOPIC_LABEL_TRUTH, *, limit: int | None = None) -> list[TouchLabel]:
+        """The labels of `topic` in file order; at most `limit` of them (None: all)."""
+        raw = self.iter_raw([topic])
+        return [self._decoded(codec.decode_label, m) for m in (raw if limit is None else itertools.islice(raw, limit))]
 
     def decoded(self, topic: str) -> Iterator[tuple[int, Any]]:
         """(log_time_ns, rosbags message) for every message of one topic."""

@@ -22,6 +22,9 @@ from etouch_tools.view import entities as ent
 from etouch_tools.view.plan import ViewReport, _Plan, _plan, plan_views, recording_id_for
 from etouch_tools.view.rerun_log import PressureScale, RerunLog, event_line
 
+MAX_TRUTH_LABELS = 100_000  # truth labels a view decodes and shows (a label is ~0.1 ms to decode)
+MAX_PROPERTY_KEYS = 256  # keys of one metadata record sent as recording properties
+MAX_PROPERTY_CHARS = 4096  # characters of one property value
 SPIKE_ROWS_PER_SEND = 4096  # steps per send_columns call: ~6 MiB of float64 for 192 neurons
 FRAMES_PER_BLOCK = 4096  # ~20 s of canonical frames, ~3 MiB decoded
 # A raster message the view shows: at most this many neurons, and steps x neurons cells (a window
@@ -157,9 +160,13 @@ class _Exporter:
 
     def _log_properties(self) -> None:
         for name, values in sorted(self.plan.metadata.items()):
-            if values:
-                clean = {k.replace("/", "_").replace(" ", "_"): str(v) for k, v in values.items()}
-                self.rec.send_property(name, self.rr.AnyValues(**clean))
+            if not values:
+                continue
+            keys = sorted(values)[:MAX_PROPERTY_KEYS]
+            clean = {k.replace("/", "_").replace(" ", "_"): str(values[k])[:MAX_PROPERTY_CHARS] for k in keys}
+            if len(values) > MAX_PROPERTY_KEYS:
+                self.report.cap(f"metadata {name}: {len(values)} keys; the recording's properties hold the first {MAX_PROPERTY_KEYS}")
+            self.rec.send_property(name, self.rr.AnyValues(**clean))
 
     def _log_info(self) -> None:
         from etouch_tools.view.info import info_markdown
@@ -213,7 +220,11 @@ class _Exporter:
     # -- ground truth --------------------------------------------------------------------------
 
     def _log_truth(self) -> None:
-        labels = sorted(self.reader.labels(), key=lambda lb: lb.start_time_ns)
+        labels = self.reader.labels(limit=MAX_TRUTH_LABELS + 1)
+        if len(labels) > MAX_TRUTH_LABELS:
+            labels = labels[:MAX_TRUTH_LABELS]
+            self.report.cap(f"truth: more than {MAX_TRUTH_LABELS} labels; the lane shows the first {MAX_TRUTH_LABELS} in the file")
+        labels.sort(key=lambda lb: lb.start_time_ns)
         if not labels:
             return
         times, states = [], []

@@ -6,7 +6,11 @@ import json
 from pathlib import Path
 from typing import Any
 
+from etouch_tools import jsonio
 from etouch_tools import wellknown as wk
+from etouch_tools.errors import EtouchError
+
+MAX_INFO_KEYS = 64  # metadata keys listed per record (a 10^5-class label map is not a 10^5-line panel)
 
 
 def info_markdown(path: Path, plan: Any, report: Any) -> str:
@@ -31,7 +35,10 @@ def info_markdown(path: Path, plan: Any, report: Any) -> str:
         values = plan.metadata.get(name)
         if values:
             lines += ["", f"**{name}**", ""]
-            lines += [f"- {key}: {_short(value)}" for key, value in sorted(values.items())]
+            keys = sorted(values)
+            lines += [f"- {key}: {_short(values[key])}" for key in keys[:MAX_INFO_KEYS]]
+            if len(keys) > MAX_INFO_KEYS:
+                lines.append(f"- ... and {len(keys) - MAX_INFO_KEYS} more")
     others = sorted(set(plan.metadata) - {wk.METADATA_SESSION, wk.METADATA_PROVENANCE, wk.METADATA_LABEL_MAP})
     if others:
         lines += ["", "other metadata: " + ", ".join(f"`{n}`" for n in others)]
@@ -41,8 +48,9 @@ def info_markdown(path: Path, plan: Any, report: Any) -> str:
 
 
 def _short(value: str, limit: int = 120) -> str:
-    try:  # JSON-encoded values read better compact
-        value = json.dumps(json.loads(value), separators=(",", ":")) if value[:1] in "[{" else value
-    except ValueError:
+    try:  # JSON-encoded values read better compact (parsed within the bounds of any JSON from a file)
+        if value[:1] in "[{" and len(value) <= 1 << 16:
+            value = json.dumps(jsonio.loads(value, where="metadata"), separators=(",", ":"))
+    except EtouchError:
         pass
     return value if len(value) <= limit else value[: limit - 1] + "…"
