@@ -273,3 +273,28 @@ def test_with_a_key_only_signed_frames_are_recorded(tmp_path: Path) -> None:
     frames, _meta, _layout = read_frames(out)
     assert frames.sequence.tolist() == list(range(len(frames))) and 295 <= len(frames) <= 301
     assert summary["stats"]["malformed_reasons"] == {"unauthenticated": 11}
+
+
+# -- --layout files ------------------------------------------------------------------------------------
+
+GOOD_LAYOUT = {"rows": 12, "cols": 12, "sample_rate_hz": 200, "sensor_model": "x"}
+
+
+@pytest.mark.parametrize(("change", "field"), [
+    ({"rows": 10**9, "cols": 10**9}, "rows"), ({"cols": 1024, "rows": 1024}, "cols"), ({"sample_rate_hz": 1e308}, "sample_rate_hz"),
+    ({"sample_rate_hz": "abc"}, "sample_rate_hz"), ({"sample_rate_hz": float("nan")}, "sample_rate_hz"),
+    ({"temperature_names": [1]}, "temperature_names"), ({"temperature_names": ["t"] * 5000}, "temperature_names"),
+    ({"taxel_x_mm": [0.0] * 3}, "taxel_x_mm"), ({"sensor_model": 7}, "sensor_model"), ({"bogus": 1}, "bogus"),
+    ({"taxel_pitch_mm": -1}, "taxel_pitch_mm"),
+])
+def test_a_bad_layout_file_is_one_line(tmp_path: Path, change: dict, field: str) -> None:
+    import json
+
+    layout = tmp_path / "layout.json"
+    layout.write_text(json.dumps({**GOOD_LAYOUT, **change}))
+    proc = subprocess.run([*CLI, "record", "-o", str(tmp_path / "s.mcap"), "--layout", str(layout), "--duration", "0.1", "--fast"],
+                          capture_output=True, text=True, timeout=120, env=ENV)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and field in lines[0] and str(layout) in lines[0], proc.stderr
+    assert not (tmp_path / "s.mcap").exists()

@@ -74,23 +74,80 @@ class RecordResult:
         return int(self.stats.get("drops", 0))
 
 
+MAX_LAYOUT_SIDE = 1024
+MAX_LAYOUT_TAXELS = 1 << 16
+MAX_LAYOUT_CHANNELS = 1024
+MAX_LAYOUT_TEXT = 256
+_LAYOUT_NUMBERS = {  # field -> (low, high, low excluded)
+    "sample_rate_hz": (0.0, 100_000.0, True),
+    "taxel_pitch_mm": (0.0, 1000.0, True),
+    "pressure_full_scale": (0.0, 1e6, False),
+}
+
+
 def load_layout(path: Path) -> SkinLayout:
-    """`--layout FILE`: a JSON object of SkinLayout fields, or a session file to copy it from."""
+    """`--layout FILE`: a JSON object of SkinLayout fields, or a session file to copy it from;
+    every field checked (types, ranges: `check_layout`), one InvalidDataError naming it."""
     if path.suffix == ".mcap":
+        from dataclasses import asdict
+
         from etouch_tools.session.reader import SessionReader
 
         with SessionReader(path) as reader:
-            return reader.layout()
+            layout = reader.layout()
+        check_layout(asdict(layout), where=str(path))
+        return layout
     fields = jsonio.load_file(path, what="layout file")
     if not isinstance(fields, dict):
         raise InvalidDataError(f"{path}: not a layout (a JSON object with rows, cols, sample_rate_hz, sensor_model, ...)")
-    try:
-        for key in ("temperature_names", "electrostatic_names", "taxel_x_mm", "taxel_y_mm"):
-            if key in fields:
-                fields[key] = tuple(fields[key])
-        return SkinLayout(**fields)
-    except (ValueError, TypeError) as exc:
-        raise InvalidDataError(f"{path}: not a layout (JSON with rows, cols, sample_rate_hz, sensor_model, ...): {exc}") from None
+    check_layout(fields, where=str(path))
+    for key in ("temperature_names", "electrostatic_names", "taxel_x_mm", "taxel_y_mm"):
+        if key in fields:
+            fields[key] = tuple(fields[key])
+    return SkinLayout(**fields)
+
+
+def check_layout(fields: dict[str, Any], *, where: str) -> None:
+    """SkinLayout fields from a file: known, of their type and within range (rows, cols 1-1024 and
+    at most 65,536 taxels; a rate in (0, 100 kHz]; up to 1024 named channels), else one line."""
+    from dataclasses import fields as dataclass_fields
+
+    known = {f.name for f in dataclass_fields(SkinLayout)}
+    unknown = sorted(set(fields) - known)
+    missing = sorted({"rows", "cols", "sample_rate_hz", "sensor_model"} - set(fields))
+    if unknown or missing:
+        what = f"unknown field(s) {', '.join(map(str, unknown))}" if unknown else f"missing {', '.join(missing)}"
+        raise InvalidDataError(f"{where}: not a layout ({what}; fields: {', '.join(sorted(known))})")
+
+    def bad(name: str, rule: str) -> InvalidDataError:
+        shown = repr(fields[name])
+        return InvalidDataError(f"{where}: layout field {name} must be {rule}, got {shown if len(shown) <= 60 else shown[:57] + '...'}")
+
+    for name in ("rows", "cols"):
+        x = fields[name]
+        if isinstance(x, bool) or not isinstance(x, int) or not 1 <= x <= MAX_LAYOUT_SIDE:
+            raise bad(name, f"an integer in [1, {MAX_LAYOUT_SIDE}]")
+    if fields["rows"] * fields["cols"] > MAX_LAYOUT_TAXELS:
+        raise bad("cols", f"such that rows x cols <= {MAX_LAYOUT_TAXELS}")
+    for name, (lo, hi, open_lo) in _LAYOUT_NUMBERS.items():
+        x = fields.get(name, hi)
+        ok = not isinstance(x, bool) and isinstance(x, (int, float)) and np.isfinite(x) and (lo < x if open_lo else lo <= x) and x <= hi
+        if not ok:
+            raise bad(name, f"a finite number in {'(' if open_lo else '['}{lo:g}, {hi:g}]")
+    for name in ("sensor_model", "pressure_unit", "temperature_unit", "electrostatic_unit"):
+        if name in fields and (not isinstance(fields[name], str) or len(fields[name]) > MAX_LAYOUT_TEXT):
+            raise bad(name, f"a string of at most {MAX_LAYOUT_TEXT} characters")
+    for name in ("temperature_names", "electrostatic_names"):
+        names = fields.get(name, ())
+        if (not isinstance(names, (list, tuple)) or len(names) > MAX_LAYOUT_CHANNELS
+                or not all(isinstance(n, str) and len(n) <= MAX_LAYOUT_TEXT for n in names)):
+            raise bad(name, f"a list of at most {MAX_LAYOUT_CHANNELS} names")
+    for name in ("taxel_x_mm", "taxel_y_mm"):
+        values = fields.get(name, ())
+        ok = isinstance(values, (list, tuple)) and len(values) in (0, fields["rows"] * fields["cols"]) and all(
+            not isinstance(v, bool) and isinstance(v, (int, float)) and np.isfinite(v) for v in values)
+        if not ok:
+            raise bad(name, "empty or one finite number per taxel")
 
 
 def layout_from_frames(frames: list[WireFrame], *, source_kind: str) -> SkinLayout:
