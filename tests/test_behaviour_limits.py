@@ -107,3 +107,17 @@ def test_the_sender_never_sends_a_nan_command_on_a_real_socket() -> None:
     finally:
         sender.close()
         robot.close()
+
+
+@pytest.mark.parametrize("limit", ["0.5", "1000"])
+def test_every_written_command_is_within_the_limit(tmp_path, session_file, limit: str) -> None:
+    from etouch_tools import wellknown as wk
+    from etouch_tools.session.reader import SessionReader
+
+    out = tmp_path / "out.mcap"
+    proc = subprocess.run([sys.executable, "-m", "etouch_tools", "classify", str(session_file), "-o", str(out),
+                           "--max-grip-force-n", limit], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    with SessionReader(out) as reader:
+        forces = np.array([float(m.grip_force_n) for _, m in reader.decoded(wk.TOPIC_BEHAVIOUR)])
+    assert len(forces) > 0 and np.isfinite(forces).all() and (forces >= 0).all() and (forces <= float(limit)).all()
