@@ -285,7 +285,7 @@ def test_bad_meta_is_one_problem(tmp_path: Path) -> None:
     save_manifest(src, [{"file": f, "label": "neutral", "subject": "x"} for f in ("a.npz", "b.npz", "c.npz")])
     report = import_dataset(src, tmp_path / "out")
     assert report.imported == 1 and len(report.problems) == 2
-    assert "meta sample_rate_hz is 'fast'" in report.problems[0] and "meta is not a JSON string" in report.problems[1]
+    assert "meta sample_rate_hz is 'fast'" in report.problems[0] and "meta: not valid JSON" in report.problems[1]
     _, layout, _, _ = read_session(tmp_path / "out" / "sessions" / "c.mcap")
     assert layout.pressure_full_scale == 255 and layout.sensor_model == "s"
 
