@@ -14,13 +14,13 @@ are mapped onto the same names (`CALIB_COLUMNS`) and normalised the same way.
 from __future__ import annotations
 
 import csv
-import json
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from etouch_tools import jsonio
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError
 
@@ -108,7 +108,10 @@ def capture_trials(root: Path | str, *, full_scale: float = RAW_FULL_SCALE) -> I
     root = Path(root)
     from etouch_tools.dataset_dir import LABEL_MAP_NAME, MANIFEST_NAME, member_path, read_manifest
 
-    label_map = json.loads(member_path(root, LABEL_MAP_NAME).read_text())
+    map_path = member_path(root, LABEL_MAP_NAME)
+    label_map = jsonio.load_file(map_path, what="label map")
+    if not isinstance(label_map, dict):
+        raise InvalidDataError(f"{map_path}: a label map is a JSON object of label -> class")
     _, rows = read_manifest(root / MANIFEST_NAME)
     for row in rows:
         cls = label_map.get(row["label"])
