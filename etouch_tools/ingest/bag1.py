@@ -19,11 +19,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from etouch_tools.errors import InvalidDataError
+from etouch_tools.ingest.bounds import MAX_CHUNK_BYTES
 
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSG, OP_BAG_HEADER, OP_INDEX, OP_CHUNK, OP_CHUNK_INFO, OP_CONNECTION = 2, 3, 4, 5, 6, 7
-# TODO(limits): one home for read limits is etouch_tools/session/limits.py (issue 25); use it when it lands.
-MAX_CHUNK_BYTES = 256 << 20  # the largest chunk decompressed (rosbag's default chunk is 768 KiB)
 RECORD_NAMES = {OP_MSG: "a message", OP_BAG_HEADER: "the bag header", OP_INDEX: "an index",
                 OP_CHUNK_INFO: "a chunk-info (index)", OP_CONNECTION: "a connection"}
 MAX_HEADER_BYTES = 16 << 20  # a record header (a connection's message definition is in its data)

@@ -62,7 +62,8 @@ def import_bag(source: Path | str, out_dir: Path | str, options: BagImportOption
         raise InvalidDataError(f"--split-s must be a positive number of seconds; got {options.split_s}")
     if options.time_base not in (None, *TIME_BASES):
         raise InvalidDataError(f"--time must be one of {', '.join(TIME_BASES)}; got {options.time_base!r}")
-    with ForeignSource(source) as src:
+    beside = next(p for p in (out_dir, *out_dir.absolute().parents) if p.is_dir())  # the output's nearest folder
+    with ForeignSource(source, temp_dir=beside) as src:  # a file-compressed bag is decompressed there
         if wk.TOPIC_FRAME in src.topics:
             raise InvalidDataError(f"{source}: already an etouch session (it has {wk.TOPIC_FRAME}); nothing to import")
         info = src.topic(options.topic)
@@ -92,7 +93,10 @@ class _Stream:
                  *, grid: bool) -> None:
         self.src, self.topic = src, topic
         self.msgtype = src.topics[topic].msgtype
-        first_raw = bytes(next(src.raw_messages(topic))[1])
+        first = next(src.raw_messages(topic), None)
+        if first is None:
+            raise InvalidDataError(f"{src.path}: no message of {topic} could be read ({src.damage or 'none'})")
+        first_raw = bytes(first[1])
         first = self._decode(memoryview(first_raw))  # a memoryview: rosbags then returns arrays as views of it
         self.first = first
         try:

@@ -10,12 +10,14 @@ a definition that does not parse (a service event, say) makes that one topic unu
 from __future__ import annotations
 
 import contextlib
+import shutil
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from etouch_tools.errors import CorruptRecordingError, InvalidDataError
+from etouch_tools.ingest.bounds import MAX_DEFINITION_BYTES, lean_definition
 from etouch_tools.session.mcap_records import MAGIC
 
 BAG1_MAGIC = b"#ROSBAG V2.0"
@@ -51,10 +53,13 @@ def is_foreign_path(path: Path) -> bool:
 class ForeignSource:
     """A foreign log, opened. Use as a context manager. Raises InvalidDataError when it is not one."""
 
-    def __init__(self, path: Path | str) -> None:
+    def __init__(self, path: Path | str, *, temp_dir: Path | None = None) -> None:
         from rosbags.typesys import Stores, get_typestore
 
         self.path = Path(path)
+        self.temp_dir = temp_dir  # where a file-compressed bag is decompressed (beside the output); default: the system's
+        self._tmp: Path | None = None
+        self._message_zstd = False  # rosbag2 per-message compression, undone here with an output cap
         self.typestore = get_typestore(Stores.EMPTY)
         self._fallback = get_typestore(Stores.ROS2_HUMBLE)  # only for bags without definitions
         self.kind, self.is_ros1 = self._identify()
@@ -63,6 +68,7 @@ class ForeignSource:
         self.topics: dict[str, TopicInfo] = {}
         self._connections: dict[str, list[Any]] = {}  # topic -> rosbags connections / mcap channels
         self.damage = ""  # what of the file could not be read (a cut ROS 1 bag), '' when whole
+        self._notes: list[str] = []
 
     # -- opening ---------------------------------------------------------------------------------
 
@@ -106,21 +112,66 @@ class ForeignSource:
                 self._reader.close()
         if self._mcap_file is not None:
             self._mcap_file.close()
-        self._reader = self._mcap_file = None
+        if self._tmp is not None:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+        self._reader = self._mcap_file = self._tmp = None
 
     def _open_bag(self) -> None:
         from rosbags.rosbag1 import Reader as Reader1
         from rosbags.rosbag2 import Reader as Reader2
 
-        self._reader = (Reader1 if self.is_ros1 else Reader2)(self.path)
+        target = self.path if self.is_ros1 or not self.path.is_dir() else self._decompressed_folder()
+        self._reader = (Reader1 if self.is_ros1 else Reader2)(target)
         try:
             self._reader.open()
         except Exception:  # noqa: BLE001 - rosbags needs the index; without it, walk the records like `rosbag reindex`
             if not self.is_ros1:
                 raise
             self._salvage()
+        if not self.is_ros1 and self._reader.compression_mode == "message":  # rosbags would inflate without a cap
+            storage = self._reader.storage
+            storage.metadata = storage.metadata._replace(compression_mode=None)
+            self._message_zstd = True
         for conn in self._reader.connections:
             self._add(conn.topic, conn.msgtype, conn.msgcount, conn, _definition(conn.msgdef))
+
+    def _decompressed_folder(self) -> Path:
+        """A file-compressed bag folder, decompressed with a cap into a temporary folder; else the folder itself."""
+        import tempfile
+        from pathlib import PurePath
+
+        from ruamel.yaml import YAML
+
+        from etouch_tools.ingest.bounds import LimitExceeded, file_limit, zstd_file_bounded
+        from etouch_tools.session.atomic import TEMP_SUFFIX
+
+        meta_path = self.path / "metadata.yaml"
+        if meta_path.stat().st_size > 16 << 20:
+            raise InvalidDataError(f"{meta_path}: {meta_path.stat().st_size / 2**20:.0f} MiB is not a bag's metadata")
+        yaml = YAML(typ="rt")
+        meta = yaml.load(meta_path.read_text(encoding="utf-8", errors="replace"))
+        info = meta.get("rosbag2_bagfile_information", {}) if isinstance(meta, dict) else {}
+        if str(info.get("compression_mode", "")).lower() != "file" or info.get("compression_format") != "zstd":
+            return self.path
+        folder = tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=TEMP_SUFFIX, dir=self.temp_dir)
+        self._tmp = Path(folder)  # removed by close(), on success or failure
+        names = []
+        for rel in info.get("relative_file_paths", []):
+            source = self.path / PurePath(str(rel)).name
+            name = source.name[: -len(".zstd")] if source.name.endswith(".zstd") else source.name
+            try:
+                zstd_file_bounded(source, Path(folder) / name, limit=file_limit(source))
+            except LimitExceeded as exc:
+                raise InvalidDataError(f"{self.path}: {exc}; not read") from None
+            names.append(name)
+        info["relative_file_paths"] = names
+        for entry in info.get("files", []) or []:
+            if isinstance(entry, dict) and str(entry.get("path", "")).endswith(".zstd"):
+                entry["path"] = str(entry["path"])[: -len(".zstd")]
+        info["compression_mode"], info["compression_format"] = "", ""
+        with (Path(folder) / "metadata.yaml").open("w", encoding="utf-8") as f:
+            yaml.dump(meta, f)
+        return Path(folder)
 
     def _salvage(self) -> None:
         from etouch_tools.ingest.bag1 import SalvageReader
@@ -129,8 +180,8 @@ class ForeignSource:
             self._reader.close()
         self._reader = SalvageReader(self.path).open()
         reason = self._reader.damage or "its index does not read"
-        self.damage = (f"{reason}; {self._reader.message_count} complete message(s) read in file order"
-                       + (f", {self._reader.messages_cut} cut" if self._reader.messages_cut else ""))
+        self.note(f"{reason}; {self._reader.message_count} complete message(s) read in file order"
+                  + (f", {self._reader.messages_cut} cut" if self._reader.messages_cut else ""))
 
     def _open_mcap(self) -> None:
         from mcap.reader import make_reader
@@ -180,9 +231,14 @@ class ForeignSource:
                     return "the file carries no definition of this type and it is not a standard ROS 2 type"
                 types = {k: v for k, v in self._fallback.fielddefs.items()}
             elif definition[0] == "ros2idl":
+                if len(definition[1]) > MAX_DEFINITION_BYTES * 4:
+                    return _too_long(definition[1], MAX_DEFINITION_BYTES * 4)
                 types = _idl_types(definition[1], get_types_from_idl)
             else:
-                types = get_types_from_msg(definition[1], msgtype)
+                text = lean_definition(definition[1])  # the parser's time grows with every line, blank ones too
+                if len(text) > MAX_DEFINITION_BYTES:
+                    return _too_long(text, MAX_DEFINITION_BYTES)
+                types = get_types_from_msg(text, msgtype)
             self.typestore.register(types)
         except Exception as exc:  # noqa: BLE001 - rosbags' parser raises several kinds
             return f"its message definition does not parse ({_one_line(exc)[:80]})"
@@ -227,8 +283,28 @@ class ForeignSource:
             for _, _, message in self._reader.iter_messages(topics=[topic]):
                 yield message.log_time, message.data
             return
-        for _, t, data in self._reader.messages(connections=self._connections[topic]):
+        for i, (_, t, data) in enumerate(self._reader.messages(connections=self._connections[topic])):
+            if self._message_zstd:
+                data = self._inflate(data, f"message {i} of {topic}")
+                if data is None:
+                    continue
             yield t, data
+
+    def _inflate(self, data: bytes, what: str) -> bytes | None:
+        """A zstd-compressed message, or None (noted as damage) when it is over the limit or broken."""
+        from etouch_tools.ingest.bounds import MAX_MESSAGE_BYTES, LimitExceeded, zstd_bounded
+
+        try:
+            return zstd_bounded(data, limit=MAX_MESSAGE_BYTES, what=what)
+        except LimitExceeded as exc:
+            self.note(f"{exc}; skipped")
+            return None
+
+    def note(self, text: str) -> None:
+        """Damage found while reading: said once, in `damage`."""
+        if text not in self._notes:
+            self._notes.append(text)
+            self.damage = "; ".join(self._notes)
 
     def deserialize(self, raw: bytes | memoryview, msgtype: str) -> Any:
         if self.is_ros1:
@@ -238,6 +314,10 @@ class ForeignSource:
     def fields(self, msgtype: str) -> list[tuple[str, Any]]:
         """[(name, (nodetype, spec))] of a registered type (rosbags' field definitions)."""
         return list(self.typestore.fielddefs[msgtype][1])
+
+
+def _too_long(text: str, limit: int) -> str:
+    return f"its message definition is {len(text) / 1024:,.0f} KiB, over the {limit / 1024:,.0f} KiB limit"
 
 
 def _definition(msgdef: Any) -> tuple[str, str] | None:

@@ -129,7 +129,11 @@ def _row(src: ForeignSource, info) -> TopicRow:
     if info.problem or info.count == 0:
         return row
     try:
-        raw = bytes(next(src.raw_messages(info.topic))[1])
+        first = next(src.raw_messages(info.topic), None)
+        if first is None:
+            row.problem = "no message of it could be read"
+            return row
+        raw = bytes(first[1])
         msg = src.deserialize(memoryview(raw), info.msgtype)
     except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds on bad bytes
         row.problem = f"its first message does not decode ({' '.join(str(exc).split())[:80]})"

@@ -1,0 +1,203 @@
+"""Hostile bags (issue 25): decompression bombs in ROS 2 bags (per-message and per-file zstd) and a
+huge message definition in a foreign MCAP. Each runs the real CLI in a subprocess under an
+address-space cap: one line, a documented exit code, no traceback, bounded memory, no temp left."""
+
+from __future__ import annotations
+
+import os
+import resource
+import sqlite3
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from foreign_bags import T0_NS, write_multiarray_bag, write_taxel_struct_bag
+
+ROOT = Path(__file__).resolve().parents[1]
+AS_CAP_BYTES = 3 << 30  # an address-space cap: a bomb fails the test instead of eating the machine
+PEAK_RSS_MIB = 1024
+RUNNER = """
+import resource, runpy, sys
+sys.argv = ["etouch-tools", *sys.argv[1:]]
+try:
+    runpy.run_module("etouch_tools", run_name="__main__")
+finally:
+    print(f"peak-rss-kib {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}", file=sys.stderr)
+"""
+
+
+def cli(*args, tmp: Path, timeout_s: float = 120):
+    """(exit code, stdout, stderr without the rss line, peak RSS MiB) of the CLI in a capped subprocess."""
+    def cap():
+        resource.setrlimit(resource.RLIMIT_AS, (AS_CAP_BYTES, AS_CAP_BYTES))
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "TMPDIR": str(tmp), "COLUMNS": "200"}
+    proc = subprocess.run([sys.executable, "-c", RUNNER, *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout_s, preexec_fn=cap, env=env)
+    lines = proc.stderr.splitlines()
+    rss = [int(line.split()[1]) for line in lines if line.startswith("peak-rss-kib")]
+    stderr = "\n".join(line for line in lines if not line.startswith("peak-rss-kib"))
+    return proc.returncode, proc.stdout, stderr, (rss[0] / 1024 if rss else float("inf"))
+
+
+def assert_clean(code, out, err, rss_mib, *, codes=(1, 3)):
+    assert code in codes, (code, out, err)
+    assert "Traceback" not in out + err and "MemoryError" not in out + err, err
+    assert len([line for line in err.splitlines() if line.startswith(("error:", "warning:"))]) == 1, err
+    assert rss_mib < PEAK_RSS_MIB, rss_mib
+
+
+def rle_zstd(total: int, *, declared: bool) -> bytes:
+    """A zstd frame of `total` zero bytes in ~4 bytes per 128 KiB (RLE blocks); its size declared or not."""
+    frame = bytearray(struct.pack("<I", 0xFD2FB528))
+    frame += bytes([0xE0]) + struct.pack("<Q", total) if declared else bytes([0x00, 10 << 3])  # else a 1 MiB window
+    block = 128 << 10
+    n = total // block
+    for i in range(n):
+        frame += ((block << 3) | (1 << 1) | (i == n - 1)).to_bytes(3, "little") + b"\0"
+    return bytes(frame)
+
+
+def compress_messages(bag: Path, *, bomb_at: int, bomb: bytes) -> None:
+    """Turn a .db3 bag folder into one with per-message zstd compression, one message a bomb."""
+    import zstandard
+
+    db3 = next(bag.glob("*.db3"))
+    with sqlite3.connect(db3) as db:
+        rows = db.execute("SELECT id, data FROM messages ORDER BY id").fetchall()
+        for i, (row_id, data) in enumerate(rows):
+            blob = bomb if i == bomb_at else zstandard.ZstdCompressor().compress(data)
+            db.execute("UPDATE messages SET data = ? WHERE id = ?", (blob, row_id))
+    meta = bag / "metadata.yaml"
+    text = meta.read_text()
+    text = text.replace("compression_format: ''", "compression_format: zstd").replace("compression_mode: ''", "compression_mode: MESSAGE")
+    assert "compression_mode: MESSAGE" in text
+    meta.write_text(text)
+
+
+@pytest.mark.parametrize("declared", [True, False], ids=["declared-3GiB", "undeclared"])
+def test_db3_message_bomb_is_skipped_as_damage(tmp_path, declared):
+    bag = tmp_path / "bomb"
+    forces = write_taxel_struct_bag(bag, storage="sqlite3", n=30, taxels=4)
+    compress_messages(bag, bomb_at=7, bomb=rle_zstd(3 << 30, declared=declared))
+    assert sum(p.stat().st_size for p in bag.iterdir()) < 256_000
+    out = tmp_path / "out"
+    code, stdout, err, rss = cli("import", bag, "-o", out, "--topic", "/xServTopic", "--field", "points[:].force",
+                                 "--shape", "2x2", tmp=tmp_path)
+    assert_clean(code, stdout, err, rss, codes=(3,))
+    assert "message 7 of /xServTopic" in err and "256 MiB limit; skipped" in err
+    from etouch_tools.session.reader import SessionReader
+
+    with SessionReader(out / "bomb.mcap") as reader:
+        kept = reader.read_frames().pressure_kpa.reshape(-1, 4)
+    assert len(kept) == 29 and (kept[7] == forces[8]).all()  # the others, decompressed and in order
+    code, stdout, err, rss = cli("info", bag, tmp=tmp_path)
+    assert code in (0, 3) and "Traceback" not in err and rss < PEAK_RSS_MIB
+
+
+def test_per_message_compression_that_is_fine_reads_exactly(tmp_path):
+    bag = tmp_path / "ok"
+    forces = write_taxel_struct_bag(bag, storage="sqlite3", n=20, taxels=4)
+    compress_messages(bag, bomb_at=-1, bomb=b"")
+    code, stdout, err, _ = cli("import", bag, "-o", tmp_path / "out", "--topic", "/xServTopic", "--field",
+                               "points[:].force", "--shape", "2x2", tmp=tmp_path)
+    assert code == 0, err
+    from etouch_tools.session.reader import SessionReader
+
+    with SessionReader(tmp_path / "out" / "ok.mcap") as reader:
+        assert (reader.read_frames().pressure_kpa.reshape(-1, 4) == forces).all()
+
+
+@pytest.mark.parametrize("blob", [b"", b"not zstd at all", b"(\xb5/\xfd\x00\x50"], ids=["empty", "garbage", "cut-frame"])
+def test_broken_compressed_message_is_damage(tmp_path, blob):
+    from etouch_tools.ingest.bags import ForeignSource
+
+    bag = tmp_path / "broken"
+    write_taxel_struct_bag(bag, storage="sqlite3", n=12, taxels=4)
+    compress_messages(bag, bomb_at=4, bomb=blob)
+    with ForeignSource(bag) as src:
+        kept = list(src.raw_messages("/xServTopic"))
+    assert len(kept) == 11 and "message 4 of /xServTopic" in src.damage
+
+
+def test_file_compressed_bag_bomb_is_refused_and_leaves_no_temp(tmp_path):
+    bag = tmp_path / "fbomb"
+    write_multiarray_bag(bag, n=5, storage="sqlite3")
+    db3 = next(bag.glob("*.db3"))
+    (bag / (db3.name + ".zstd")).write_bytes(rle_zstd(3 << 30, declared=False))  # a 96 KB file, 3 GiB inflated
+    db3.unlink()
+    meta = bag / "metadata.yaml"
+    text = meta.read_text().replace(f"- {db3.name}", f"- {db3.name}.zstd")
+    text = text.replace("compression_format: ''", "compression_format: zstd").replace("compression_mode: ''", "compression_mode: FILE")
+    meta.write_text(text)
+    assert sum(p.stat().st_size for p in bag.iterdir()) < 110_000
+    out = tmp_path / "out"
+    for args in (["info", bag], ["import", bag, "-o", out, "--topic", "/skin/pressure"]):
+        code, stdout, err, rss = cli(*args, tmp=tmp_path)
+        assert_clean(code, stdout, err, rss, codes=(1,))
+        assert "decompresses to more than 64 MiB" in err and "limit for a file-compressed bag" in err
+        leftovers = [p for p in tmp_path.rglob("*") if p.name.endswith(".etouch-tmp") or p.name.startswith("tmp")]
+        assert leftovers == [], leftovers
+    assert not out.exists() or not list(out.iterdir())
+
+
+def test_file_compressed_bag_that_is_fine_reads(tmp_path):
+    import zstandard
+
+    bag = tmp_path / "fz"
+    values = write_multiarray_bag(bag, n=40, storage="sqlite3", rows=4, cols=4)
+    db3 = next(bag.glob("*.db3"))
+    (bag / (db3.name + ".zstd")).write_bytes(zstandard.ZstdCompressor().compress(db3.read_bytes()))
+    db3.unlink()
+    meta = bag / "metadata.yaml"
+    text = meta.read_text().replace(f"- {db3.name}", f"- {db3.name}.zstd")
+    meta.write_text(text.replace("compression_format: ''", "compression_format: zstd").replace("compression_mode: ''", "compression_mode: FILE"))
+    out = tmp_path / "out"
+    code, stdout, err, _ = cli("import", bag, "-o", out, "--topic", "/skin/pressure", tmp=tmp_path)
+    assert code == 0, err
+    from etouch_tools.session.reader import SessionReader
+
+    with SessionReader(out / "fz.mcap") as reader:
+        assert (reader.read_frames().pressure_kpa.reshape(40, 16) == values).all()
+    assert [p.name for p in out.iterdir()] == ["fz.mcap"]  # the decompressed copy was removed
+
+
+def write_mcap_with_definition(path: Path, definition: str) -> None:
+    from mcap.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    F, L = ts.types["std_msgs/msg/Float32MultiArray"], ts.types["std_msgs/msg/MultiArrayLayout"]
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="hostile")
+        sid = w.register_schema(name="std_msgs/msg/Float32MultiArray", encoding="ros2msg", data=definition.encode())
+        cid = w.register_channel(topic="/skin", message_encoding="cdr", schema_id=sid)
+        for i in range(10):
+            data = ts.serialize_cdr(F(layout=L(dim=[], data_offset=0), data=np.full(6, i, np.float32)), F.__msgtype__)
+            w.add_message(cid, log_time=T0_NS + i * 10**7, publish_time=T0_NS + i * 10**7, data=bytes(data))
+        w.finish()
+
+
+@pytest.mark.parametrize("kind", ["blank-lines", "comments", "dense-fields"])
+def test_huge_message_definition_is_bounded(tmp_path, kind):
+    from rosbags.typesys import Stores, get_typestore
+
+    real, _ = get_typestore(Stores.ROS2_HUMBLE).generate_msgdef("std_msgs/msg/Float32MultiArray", ros_version=2)
+    filler = {"blank-lines": "\n" * 20_000_000, "comments": "# padding\n" * 2_000_000,
+              "dense-fields": "".join(f"float32 f{i}\n" for i in range(400_000))}[kind]
+    head, sep, rest = real.partition("\n")
+    path = tmp_path / "huge.mcap"
+    write_mcap_with_definition(path, head + sep + filler + rest)
+    code, stdout, err, rss = cli("info", "--json", path, tmp=tmp_path, timeout_s=90)  # a hang guard, not a speed test
+    assert code == 0 and "Traceback" not in err and rss < PEAK_RSS_MIB, err
+    import json
+
+    (row,) = json.loads(stdout)[0]["topics"]
+    if kind == "dense-fields":
+        assert "over the 256 KiB limit" in row["problem"]
+    else:  # blank and comment lines are dropped before parsing: the real type decodes
+        assert row["problem"] == "" and row["candidates"][0]["field"] == "data"
