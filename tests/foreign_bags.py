@@ -164,3 +164,36 @@ def write_taxel_struct_bag(path: Path, *, ros1: bool = False, storage: str = "mc
             t, raw = message(i)
             w.write(conn, t, raw)
     return forces
+
+
+def write_taxel_struct_bag_fast(path: Path, forces: np.ndarray, *, rate_hz: float = 100.0, storage: str = "mcap",
+                                topic: str = "/xServTopic") -> None:
+    """The ROS 2 bag of `write_taxel_struct_bag` for long benchmarks: one message serialized by rosbags
+    with marker forces, the others made from it by writing each force and stamp where the markers sit
+    (found by searching the bytes), all written with rosbags' own writer."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    ts = taxel_typestore(ros1=False)
+    Arr, Data, Point = ts.types[TAXEL_ARRAY], ts.types[TAXEL_DATA], ts.types["geometry_msgs/msg/Point"]
+    n, taxels = forces.shape
+    markers = (1_000_003.0 + np.arange(taxels) * 7).astype(np.float32)
+    Header, Time = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
+    template = bytes(ts.serialize_cdr(Arr(
+        header=Header(stamp=Time(sec=0, nanosec=0), frame_id="skin"),
+        points=[Data(point=Point(x=float(k), y=-float(k), z=0.0), force=float(m), id=k % 256) for k, m in enumerate(markers)],
+    ), TAXEL_ARRAY))
+    offsets = np.array([template.index(m.tobytes()) for m in markers])
+    period_ns = int(round(1e9 / rate_hz))
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    with Writer(path, version=9, storage_plugin=plugin) as w:
+        conn = w.add_connection(topic, TAXEL_ARRAY, typestore=ts)
+        for start in range(0, n, 10_000):
+            k = min(10_000, n - start)
+            table = np.tile(np.frombuffer(template, np.uint8), (k, 1))
+            f32 = np.ascontiguousarray(forces[start : start + k], np.float32).view(np.uint8).reshape(k, taxels, 4)
+            table[:, (offsets[:, None] + np.arange(4)).reshape(-1)] = f32.reshape(k, -1)
+            t = T0_NS + (start + np.arange(k, dtype=np.int64)) * period_ns
+            table[:, 4:8] = (t // 1_000_000_000).astype("<i4").view(np.uint8).reshape(k, 4)
+            table[:, 8:12] = (t % 1_000_000_000).astype("<u4").view(np.uint8).reshape(k, 4)
+            for i in range(k):
+                w.write(conn, int(t[i]), table[i].tobytes())
