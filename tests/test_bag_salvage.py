@@ -163,3 +163,58 @@ def test_real_ros1_bag_cut(tmp_path, fraction):
     if command:
         words = shlex.split(command.replace("OUT_DIR", str(tmp_path / "out")))
         assert run(*words[1:]).exit_code == 3
+
+
+@pytest.fixture(scope="module")
+def whole_db3(tmp_path_factory):
+    """A ROS 2 .db3 bag folder, and how many messages each leaf page holds (SQLite's own dbstat)."""
+    import sqlite3
+
+    path = tmp_path_factory.mktemp("db3") / "skin"
+    forces = write_taxel_struct_bag(path, storage="sqlite3", n=N, taxels=TAXELS)
+    db3 = next(path.glob("*.db3"))
+    with sqlite3.connect(db3) as db:
+        leaves = db.execute("SELECT pageno, ncell FROM dbstat WHERE name = 'messages' AND pagetype = 'leaf'").fetchall()
+        page_size = db.execute("PRAGMA page_size").fetchone()[0]
+    return path, db3.read_bytes(), forces, leaves, page_size
+
+
+@pytest.mark.parametrize("fraction", CUTS + (0.4,))
+def test_cut_db3_keeps_the_messages_of_its_whole_pages(tmp_path, whole_db3, fraction):
+    import shutil
+
+    path, data, forces, leaves, page_size = whole_db3
+    bag = tmp_path / "cut"
+    shutil.copytree(path, bag)
+    cut = int(len(data) * fraction)
+    next(bag.glob("*.db3")).write_bytes(data[:cut])
+    before = sum(n for page, n in leaves if page * page_size <= cut)
+    info = run("info", "--json", bag)
+    assert info.exit_code == 3, info.output
+    counted = json.loads(info.stdout)[0]["topics"][0]["count"]
+    assert before * 0.95 <= counted <= before
+    result = run("import", bag, "-o", tmp_path / "out", "--topic", "/xServTopic", "--field", "points[:].force",
+                 "--shape", "4x4")
+    assert result.exit_code == 3, result.output
+    assert_one_clean_warning(result)
+    with SessionReader(tmp_path / "out" / "cut.mcap") as reader:
+        kept = reader.read_frames().pressure_kpa.reshape(-1, TAXELS)
+    np.testing.assert_array_equal(kept, forces[: len(kept)])
+    rec = run("recover", bag, "-o", tmp_path / "r.mcap")
+    assert rec.exit_code == 1 and "reads every complete message left in it" in " ".join(rec.output.split())
+
+
+def test_cut_db3_with_overflow_pages(tmp_path):
+    """Messages larger than a page continue on overflow pages: those cut off are dropped, the rest kept."""
+    path = tmp_path / "big"
+    forces = write_taxel_struct_bag(path, storage="sqlite3", n=300, taxels=200)
+    db3 = next(path.glob("*.db3"))
+    data = db3.read_bytes()
+    db3.write_bytes(data[: len(data) // 2])
+    from etouch_tools.ingest.bags import ForeignSource
+
+    with ForeignSource(path) as src:
+        raws = [raw for _, raw in src.raw_messages("/xServTopic")]
+        values = np.stack([np.array([p.force for p in src.deserialize(r, src.topics["/xServTopic"].msgtype).points]) for r in raws])
+    assert 0.9 * 150 <= len(raws) <= 150 and src.damage
+    np.testing.assert_array_equal(values, forces[: len(raws)])

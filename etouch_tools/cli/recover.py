@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from etouch_tools.cli._app import EXIT_DATA_LOST, app, console, guarded, warn
+from etouch_tools.cli._app import EXIT_DATA_LOST, app, console, fail, guarded, warn
 
 
 @app.command()
@@ -30,6 +30,9 @@ def recover(
     if _is_ros1_bag(file):
         _recover_ros1(file, output, overwrite=overwrite, as_json=as_json)
         return
+    if _is_ros2_db3(file):
+        fail(f"{file}: a ROS 2 bag (.db3); recover rebuilds MCAP files and ROS 1 bags. `etouch-tools import {file} ...` "
+             "reads every complete message left in it (`etouch-tools info` first shows what is there)")
     report = run_recover(file, output, overwrite=overwrite)
     if as_json:
         print(json.dumps({
@@ -62,6 +65,16 @@ def _is_ros1_bag(path: Path) -> bool:
     except OSError:
         return False  # the MCAP path says what is wrong with it
     return bool(head) and (head == MAGIC or (len(head) < len(MAGIC) and MAGIC.startswith(head)))
+
+
+def _is_ros2_db3(path: Path) -> bool:
+    if path.is_dir():
+        return (path / "metadata.yaml").is_file()
+    try:
+        with path.open("rb") as f:
+            return f.read(16) == b"SQLite format 3\x00"
+    except OSError:
+        return False
 
 
 def _recover_ros1(file: Path, output: str, *, overwrite: bool, as_json: bool) -> None:

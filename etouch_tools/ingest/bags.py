@@ -122,13 +122,12 @@ class ForeignSource:
 
         target = self.path if self.is_ros1 or not self.path.is_dir() else self._decompressed_folder()
         self._reader = (Reader1 if self.is_ros1 else Reader2)(target)
-        try:
-            self._reader.open()
-        except Exception:  # noqa: BLE001 - rosbags needs the index; without it, walk the records like `rosbag reindex`
-            if not self.is_ros1:
-                raise
-            self._salvage()
-        if not self.is_ros1 and self._reader.compression_mode == "message":  # rosbags would inflate without a cap
+        db3 = None if self.is_ros1 else self._db3_file()
+        if db3 is not None and _db3_cut(db3):  # rosbags would open it and fail at the first row past the cut
+            self._salvage_db3(db3)
+        else:
+            self._open_or_salvage(db3)
+        if not self.is_ros1 and getattr(self._reader, "compression_mode", None) == "message":  # inflated with a cap here
             storage = self._reader.storage
             storage.metadata = storage.metadata._replace(compression_mode=None)
             self._message_zstd = True
@@ -182,6 +181,32 @@ class ForeignSource:
         reason = self._reader.damage or "its index does not read"
         self.note(f"{reason}; {self._reader.message_count} complete message(s) read in file order"
                   + (f", {self._reader.messages_cut} cut" if self._reader.messages_cut else ""))
+
+    def _open_or_salvage(self, db3: Path | None) -> None:
+        try:
+            self._reader.open()
+        except Exception:  # noqa: BLE001 - rosbags needs a whole file: read what is left, like `rosbag reindex`
+            if not self.is_ros1 and db3 is None:
+                raise
+            self._salvage() if self.is_ros1 else self._salvage_db3(db3)
+
+    def _db3_file(self) -> Path | None:
+        """The one SQLite file of a ROS 2 bag (a .db3, or a folder holding one), else None."""
+        files = [self.path] if self.path.is_file() else sorted(self.path.glob("*.db3"))
+        if len(files) != 1:
+            return None
+        with files[0].open("rb") as f:
+            return files[0] if f.read(16) == b"SQLite format 3\x00" else None
+
+    def _salvage_db3(self, db3: Path) -> None:
+        from etouch_tools.ingest.db3 import SalvageDb3
+
+        with contextlib.suppress(Exception):
+            self._reader.close()
+        self._reader = SalvageDb3(db3).open()
+        reason = self._reader.damage or "SQLite refuses it (damaged)"
+        self.note(f"{reason}; {self._reader.message_count} complete message(s) read from its whole pages"
+                  + (f", {self._reader.rows_cut} cut" if self._reader.rows_cut else ""))
 
     def _open_mcap(self) -> None:
         from mcap.reader import make_reader
@@ -314,6 +339,12 @@ class ForeignSource:
     def fields(self, msgtype: str) -> list[tuple[str, Any]]:
         """[(name, (nodetype, spec))] of a registered type (rosbags' field definitions)."""
         return list(self.typestore.fielddefs[msgtype][1])
+
+
+def _db3_cut(path: Path) -> bool:
+    from etouch_tools.ingest.db3 import is_cut
+
+    return is_cut(path)
 
 
 def _too_long(text: str, limit: int) -> str:
