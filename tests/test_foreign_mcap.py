@@ -121,7 +121,8 @@ def test_no_command_gives_a_traceback(path: Path, tmp_path: Path) -> None:
     classify = _cli(["classify", path, "-o", tmp_path / "c.mcap"])
     assert classify.exit_code == 1 and "error:" in classify.output, classify.output
     view = _cli(["view", path, "--save", tmp_path / "v.rrd"])
-    assert view.exit_code in (0, 1) and "no tactile frames" in view.output, view.output
+    said = "no tactile frames" in view.output or "not an etouch session; import it first" in view.output  # a ROS log
+    assert view.exit_code in (0, 1) and said, view.output
     rec = _cli(["recover", path, "-o", tmp_path / "r.mcap"])
     assert rec.exit_code == 0, rec.output
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary file left behind
