@@ -201,3 +201,28 @@ def test_huge_message_definition_is_bounded(tmp_path, kind):
         assert "over the 256 KiB limit" in row["problem"]
     else:  # blank and comment lines are dropped before parsing: the real type decodes
         assert row["problem"] == "" and row["candidates"][0]["field"] == "data"
+
+
+def test_ros2_mcap_whose_chunk_declares_3_gib_is_refused(tmp_path):
+    """A rosbag2 MCAP whose index declares a 3 GiB chunk (rosbags would inflate it whole): one line, no allocation."""
+    from mcap.reader import make_reader
+
+    bag = tmp_path / "chunky"
+    write_multiarray_bag(bag, n=20)
+    mcap_file = next(bag.glob("*.mcap"))
+    data = bytearray(mcap_file.read_bytes())
+    with mcap_file.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    (index,) = summary.chunk_indexes
+    # the uncompressed size sits in the chunk record (after opcode, length, start, end times) and in its index
+    at = index.chunk_start_offset + 1 + 8 + 8 + 8
+    assert int.from_bytes(data[at : at + 8], "little") == index.uncompressed_size
+    data[at : at + 8] = (3 << 30).to_bytes(8, "little")
+    blob = index.compressed_size.to_bytes(8, "little") + index.uncompressed_size.to_bytes(8, "little")
+    where = bytes(data).rindex(blob) + 8  # the ChunkIndex record in the summary: compressed, then uncompressed size
+    data[where : where + 8] = (3 << 30).to_bytes(8, "little")
+    mcap_file.write_bytes(bytes(data))
+    for args in (["info", bag], ["import", bag, "-o", tmp_path / "out", "--topic", "/skin/pressure"]):
+        code, stdout, err, rss = cli(*args, tmp=tmp_path)
+        assert_clean(code, stdout, err, rss, codes=(1,))
+        assert "declares 3,072 MiB uncompressed, over the 256 MiB limit" in err

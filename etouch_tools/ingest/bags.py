@@ -91,6 +91,7 @@ class ForeignSource:
 
     def __enter__(self) -> ForeignSource:
         try:
+            _check_mcap_chunks(self.path)
             if self.kind == "mcap":
                 self._open_mcap()
             else:
@@ -339,6 +340,30 @@ class ForeignSource:
     def fields(self, msgtype: str) -> list[tuple[str, Any]]:
         """[(name, (nodetype, spec))] of a registered type (rosbags' field definitions)."""
         return list(self.typestore.fielddefs[msgtype][1])
+
+
+def _check_mcap_chunks(path: Path) -> None:
+    """Refuse an MCAP whose index declares a chunk over the limit (rosbags would inflate it whole).
+
+    TODO(limits): read foreign MCAP chunks through the file layer's bounded reader (session/) once it
+    has limits: a chunk that lies about its size, or an unindexed file, is not caught here."""
+    from mcap.reader import make_reader
+
+    from etouch_tools.ingest.bounds import MAX_CHUNK_BYTES, MIB
+
+    files = sorted(path.glob("*.mcap")) if path.is_dir() else [path] if path.suffix.lower() == ".mcap" else []
+    for file in files:
+        try:
+            with file.open("rb") as f:
+                summary = make_reader(f).get_summary()
+        except Exception:  # noqa: BLE001 - no readable summary: the readers say what is wrong
+            continue
+        for chunk in (summary.chunk_indexes if summary else []):
+            if chunk.uncompressed_size > MAX_CHUNK_BYTES:
+                raise InvalidDataError(
+                    f"{file}: the chunk at byte {chunk.chunk_start_offset:,} declares {chunk.uncompressed_size / MIB:,.0f} MiB "
+                    f"uncompressed, over the {MAX_CHUNK_BYTES / MIB:,.0f} MiB limit; not read"
+                )
 
 
 def _db3_cut(path: Path) -> bool:

@@ -109,7 +109,8 @@ def describe(path: Path | str) -> LogDescription:
         try:
             src.scan_times()
         except Exception as exc:  # noqa: BLE001 - a damaged log: say so in one line
-            raise InvalidDataError(f"{path}: cannot read its messages ({' '.join(str(exc).split())[:160]})") from None
+            reason = " ".join(str(exc).split())[:160] or type(exc).__name__
+            raise InvalidDataError(f"{path}: cannot read its messages ({reason})") from None
         rows = [_row(src, info) for info in sorted(src.topics.values(), key=lambda i: i.topic)]
         starts = [i.start_ns for i in src.topics.values() if i.start_ns is not None]
         ends = [i.end_ns for i in src.topics.values() if i.end_ns is not None]
