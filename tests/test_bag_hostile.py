@@ -226,3 +226,20 @@ def test_ros2_mcap_whose_chunk_declares_3_gib_is_refused(tmp_path):
         code, stdout, err, rss = cli(*args, tmp=tmp_path)
         assert_clean(code, stdout, err, rss, codes=(1,))
         assert "declares 3,072 MiB uncompressed, over the 256 MiB limit" in err
+
+
+def test_ros1_chunk_that_declares_3_gib_is_refused(tmp_path):
+    """An indexed ROS 1 bag whose lz4 chunk header declares 3 GiB: one line before rosbags inflates it."""
+    from rosbags.rosbag1 import Reader
+
+    bag = tmp_path / "big.bag"
+    write_taxel_struct_bag(bag, ros1=True, n=50, taxels=4, compression="lz4")
+    data = bytearray(bag.read_bytes())
+    with Reader(bag) as reader:
+        pos = reader.chunk_infos[0].pos
+    field_at = bytes(data).index(b"size=", pos) + len(b"size=")
+    data[field_at : field_at + 4] = (3 << 30).to_bytes(4, "little")
+    bag.write_bytes(bytes(data))
+    code, stdout, err, rss = cli("info", bag, tmp=tmp_path)
+    assert_clean(code, stdout, err, rss, codes=(1,))
+    assert "declares 3,072 MiB, over the 256 MiB limit" in err

@@ -225,6 +225,24 @@ class SalvageReader:
         return memoryview(out)
 
 
+def check_chunk_sizes(path: Path, chunk_positions: list[int]) -> None:
+    """Refuse an indexed bag one of whose chunks declares more than the limit (rosbags would inflate it whole).
+
+    TODO(limits): a chunk whose lz4/bz2 stream lies about its size is only bounded on the record-order
+    path (`SalvageReader`); reading indexed bags through it too would bound every case."""
+    size = path.stat().st_size
+    with path.open("rb") as f:
+        for pos in chunk_positions:
+            record = _read_record_head(f, pos, size)
+            if record is None:
+                continue  # rosbags says what is wrong with it
+            header, _, data_len = record
+            declared = max(_u32(header.get("size", b"")), data_len)
+            if declared > MAX_CHUNK_BYTES:
+                raise InvalidDataError(f"{path}: the chunk at byte {pos:,} declares {declared / 2**20:,.0f} MiB, "
+                                       f"over the {MAX_CHUNK_BYTES >> 20} MiB limit; not read")
+
+
 def _read_record_head(f, pos: int, size: int) -> tuple[dict, int, int] | None:
     """(header fields, data offset, declared data length) of the record at `pos`, or None when cut."""
     if pos + 4 > size:

@@ -190,6 +190,11 @@ class ForeignSource:
             if not self.is_ros1 and db3 is None:
                 raise
             self._salvage() if self.is_ros1 else self._salvage_db3(db3)
+            return
+        if self.is_ros1:
+            from etouch_tools.ingest.bag1 import check_chunk_sizes
+
+            check_chunk_sizes(self.path, [chunk.pos for chunk in self._reader.chunk_infos])
 
     def _db3_file(self) -> Path | None:
         """The one SQLite file of a ROS 2 bag (a .db3, or a folder holding one), else None."""
