@@ -25,7 +25,6 @@ from etouch_tools.ingest.msgpaths import (
     Step,
     byte_layout,
     check_path,
-    display_type,
     leaf_paths,
     parse_path,
     values_of,
@@ -142,7 +141,7 @@ def make_plan(topic: str, msgtype: str, msg: Any, raw: bytes, *, field: str | No
     except (AttributeError, IndexError):
         raise InvalidDataError(f"{topic}: the first message has no {field} (an index past its array?)") from None
     if not (np.issubdtype(array.dtype, np.number) or array.dtype == np.bool_) or array.dtype.kind == "c":
-        raise InvalidDataError(f"{topic}: field {field} of {display_type(msgtype)} does not hold numbers")
+        raise InvalidDataError(f"{topic}: field {field} of {msgtype} does not hold numbers")
     count = int(array.size)
     if count == 0:
         raise InvalidDataError(f"{topic}: field {field} is empty in the first message")
@@ -203,9 +202,9 @@ def _only_array(topic: str, msgtype: str, fields_of: Callable[[str], list]) -> s
     if len(arrays) == 1 or len(plain) == 1:
         return (plain or arrays)[0]
     if not arrays:
-        raise InvalidDataError(f"{topic}: {display_type(msgtype)} has no numeric array field (not a tactile topic)")
+        raise InvalidDataError(f"{topic}: {msgtype} has no numeric array field (not a tactile topic)")
     shown = ", ".join(arrays[:8]) + (f", and {len(arrays) - 8} more" if len(arrays) > 8 else "")
-    raise InvalidDataError(f"{topic}: {display_type(msgtype)} has several numeric arrays; choose one with --field ({shown})")
+    raise InvalidDataError(f"{topic}: {msgtype} has several numeric arrays; choose one with --field ({shown})")
 
 
 def _layout_shape(msg: Any, count: int) -> tuple[int, int] | None:

@@ -10,6 +10,7 @@ a definition that does not parse (a service event, say) makes that one topic unu
 from __future__ import annotations
 
 import contextlib
+import re
 import shutil
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -435,5 +436,8 @@ def _mcap_profile(path: Path) -> str:
 
 
 def _one_line(exc: BaseException) -> str:
+    """A library's exception as words: no tuple or list reprs ("('Header could not be read.',)")."""
     text = " ".join(str(exc).split()) or type(exc).__name__
+    text = re.sub(r"""\(['"](.*?)['"],\)""", r"\1", text)
+    text = re.sub(r"""\[['"](.*?)['"]\]""", r"\1", text)
     return text[:200]

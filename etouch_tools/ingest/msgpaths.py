@@ -54,16 +54,6 @@ def parse_path(text: str) -> tuple[Step, ...]:
     return tuple(steps)
 
 
-def is_simple(text: str) -> bool:
-    """A dotted path without indices (the form every older version took)."""
-    return "[" not in text
-
-
-def display_type(msgtype: str) -> str:
-    """rosbags' 'pkg/msg/Type' as ROS writes it (never its Python class name)."""
-    return msgtype
-
-
 # -- what a type holds -----------------------------------------------------------------------------
 
 def leaf_paths(fields_of: FieldsOf, msgtype: str, *, depth: int = 4) -> list[tuple[str, bool]]:
@@ -103,31 +93,31 @@ def check_path(fields_of: FieldsOf, msgtype: str, steps: tuple[Step, ...], text:
         if node in (_ARRAY, _SEQUENCE):
             (node, spec), _ = spec
             if node == _NAME and last:
-                raise InvalidDataError(f"field {text} of {display_type(msgtype)} holds an array of {display_type(spec)} "
+                raise InvalidDataError(f"field {text} of {msgtype} holds an array of {spec} "
                                        f"messages, not numbers (numeric paths: {_listing(fields_of, msgtype)})")
             if node == _NAME and step.index is None:
                 rest = "." + ".".join(_fmt(s) for s in steps[i + 1:])
                 raise InvalidDataError(
-                    f"field {where} of {display_type(typename)} is an array of {display_type(spec)}: write "
+                    f"field {where} of {typename} is an array of {spec}: write "
                     f"{_prefix(steps, i)}[:]{rest} (a value per element) or {_prefix(steps, i)}[0]{rest} (one element)"
                 )
         elif step.index is not None:
-            raise InvalidDataError(f"field {where} of {display_type(typename)} is not an array; drop the [{_idx(step)}]")
+            raise InvalidDataError(f"field {where} of {typename} is not an array; drop the [{_idx(step)}]")
         if node == _BASE:
             if not last or spec[0] not in NUMERIC_TYPES:
                 what = "a string" if spec[0] in ("string", "wstring") else spec[0]
-                raise InvalidDataError(f"field {where} of {display_type(msgtype)} holds {what}, not numbers "
+                raise InvalidDataError(f"field {where} of {msgtype} holds {what}, not numbers "
                                        f"(numeric paths: {_listing(fields_of, msgtype)})")
             return spec[0]
         if last:
-            raise InvalidDataError(f"field {text} of {display_type(msgtype)} holds {display_type(spec)} messages, not numbers "
+            raise InvalidDataError(f"field {text} of {msgtype} holds {spec} messages, not numbers "
                                    f"(numeric paths: {_listing(fields_of, msgtype)})")
         typename = spec
     raise _no_field(fields_of, msgtype, text)
 
 
 def _no_field(fields_of: FieldsOf, msgtype: str, text: str) -> InvalidDataError:
-    return InvalidDataError(f"{display_type(msgtype)} has no field {text!r} (numeric paths: {_listing(fields_of, msgtype)})")
+    return InvalidDataError(f"{msgtype} has no field {text!r} (numeric paths: {_listing(fields_of, msgtype)})")
 
 
 def _listing(fields_of: FieldsOf, msgtype: str, *, shown: int = 8) -> str:
