@@ -17,7 +17,7 @@ def import_(
     sources: Annotated[
         list[Path],
         typer.Argument(
-            metavar="SOURCE...",
+            metavar="SOURCE",
             help="Dataset directory holding manifest.csv and the captures it names, or foreign logs: "
             "ROS 1 .bag files, ROS 2 bags (folder, .db3, .mcap), MCAP files with ROS message definitions, "
             "or folders of them (one session per log).",
@@ -61,7 +61,7 @@ def import_(
 ) -> None:
     """Write one session file per capture (frames, layout, truth label) and a manifest for train/evaluate.
 
-    A foreign log (bag or MCAP) gives one unlabelled session per log (or per --split-s): see
+    Foreign logs (bags or MCAP, several, or folders of them) give one unlabelled session per log (or per --split-s): see
     `etouch-tools info LOG` for its topics and the command to use, `etouch-tools label` for labels.
     Bad captures (missing file, inconsistent shapes, non-monotonic times, NaN, a label with no map entry) get one line each and the rest are imported; the exit code is then 1. Captures whose label maps to null are excluded and counted; a capture with an empty label is imported unlabelled.
     """
