@@ -19,11 +19,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from etouch_tools.errors import InvalidDataError
+from etouch_tools.ingest.bounds import MAX_CHUNK_BYTES
 
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSG, OP_BAG_HEADER, OP_INDEX, OP_CHUNK, OP_CHUNK_INFO, OP_CONNECTION = 2, 3, 4, 5, 6, 7
-# TODO(limits): one home for read limits is etouch_tools/session/limits.py (issue 25); use it when it lands.
-MAX_CHUNK_BYTES = 256 << 20  # the largest chunk decompressed (rosbag's default chunk is 768 KiB)
 RECORD_NAMES = {OP_MSG: "a message", OP_BAG_HEADER: "the bag header", OP_INDEX: "an index",
                 OP_CHUNK_INFO: "a chunk-info (index)", OP_CONNECTION: "a connection"}
 MAX_HEADER_BYTES = 16 << 20  # a record header (a connection's message definition is in its data)
@@ -224,6 +223,24 @@ class SalvageReader:
                 self.problems.append(f"chunk at byte {chunk.at:,}: its {chunk.compression} data do not decompress; skipped")
             return memoryview(b"")
         return memoryview(out)
+
+
+def check_chunk_sizes(path: Path, chunk_positions: list[int]) -> None:
+    """Refuse an indexed bag one of whose chunks declares more than the limit (rosbags would inflate it whole).
+
+    TODO(limits): a chunk whose lz4/bz2 stream lies about its size is only bounded on the record-order
+    path (`SalvageReader`); reading indexed bags through it too would bound every case."""
+    size = path.stat().st_size
+    with path.open("rb") as f:
+        for pos in chunk_positions:
+            record = _read_record_head(f, pos, size)
+            if record is None:
+                continue  # rosbags says what is wrong with it
+            header, _, data_len = record
+            declared = max(_u32(header.get("size", b"")), data_len)
+            if declared > MAX_CHUNK_BYTES:
+                raise InvalidDataError(f"{path}: the chunk at byte {pos:,} declares {declared / 2**20:,.0f} MiB, "
+                                       f"over the {MAX_CHUNK_BYTES >> 20} MiB limit; not read")
 
 
 def _read_record_head(f, pos: int, size: int) -> tuple[dict, int, int] | None:
