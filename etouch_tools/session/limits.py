@@ -24,7 +24,7 @@ _SETTINGS = {
     "message": ("ETOUCH_MAX_MESSAGE_MIB", 256),  # one message's data
     "schema": ("ETOUCH_MAX_SCHEMA_MIB", 16),  # one schema's text (etouch's are ~2 KB)
     "attachment": ("ETOUCH_MAX_ATTACHMENT_MIB", 256),  # one attachment's data
-    "array": ("ETOUCH_MAX_ARRAY_MIB", 1024),  # one array of a capture (.npz member, CSV table)
+    "array": ("ETOUCH_MAX_ARRAY_MIB", 512),  # one array of a capture (.npz member, CSV table)
 }
 CSV_FIELD_BYTES = 1 << 20  # one CSV cell (numbers and names are short; a 10 MB cell is hostile)
 CSV_COLUMNS = 65_536  # columns of a capture CSV (a 19x27 skin has 513)
