@@ -12,6 +12,7 @@ the global `--max-chunk-mib` option. docs/session-format.md lists them.
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass
 
@@ -40,7 +41,12 @@ class Limits:
 
 
 def current() -> Limits:
-    """The limits in force (read from the environment each time: cheap, and settable by the CLI)."""
+    """The limits in force (looked up in the environment each time, so the CLI can set them)."""
+    return _from_env(tuple(os.environ.get(name) for name, _default in _SETTINGS.values()))
+
+
+@functools.lru_cache(maxsize=8)
+def _from_env(_values: tuple) -> Limits:  # keyed on the variables' values: a lookup per chunk, not a parse
     return Limits(**{f"{kind}_bytes": int(_mib(kind) * MIB) for kind in _SETTINGS})
 
 

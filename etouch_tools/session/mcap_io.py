@@ -70,6 +70,7 @@ class McapFile:
         self._chunk_at: dict[int, ChunkRef] = {}
         self._metadata_at: dict[int, R.Metadata] = {}
         self.chunks_opened: set[int] = set()  # offsets of chunks that decompressed and checked out
+        self.limits = limits.current()
         self._walk(resync)
         self._read_footer()
 
@@ -141,7 +142,7 @@ class McapFile:
 
     def _take(self, opcode: int, pos: int, length: int, head: bytes) -> None:
         kind = _LIMITED.get(opcode)
-        if kind is not None and length > (cap := getattr(limits.current(), f"{kind}_bytes")):
+        if kind is not None and length > (cap := getattr(self.limits, f"{kind}_bytes")):
             self._skip(f"{_NAMES.get(opcode, 'record')} record at byte {pos} {limits.over(kind, length, cap)}; skipped")
             return
         body = self.buf[pos + FRAME.size : pos + FRAME.size + length] if opcode in _DEFINITIONS else b""
@@ -232,7 +233,7 @@ class McapFile:
         self.summary = True
 
     def _summary_record(self, op: int, body: Any) -> None:
-        if len(body) > (cap := limits.current().schema_bytes):
+        if len(body) > (cap := self.limits.schema_bytes):
             note = f"a {_NAMES[op]} record {limits.over('schema', len(body), cap)}; skipped"
             if note not in self.skipped:
                 self._skip(note)

@@ -278,20 +278,43 @@ def index_entries(buf: Any, offset: int, length: int | None = None) -> np.ndarra
     return np.frombuffer(raw, "<u8").reshape(-1, 2)
 
 
+_RECORD_HEAD = np.dtype({"names": ["op", "length", "channel"], "formats": ["u1", "<u8", "<u2"],
+                         "offsets": [0, 1, FRAME.size], "itemsize": FRAME.size + 2})
+
+
 def index_fits(data: Any, offsets: np.ndarray, channel_id: int) -> np.ndarray | None:
     """The record lengths of the messages at `offsets` in a chunk's records when every offset
     points at a whole message record of `channel_id`; None when one does not (a lying index)."""
     offsets = np.asarray(offsets).astype(np.int64)  # offsets past 2^63 turn negative: refused below
-    if not len(offsets):
+    n = len(offsets)
+    if not n:
         return np.zeros(0, np.int64)
-    if offsets.min() < 0 or offsets.max() + MESSAGE_DATA_AT > len(data):
+    first, last = int(offsets[0]), int(offsets[-1])
+    if n > 1 and last > first and (last - first) % (n - 1) == 0:  # frames: evenly spaced, one strided view
+        step = (last - first) // (n - 1)
+        if step >= _RECORD_HEAD.itemsize and first >= 0 and last + MESSAGE_DATA_AT <= len(data) \
+                and (np.diff(offsets) == step).all():
+            def field(at: int, dtype: str) -> np.ndarray:
+                return np.ndarray((n,), dtype, buffer=data, offset=first + at, strides=(step,))
+
+            lengths = field(1, "<u8")
+            length = int(lengths[0])
+            if (lengths == length).all():  # and then each record's opcode and channel
+                whole = MESSAGE_HEAD.size <= length and last + FRAME.size + length <= len(data)
+                fits = whole and (field(0, "u1") == Op.MESSAGE).all() and (field(FRAME.size, "<u2") == channel_id).all()
+                return np.full(n, length, np.int64) if fits else None
+    return _fits_one_by_one(data, offsets, channel_id)
+
+
+def _fits_one_by_one(data: Any, offsets: np.ndarray, channel_id: int) -> np.ndarray | None:
+    if int(offsets.min()) < 0 or int(offsets.max()) + MESSAGE_DATA_AT > len(data):
         return None
     u8 = np.frombuffer(data, np.uint8)
-    if (u8[offsets] != Op.MESSAGE).any():
+    heads = np.ascontiguousarray(u8[offsets[:, None] + np.arange(_RECORD_HEAD.itemsize)]).view(_RECORD_HEAD).reshape(-1)
+    lengths = heads["length"]
+    if (heads["op"] != Op.MESSAGE).any() or (heads["channel"] != channel_id).any() or (lengths < MESSAGE_HEAD.size).any():
         return None
-    lengths = np.ascontiguousarray(u8[offsets[:, None] + np.arange(1, 9)]).view("<u8").reshape(-1)
-    channels = np.ascontiguousarray(u8[offsets[:, None] + np.arange(9, 11)]).view("<u2").reshape(-1)
-    if (channels != channel_id).any() or (lengths < MESSAGE_HEAD.size).any() or (lengths > len(data)).any():
+    if (lengths > len(data)).any():
         return None
     lengths = lengths.astype(np.int64)
     return lengths if (offsets + FRAME.size + lengths <= len(data)).all() else None

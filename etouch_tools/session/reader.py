@@ -261,7 +261,7 @@ class SessionReader:
             order = np.lexsort((offsets, times))  # stable in file order, as the index's merge
             offsets, lengths = offsets[order], lengths[order]
         try:
-            if len(set(lengths[:: max(1, len(lengths) // 8)].tolist())) == 1 and (lengths == lengths[0]).all():
+            if (lengths == lengths[0]).all():
                 length = int(lengths[0]) - (MESSAGE_DATA_AT - FRAME.size)
                 return codec.decode_frames_at(data, offsets + MESSAGE_DATA_AT, length)
             raws = [bytes(data[o + MESSAGE_DATA_AT : o + FRAME.size + n]) for o, n in zip(offsets.tolist(), lengths.tolist())]
