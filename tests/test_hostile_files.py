@@ -564,3 +564,19 @@ def test_huge_schema_is_linear_or_skipped(session, tmp_path) -> None:
     code, _out, err, peak = run_cli("info", str(with_schema(20 << 20)), cwd=tmp_path)
     assert_one_line(err)
     assert code in (1, 3) and "schema" in err and "limit" in err, err
+
+
+def test_deep_json_in_metadata_and_capture_meta(tmp_path) -> None:
+    """Metadata values and a capture's meta nested 10^5 deep: text kept / one line, no RecursionError."""
+    from etouch_tools.session.reader import SessionReader
+    from etouch_tools.session.writer import SessionWriter
+
+    deep = "[" * 100_000 + "]" * 100_000
+    with SessionWriter(tmp_path / "deep.mcap") as w:
+        w.write_metadata("session", {"deep": deep})
+    with SessionReader(tmp_path / "deep.mcap") as r:
+        assert r.metadata_json("session")["deep"] == deep
+    data = _dataset(tmp_path / "data", "c.npz", lambda p: np.savez(p, pressure=np.zeros((3, 1, 2), np.float32),
+                                                                    time_s=np.arange(3) / 10, meta=deep))
+    code, out, err, _peak = run_cli("import", str(data), "-o", str(tmp_path / "out"), cwd=tmp_path)
+    assert "Traceback" not in err and code != 0 and "nested too deeply" in out + err, (out, err)

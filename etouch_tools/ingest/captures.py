@@ -257,6 +257,8 @@ def _meta(path: Path, meta: np.ndarray | None) -> dict[str, Any]:
         parsed = json.loads(str(meta.item() if isinstance(meta, np.ndarray) else meta))
     except ValueError as exc:
         raise InvalidDataError(f"{path}: meta is not a JSON string ({exc})") from None
+    except RecursionError:
+        raise InvalidDataError(f"{path}: meta is nested too deeply to be read") from None
     if not isinstance(parsed, dict):
         raise InvalidDataError(f"{path}: meta must be a JSON object")
     return parsed

@@ -159,7 +159,7 @@ class SessionReader:
         for key, value in self.metadata().get(name, {}).items():
             try:
                 out[key] = json.loads(value)
-            except ValueError:
+            except (ValueError, RecursionError):  # not JSON, or nested past Python's stack: kept as text
                 out[key] = value
         return out
 
