@@ -342,26 +342,39 @@ def test_lying_fields_all(session, tmp_path) -> None:
     assert not crashes, sorted({(r["what"], r["result"]) for r in crashes})[:10]
 
 
-def test_lying_index_offsets_are_damage_not_tracebacks(session, tmp_path) -> None:
-    """Message index entries past the chunk, negative, misaligned: info, classify and view read
-    the chunk's own records, say so, exit 3."""
+LIES = {"past": 1 << 40, "negative": (1 << 64) - 9, "misaligned": 3}
+
+
+def lying_index_file(session: Path, tmp_path: Path, lie: str) -> Path:
+    """The session with the first entry of one frame chunk's message index pointing elsewhere."""
     data = bytearray(session.read_bytes())
     with McapFile(session) as f:
         ref = f.chunks[2]
-        (index_at, _length), = [v for c, v in ref.index.items() if f.channels[c].topic == "/etouch/skin/frame"]
-    lies = {"past": 1 << 40, "negative": (1 << 64) - 9, "misaligned": 3}
-    for name, lie in lies.items():
-        bad = bytearray(data)
-        struct.pack_into("<Q", bad, index_at + FRAME.size + 6 + 8, lie)  # the first entry's offset
-        path = tmp_path / f"index-{name}.mcap"
-        path.write_bytes(bad)
-        for command in ("info", "classify", "view"):
-            code, out, err, peak = run_cli(*COMMANDS[command](path, tmp_path), cwd=tmp_path)
-            assert_one_line(err)
-            assert code == 3, (command, name, out, err)
-        code, out, err, _ = run_cli("info", "--json", str(path), cwd=tmp_path)
-        summary = json.loads(out)[0]
-        assert summary["frames"] == 3000 and "message index" in summary["damage"], summary
+        ((index_at, _length),) = [v for c, v in ref.index.items() if f.channels[c].topic == "/etouch/skin/frame"]
+    struct.pack_into("<Q", data, index_at + FRAME.size + 6 + 8, LIES[lie])  # the first entry's offset
+    path = tmp_path / f"index-{lie}.mcap"
+    path.write_bytes(data)
+    return path
+
+
+@pytest.mark.parametrize("lie", sorted(LIES))
+def test_lying_index_offsets_are_damage_not_tracebacks(session, tmp_path, lie) -> None:
+    """Message index entries past the chunk, negative, misaligned: the chunk's own records are read,
+    every frame is there, the note says so, exit 3 (was: struct.error)."""
+    code, out, err, _peak = run_cli("info", "--json", str(lying_index_file(session, tmp_path, lie)), cwd=tmp_path)
+    assert_one_line(err)
+    assert code == 3, err
+    summary = json.loads(out)[0]
+    assert summary["frames"] == 3000 and "message index" in summary["damage"], summary
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", ["classify", "view"])
+@pytest.mark.parametrize("lie", sorted(LIES))
+def test_lying_index_offsets_classify_view(session, tmp_path, lie, command) -> None:
+    code, out, err, _peak = run_cli(*COMMANDS[command](lying_index_file(session, tmp_path, lie), tmp_path), cwd=tmp_path)
+    assert_one_line(err)
+    assert code == 3, (out, err)
 
 
 # -- cut chunks (issue 21 item 5) ----------------------------------------------------------
