@@ -12,6 +12,7 @@ the global `--max-chunk-mib` option. docs/session-format.md lists them.
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass
 
@@ -24,7 +25,7 @@ _SETTINGS = {
     "message": ("ETOUCH_MAX_MESSAGE_MIB", 256),  # one message's data
     "schema": ("ETOUCH_MAX_SCHEMA_MIB", 16),  # one schema's text (etouch's are ~2 KB)
     "attachment": ("ETOUCH_MAX_ATTACHMENT_MIB", 256),  # one attachment's data
-    "array": ("ETOUCH_MAX_ARRAY_MIB", 1024),  # one array of a capture (.npz member, CSV table)
+    "array": ("ETOUCH_MAX_ARRAY_MIB", 512),  # one array of a capture (.npz member, CSV table)
 }
 CSV_FIELD_BYTES = 1 << 20  # one CSV cell (numbers and names are short; a 10 MB cell is hostile)
 CSV_COLUMNS = 65_536  # columns of a capture CSV (a 19x27 skin has 513)
@@ -40,7 +41,12 @@ class Limits:
 
 
 def current() -> Limits:
-    """The limits in force (read from the environment each time: cheap, and settable by the CLI)."""
+    """The limits in force (looked up in the environment each time, so the CLI can set them)."""
+    return _from_env(tuple(os.environ.get(name) for name, _default in _SETTINGS.values()))
+
+
+@functools.lru_cache(maxsize=8)
+def _from_env(_values: tuple) -> Limits:  # keyed on the variables' values: a lookup per chunk, not a parse
     return Limits(**{f"{kind}_bytes": int(_mib(kind) * MIB) for kind in _SETTINGS})
 
 
