@@ -199,6 +199,7 @@ def test_cut_db3_keeps_the_messages_of_its_whole_pages(tmp_path, whole_db3, frac
     assert_one_clean_warning(result)
     with SessionReader(tmp_path / "out" / "cut.mcap") as reader:
         kept = reader.read_frames().pressure_kpa.reshape(-1, TAXELS)
+    assert len(kept) == counted  # info and import count alike
     np.testing.assert_array_equal(kept, forces[: len(kept)])
     rec = run("recover", bag, "-o", tmp_path / "r.mcap")
     assert rec.exit_code == 1 and "reads every complete message left in it" in " ".join(rec.output.split())
