@@ -86,7 +86,7 @@ def main() -> None:
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     print(f"\nrecorder over loopback UDP, {args.seconds:g} s per run, median of {args.repeats}; CPU = recorder process "
           f"(user+sys, steady state); {os.cpu_count()} cores, load average at the end {load}")
-    print(f"| skin | target Hz | sent Hz | sent/target | written/sent | drops (all runs) | recorder CPU share | CPU us/frame | file MB/s | zero drops |")
+    print("| skin | target Hz | sent Hz | sent/target | written/sent | drops (all runs) | recorder CPU share | CPU us/frame | file MB/s | zero drops |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for name, rate, m, ok, all_drops in rows:
         print(f"| {name} | {rate} | {m['sent_hz']:.0f} | {m['sent_hz'] / rate:.2f} | {m['written']:.4f} | {all_drops} | "

@@ -10,14 +10,12 @@ layout is checked here against the file it is meant to open.
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
 import socket
 import struct
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np

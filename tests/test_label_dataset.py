@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import csv
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 from foreign_bags import T0_NS, write_multiarray_bag
 from typer.testing import CliRunner

@@ -9,7 +9,6 @@ import subprocess
 import tty
 from pathlib import Path
 
-import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st

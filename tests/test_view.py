@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import shutil
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,7 +13,7 @@ from etouch_tools import wellknown as wk
 from etouch_tools.cli import app
 from etouch_tools.view import entities as ent
 from etouch_tools.view import export_rrd
-from view_sessions import HOP_NS, STEP_NS, WINDOW_NS, rrd_column, rrd_static, write_view_session
+from view_sessions import STEP_NS, rrd_column, rrd_static, write_view_session
 
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402

@@ -20,7 +20,6 @@ import numpy as np
 
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.ingest.msgpaths import (
-    NUMERIC_TYPES,
     ByteLayout,
     Step,
     byte_layout,
