@@ -177,7 +177,6 @@ class _Exporter:
     # -- frames --------------------------------------------------------------------------------
 
     def _log_frames(self) -> None:
-        rr = self.rr
         layout = self.plan.layout
         times: list[np.ndarray] = []
         done = 0
