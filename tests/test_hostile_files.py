@@ -20,10 +20,12 @@ import pytest
 import zstandard
 from mcap.records import ChunkIndex
 
+from etouch_tools import wellknown as wk
 from etouch_tools.session.mcap_io import FRAME, McapFile, Op, records
 from etouch_tools.session.mcap_out import IndexedWriter
 from etouch_tools.session.model import TouchLabel
-from tests.conftest import make_block, write_session
+from etouch_tools.session.writer import session_metadata
+from tests.conftest import make_block
 
 CLI = [sys.executable, "-m", "etouch_tools"]
 AS_CAP = 2 << 30  # address-space cap of every hostile run
@@ -142,11 +144,20 @@ BOMBS = {"zstd": zstd_bomb, "lz4": lz4_bomb}
 
 @pytest.fixture(scope="module")
 def session(tmp_path_factory) -> Path:
-    """A real session: metadata, layout, a label, 3000 frames in ~10 zstd chunks."""
+    """A real session: metadata, layout, a label, 3000 frames in zstd chunks of 64 KiB, an attachment."""
+    from etouch_tools.session.model import SkinLayout
+    from etouch_tools.session.writer import SessionWriter
+
     path = tmp_path_factory.mktemp("hostile") / "real.mcap"
-    block = make_block(3000, seed=3)
-    label = TouchLabel("comfort", int(block.log_time_ns[0]), int(block.log_time_ns[-1]), gesture="stroke")
-    write_session(path, block, labels=[label], chunk_size_bytes=64 * 1024)
+    block, layout = make_block(3000, seed=3), SkinLayout.canonical()
+    t0 = int(block.log_time_ns[0])
+    with SessionWriter(path, chunk_size_bytes=64 * 1024) as w:
+        w.write_metadata("session", session_metadata(session_id="real", source="test", layout=layout, seed=0))
+        w.write_metadata(wk.METADATA_LABEL_MAP, wk.LABEL_MAP)
+        w.write_layout(layout, log_time_ns=t0)
+        w.write_label(TouchLabel("comfort", t0, int(block.log_time_ns[-1]), gesture="stroke"))
+        w.write_frames(block)
+        w.write_attachment("card.json", b'{"model_id": "m"}', media_type="application/json", log_time_ns=t0)
     return path
 
 
@@ -232,14 +243,22 @@ from pathlib import Path
 from etouch_tools.errors import EtouchError
 from etouch_tools.recover import recover
 from etouch_tools.session.summary import summarize
+from etouch_tools.classify.core import classify_file
+from etouch_tools.snn import load_model
+model = load_model(None)
 out = []
 for name in json.loads(sys.argv[1]):
     path = Path(name)
-    for what in ("summarize", "recover"):
+    for what in sys.argv[2].split(","):
         try:
             if what == "summarize":
                 s = summarize(path)
                 result = "damage" if s.truncated else "ok"
+            elif what == "classify":
+                c = path.with_suffix(".c.mcap")
+                c.unlink(missing_ok=True)
+                r = classify_file(path, c, model)
+                result = "damage" if r.truncated else "ok"
             else:
                 r = recover(path, path.with_suffix(".r.mcap"), overwrite=True)
                 result = "damage" if r.data_lost else "ok"
@@ -310,11 +329,11 @@ def mutations(session: Path, out_dir: Path, *, every: int = 1) -> list[Path]:
     return [m for m in made if m is not None]
 
 
-def _run_mutations(paths: list[Path], tmp_path: Path) -> list[dict]:
+def _run_mutations(paths: list[Path], tmp_path: Path, what: str = "summarize,recover") -> list[dict]:
     def cap() -> None:
         resource.setrlimit(resource.RLIMIT_AS, (AS_CAP, AS_CAP))
 
-    proc = subprocess.Popen([sys.executable, "-c", _RUNNER, json.dumps([str(p) for p in paths])], cwd=tmp_path,
+    proc = subprocess.Popen([sys.executable, "-c", _RUNNER, json.dumps([str(p) for p in paths]), what], cwd=tmp_path,
                             stdout=open(tmp_path / ".out", "wb"), stderr=open(tmp_path / ".err", "wb"), preexec_fn=cap)
     _wait_capped(proc, 900)
     err = (tmp_path / ".err").read_text()
@@ -337,7 +356,7 @@ def test_lying_fields_fast(session, tmp_path) -> None:
 def test_lying_fields_all(session, tmp_path) -> None:
     paths = mutations(session, tmp_path)
     assert len(paths) > 300
-    results = _run_mutations(paths, tmp_path)
+    results = _run_mutations(paths, tmp_path, "summarize,recover,classify")
     crashes = [r for r in results if r["result"].startswith("CRASH")]
     assert not crashes, sorted({(r["what"], r["result"]) for r in crashes})[:10]
 
@@ -593,3 +612,21 @@ def test_deep_json_in_metadata_and_capture_meta(tmp_path) -> None:
                                                                     time_s=np.arange(3) / 10, meta=deep))
     code, out, err, _peak = run_cli("import", str(data), "-o", str(tmp_path / "out"), cwd=tmp_path)
     assert "Traceback" not in err and code != 0 and "nested too deeply" in out + err, (out, err)
+
+
+def test_attachment_over_its_limit_is_named_and_skipped(tmp_path) -> None:
+    """An attachment over its limit is skipped (never read), named, exit 3; the rest is read."""
+    from etouch_tools.session.model import SkinLayout
+    from etouch_tools.session.writer import SessionWriter
+
+    block, path = make_block(400, seed=1), tmp_path / "att.mcap"
+    with SessionWriter(path) as w:
+        w.write_layout(SkinLayout.canonical(), log_time_ns=int(block.log_time_ns[0]))
+        w.write_frames(block)
+        w.write_attachment("card.json", b"x" * 200_000, media_type="application/json", log_time_ns=int(block.log_time_ns[0]))
+    code, out, err, _peak = run_cli("info", "--json", str(path), cwd=tmp_path, env={"ETOUCH_MAX_ATTACHMENT_MIB": "0.1"})
+    assert code == 3 and "attachment record at byte" in err and "ETOUCH_MAX_ATTACHMENT_MIB" in err, err
+    s = json.loads(out)[0]
+    assert s["frames"] == 400 and s["attachments"] == []
+    code, out, err, _peak = run_cli("info", "--json", str(path), cwd=tmp_path)
+    assert code == 0 and json.loads(out)[0]["attachments"] == ["card.json"]

@@ -146,8 +146,6 @@ class McapFile:
             self._skip(f"{_NAMES.get(opcode, 'record')} record at byte {pos} {limits.over(kind, length, cap)}; skipped")
             return
         body = self.buf[pos + FRAME.size : pos + FRAME.size + length] if opcode in _DEFINITIONS else b""
-        if opcode in (Op.CHUNK, Op.MESSAGE, Op.METADATA, Op.ATTACHMENT):
-            self.order.append((opcode, pos, length))
         if opcode == Op.CHUNK:
             self.chunks.append(chunk_ref(head, 0, length, file_pos=pos))
             self._chunk_at[pos] = self.chunks[-1]
@@ -174,7 +172,10 @@ class McapFile:
             self.metadata.append(parse(opcode, body))
             self._metadata_at[pos] = self.metadata[-1]
         elif opcode == Op.ATTACHMENT:
+            self.attachment(pos, length)  # parsed once here (bounded by its limit): later reads cannot fail
             self.attachments.append((pos, length))
+        if opcode in (Op.CHUNK, Op.MESSAGE, Op.METADATA, Op.ATTACHMENT):  # after parsing: a skipped record is not copied
+            self.order.append((opcode, pos, length))
         # indexes, statistics and summary offsets in the data section are not needed: the walk sees it all
 
     def _is_chunk_start(self, pos: int, *, whole: bool = True) -> bool:
