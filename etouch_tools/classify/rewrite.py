@@ -176,7 +176,7 @@ class Rewriter:
             self._rebuild(ref, data)
         if frames_here and self._sink is not None:
             block = self.reader.chunk_frames(data, self._frame_entries[ref.offset], ref)
-            self._held.append(block)
+            self._held += [block] if len(block) else []  # a chunk whose lying index hid no frame at all
             self._held_frames += len(block)
             if self._held_frames >= self._frames_per_push:
                 self._push_held()

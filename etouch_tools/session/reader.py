@@ -3,7 +3,8 @@
 All MCAP parsing is `session.mcap_io.McapFile`: it reads every valid file (with or without a
 summary, index or chunks, any chunk compression) and a cut-off one up to its last complete
 record. Messages come back in log-time order. A file whose summary reads is trusted: a damaged
-chunk there is an error. A file without one (a killed recorder, a cut download) has its damaged
+chunk there is an error (a record over a `session.limits` limit is skipped and counted, whatever
+the file). A file without one (a killed recorder, a cut download) has its damaged
 chunks skipped and counted, and `truncated` says data may be missing.
 """
 
