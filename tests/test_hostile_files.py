@@ -21,7 +21,7 @@ import zstandard
 from mcap.records import ChunkIndex
 
 from etouch_tools import wellknown as wk
-from etouch_tools.session.mcap_io import FRAME, McapFile, Op, records
+from etouch_tools.session.mcap_io import FRAME, McapFile, Op, chunk_ref, records
 from etouch_tools.session.mcap_out import IndexedWriter
 from etouch_tools.session.model import TouchLabel
 from etouch_tools.session.writer import session_metadata
@@ -99,11 +99,12 @@ def forge(src: Path, dst: Path, make: dict[int, object], *, schemas: dict | None
                 new = make[i](ref, bytes(f.chunk_records(ref)))
                 raw, length = new + raw[ref.length :], len(new)
             shift = length - ref.length
+            new = chunk_ref(raw[:64], 0, length - FRAME.size)  # the summary tells what the chunk record says
             w.copy_chunk(raw, ChunkIndex(
                 message_start_time=ref.start_ns, message_end_time=ref.end_ns, chunk_start_offset=ref.offset,
                 chunk_length=length, message_index_offsets={c: off + shift for c, (off, _l) in ref.index.items()},
-                message_index_length=(ref.index_end - ref.end) if ref.index_end else 0, compression=ref.compression,
-                compressed_size=ref.data_len, uncompressed_size=ref.uncompressed_size))
+                message_index_length=(ref.index_end - ref.end) if ref.index_end else 0, compression=new.compression,
+                compressed_size=new.data_len, uncompressed_size=new.uncompressed_size))
         for meta in f.metadata:
             w.add_metadata(meta.name, dict(meta.metadata))
         w.finish()
@@ -630,3 +631,24 @@ def test_attachment_over_its_limit_is_named_and_skipped(tmp_path) -> None:
     assert s["frames"] == 400 and s["attachments"] == []
     code, out, err, _peak = run_cli("info", "--json", str(path), cwd=tmp_path)
     assert code == 0 and json.loads(out)[0]["attachments"] == ["card.json"]
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(reason="foreign ROS 2 MCAPs are read by ingest/bags.py through rosbags/mcap, not session.McapFile "
+                          "(helper 'bags'): 1.9 GB peak and a MemoryError traceback in import", strict=False)
+@pytest.mark.parametrize("command", ["info", "import"])
+def test_foreign_ros2_mcap_bomb(tmp_path, command) -> None:
+    from tests.foreign_bags import write_multiarray_bag
+
+    write_multiarray_bag(tmp_path / "bag", n=700)
+    (src,) = (tmp_path / "bag").glob("*.mcap")
+
+    def make(ref, recs):  # noqa: ANN001
+        data, usize = zstd_bomb(recs, BOMB, honest=True)
+        return chunk_record(data, compression="zstd", usize=usize, start_ns=ref.start_ns, end_ns=ref.end_ns)
+
+    bomb = forge(src, tmp_path / "foreign-bomb.mcap", {0: make})
+    args = ["info", str(bomb)] if command == "info" else ["import", str(bomb), "-o", str(tmp_path / "out"), "--topic", "/skin/pressure"]
+    code, _out, err, peak = run_cli(*args, cwd=tmp_path)
+    assert_one_line(err)
+    assert code == 3 and peak < RSS_BOUND_MB, (code, peak, err)
