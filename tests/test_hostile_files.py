@@ -20,10 +20,12 @@ import pytest
 import zstandard
 from mcap.records import ChunkIndex
 
-from etouch_tools.session.mcap_io import FRAME, McapFile, Op, records
+from etouch_tools import wellknown as wk
+from etouch_tools.session.mcap_io import FRAME, McapFile, Op, chunk_ref, records
 from etouch_tools.session.mcap_out import IndexedWriter
 from etouch_tools.session.model import TouchLabel
-from tests.conftest import make_block, write_session
+from etouch_tools.session.writer import session_metadata
+from tests.conftest import make_block
 
 CLI = [sys.executable, "-m", "etouch_tools"]
 AS_CAP = 2 << 30  # address-space cap of every hostile run
@@ -97,11 +99,12 @@ def forge(src: Path, dst: Path, make: dict[int, object], *, schemas: dict | None
                 new = make[i](ref, bytes(f.chunk_records(ref)))
                 raw, length = new + raw[ref.length :], len(new)
             shift = length - ref.length
+            new = chunk_ref(raw[:64], 0, length - FRAME.size)  # the summary tells what the chunk record says
             w.copy_chunk(raw, ChunkIndex(
                 message_start_time=ref.start_ns, message_end_time=ref.end_ns, chunk_start_offset=ref.offset,
                 chunk_length=length, message_index_offsets={c: off + shift for c, (off, _l) in ref.index.items()},
-                message_index_length=(ref.index_end - ref.end) if ref.index_end else 0, compression=ref.compression,
-                compressed_size=ref.data_len, uncompressed_size=ref.uncompressed_size))
+                message_index_length=(ref.index_end - ref.end) if ref.index_end else 0, compression=new.compression,
+                compressed_size=new.data_len, uncompressed_size=new.uncompressed_size))
         for meta in f.metadata:
             w.add_metadata(meta.name, dict(meta.metadata))
         w.finish()
@@ -142,11 +145,20 @@ BOMBS = {"zstd": zstd_bomb, "lz4": lz4_bomb}
 
 @pytest.fixture(scope="module")
 def session(tmp_path_factory) -> Path:
-    """A real session: metadata, layout, a label, 3000 frames in ~10 zstd chunks."""
+    """A real session: metadata, layout, a label, 3000 frames in zstd chunks of 64 KiB, an attachment."""
+    from etouch_tools.session.model import SkinLayout
+    from etouch_tools.session.writer import SessionWriter
+
     path = tmp_path_factory.mktemp("hostile") / "real.mcap"
-    block = make_block(3000, seed=3)
-    label = TouchLabel("comfort", int(block.log_time_ns[0]), int(block.log_time_ns[-1]), gesture="stroke")
-    write_session(path, block, labels=[label], chunk_size_bytes=64 * 1024)
+    block, layout = make_block(3000, seed=3), SkinLayout.canonical()
+    t0 = int(block.log_time_ns[0])
+    with SessionWriter(path, chunk_size_bytes=64 * 1024) as w:
+        w.write_metadata("session", session_metadata(session_id="real", source="test", layout=layout, seed=0))
+        w.write_metadata(wk.METADATA_LABEL_MAP, wk.LABEL_MAP)
+        w.write_layout(layout, log_time_ns=t0)
+        w.write_label(TouchLabel("comfort", t0, int(block.log_time_ns[-1]), gesture="stroke"))
+        w.write_frames(block)
+        w.write_attachment("card.json", b'{"model_id": "m"}', media_type="application/json", log_time_ns=t0)
     return path
 
 
@@ -232,14 +244,22 @@ from pathlib import Path
 from etouch_tools.errors import EtouchError
 from etouch_tools.recover import recover
 from etouch_tools.session.summary import summarize
+from etouch_tools.classify.core import classify_file
+from etouch_tools.snn import load_model
+model = load_model(None)
 out = []
 for name in json.loads(sys.argv[1]):
     path = Path(name)
-    for what in ("summarize", "recover"):
+    for what in sys.argv[2].split(","):
         try:
             if what == "summarize":
                 s = summarize(path)
                 result = "damage" if s.truncated else "ok"
+            elif what == "classify":
+                c = path.with_suffix(".c.mcap")
+                c.unlink(missing_ok=True)
+                r = classify_file(path, c, model)
+                result = "damage" if r.truncated else "ok"
             else:
                 r = recover(path, path.with_suffix(".r.mcap"), overwrite=True)
                 result = "damage" if r.data_lost else "ok"
@@ -310,11 +330,11 @@ def mutations(session: Path, out_dir: Path, *, every: int = 1) -> list[Path]:
     return [m for m in made if m is not None]
 
 
-def _run_mutations(paths: list[Path], tmp_path: Path) -> list[dict]:
+def _run_mutations(paths: list[Path], tmp_path: Path, what: str = "summarize,recover") -> list[dict]:
     def cap() -> None:
         resource.setrlimit(resource.RLIMIT_AS, (AS_CAP, AS_CAP))
 
-    proc = subprocess.Popen([sys.executable, "-c", _RUNNER, json.dumps([str(p) for p in paths])], cwd=tmp_path,
+    proc = subprocess.Popen([sys.executable, "-c", _RUNNER, json.dumps([str(p) for p in paths]), what], cwd=tmp_path,
                             stdout=open(tmp_path / ".out", "wb"), stderr=open(tmp_path / ".err", "wb"), preexec_fn=cap)
     _wait_capped(proc, 900)
     err = (tmp_path / ".err").read_text()
@@ -337,7 +357,7 @@ def test_lying_fields_fast(session, tmp_path) -> None:
 def test_lying_fields_all(session, tmp_path) -> None:
     paths = mutations(session, tmp_path)
     assert len(paths) > 300
-    results = _run_mutations(paths, tmp_path)
+    results = _run_mutations(paths, tmp_path, "summarize,recover,classify")
     crashes = [r for r in results if r["result"].startswith("CRASH")]
     assert not crashes, sorted({(r["what"], r["result"]) for r in crashes})[:10]
 
@@ -593,3 +613,42 @@ def test_deep_json_in_metadata_and_capture_meta(tmp_path) -> None:
                                                                     time_s=np.arange(3) / 10, meta=deep))
     code, out, err, _peak = run_cli("import", str(data), "-o", str(tmp_path / "out"), cwd=tmp_path)
     assert "Traceback" not in err and code != 0 and "nested too deeply" in out + err, (out, err)
+
+
+def test_attachment_over_its_limit_is_named_and_skipped(tmp_path) -> None:
+    """An attachment over its limit is skipped (never read), named, exit 3; the rest is read."""
+    from etouch_tools.session.model import SkinLayout
+    from etouch_tools.session.writer import SessionWriter
+
+    block, path = make_block(400, seed=1), tmp_path / "att.mcap"
+    with SessionWriter(path) as w:
+        w.write_layout(SkinLayout.canonical(), log_time_ns=int(block.log_time_ns[0]))
+        w.write_frames(block)
+        w.write_attachment("card.json", b"x" * 200_000, media_type="application/json", log_time_ns=int(block.log_time_ns[0]))
+    code, out, err, _peak = run_cli("info", "--json", str(path), cwd=tmp_path, env={"ETOUCH_MAX_ATTACHMENT_MIB": "0.1"})
+    assert code == 3 and "attachment record at byte" in err and "ETOUCH_MAX_ATTACHMENT_MIB" in err, err
+    s = json.loads(out)[0]
+    assert s["frames"] == 400 and s["attachments"] == []
+    code, out, err, _peak = run_cli("info", "--json", str(path), cwd=tmp_path)
+    assert code == 0 and json.loads(out)[0]["attachments"] == ["card.json"]
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(reason="foreign ROS 2 MCAPs are read by ingest/bags.py through rosbags/mcap, not session.McapFile "
+                          "(helper 'bags'): 1.9 GB peak and a MemoryError traceback in import", strict=False)
+@pytest.mark.parametrize("command", ["info", "import"])
+def test_foreign_ros2_mcap_bomb(tmp_path, command) -> None:
+    from tests.foreign_bags import write_multiarray_bag
+
+    write_multiarray_bag(tmp_path / "bag", n=700)
+    (src,) = (tmp_path / "bag").glob("*.mcap")
+
+    def make(ref, recs):  # noqa: ANN001
+        data, usize = zstd_bomb(recs, BOMB, honest=True)
+        return chunk_record(data, compression="zstd", usize=usize, start_ns=ref.start_ns, end_ns=ref.end_ns)
+
+    bomb = forge(src, tmp_path / "foreign-bomb.mcap", {0: make})
+    args = ["info", str(bomb)] if command == "info" else ["import", str(bomb), "-o", str(tmp_path / "out"), "--topic", "/skin/pressure"]
+    code, _out, err, peak = run_cli(*args, cwd=tmp_path)
+    assert_one_line(err)
+    assert code == 3 and peak < RSS_BOUND_MB, (code, peak, err)
