@@ -46,7 +46,9 @@ def cli(*args, tmp: Path, timeout_s: float = 120):
 def assert_clean(code, out, err, rss_mib, *, codes=(1, 3)):
     assert code in codes, (code, out, err)
     assert "Traceback" not in out + err and "MemoryError" not in out + err, err
-    assert len([line for line in err.splitlines() if line.startswith(("error:", "warning:"))]) == 1, err
+    # one line about the damage (the import's notes on the values, such as a rest level, are others)
+    assert len([line for line in err.splitlines() if line.startswith(("error:", "warning:"))
+                and "does not look like pressure" not in line and "without a full scale" not in line]) == 1, err
     assert rss_mib < PEAK_RSS_MIB, rss_mib
 
 

@@ -612,7 +612,8 @@ def test_deep_json_in_metadata_and_capture_meta(tmp_path) -> None:
     data = _dataset(tmp_path / "data", "c.npz", lambda p: np.savez(p, pressure=np.zeros((3, 1, 2), np.float32),
                                                                     time_s=np.arange(3) / 10, meta=deep))
     code, out, err, _peak = run_cli("import", str(data), "-o", str(tmp_path / "out"), cwd=tmp_path)
-    assert "Traceback" not in err and code != 0 and "nested too deeply" in out + err, (out, err)
+    # refused for its size (64 Ki characters) before its depth is looked at; either is one line
+    assert "Traceback" not in err and code != 0 and ("nested" in out + err or "characters of JSON" in out + err), (out, err)
 
 
 def test_attachment_over_its_limit_is_named_and_skipped(tmp_path) -> None:

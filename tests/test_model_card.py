@@ -161,4 +161,6 @@ def test_deep_capture_metadata_is_one_error(tmp_path: Path) -> None:
     from etouch_tools.ingest.captures import _meta
 
     with pytest.raises(InvalidDataError, match="nested deeper"):
+        _meta(tmp_path / "c.npz", '{"a": ' + _deep(20_000) + "}")   # under the meta's size cap, over the depth limit
+    with pytest.raises(InvalidDataError, match="characters of JSON"):
         _meta(tmp_path / "c.npz", '{"a": ' + _deep(100_000) + "}")

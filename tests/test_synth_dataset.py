@@ -149,10 +149,12 @@ def test_ctrl_c_stops_the_dataset_cleanly(tmp_path):
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.monotonic() + 60
-    while not list((tmp_path / "d" / "sessions").glob("*.mcap")) and time.monotonic() < deadline:
+    # the folder is built under a temporary name beside d and renamed when whole
+    while not list(tmp_path.glob("*/sessions/*.mcap")) and time.monotonic() < deadline:
         time.sleep(0.1)
     os.killpg(proc.pid, signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
     assert not (tmp_path / "d" / "manifest.csv").exists()
+    assert list(tmp_path.iterdir()) == []  # neither a half-made d nor its temporary folder is left
