@@ -195,14 +195,14 @@ def test_huge_message_definition_is_bounded(tmp_path, kind):
     path = tmp_path / "huge.mcap"
     write_mcap_with_definition(path, head + sep + filler + rest)
     code, stdout, err, rss = cli("info", "--json", path, tmp=tmp_path, timeout_s=90)  # a hang guard, not a speed test
-    assert code == 0 and "Traceback" not in err and rss < PEAK_RSS_MIB, err
+    assert "Traceback" not in err and rss < PEAK_RSS_MIB, err
     import json
 
     (row,) = json.loads(stdout)[0]["topics"]
-    if kind == "dense-fields":
-        assert "over the 256 KiB limit" in row["problem"]
-    else:  # blank and comment lines are dropped before parsing: the real type decodes
-        assert row["problem"] == "" and row["candidates"][0]["field"] == "data"
+    if len(filler) > 16 * 2**20:  # over the file layer's schema record limit: the record is damage, skipped and named
+        assert code == 3 and "over the 16 MiB schema limit" in err and row["problem"], err
+    else:  # a definition the file layer reads, over the parser's 256 KiB: that topic says why, the file is whole
+        assert code == 0 and "over the 256 KiB limit" in row["problem"], err
 
 
 def test_ros2_mcap_whose_chunk_declares_3_gib_is_refused(tmp_path):

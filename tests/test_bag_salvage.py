@@ -221,3 +221,28 @@ def test_cut_db3_with_overflow_pages(tmp_path):
         values = np.stack([np.array([p.force for p in src.deserialize(r, src.topics["/xServTopic"].msgtype).points]) for r in raws])
     assert 0.9 * 150 <= len(raws) <= 150 and src.damage
     np.testing.assert_array_equal(values, forces[: len(raws)])
+
+
+@pytest.mark.parametrize("fraction", [0.3, 0.5, 0.75])
+def test_cut_ros2_mcap_keeps_every_complete_message_before_the_cut(tmp_path, fraction):
+    """A rosbags ROS 2 MCAP (one uncompressed chunk) cut short: import keeps the messages before the cut, exit 3."""
+    from etouch_tools.session.mcap_io import McapFile
+    from foreign_bags import write_multiarray_bag
+
+    n = 400
+    write_multiarray_bag(tmp_path / "bag", n=n, rows=4, cols=4)
+    (whole,) = (tmp_path / "bag").glob("*.mcap")
+    with McapFile(whole) as f:
+        (chunk,) = f.chunks
+        assert chunk.compression == ""
+        per_message = chunk.uncompressed_size / n  # the schema and channel records are outside the chunk
+    data = whole.read_bytes()
+    cut_at = int(len(data) * fraction)
+    before_cut = int((cut_at - chunk.data_at) // per_message)  # messages whose record ends before the cut
+    (tmp_path / "cut.mcap").write_bytes(data[:cut_at])
+    result = run("import", tmp_path / "cut.mcap", "-o", tmp_path / "out", "--topic", "/skin/pressure")
+    assert result.exit_code == 3, result.output
+    assert "damaged or cut (" in result.output and "Traceback" not in result.output
+    with SessionReader(tmp_path / "out" / "cut.mcap") as reader:
+        block = reader.read_frames()
+    assert before_cut * 0.95 <= len(block) <= before_cut + 1, (len(block), before_cut)

@@ -635,8 +635,6 @@ def test_attachment_over_its_limit_is_named_and_skipped(tmp_path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="foreign ROS 2 MCAPs are read by ingest/bags.py through rosbags/mcap, not session.McapFile "
-                          "(helper 'bags'): 1.9 GB peak and a MemoryError traceback in import", strict=False)
 @pytest.mark.parametrize("command", ["info", "import"])
 def test_foreign_ros2_mcap_bomb(tmp_path, command) -> None:
     from tests.foreign_bags import write_multiarray_bag
@@ -652,4 +650,6 @@ def test_foreign_ros2_mcap_bomb(tmp_path, command) -> None:
     args = ["info", str(bomb)] if command == "info" else ["import", str(bomb), "-o", str(tmp_path / "out"), "--topic", "/skin/pressure"]
     code, _out, err, peak = run_cli(*args, cwd=tmp_path)
     assert_one_line(err)
-    assert code == 3 and peak < RSS_BOUND_MB, (code, peak, err)
+    # info counts what is left (exit 3); import of a log whose one chunk was the bomb has nothing left (exit 1)
+    assert code == (3 if command == "info" else 1) and peak < RSS_BOUND_MB, (code, peak, err)
+    assert "over the 256 MiB chunk limit" in err, err

@@ -1,8 +1,9 @@
 """Foreign logs opened for reading: ROS 1 `.bag`, ROS 2 bags (folder, `.db3`, `.mcap`), any MCAP
 with ros1msg/ros2msg schemas.
 
-Bags go through rosbags' own readers; an MCAP that is not a rosbag2 file (another profile, say a
-ROS 1 tool's) goes through the mcap reader. Either way message types come from the definitions the
+ROS 1 bags, `.db3` files and ROS 2 bag folders go through rosbags' own readers (or, cut, through
+`bag1`/`db3` salvage); every MCAP file, rosbag2's or another profile's, goes through the file layer's
+bounded reader (`session.McapFile`: limits, cut chunks, lying indexes). Message types come from the definitions the
 file carries (a standard ROS 2 type store only for old bags that carry none), one type at a time:
 a definition that does not parse (a service event, say) makes that one topic unusable, not the file.
 """
@@ -63,9 +64,9 @@ class ForeignSource:
         self._message_zstd = False  # rosbag2 per-message compression, undone here with an output cap
         self.typestore = get_typestore(Stores.EMPTY)
         self._fallback = get_typestore(Stores.ROS2_HUMBLE)  # only for bags without definitions
-        self.kind, self.is_ros1 = self._identify()
         self._reader: Any = None
-        self._mcap_file: Any = None
+        self._mcap: Any = None  # an MCAP file (any profile) is read by the file layer's bounded reader
+        self.kind, self.is_ros1 = self._identify()
         self.topics: dict[str, TopicInfo] = {}
         self._connections: dict[str, list[Any]] = {}  # topic -> rosbags connections / mcap channels
         self.damage = ""  # what of the file could not be read (a cut ROS 1 bag), '' when whole
@@ -87,15 +88,19 @@ class ForeignSource:
         if head.startswith(b"SQLite format 3"):
             return "ros2 bag", False
         if head.startswith(MAGIC):
-            return ("ros2 bag", False) if _mcap_profile(path) == ROS2_PROFILE else ("mcap", False)
+            from etouch_tools.session.mcap_io import McapFile
+
+            self._mcap = McapFile(path)
+            profile = getattr(self._mcap.header, "profile", "") or ""
+            return ("ros2 bag", False) if profile == ROS2_PROFILE else ("mcap", False)
         raise InvalidDataError(f"{path}: not a ROS 1 bag, a ROS 2 bag (.db3, .mcap) or an MCAP file")
 
     def __enter__(self) -> ForeignSource:
         try:
-            _check_mcap_chunks(self.path)
-            if self.kind == "mcap":
+            if self._mcap is not None:
                 self._open_mcap()
             else:
+                _check_mcap_chunks(self.path)  # a ROS 2 bag folder's MCAP storage, read by rosbags
                 self._open_bag()
         except (InvalidDataError, CorruptRecordingError):
             self.close()
@@ -109,14 +114,14 @@ class ForeignSource:
         self.close()
 
     def close(self) -> None:
-        if self._reader is not None and self.kind != "mcap":
+        if self._reader is not None:
             with contextlib.suppress(Exception):  # a reader whose open() failed says "not open"
                 self._reader.close()
-        if self._mcap_file is not None:
-            self._mcap_file.close()
+        if self._mcap is not None:
+            self._mcap.close()
         if self._tmp is not None:
             shutil.rmtree(self._tmp, ignore_errors=True)
-        self._reader = self._mcap_file = self._tmp = None
+        self._reader = self._mcap = self._tmp = None
 
     def _open_bag(self) -> None:
         from rosbags.rosbag1 import Reader as Reader1
@@ -216,28 +221,31 @@ class ForeignSource:
                   + (f", {self._reader.rows_cut} cut" if self._reader.rows_cut else ""))
 
     def _open_mcap(self) -> None:
-        from mcap.reader import make_reader
-
-        self._mcap_file = self.path.open("rb")
-        self._reader = make_reader(self._mcap_file, validate_crcs=True)
-        summary = self._reader.get_summary()
-        if summary is not None and summary.channels:
-            stats = summary.statistics
-            counts = stats.channel_message_counts if stats else {}
-            channels = {cid: (ch, summary.schemas.get(ch.schema_id), counts.get(cid, -1))
-                        for cid, ch in summary.channels.items()}
-        else:  # no index (a killed recorder, a streamed file): one pass over the records finds them
-            channels = _scan_channels(self.path)
-        self.is_ros1 = {schema.encoding for _, schema, _ in channels.values() if schema} == {"ros1msg"}
-        for channel, schema, count in channels.values():
+        f = self._mcap
+        chunk_problems = f.load_chunk_definitions()  # a cut file has no summary: its channels are in its chunks
+        for note in [*f.problems, *f.skipped, *chunk_problems]:  # a cut file, records over a limit: the rest is read
+            self.note(note)
+        counts = f.statistics.channel_message_counts if f.statistics else {}
+        self.is_ros1 = {s.encoding for s in f.schemas.values()} == {"ros1msg"}
+        for cid, channel in f.channels.items():
+            schema = f.schemas.get(channel.schema_id)
             name = _normalized_type(schema.name) if schema else ""
             problem = ""
             if schema is None or schema.encoding not in ROS_SCHEMA_ENCODINGS:
                 problem = f"schema encoding {schema.encoding if schema else 'none'!r} is not a ROS message definition"
             elif channel.message_encoding != ("ros1" if self.is_ros1 else "cdr"):
                 problem = f"message encoding {channel.message_encoding!r} is not supported"
-            definition = (schema.encoding, schema.data.decode("utf-8", "replace")) if schema and not problem else None
-            self._add(channel.topic, name, count, channel, definition, problem=problem)
+            definition = (schema.encoding, bytes(schema.data).decode("utf-8", "replace")) if schema and not problem else None
+            self._add(channel.topic, name, counts.get(cid, -1), cid, definition, problem=problem)
+
+    def _mcap_messages(self, channel_ids: set[int] | None) -> Iterator[Any]:
+        """Messages of the MCAP in log-time order; a damaged chunk is noted and skipped."""
+        from etouch_tools.session.mcap_io import iter_in_log_time
+
+        def skip(ref: Any, exc: Exception) -> None:
+            self.note(f"chunk at byte {ref.offset:,}: {exc}; skipped")
+
+        yield from iter_in_log_time(self._mcap, channel_ids, on_damage=skip)
 
     def _add(self, topic: str, msgtype: str, count: int, conn: Any, definition: tuple[str, str] | None,
              *, problem: str = "") -> None:
@@ -282,8 +290,9 @@ class ForeignSource:
         Neither rosbags nor an MCAP summary gives per-topic times, so this reads every message.
         """
         seen: dict[str, list[int]] = {}
-        if self.kind == "mcap":
-            stream = ((ch.topic, m.log_time) for _, ch, m in self._reader.iter_messages())
+        if self._mcap is not None:
+            topic_of = {cid: ch.topic for cid, ch in self._mcap.channels.items()}
+            stream = ((topic_of.get(m.channel_id, ""), m.log_time) for m in self._mcap_messages(None))
         else:
             stream = ((conn.topic, t) for conn, t, _ in self._reader.messages())
         for topic, t in stream:
@@ -311,8 +320,8 @@ class ForeignSource:
 
     def raw_messages(self, topic: str) -> Iterator[tuple[int, bytes]]:
         """(log_time_ns, serialized message) of one topic, in log-time order."""
-        if self.kind == "mcap":
-            for _, _, message in self._reader.iter_messages(topics=[topic]):
+        if self._mcap is not None:
+            for message in self._mcap_messages(set(self._connections[topic])):
                 yield message.log_time, message.data
             return
         for i, (_, t, data) in enumerate(self._reader.messages(connections=self._connections[topic])):
@@ -349,10 +358,9 @@ class ForeignSource:
 
 
 def _check_mcap_chunks(path: Path) -> None:
-    """Refuse an MCAP whose index declares a chunk over the limit (rosbags would inflate it whole).
-
-    TODO(limits): read foreign MCAP chunks through the file layer's bounded reader (session/) once it
-    has limits: a chunk that lies about its size, or an unindexed file, is not caught here."""
+    """Refuse a bag folder's MCAP storage whose index declares a chunk over the limit (rosbags would
+    inflate it whole). A chunk that lies about its size is not caught here: a single MCAP file
+    given directly is read through session.McapFile instead, which bounds every chunk."""
     from mcap.reader import make_reader
 
     from etouch_tools.ingest.bounds import MAX_CHUNK_BYTES, MIB
@@ -390,24 +398,6 @@ def _definition(msgdef: Any) -> tuple[str, str] | None:
     return ("ros2idl" if msgdef.format == MessageDefinitionFormat.IDL else "ros2msg"), msgdef.data
 
 
-def _scan_channels(path: Path) -> dict[int, tuple[Any, Any, int]]:
-    """channel id -> (channel, schema, message count), from a file-order pass over an unindexed MCAP."""
-    from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import StreamReader
-
-    schemas: dict[int, Any] = {}
-    found: dict[int, list] = {}
-    with path.open("rb") as f:
-        for record in StreamReader(f, skip_magic=False).records:
-            if isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Channel):
-                found.setdefault(record.id, [record, schemas.get(record.schema_id), 0])
-            elif isinstance(record, Message) and record.channel_id in found:
-                found[record.channel_id][2] += 1
-    return {cid: (ch, schema, count) for cid, (ch, schema, count) in found.items()}
-
-
 def _normalized_type(name: str) -> str:
     """'std_msgs/Float32MultiArray' (ROS 1 style) -> 'std_msgs/msg/Float32MultiArray', as rosbags names types."""
     parts = name.split("/")
@@ -423,16 +413,6 @@ def _idl_types(text: str, parse: Any) -> dict:
     for part in text.split(sep)[1:]:
         types.update(parse(part.split("\n", 1)[1]))
     return types
-
-
-def _mcap_profile(path: Path) -> str:
-    from mcap.reader import make_reader
-
-    try:
-        with path.open("rb") as f:
-            return make_reader(f).get_header().profile
-    except Exception:  # noqa: BLE001 - an unreadable header: not a rosbag2 file
-        return ""
 
 
 def _one_line(exc: BaseException) -> str:
