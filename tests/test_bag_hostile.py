@@ -245,3 +245,37 @@ def test_ros1_chunk_that_declares_3_gib_is_refused(tmp_path):
     code, stdout, err, rss = cli("info", bag, tmp=tmp_path)
     assert_clean(code, stdout, err, rss, codes=(1,))
     assert "declares 3,072 MiB, over the 256 MiB limit" in err
+
+
+@pytest.mark.parametrize("compression", ["lz4", "bz2"])
+def test_indexed_ros1_chunk_that_lies_about_its_size_is_refused(tmp_path, monkeypatch, compression):
+    """A chunk header declaring a small size over a stream that inflates past the limit: refused before
+    rosbags inflates it (measured by decompressing in capped pieces), one line."""
+    import numpy as np
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+    from typer.testing import CliRunner
+
+    import etouch_tools.ingest.bag1 as bag1
+    from etouch_tools.cli import app
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    F, L = ts.types["std_msgs/msg/Float32MultiArray"], ts.types["std_msgs/msg/MultiArrayLayout"]
+    path = tmp_path / "liar.bag"
+    writer = Writer(path)
+    writer.set_compression(Writer.CompressionFormat[compression.upper()])
+    writer.chunk_threshold = 4 << 20
+    with writer:
+        conn = writer.add_connection("/skin", F.__msgtype__, typestore=ts)
+        for i in range(600):  # 600 x 4 KiB of zeros: one chunk of about 2.4 MiB, a few KiB compressed
+            msg = F(layout=L(dim=[], data_offset=0), data=np.zeros(1024, np.float32))
+            writer.write(conn, T0_NS + i * 10_000_000, ts.serialize_ros1(msg, F.__msgtype__))
+    data = bytearray(path.read_bytes())
+    at = data.index(b"size=") + len(b"size=")  # the chunk header's declared uncompressed size (u32)
+    assert int.from_bytes(data[at:at + 4], "little") > 2 << 20
+    data[at:at + 4] = (1000).to_bytes(4, "little")  # the lie: 1000 bytes
+    path.write_bytes(bytes(data))
+    monkeypatch.setattr(bag1, "MAX_CHUNK_BYTES", 1 << 20)  # a 1 MiB limit stands in for 256 MiB
+    result = CliRunner().invoke(app, ["import", str(path), "-o", str(tmp_path / "out"), "--topic", "/skin", "--shape", "32x32"])
+    assert result.exit_code == 1 and "inflates to more than 1 MiB" in result.output, result.output
+    assert "Traceback" not in result.output and not (tmp_path / "out" / "liar.mcap").exists()

@@ -226,21 +226,44 @@ class SalvageReader:
 
 
 def check_chunk_sizes(path: Path, chunk_positions: list[int]) -> None:
-    """Refuse an indexed bag one of whose chunks declares more than the limit (rosbags would inflate it whole).
-
-    TODO(limits): a chunk whose lz4/bz2 stream lies about its size is only bounded on the record-order
-    path (`SalvageReader`); reading indexed bags through it too would bound every case."""
+    """Refuse an indexed bag one of whose chunks is over the limit before rosbags inflates it whole:
+    by its declared size, and for lz4/bz2 chunks by what the stream really gives (decompressed here
+    with an output cap, in pieces: a stream may lie about its size)."""
     size = path.stat().st_size
     with path.open("rb") as f:
         for pos in chunk_positions:
             record = _read_record_head(f, pos, size)
             if record is None:
                 continue  # rosbags says what is wrong with it
-            header, _, data_len = record
+            header, data_at, data_len = record
             declared = max(_u32(header.get("size", b"")), data_len)
+            compression = header.get("compression", b"none").decode("ascii", "replace")
+            if declared <= MAX_CHUNK_BYTES and compression in ("lz4", "bz2"):
+                declared = max(declared, _inflated_size(f, data_at, min(data_len, size - data_at), compression))
             if declared > MAX_CHUNK_BYTES:
-                raise InvalidDataError(f"{path}: the chunk at byte {pos:,} declares {declared / 2**20:,.0f} MiB, "
-                                       f"over the {MAX_CHUNK_BYTES >> 20} MiB limit; not read")
+                raise InvalidDataError(f"{path}: the chunk at byte {pos:,} inflates to more than {MAX_CHUNK_BYTES >> 20} MiB "
+                                       f"(declares {_u32(header.get('size', b'')) / 2**20:,.1f} MiB), over the limit; not read")
+
+
+def _inflated_size(f, data_at: int, data_len: int, compression: str) -> int:
+    """Bytes a chunk's stream decompresses to, counted up to just past the limit (never held whole)."""
+    import lz4.frame
+
+    d = lz4.frame.LZ4FrameDecompressor() if compression == "lz4" else bz2.BZ2Decompressor()
+    f.seek(data_at)
+    total, left, piece = 0, data_len, 1 << 20
+    try:
+        while total <= MAX_CHUNK_BYTES and not d.eof:
+            data = b""
+            if d.needs_input:  # else the last call stopped at max_length: more output is waiting
+                data = f.read(min(piece, left))
+                left -= len(data)
+                if not data:
+                    break
+            total += len(d.decompress(data, max_length=piece))
+    except Exception:  # noqa: BLE001 - a damaged stream: rosbags says what is wrong with it
+        return 0
+    return total
 
 
 def _read_record_head(f, pos: int, size: int) -> tuple[dict, int, int] | None:
