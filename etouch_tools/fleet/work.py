@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import os
 import socket
-import uuid
 from pathlib import Path
 from typing import Any
 
@@ -130,8 +129,10 @@ def sweep_dataset_temps(decisions: Path) -> None:
 
 def probe_writable(dirs: list[str]) -> str | None:
     """None when a file can be created in every directory, else one line naming the first that fails."""
+    from etouch_tools.session.atomic import temp_path
+
     for d in dirs:
-        probe = Path(d) / f".etouch-probe-{uuid.uuid4().hex}.tmp"
+        probe = temp_path(Path(d) / "etouch-probe")  # the one temp rule: a killed run's probe is swept
         try:
             probe.write_bytes(b"")
             probe.unlink()
