@@ -5,12 +5,12 @@ written, and the clean-up after killed attempts (their temp files).
 
 from __future__ import annotations
 
-import json
 import os
 import socket
 from pathlib import Path
 from typing import Any
 
+from etouch_tools import jsonio
 from etouch_tools import wellknown as wk
 from etouch_tools.classify.core import ClassifyOptions, plan, safe_classify
 from etouch_tools.classify.provenance import encode, identity
@@ -71,9 +71,11 @@ def _normalised(values: dict[str, Any]) -> dict[str, Any]:
 
 
 def _decoded(value: str) -> Any:
+    """A provenance value decoded; text that is no JSON within the limits (a file from elsewhere
+    may hold anything) stays text, so it just does not match and the file is classified again."""
     try:
-        return json.loads(value)
-    except ValueError:
+        return jsonio.loads(value, where="provenance")
+    except InvalidDataError:
         return value
 
 

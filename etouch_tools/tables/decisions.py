@@ -7,7 +7,6 @@ the same instants typed as UTC timestamps (int ns in `Columns`) so SQL engines c
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from datetime import date, datetime, timezone
 from pathlib import Path
@@ -15,7 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from etouch_tools import jsonio
 from etouch_tools import wellknown as wk
+from etouch_tools.classes import check_class_names
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.session.model import TouchLabel
 from etouch_tools.session.reader import SessionReader
@@ -61,7 +62,8 @@ def _read(path: Path, reader: SessionReader) -> _Classified:
     if len(behaviours) != len(emotions):
         raise InvalidDataError(f"{path}: {len(emotions)} emotion estimates but {len(behaviours)} behaviour commands")
     provenance = reader.metadata_json(wk.METADATA_PROVENANCE)
-    class_names = list(emotions[0].class_names) if emotions else _card_classes(reader)
+    class_names = (list(check_class_names(emotions[0].class_names, where=f"{path}: {wk.TOPIC_EMOTION} class names"))
+                   if emotions else _card_classes(path, reader))
     layout_times = [m.log_time_ns for m in reader.iter_raw([wk.TOPIC_LAYOUT])]
     start_ns = layout_times[0] if layout_times else (int(emotions[0].window_start_ns) if emotions else 0)
     model_id = str(emotions[0].model_id) if emotions else str(provenance.get("model_id", ""))
@@ -69,9 +71,19 @@ def _read(path: Path, reader: SessionReader) -> _Classified:
                        model_id, emotions, behaviours, reader.labels())
 
 
-def _card_classes(reader: SessionReader) -> list[str]:
+def _card_classes(path: Path, reader: SessionReader) -> list[str]:
+    """The class names of the model card a classified file carries (a file from elsewhere: checked)."""
     card = reader.attachments().get("model.json")
-    return list(json.loads(card)["class_names"]) if card else list(wk.EMOTIONS)
+    if not card:
+        return list(wk.EMOTIONS)
+    where = f"{path}: attachment model.json"
+    data = jsonio.loads(card, where=where)
+    if not isinstance(data, dict) or "class_names" not in data:
+        raise InvalidDataError(f"{where}: a model card with class_names expected")
+    names = data["class_names"]
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise InvalidDataError(f"{where}: class_names must be a list of strings")
+    return list(check_class_names(names, where=f"{where}: class_names"))
 
 
 def _truth_at(labels: list[TouchLabel], times_ns: np.ndarray) -> list[str | None]:
