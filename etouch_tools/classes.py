@@ -20,22 +20,36 @@ def check_class_names(names: Iterable[str], *, where: str = "classes") -> tuple[
     """The names as a tuple, or InvalidDataError naming what is wrong (count, duplicates, blanks)."""
     out = tuple(str(n) for n in names)
     if not MIN_CLASSES <= len(out) <= MAX_CLASSES:
-        shown = ", ".join(out) or "none"
+        plain = [n if len(n) <= MAX_NAME_CHARS and n.isprintable() else shown_name(n) for n in out[:MAX_CLASSES]]
+        shown = ", ".join(plain) or "none"
+        shown += ", ..." if len(out) > MAX_CLASSES else ""
         raise InvalidDataError(f"{where}: {len(out)} class(es) ({shown}); a model tells apart {MIN_CLASSES} to {MAX_CLASSES}")
     for name in out:
         check_class_name(name, where=where)
     dup = sorted({n for n in out if out.count(n) > 1})
     if dup:
-        raise InvalidDataError(f"{where}: class name(s) {', '.join(dup)} appear more than once")
+        raise InvalidDataError(f"{where}: class name(s) {', '.join(dup)} appear more than once")  # each <= 64 chars
     return out
 
 
 def check_class_name(name: str, *, where: str = "classes") -> str:
+    """The one check of a class or label name (from a map, a CSV, a card, a file): 1-64 printable
+    characters. A name from elsewhere may be megabytes: the error shows only its start and length."""
+    if not isinstance(name, str):
+        raise InvalidDataError(f"{where}: a class name must be a string, got {type(name).__name__}")
     if not name or name != name.strip() or len(name) > MAX_NAME_CHARS or not name.isprintable() or "," in name:
         raise InvalidDataError(
-            f"{where}: bad class name {name!r} (1-{MAX_NAME_CHARS} printable characters, no commas or outer spaces)"
+            f"{where}: bad class name {shown_name(name)} (1-{MAX_NAME_CHARS} printable characters, no commas or outer spaces)"
         )
     return name
+
+
+def shown_name(name: object) -> str:
+    """A name as an error line may show it: repr'd (control characters escaped), at most ~64 characters."""
+    text = str(name)
+    if len(text) <= MAX_NAME_CHARS:
+        return repr(text)
+    return f"{text[:MAX_NAME_CHARS]!r}... ({len(text):,} characters)"
 
 
 def label_map_of(names: Iterable[str]) -> dict[str, str]:
@@ -59,6 +73,9 @@ def names_of_label_map(mapping: Mapping[str, object], *, where: str = "label_map
     names = [mapping[str(i)] for i in ids]
     if not all(isinstance(n, str) for n in names):
         raise InvalidDataError(f"{where}: label map names must be strings")
+    long = next((n for n in names if len(n) > MAX_NAME_CHARS), None)
+    if long is not None:
+        raise InvalidDataError(f"{where}: label map name {shown_name(long)} is over {MAX_NAME_CHARS} characters")
     return tuple(names)
 
 

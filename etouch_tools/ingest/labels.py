@@ -10,7 +10,8 @@ from pathlib import Path
 
 from etouch_tools import wellknown as wk
 from etouch_tools import jsonio
-from etouch_tools.classes import check_class_name, check_class_names, label_key, unify_labels
+from etouch_tools.classes import check_class_name, check_class_names, label_key, shown_name, unify_labels
+from etouch_tools.dataset_dir import MAX_CELL_CHARS
 from etouch_tools.errors import InvalidDataError
 
 _CLASS_BY_LOWER = {name.lower(): name for name in wk.EMOTIONS}
@@ -36,13 +37,15 @@ class LabelMap:
             raise InvalidDataError(f"{path}: a label map is a JSON object of source label -> class or null")
         entries: dict[str, str | None] = {}
         for source, target in data.items():
+            if len(source) > MAX_CELL_CHARS:  # no manifest cell is that long: it can match no label
+                raise InvalidDataError(f"{path}: source label {shown_name(source)} is over {MAX_CELL_CHARS} characters")
             if target is None:
                 entries[str(source)] = None
                 continue
             if not isinstance(target, str):
-                raise InvalidDataError(f"{path}: {source!r} maps to {target!r}: a class name (string) or null expected")
+                raise InvalidDataError(f"{path}: {shown_name(source)} maps to a {type(target).__name__}: a class name (string) or null expected")
             name = _CLASS_BY_LOWER.get(label_key(target), " ".join(target.split()))
-            entries[str(source)] = check_class_name(name, where=f"{path}: {source!r}")
+            entries[str(source)] = check_class_name(name, where=f"{path}: {shown_name(source)}")
         spelling, notes = unify_labels(t for t in entries.values() if t is not None)
         entries = {k: (None if t is None else spelling[t]) for k, t in entries.items()}
         found = cls(entries, path, tuple(f"{path}: {note}" for note in notes))
@@ -69,8 +72,8 @@ class LabelMap:
         if name is not None:
             return name, ""
         if self.entries:
-            return None, f"label {label!r} has no entry in the label map {self.path}"
-        return None, f"label {label!r} is not one of {', '.join(wk.EMOTIONS)} (give --label-map to map it to your classes)"
+            return None, f"label {shown_name(label)} has no entry in the label map {self.path}"
+        return None, f"label {shown_name(label)} is not one of {', '.join(wk.EMOTIONS)} (give --label-map to map it to your classes)"
 
     def as_dict(self) -> dict[str, str | None]:
         return dict(self.entries)

@@ -19,7 +19,8 @@ import numpy as np
 
 from etouch_tools import __version__
 from etouch_tools import wellknown as wk
-from etouch_tools.classes import unify_labels
+from etouch_tools.classes import check_class_name, shown_name, unify_labels
+from etouch_tools.dataset_dir import MAX_CELL_CHARS
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.session.atomic import atomic_open, atomic_path, check_new_output
 from etouch_tools.session.model import TouchLabel
@@ -65,12 +66,23 @@ def read_segments(path: Path | str) -> list[Segment]:
     missing = [c for c in REQUIRED if c not in columns]
     if missing:
         raise InvalidDataError(f"{path}: lacks column(s) {', '.join(missing)} (needs start_s,end_s,label[,gesture,subject])")
+    try:
+        return _segments(path, reader)
+    except csv.Error:  # csv's message quotes the text it choked on: the line only
+        raise InvalidDataError(f"{path}: line {reader.line_num + 1}: not readable CSV (a cell over "
+                               f"{csv.field_size_limit():,} characters, or a stray quote)") from None
+
+
+def _segments(path: Path, reader: csv.DictReader) -> list[Segment]:
     segments = []
     for row in reader:
         line = reader.line_num
         if None in row or any(v is None for v in row.values()):
             raise InvalidDataError(f"{path}: line {line} has a different number of cells than the header")
         cells = {k: v.strip() for k, v in row.items()}
+        long = [k for k, v in cells.items() if len(v) > MAX_CELL_CHARS]
+        if long:
+            raise InvalidDataError(f"{path}: line {line}: {shown_name(long[0])} is over {MAX_CELL_CHARS} characters")
         if not any(cells.values()):
             continue
         try:
@@ -83,6 +95,7 @@ def read_segments(path: Path | str) -> list[Segment]:
             raise InvalidDataError(f"{path}: line {line}: the segment ends ({end} s) before it starts ({start} s)")
         if not cells["label"]:
             raise InvalidDataError(f"{path}: line {line}: no label (every segment needs a class name)")
+        check_class_name(cells["label"], where=f"{path}: line {line}")
         segments.append(Segment(start, end, cells["label"], cells.get("gesture", ""), cells.get("subject", "")))
     if not segments:
         raise InvalidDataError(f"{path}: holds no segments")
