@@ -24,8 +24,18 @@ class RerunLive(Sink):
     def __init__(self, target: RerunTarget, *, class_names: Sequence[str] = (), gestures: Sequence[str] = ()) -> None:
         """`class_names` and `gestures` (the behaviour map's, in class order): those of the live
         classifier, whose decisions then show too; empty without one."""
+        from etouch_tools.view import entities as ent
+
         self.target = target
-        self.class_names, self.gestures = [str(n) for n in class_names], [str(g) for g in gestures]
+        # The file view's caps (view/entities.py): as many classes as it plots, lanes of at most
+        # MAX_LANE_STATES states, the rest folded into OTHER_STATE (`cap_states`) with a note.
+        self.class_names = [str(n) for n in class_names][: ent.MAX_LANE_STATES]
+        self.gestures = [str(g) for g in gestures][: ent.MAX_LANE_STATES]
+        self._lanes: dict[str, list[str]] = {ent.EMOTION: list(self.class_names), ent.GESTURE: list(self.gestures)}
+        self.folded: dict[str, set[str]] = {ent.EMOTION: set(), ent.GESTURE: set()}
+        self.notes: list[str] = []
+        if len(class_names) > ent.MAX_LANE_STATES:
+            self.notes.append(f"view: {len(class_names)} classes; the view plots the first {ent.MAX_LANE_STATES}")
         self.rec: Any = None
         self.log: Any = None
         self.layout: SkinLayout | None = None
@@ -81,10 +91,26 @@ class RerunLive(Sink):
             return
         t = np.array([decision.log_time_ns], np.int64)
         frame = np.array([decision.frame_index], np.int64)
+        from etouch_tools.view import entities as ent
+
         est = decision.estimate
-        self.log.estimates(t, [str(est.class_name)], np.asarray(est.probabilities, np.float64)[None, :], frame)
-        self.log.behaviour(t, [decision.behaviour], frame)
+        probabilities = np.asarray(est.probabilities, np.float64)[None, : len(self.class_names)]
+        self.log.estimates(t, [self._state(ent.EMOTION, str(est.class_name))], probabilities, frame)
+        gesture = self._state(ent.GESTURE, str(getattr(decision.behaviour, "gesture", "")))
+        self.log.behaviour(t, [decision.behaviour], frame, gestures=[gesture])
         self.items_sent += 1
+
+    def _state(self, lane: str, value: str) -> str:
+        """VALUE on LANE, or OTHER_STATE once the lane holds MAX_LANE_STATES others (the file view's rule)."""
+        from etouch_tools.view import entities as ent
+
+        shown = self._lanes[lane]
+        (state,), _order, folded = ent.cap_states([value], [*shown, value])
+        if not folded and value not in shown:
+            shown.append(value)
+        elif folded:
+            self.folded[lane].add(value)
+        return state
 
     def close(self) -> None:
         if self.rec is None:
@@ -95,4 +121,12 @@ class RerunLive(Sink):
             self.rec.disconnect()
 
     def summary(self) -> dict[str, Any]:
-        return {"view_items_sent": self.items_sent}
+        from etouch_tools.view import entities as ent
+
+        out: dict[str, Any] = {"view_items_sent": self.items_sent}
+        caps = [*self.notes] + [f"view: {len(names)} more distinct {lane.strip('/')} states than the lane shows "
+                                f"({ent.MAX_LANE_STATES}), as {ent.OTHER_STATE!r}"
+                                for lane, names in self.folded.items() if names]
+        if caps:
+            out["view_caps"] = caps
+        return out
