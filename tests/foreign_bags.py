@@ -16,8 +16,9 @@ def pressure_values(n: int, rows: int, cols: int, *, seed: int = 0) -> np.ndarra
 
 def write_multiarray_bag(path: Path, *, n: int = 300, rows: int = 16, cols: int = 16, rate_hz: float = 100.0,
                          storage: str = "mcap", dims: bool = True, values: np.ndarray | None = None,
-                         temperature_topic: bool = False) -> np.ndarray:
-    """A ROS 2 bag folder with /skin/pressure (std_msgs/Float32MultiArray); returns the values."""
+                         temperature_topic: bool = False, times_ns: np.ndarray | None = None) -> np.ndarray:
+    """A ROS 2 bag folder with /skin/pressure (std_msgs/Float32MultiArray); returns the values.
+    `times_ns`: each message's log time (default: from T0_NS at `rate_hz`)."""
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -36,7 +37,7 @@ def write_multiarray_bag(path: Path, *, n: int = 300, rows: int = 16, cols: int 
             Temp = ts.types["sensor_msgs/msg/Temperature"]
             tconn = w.add_connection("/skin/temperature", Temp.__msgtype__, typestore=ts)
         for i in range(len(values)):
-            t = T0_NS + i * period_ns
+            t = T0_NS + i * period_ns if times_ns is None else int(times_ns[i])
             w.write(conn, t, ts.serialize_cdr(F(layout=layout, data=values[i]), F.__msgtype__))
             if temperature_topic and i % 10 == 0:
                 msg = Temp(header=_header(ts, t), temperature=30.0 + i / 100, variance=0.0)

@@ -123,7 +123,7 @@ def describe_log(path: Path, *, as_json: bool):
     n = len(desc.topics)
     console.print(f"{desc.kind}, not an etouch session: {n} topic{'s' * (n != 1)}, {total} messages", highlight=False)
     console.print(_extent(desc), highlight=False)
-    table = Table("topic", Column("type", overflow="fold"), "messages", "rate Hz", Column("importable", overflow="fold"),
+    table = Table("topic", Column("type", overflow="fold"), "messages", "median Hz", Column("importable", overflow="fold"),
                   box=None, pad_edge=False)
     for row in desc.topics:
         if row.problem:

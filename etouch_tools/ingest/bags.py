@@ -17,6 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from etouch_tools.errors import CorruptRecordingError, InvalidDataError
 from etouch_tools.ingest.bounds import MAX_DEFINITION_BYTES, lean_definition
 from etouch_tools.session.mcap_records import MAGIC
@@ -24,6 +26,7 @@ from etouch_tools.session.mcap_records import MAGIC
 BAG1_MAGIC = b"#ROSBAG V2.0"
 ROS2_PROFILE = "ros2"
 ROS_SCHEMA_ENCODINGS = ("ros1msg", "ros2msg", "ros2idl")
+_TIMES_PER_SAMPLE = 65_536  # message times per topic handed to its IntervalSample at once (a strided sample each)
 
 
 @dataclass
@@ -36,12 +39,7 @@ class TopicInfo:
     start_ns: int | None = None  # first message's log time
     end_ns: int | None = None  # last message's log time
     problem: str = ""  # why its messages cannot be decoded ('' when they can)
-
-    @property
-    def rate_hz(self) -> float:
-        if self.count < 2 or self.start_ns is None or self.end_ns is None or self.end_ns <= self.start_ns:
-            return 0.0
-        return (self.count - 1) / ((self.end_ns - self.start_ns) / 1e9)
+    rate_hz: float = 0.0  # median message rate (session/timing.py, the one frame-rate rule); set by scan_times
 
 
 def is_foreign_path(path: Path) -> bool:
@@ -281,7 +279,11 @@ class ForeignSource:
 
         Neither rosbags nor an MCAP summary gives per-topic times, so this reads every message.
         """
+        from etouch_tools.session.timing import IntervalSample
+
         seen: dict[str, list[int]] = {}
+        pending: dict[str, list[int]] = {}  # times not yet handed to the topic's interval sample
+        samples: dict[str, IntervalSample] = {}
         if self.kind == "mcap":
             stream = ((ch.topic, m.log_time) for _, ch, m in self._reader.iter_messages())
         else:
@@ -289,13 +291,21 @@ class ForeignSource:
         for topic, t in stream:
             entry = seen.get(topic)
             if entry is None:
-                seen[topic] = [t, t, 1]
-            else:
-                entry[1] = t
-                entry[2] += 1
+                seen[topic], pending[topic], samples[topic] = [t, t, 1], [t], IntervalSample()
+                continue
+            entry[1] = t
+            entry[2] += 1
+            times = pending[topic]
+            times.append(t)
+            if len(times) >= _TIMES_PER_SAMPLE:  # bounded: a long topic is sampled block by block
+                samples[topic].add(np.array(times, np.int64))
+                times.clear()
         for topic, info in self.topics.items():
             first, last, count = seen.get(topic, (None, None, 0))
             info.start_ns, info.end_ns, info.count = first, last, count
+            if topic in samples:
+                samples[topic].add(np.array(pending[topic], np.int64))
+                info.rate_hz = samples[topic].rate_hz()
 
     # -- reading ---------------------------------------------------------------------------------
 
