@@ -123,8 +123,15 @@ def _is_temp_beside(path: Path, outputs) -> bool:  # noqa: ANN001
     return False
 
 
-def audited(*args: str | Path, cwd: Path, inputs: list[Path], outputs: list[Path]) -> dict:
-    """Run the CLI under the audit hook; return exit code, text, and the reads/writes outside the rules."""
+def _in_temp_folder(path: Path, folders) -> bool:  # noqa: ANN001
+    """A one-rule temp (`.X.<...>.etouch-tmp`, file or folder, and what it holds) directly in one of FOLDERS."""
+    return any(part.parent in folders and is_temp_path(part) for part in (path, *path.parents))
+
+
+def audited(*args: str | Path, cwd: Path, inputs: list[Path], outputs: list[Path],
+            temp_folders: list[Path] = ()) -> dict:
+    """Run the CLI under the audit hook; return exit code, text, and the reads/writes outside the rules.
+    `temp_folders`: where one-rule temps may go besides the outputs' folders (info, with no output: the system's)."""
     log = cwd / f".audit-{len(list(cwd.glob('.audit-*')))}.log"
     env = {**os.environ, "ETOUCH_AUDIT_LOG": str(log), "PYTHONDONTWRITEBYTECODE": "1", "COLUMNS": "300",
            "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
@@ -142,8 +149,8 @@ def audited(*args: str | Path, cwd: Path, inputs: list[Path], outputs: list[Path
         seen.append((kind, path))
         mkdir_p = event == "os.mkdir" and any(path in o.parents for o in outputs)  # parents=True on the way
         # the output's folder is listed (to sweep a killed run's temps) and holds the one-rule temps
-        beside = path in parents or (path.parent in parents and is_temp_path(path))
-        listed = event in ("os.listdir", "os.scandir") and path in IMPORT_PATH
+        beside = path in parents or _in_temp_folder(path, parents | {t.resolve() for t in temp_folders})
+        listed = event in ("os.listdir", "os.scandir") and (path in IMPORT_PATH or path == cwd.resolve())  # `-c`: sys.path[0]
         allowed = _inside(path, outputs) or _is_temp_beside(path, outputs) or mkdir_p or beside
         if kind == "w" and not (allowed or _library_cache(event, path)):
             bad_writes.add(f"{event} {raw}")
@@ -346,3 +353,38 @@ def test_classify_refuses_a_model_whose_files_lead_out(base: Path, small_dataset
     assert SECRET not in run["text"], run["text"]
     assert "Traceback" not in run["text"], run["text"]
     assert not (cwd / "c.mcap").exists()
+
+
+# -- a file-compressed bag: decompressed into a temp beside the output, removed after ----------
+
+
+def _file_compressed_bag(root: Path) -> Path:
+    import zstandard
+
+    from foreign_bags import write_multiarray_bag
+
+    bag = root / "fz"
+    write_multiarray_bag(bag, n=40, storage="sqlite3", rows=4, cols=4)
+    db3 = next(bag.glob("*.db3"))
+    (bag / (db3.name + ".zstd")).write_bytes(zstandard.ZstdCompressor().compress(db3.read_bytes()))
+    db3.unlink()
+    meta = bag / "metadata.yaml"
+    text = meta.read_text().replace(f"- {db3.name}", f"- {db3.name}.zstd")
+    meta.write_text(text.replace("compression_format: ''", "compression_format: zstd").replace("compression_mode: ''", "compression_mode: FILE"))
+    return bag
+
+
+def test_a_file_compressed_bag_is_decompressed_beside_the_output(base: Path, outside: Path) -> None:
+    cwd = _case_dir(base, "fz")
+    bag = _file_compressed_bag(cwd / "in")
+    out = cwd / "outs" / "out"
+    out.parent.mkdir()
+    run = audited("import", bag, "-o", out, "--topic", "/skin/pressure", cwd=cwd, inputs=[bag], outputs=[out])
+    assert run["code"] == 0, run["text"]
+    assert_contained(run, outside)
+    temps = {p for k, p in run["seen"] if k == "w" and _in_temp_folder(p, {out.parent.resolve()})}
+    assert temps  # the decompressed copy was written, beside the output
+    assert [p.name for p in out.parent.iterdir()] == ["out"]  # and removed
+    run = audited("info", bag, cwd=cwd, inputs=[bag], outputs=[cwd / "none"], temp_folders=[TEMP_DIR])
+    assert run["code"] == 0, run["text"]
+    assert_contained(run, outside)  # info has no output: its temp goes to the system's temp dir, and only there
