@@ -94,3 +94,18 @@ def test_names_are_shown_cut_with_their_length() -> None:
     assert names_of_label_map({"0": "a", "1": "q" * MAX_NAME_CHARS}) == ("a", "q" * MAX_NAME_CHARS)
     with pytest.raises(InvalidDataError):
         check_class_name(7)  # not a string
+
+
+@pytest.mark.parametrize("mapping, expected", [
+    ({"c" * MB: {"gesture": "wave"}}, "bad class name"),
+    ({"stress": [0] * 200_000}, "got a list"),
+    ({"stress": {"gesture": "wave", "touch_gain": "9" * MB}}, "touch_gain must be a number"),
+    ({"stress": {"gesture": "wave", **{f"f{i}" * 1000: 1 for i in range(1000)}}}, "unknown field(s)"),
+    ({"stress": {"gesture": "w" * MB}}, "at most 128"),
+])
+def test_a_hostile_behaviour_map_is_one_short_line(mapping: dict, expected: str) -> None:
+    from etouch_tools.classify.behaviour_map import parse_map
+
+    with pytest.raises(InvalidDataError) as info:
+        parse_map(mapping)
+    assert expected in str(info.value) and len(str(info.value)) < 400, str(info.value)[:500]

@@ -22,10 +22,11 @@ from pathlib import Path
 from typing import Any
 
 from etouch_tools import jsonio
+from etouch_tools.classes import check_class_name, shown_name
 from etouch_tools.errors import InvalidDataError
 
 DEFAULT_MAP_FILE = "behaviour_default.json"
-MAX_NAME_CHARS = 128  # a gesture or class name is written into every decision and command: bounded
+MAX_NAME_CHARS = 128  # a gesture is written into every decision and command: bounded (class names: classes.py)
 
 
 @dataclass(frozen=True)
@@ -54,10 +55,12 @@ _LIMITS = {  # field -> (low, high) inclusive
 def parse_entry(value: object, *, where: str, defaults: Gesture | None = None) -> Gesture:
     """One entry; missing numbers come from `defaults` (hold still), or are an error without."""
     if not isinstance(value, Mapping):
-        raise InvalidDataError(f"{where}: an entry is a JSON object with gesture, grip_force_fraction, ... (got {value!r})")
+        raise InvalidDataError(f"{where}: an entry is a JSON object with gesture, grip_force_fraction, ... (got a {type(value).__name__})")
     unknown = sorted(set(value) - {"gesture", *_LIMITS})
     if unknown:
-        raise InvalidDataError(f"{where}: unknown field(s) {', '.join(unknown)} (gesture, {', '.join(_LIMITS)})")
+        shown = ", ".join(shown_name(k) for k in unknown[:3] if len(k) <= 64) or shown_name(unknown[0])
+        shown += f" and {len(unknown) - 3} more" if len(unknown) > 3 else ""
+        raise InvalidDataError(f"{where}: unknown field(s) {shown} (gesture, {', '.join(_LIMITS)})")
     gesture = value.get("gesture")
     if not isinstance(gesture, str) or not gesture.strip():
         raise InvalidDataError(f"{where}: 'gesture' must be a non-empty string")
@@ -68,7 +71,7 @@ def parse_entry(value: object, *, where: str, defaults: Gesture | None = None) -
             raise InvalidDataError(f"{where}: {key} is missing")
         x = value.get(key, getattr(defaults, key, None))
         if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or not lo <= x <= hi:
-            raise InvalidDataError(f"{where}: {key} must be a number in [{lo:g}, {hi:g}], got {x!r}")
+            raise InvalidDataError(f"{where}: {key} must be a number in [{lo:g}, {hi:g}], got {_short(x)}")
         numbers[key] = float(x)
     return Gesture(gesture.strip(), **numbers)
 
@@ -79,8 +82,13 @@ def parse_map(data: object, *, where: str = "behaviour map", defaults: Gesture |
         raise InvalidDataError(f"{where}: a behaviour map is a JSON object of class name -> entry")
     defaults = defaults or HOLD_STILL
     for name in data:
-        _check_name(str(name), what="a class name", where=where)
+        check_class_name(str(name), where=where)  # the one check of class names (classes.py)
     return {str(name): parse_entry(entry, where=f"{where}: class {name!r}", defaults=defaults) for name, entry in data.items()}
+
+
+def _short(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else f"{text[:80]}... ({len(text):,} characters)"
 
 
 def _check_name(text: str, *, what: str, where: str) -> None:
@@ -88,7 +96,7 @@ def _check_name(text: str, *, what: str, where: str) -> None:
     if len(text) > MAX_NAME_CHARS:
         raise InvalidDataError(f"{where}: {what} is {len(text)} characters long; at most {MAX_NAME_CHARS}")
     if not text.isprintable():
-        raise InvalidDataError(f"{where}: {what} {text[:40]!r} holds control characters")
+        raise InvalidDataError(f"{where}: {what} {shown_name(text)} holds control characters")
 
 
 def load_map(path: Path | str) -> dict[str, Gesture]:
