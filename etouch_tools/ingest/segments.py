@@ -5,7 +5,8 @@ seconds from the session start (its first frame) unless `absolute` is asked for,
 is at least `EPOCH_THRESHOLD_S` (2001-09-09 in epoch seconds, far beyond any recording's length):
 then they are epoch seconds, compared with the frames' own time stamps. Segments are
 [start, end), may not overlap and must lie within the recording (end up to one frame period
-past the last frame). Labels are free text; the file's `label_map` lists the labels found.
+past the last frame). Labels are free text, checked as class names (classes.py: 1-64
+characters); the file's `label_map` lists the labels found.
 """
 
 from __future__ import annotations
