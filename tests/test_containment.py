@@ -7,7 +7,8 @@ creates. The log is checked against a narrow allow-list after the run, with ever
 
 - reads: the command's own inputs (the dataset or input folder, the model folder), its outputs,
   the Python installation and the venv (stdlib, site-packages), this checkout (the package and its
-  `schemas/`), and `/proc`, `/dev`, `/sys` (the runtime's own queries: CPU count, urandom);
+  `schemas/`), `/proc`, `/dev`, `/sys` (the runtime's own queries: CPU count, urandom) and the
+  time-zone database `/usr/share/zoneinfo` (UTC rules, for the decisions' timestamp columns);
 - writes: the outputs only, the one temp-file rule of session/atomic.py (a hidden
   `.NAME.<pid>-<token>.etouch-tmp` beside the output NAME), `mkdir -p` of an output's parents,
   and the libraries' code caches (`_library_cache`: numba, tempfile's probe, torch inductor).
@@ -89,7 +90,7 @@ runpy.run_module("etouch_tools", run_name="__main__", alter_sys=True)
 # Read by the interpreter and its libraries, whatever the command: the installation, the venv,
 # this checkout, and the kernel's pseudo-files. Nothing else outside the command's own paths.
 SYSTEM_ROOTS = tuple(Path(p).resolve() for p in {sys.base_prefix, sys.prefix, str(REPO)}) + (
-    Path("/proc"), Path("/dev"), Path("/sys"))
+    Path("/proc"), Path("/dev"), Path("/sys"), Path("/usr/share/zoneinfo"))  # zoneinfo: UTC rules for timestamp columns
 # The import system lists every sys.path entry (a .pth may add an editable checkout elsewhere):
 # listed for module names, never a file of the command's data.
 IMPORT_PATH = tuple(Path(p).resolve() for p in sys.path if os.path.isabs(p) and os.path.isdir(p))
@@ -336,6 +337,17 @@ def test_classify_writes_only_its_output(base: Path, small_dataset: Path, outsid
     assert run["code"] in (0, 3), run["text"]
     assert_contained(run, outside)
     assert (cwd / "c.mcap").stat().st_size > 0
+    folder = sorted((small_dataset / "sessions").iterdir())[:2]
+    src = cwd / "in"
+    src.mkdir()
+    for path in folder:
+        shutil.copy(path, src / path.name)
+    out, dec = cwd / "out", cwd / "dec"
+    run = audited("classify", src, "--out-dir", out, "--model", model, "--decisions", dec, "--skip-existing",
+                  cwd=cwd, inputs=[src, model], outputs=[out, dec])
+    assert run["code"] in (0, 3), run["text"]
+    assert_contained(run, outside)
+    assert len(list(out.glob("*.mcap"))) == 2 and (dec / "sessions.parquet").is_file()
 
 
 def test_classify_refuses_a_model_whose_files_lead_out(base: Path, small_dataset: Path, outside: Path,
