@@ -44,6 +44,14 @@ def check_class_name(name: str, *, where: str = "classes") -> str:
     return name
 
 
+def check_name_length(name: str, *, where: str, what: str = "label") -> str:
+    """The length bound alone, for free-text labels (a segment CSV's: any printable text is shown
+    escaped; megabytes are refused): at most MAX_NAME_CHARS, as a class name."""
+    if len(name) > MAX_NAME_CHARS:
+        raise InvalidDataError(f"{where}: {what} {shown_name(name)} is over {MAX_NAME_CHARS} characters")
+    return name
+
+
 def shown_name(name: object) -> str:
     """A name as an error line may show it: repr'd (control characters escaped), at most ~64 characters."""
     text = str(name)

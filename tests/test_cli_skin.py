@@ -162,7 +162,7 @@ def test_export_csv_escapes_names_from_files(tmp_path):
 
 @pytest.mark.parametrize("entry, words", [
     ({"stress": {"gesture": "w" * 5_000_000}}, "'gesture' is 5000000 characters long; at most 128"),
-    ({"x" * 1000: {"gesture": "withdraw"}}, "a class name is 1000 characters long"),
+    ({"x" * 1000: {"gesture": "withdraw"}}, "bad class name 'xxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxx'... (1,000 characters)"),
     ({"stress": {"gesture": "wave\x1b[2J"}}, "holds control characters"),
 ])
 def test_behaviour_map_strings_are_bounded_where_the_map_is_loaded(tmp_path, entry, words):

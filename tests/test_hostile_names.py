@@ -43,8 +43,8 @@ def session(tmp_path: Path) -> Path:
 @pytest.mark.parametrize("label, expected", [
     ("x" * (10 * MB), "line 2"),  # over csv's field limit
     ("x" * 100_000, "over 4096 characters"),
-    ("x" * (MAX_NAME_CHARS + 1), "bad class name"),
-    ("tap\x1b]0;owned\x07", "bad class name"),  # a terminal escape in a label
+    ("x" * (MAX_NAME_CHARS + 1), "over 64 characters"),
+    ("\x1b]0;owned\x07" * 20, "over 64 characters"),  # a long terminal escape: cut and escaped
 ])
 def test_label_segments_with_a_huge_label_is_one_line(session: Path, tmp_path: Path, label: str, expected: str) -> None:
     segments = tmp_path / "seg.csv"

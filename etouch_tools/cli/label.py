@@ -31,7 +31,7 @@ def label(
 ) -> None:
     """Write labelled segments into a recording's truth channel, or export them as CSV.
 
-    Segments may not overlap and must lie within the recording; labels are free text (1-64 printable characters, no commas: a label becomes a class name), compared ignoring case and spaces (Rest, REST and rest are one class, with a note). Exit 1 on a bad CSV (one line says which line and why), nothing written.
+    Segments may not overlap and must lie within the recording; labels are free text (at most 64 characters, as class names), compared ignoring case and spaces (Rest, REST and rest are one class, with a note). Exit 1 on a bad CSV (one line says which line and why), nothing written.
     An existing -o OUT or --export CSV is refused (exit 1, left as it is) unless --overwrite.
     """
     from etouch_tools.ingest.segments import export_segments, label_file

@@ -5,8 +5,8 @@ seconds from the session start (its first frame) unless `absolute` is asked for,
 is at least `EPOCH_THRESHOLD_S` (2001-09-09 in epoch seconds, far beyond any recording's length):
 then they are epoch seconds, compared with the frames' own time stamps. Segments are
 [start, end), may not overlap and must lie within the recording (end up to one frame period
-past the last frame). Labels are free text, checked as class names (classes.py: 1-64
-characters); the file's `label_map` lists the labels found.
+past the last frame). Labels are free text of at most 64 characters (classes.py, as class
+names); the file's `label_map` lists the labels found.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 
 from etouch_tools import __version__
 from etouch_tools import wellknown as wk
-from etouch_tools.classes import check_class_name, shown_name, unify_labels
+from etouch_tools.classes import check_name_length, shown_name, unify_labels
 from etouch_tools.dataset_dir import MAX_CELL_CHARS
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.session.atomic import atomic_open, atomic_path, check_new_output
@@ -96,7 +96,7 @@ def _segments(path: Path, reader: csv.DictReader) -> list[Segment]:
             raise InvalidDataError(f"{path}: line {line}: the segment ends ({end} s) before it starts ({start} s)")
         if not cells["label"]:
             raise InvalidDataError(f"{path}: line {line}: no label (every segment needs a class name)")
-        check_class_name(cells["label"], where=f"{path}: line {line}")
+        check_name_length(cells["label"], where=f"{path}: line {line}")
         segments.append(Segment(start, end, cells["label"], cells.get("gesture", ""), cells.get("subject", "")))
     if not segments:
         raise InvalidDataError(f"{path}: holds no segments")
