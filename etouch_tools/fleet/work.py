@@ -5,13 +5,12 @@ written, and the clean-up after killed attempts (their temp files).
 
 from __future__ import annotations
 
-import json
 import os
 import socket
-import uuid
 from pathlib import Path
 from typing import Any
 
+from etouch_tools import jsonio
 from etouch_tools import wellknown as wk
 from etouch_tools.classify.core import ClassifyOptions, plan, safe_classify
 from etouch_tools.classify.provenance import encode, identity
@@ -72,9 +71,11 @@ def _normalised(values: dict[str, Any]) -> dict[str, Any]:
 
 
 def _decoded(value: str) -> Any:
+    """A provenance value decoded; text that is no JSON within the limits (a file from elsewhere
+    may hold anything) stays text, so it just does not match and the file is classified again."""
     try:
-        return json.loads(value)
-    except ValueError:
+        return jsonio.loads(value, where="provenance")
+    except InvalidDataError:
         return value
 
 
@@ -130,8 +131,10 @@ def sweep_dataset_temps(decisions: Path) -> None:
 
 def probe_writable(dirs: list[str]) -> str | None:
     """None when a file can be created in every directory, else one line naming the first that fails."""
+    from etouch_tools.session.atomic import temp_path
+
     for d in dirs:
-        probe = Path(d) / f".etouch-probe-{uuid.uuid4().hex}.tmp"
+        probe = temp_path(Path(d) / "etouch-probe")  # the one temp rule: a killed run's probe is swept
         try:
             probe.write_bytes(b"")
             probe.unlink()
