@@ -9,24 +9,16 @@ import resource
 import sqlite3
 import struct
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from foreign_bags import T0_NS, write_multiarray_bag, write_taxel_struct_bag
+from peak_rss import CLI, split_peak
 
 ROOT = Path(__file__).resolve().parents[1]
 AS_CAP_BYTES = 3 << 30  # an address-space cap: a bomb fails the test instead of eating the machine
 PEAK_RSS_MIB = 1024
-RUNNER = """
-import resource, runpy, sys
-sys.argv = ["etouch-tools", *sys.argv[1:]]
-try:
-    runpy.run_module("etouch_tools", run_name="__main__")
-finally:
-    print(f"peak-rss-kib {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}", file=sys.stderr)
-"""
 
 
 def cli(*args, tmp: Path, timeout_s: float = 120):
@@ -35,12 +27,10 @@ def cli(*args, tmp: Path, timeout_s: float = 120):
         resource.setrlimit(resource.RLIMIT_AS, (AS_CAP_BYTES, AS_CAP_BYTES))
 
     env = {**os.environ, "PYTHONPATH": str(ROOT), "TMPDIR": str(tmp), "COLUMNS": "200"}
-    proc = subprocess.run([sys.executable, "-c", RUNNER, *map(str, args)], capture_output=True, text=True,
+    proc = subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True,
                           timeout=timeout_s, preexec_fn=cap, env=env)
-    lines = proc.stderr.splitlines()
-    rss = [int(line.split()[1]) for line in lines if line.startswith("peak-rss-kib")]
-    stderr = "\n".join(line for line in lines if not line.startswith("peak-rss-kib"))
-    return proc.returncode, proc.stdout, stderr, (rss[0] / 1024 if rss else float("inf"))
+    stderr, peak_mib = split_peak(proc.stderr)  # measured in the child (tests/peak_rss.py)
+    return proc.returncode, proc.stdout, stderr.rstrip("\n"), peak_mib
 
 
 def assert_clean(code, out, err, rss_mib, *, codes=(1, 3)):

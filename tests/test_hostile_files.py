@@ -26,14 +26,13 @@ from etouch_tools.session.mcap_out import IndexedWriter
 from etouch_tools.session.model import TouchLabel
 from etouch_tools.session.writer import session_metadata
 from tests.conftest import make_block
+from tests.peak_rss import CLI, split_peak
 
-CLI = [sys.executable, "-m", "etouch_tools"]
 AS_CAP = 2 << 30  # address-space cap of every hostile run
 RSS_BOUND_MB = 1024  # peak RSS allowed for any input over a limit
 BOMB = 3 << 30  # what a bomb chunk expands to
 
 
-_RUSAGE: dict[int, float] = {}  # pid -> the child's own peak RSS (MB), from wait4
 
 
 def _wait_capped(proc: subprocess.Popen, timeout_s: float) -> None:
@@ -41,9 +40,8 @@ def _wait_capped(proc: subprocess.Popen, timeout_s: float) -> None:
 
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+        pid, status, _usage = os.wait4(proc.pid, os.WNOHANG)
         if pid:
-            _RUSAGE[pid] = usage.ru_maxrss / 1024
             proc.returncode = os.waitstatus_to_exitcode(status)
             return
         time.sleep(0.02)
@@ -52,7 +50,7 @@ def _wait_capped(proc: subprocess.Popen, timeout_s: float) -> None:
 
 
 def run_cli(*args: str, cwd: Path, env: dict | None = None, timeout_s: float = 120) -> tuple[int, str, str, float]:
-    """(exit code, stdout, stderr, peak RSS in MB) of one CLI run under AS_CAP."""
+    """(exit code, stdout, stderr, peak RSS in MB, measured in the child: tests/peak_rss.py) of one CLI run under AS_CAP."""
     def cap() -> None:
         resource.setrlimit(resource.RLIMIT_AS, (AS_CAP, AS_CAP))
 
@@ -61,7 +59,8 @@ def run_cli(*args: str, cwd: Path, env: dict | None = None, timeout_s: float = 1
         proc = subprocess.Popen([*CLI, *args], cwd=cwd, stdout=fo, stderr=fe, preexec_fn=cap,
                                 env={**os.environ, "COLUMNS": "400", **(env or {})})
         _wait_capped(proc, timeout_s)
-    return proc.returncode, out.read_text(), err.read_text(), _RUSAGE[proc.pid]
+    stderr, peak_mb = split_peak(err.read_text())
+    return proc.returncode, out.read_text(), stderr, peak_mb
 
 
 def assert_one_line(stderr: str) -> None:
@@ -269,6 +268,8 @@ for name in json.loads(sys.argv[1]):
             result = "CRASH " + "".join(traceback.format_exception_only(exc)).strip()[:300]
         out.append({"file": path.name, "what": what, "result": result})
 print(json.dumps(out))
+with open("/proc/self/status") as f:  # tests/peak_rss.py: measured here, not by getrusage
+    print("peak-rss-kib", next(line.split()[1] for line in f if line.startswith("VmHWM:")), file=sys.stderr)
 """
 
 
@@ -337,11 +338,11 @@ def _run_mutations(paths: list[Path], tmp_path: Path, what: str = "summarize,rec
     proc = subprocess.Popen([sys.executable, "-c", _RUNNER, json.dumps([str(p) for p in paths]), what], cwd=tmp_path,
                             stdout=open(tmp_path / ".out", "wb"), stderr=open(tmp_path / ".err", "wb"), preexec_fn=cap)
     _wait_capped(proc, 900)
-    err = (tmp_path / ".err").read_text()
+    err, peak_mb = split_peak((tmp_path / ".err").read_text())
     assert proc.returncode == 0, err[-3000:]
     results = json.loads((tmp_path / ".out").read_text())
-    print(f"{len(paths)} mutated files, peak RSS {_RUSAGE[proc.pid]:.0f} MB")
-    assert _RUSAGE[proc.pid] < RSS_BOUND_MB
+    print(f"{len(paths)} mutated files, peak RSS {peak_mb:.0f} MB")
+    assert peak_mb < RSS_BOUND_MB
     return results
 
 

@@ -4,7 +4,6 @@ is skipped with a note before it is unpacked (was: 2-4.5 GB)."""
 
 from __future__ import annotations
 
-import resource
 import subprocess
 import sys
 import time
@@ -18,6 +17,7 @@ from etouch_tools.session.model import SkinLayout, TouchLabel
 from etouch_tools.session.writer import SessionWriter, session_metadata
 from etouch_tools.view import entities as ent
 from tests.conftest import make_block
+from tests.peak_rss import RUNNER, split_peak
 
 N_LABELS = 100_000
 
@@ -45,12 +45,11 @@ def _view(path: Path, out: Path, *, address_space_gib: float = 8.0) -> tuple[sub
     """`view --save` in a child under an address-space cap; (result, peak RSS MiB of the child)."""
     cap = int(address_space_gib * (1 << 30))
     code = ("import resource, sys; resource.setrlimit(resource.RLIMIT_AS, (%d, %d)); "
-            "from etouch_tools.cli import main; sys.argv = ['etouch-tools', 'view', %r, '--save', %r]; main()") % (cap, cap, str(path), str(out))
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+            "sys.argv = ['-c', 'view', %r, '--save', %r]; exec(%r)") % (cap, cap, str(path), str(out), RUNNER)
     started = time.monotonic()
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert time.monotonic() - started < 120
-    peak_mib = max(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, before) / 1024
+    proc.stderr, peak_mib = split_peak(proc.stderr)  # measured in the child (tests/peak_rss.py)
     return proc, peak_mib
 
 

@@ -237,12 +237,13 @@ def check_chunk_sizes(path: Path, chunk_positions: list[int]) -> None:
                 continue  # rosbags says what is wrong with it
             header, data_at, data_len = record
             declared = max(_u32(header.get("size", b"")), data_len)
-            compression = header.get("compression", b"none").decode("ascii", "replace")
-            if declared <= MAX_CHUNK_BYTES and compression in ("lz4", "bz2"):
-                declared = max(declared, _inflated_size(f, data_at, min(data_len, size - data_at), compression))
             if declared > MAX_CHUNK_BYTES:
+                raise InvalidDataError(f"{path}: the chunk at byte {pos:,} declares {declared / 2**20:,.0f} MiB, "
+                                       f"over the {MAX_CHUNK_BYTES >> 20} MiB limit; not read")
+            compression = header.get("compression", b"none").decode("ascii", "replace")
+            if compression in ("lz4", "bz2") and _inflated_size(f, data_at, min(data_len, size - data_at), compression) > MAX_CHUNK_BYTES:
                 raise InvalidDataError(f"{path}: the chunk at byte {pos:,} inflates to more than {MAX_CHUNK_BYTES >> 20} MiB "
-                                       f"(declares {_u32(header.get('size', b'')) / 2**20:,.1f} MiB), over the limit; not read")
+                                       f"(it declares {declared / 2**20:,.1f} MiB), over the limit; not read")
 
 
 def _inflated_size(f, data_at: int, data_len: int, compression: str) -> int:
