@@ -51,7 +51,7 @@ from urllib.parse import parse_qs, urlparse
 import numpy as np
 
 from etouch_tools.errors import DeviceError
-from etouch_tools.record.wire import MalformedPacket
+from etouch_tools.record.wire import MalformedPacket, check_preamble
 
 MAGIC = b"ETCM"
 VERSION = 1
@@ -148,12 +148,7 @@ def decode_command(data: bytes | memoryview) -> Command:
         raise MalformedPacket(f"short command ({len(data)} bytes)")
     (magic, version, _flags, header_bytes, decision, seq, start, end, class_id, n, response_id, _r,
      conf, response_conf, grip, delay, intensity) = HEADER.unpack_from(data)
-    if magic != MAGIC:
-        raise MalformedPacket("bad magic")
-    if version != VERSION:
-        raise MalformedPacket(f"unsupported version ({version})")
-    if header_bytes < HEADER_BYTES:
-        raise MalformedPacket(f"bad header ({header_bytes} < {HEADER_BYTES} bytes)")
+    check_preamble(magic, version, header_bytes, magic_expected=MAGIC, version_expected=VERSION, header_min=HEADER_BYTES)
     (crc,) = CRC.unpack_from(data, len(data) - CRC.size)
     if zlib.crc32(data[: len(data) - CRC.size]) != crc:
         raise MalformedPacket("crc mismatch")

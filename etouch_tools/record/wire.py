@@ -62,6 +62,17 @@ class MalformedPacket(ValueError):
     """A packet or line that is not a valid frame; the reason is the message."""
 
 
+def check_preamble(magic: bytes, version: int, header_bytes: int, *, magic_expected: bytes, version_expected: int,
+                   header_min: int) -> None:
+    """The first fields every packet of this project's wire formats (frames, commands) starts with."""
+    if magic != magic_expected:
+        raise MalformedPacket("bad magic")
+    if version != version_expected:
+        raise MalformedPacket(f"unsupported version ({version})")
+    if header_bytes < header_min:
+        raise MalformedPacket(f"bad header ({header_bytes} < {header_min} bytes)")
+
+
 @dataclass
 class WireFrame:
     """One frame as the device sent it."""
@@ -139,12 +150,7 @@ def decode_packet(data: bytes | memoryview, *, key: bytes | None = None) -> Wire
     if len(data) < HEADER_BYTES + CRC.size:
         raise MalformedPacket(f"short packet ({len(data)} bytes)")
     magic, version, flags, header_bytes, seq, dev_us, rows, cols, nt, ne, rate = HEADER.unpack_from(data)
-    if magic != MAGIC:
-        raise MalformedPacket("bad magic")
-    if version != VERSION:
-        raise MalformedPacket(f"unsupported version ({version})")
-    if header_bytes < HEADER_BYTES:
-        raise MalformedPacket(f"bad header ({header_bytes} < {HEADER_BYTES} bytes)")
+    check_preamble(magic, version, header_bytes, magic_expected=MAGIC, version_expected=VERSION, header_min=HEADER_BYTES)
     n = rows * cols + nt + ne
     mac_bytes = MAC_BYTES if flags & FLAG_MAC else 0
     if len(data) != header_bytes + 4 * n + mac_bytes + CRC.size:
