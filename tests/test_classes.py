@@ -226,3 +226,14 @@ def test_the_class_set_of_a_dataset(tmp_path):
     assert load_dataset(tmp_path, step_ns=125_000_000, sub_steps=25).class_names == wk.EMOTIONS
     ds = load_dataset(tmp_path, step_ns=125_000_000, sub_steps=25, class_names=("stress", "neutral"))
     assert [it.label for it in ds.items] == ["stress"] and "not one of stress, neutral" in ds.skipped[0]
+
+
+def test_a_behaviour_map_for_another_model_is_refused(trained):
+    """A map none of whose classes the model has would make every command hold still: one line, exit 1."""
+    other = trained["root"] / "emotions.json"
+    other.write_text(json.dumps({"stress": {"gesture": "withdraw", "grip_force_fraction": 0.1, "response_delay_s": 0.1,
+                                            "interaction_intensity": 0.5}}))
+    out = trained["root"] / "other.etouch.mcap"
+    res = invoke("classify", trained["full"], "--model", trained["model"], "-o", out, "--behaviour", other)
+    assert res.exit_code == 1 and "none of its classes (stress) is a class of the model" in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr and not out.exists()

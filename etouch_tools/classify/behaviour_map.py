@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from functools import lru_cache
 from importlib import resources
@@ -125,8 +125,12 @@ def default_map() -> dict[str, Gesture]:
 def resolve(class_names: Sequence[str], behaviour_map: Mapping[str, Any] | None) -> tuple[dict[str, Gesture], list[str]]:
     """(class -> Gesture for every class of the model, notes). None: the built-in map. A class
     without an entry holds still; entries for classes the model lacks are noted, not an error
-    (one map may serve several models)."""
+    (one map may serve several models), but a map none of whose classes is the model's is refused:
+    it was made for another model, and every command would hold still."""
     table = default_map() if behaviour_map is None else parse_map(behaviour_map)
+    if behaviour_map is not None and table and not set(table) & set(class_names):
+        raise InvalidDataError(f"behaviour map: none of its classes ({_listed(table)}) is a class of the model "
+                               f"({_listed(class_names)}); it was made for another model")
     out = {name: table.get(name, HOLD_STILL) for name in class_names}
     notes = []
     unmapped = [n for n in class_names if n not in table]
@@ -136,6 +140,11 @@ def resolve(class_names: Sequence[str], behaviour_map: Mapping[str, Any] | None)
     if extra and behaviour_map is not None:
         notes.append(f"behaviour: the map's class(es) {', '.join(extra)} are not the model's; ignored")
     return out, notes
+
+
+def _listed(names: Iterable[str], most: int = 8) -> str:
+    names = list(names)
+    return ", ".join(names[:most]) + (f" and {len(names) - most} more" if len(names) > most else "")
 
 
 # Neutral's entry of the built-in map: what a class without an entry, or an unsure estimate, gets.
