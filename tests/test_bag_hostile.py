@@ -246,7 +246,6 @@ def test_indexed_ros1_chunk_that_lies_about_its_size_is_refused(tmp_path, monkey
     from rosbags.typesys import Stores, get_typestore
     from typer.testing import CliRunner
 
-    import etouch_tools.ingest.bag1 as bag1
     from etouch_tools.cli import app
 
     ts = get_typestore(Stores.ROS1_NOETIC)
@@ -265,7 +264,7 @@ def test_indexed_ros1_chunk_that_lies_about_its_size_is_refused(tmp_path, monkey
     assert int.from_bytes(data[at:at + 4], "little") > 2 << 20
     data[at:at + 4] = (1000).to_bytes(4, "little")  # the lie: 1000 bytes
     path.write_bytes(bytes(data))
-    monkeypatch.setattr(bag1, "MAX_CHUNK_BYTES", 1 << 20)  # a 1 MiB limit stands in for 256 MiB
+    monkeypatch.setenv("ETOUCH_MAX_CHUNK_MIB", "1")  # a 1 MiB limit stands in for 256 MiB
     result = CliRunner().invoke(app, ["import", str(path), "-o", str(tmp_path / "out"), "--topic", "/skin", "--shape", "32x32"])
     assert result.exit_code == 1 and "inflates to more than 1 MiB" in result.output, result.output
     assert "Traceback" not in result.output and not (tmp_path / "out" / "liar.mcap").exists()

@@ -4,7 +4,7 @@ is missing or damaged (a killed recorder, a cut copy).
 rosbags' reader needs the index at the end of the file; this one walks the records from the start
 (bag header, chunks, connections, message data) and keeps every complete message it finds. A chunk
 cut by the end of the file is read up to the cut (uncompressed), or as far as its lz4/bz2 stream
-decompresses. Decompression is bounded by the chunk's declared size and `MAX_CHUNK_BYTES`.
+decompresses. Decompression is bounded by the chunk's declared size and the chunk limit (`session.limits`).
 
 `SalvageReader` offers the part of rosbags' reader interface `ForeignSource` uses (`connections`,
 `messages(connections=...)`, `close()`); `damage` says in words what could not be read.
@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from etouch_tools.errors import InvalidDataError
-from etouch_tools.ingest.bounds import MAX_CHUNK_BYTES
+from etouch_tools.ingest.bounds import max_chunk_bytes
 
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSG, OP_BAG_HEADER, OP_INDEX, OP_CHUNK, OP_CHUNK_INFO, OP_CONNECTION = 2, 3, 4, 5, 6, 7
@@ -135,9 +135,9 @@ class SalvageReader:
         cut = stored < data_len
         if compression not in ("none", "lz4", "bz2"):
             self.problems.append(f"chunk at byte {data_at:,}: compression {compression!r} is not supported; skipped")
-        elif declared > MAX_CHUNK_BYTES or data_len > MAX_CHUNK_BYTES:
+        elif max(declared, data_len) > (limit := max_chunk_bytes()):
             self.problems.append(f"chunk at byte {data_at:,} declares {max(declared, data_len) / 2**20:.0f} MiB, "
-                                 f"over the {MAX_CHUNK_BYTES >> 20} MiB limit; skipped")
+                                 f"over the {limit >> 20} MiB limit; skipped")
         else:
             self._chunks.append(_Chunk(data_at, stored, compression, declared, cut))
         if cut:
@@ -229,7 +229,7 @@ def check_chunk_sizes(path: Path, chunk_positions: list[int]) -> None:
     """Refuse an indexed bag one of whose chunks is over the limit before rosbags inflates it whole:
     by its declared size, and for lz4/bz2 chunks by what the stream really gives (decompressed here
     with an output cap, in pieces: a stream may lie about its size)."""
-    size = path.stat().st_size
+    size, limit = path.stat().st_size, max_chunk_bytes()
     with path.open("rb") as f:
         for pos in chunk_positions:
             record = _read_record_head(f, pos, size)
@@ -237,16 +237,16 @@ def check_chunk_sizes(path: Path, chunk_positions: list[int]) -> None:
                 continue  # rosbags says what is wrong with it
             header, data_at, data_len = record
             declared = max(_u32(header.get("size", b"")), data_len)
-            if declared > MAX_CHUNK_BYTES:
+            if declared > limit:
                 raise InvalidDataError(f"{path}: the chunk at byte {pos:,} declares {declared / 2**20:,.0f} MiB, "
-                                       f"over the {MAX_CHUNK_BYTES >> 20} MiB limit; not read")
+                                       f"over the {limit >> 20} MiB limit; not read")
             compression = header.get("compression", b"none").decode("ascii", "replace")
-            if compression in ("lz4", "bz2") and _inflated_size(f, data_at, min(data_len, size - data_at), compression) > MAX_CHUNK_BYTES:
-                raise InvalidDataError(f"{path}: the chunk at byte {pos:,} inflates to more than {MAX_CHUNK_BYTES >> 20} MiB "
+            if compression in ("lz4", "bz2") and _inflated_size(f, data_at, min(data_len, size - data_at), compression, limit) > limit:
+                raise InvalidDataError(f"{path}: the chunk at byte {pos:,} inflates to more than {limit >> 20} MiB "
                                        f"(it declares {declared / 2**20:,.1f} MiB), over the limit; not read")
 
 
-def _inflated_size(f, data_at: int, data_len: int, compression: str) -> int:
+def _inflated_size(f, data_at: int, data_len: int, compression: str, limit: int) -> int:
     """Bytes a chunk's stream decompresses to, counted up to just past the limit (never held whole)."""
     import lz4.frame
 
@@ -254,7 +254,7 @@ def _inflated_size(f, data_at: int, data_len: int, compression: str) -> int:
     f.seek(data_at)
     total, left, piece = 0, data_len, 1 << 20
     try:
-        while total <= MAX_CHUNK_BYTES and not d.eof:
+        while total <= limit and not d.eof:
             data = b""
             if d.needs_input:  # else the last call stopped at max_length: more output is waiting
                 data = f.read(min(piece, left))

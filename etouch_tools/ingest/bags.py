@@ -343,10 +343,10 @@ class ForeignSource:
 
     def _inflate(self, data: bytes, what: str) -> bytes | None:
         """A zstd-compressed message, or None (noted as damage) when it is over the limit or broken."""
-        from etouch_tools.ingest.bounds import MAX_MESSAGE_BYTES, LimitExceeded, zstd_bounded
+        from etouch_tools.ingest.bounds import LimitExceeded, max_message_bytes, zstd_bounded
 
         try:
-            return zstd_bounded(data, limit=MAX_MESSAGE_BYTES, what=what)
+            return zstd_bounded(data, limit=max_message_bytes(), what=what)
         except LimitExceeded as exc:
             self.note(f"{exc}; skipped")
             return None
@@ -373,7 +373,9 @@ def _check_mcap_chunks(path: Path) -> None:
     given directly is read through session.McapFile instead, which bounds every chunk."""
     from mcap.reader import make_reader
 
-    from etouch_tools.ingest.bounds import MAX_CHUNK_BYTES, MIB
+    from etouch_tools.ingest.bounds import MIB, max_chunk_bytes
+
+    limit = max_chunk_bytes()
 
     files = sorted(path.glob("*.mcap")) if path.is_dir() else [path] if path.suffix.lower() == ".mcap" else []
     for file in files:
@@ -383,10 +385,10 @@ def _check_mcap_chunks(path: Path) -> None:
         except Exception:  # noqa: BLE001 - no readable summary: the readers say what is wrong
             continue
         for chunk in (summary.chunk_indexes if summary else []):
-            if chunk.uncompressed_size > MAX_CHUNK_BYTES:
+            if chunk.uncompressed_size > limit:
                 raise InvalidDataError(
                     f"{file}: the chunk at byte {chunk.chunk_start_offset:,} declares {chunk.uncompressed_size / MIB:,.0f} MiB "
-                    f"uncompressed, over the {MAX_CHUNK_BYTES / MIB:,.0f} MiB limit; not read"
+                    f"uncompressed, over the {limit / MIB:,.0f} MiB limit; not read"
                 )
 
 

@@ -5,17 +5,28 @@ lie; these limits are checked before allocating, and decompression is streamed w
 A message or chunk over a limit is damage (one note, the rest read); a whole file over its limit is
 refused in one line.
 
-TODO(limits): etouch_tools/session/limits.py is to be the one home of read limits (issue 25, the
-file layer); when it lands, take these values from it and keep only the bag-specific rules here.
+The message and chunk limits are the file layer's (`session.limits`: one home, the same
+environment variables and `--max-chunk-mib`); only the bag-specific rules live here.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-MIB = 1 << 20
-MAX_MESSAGE_BYTES = 256 * MIB  # one message decompressed (rosbag2 per-message compression)
-MAX_CHUNK_BYTES = 256 * MIB  # one ROS 1 chunk decompressed (rosbag's default chunk is 768 KiB)
+from etouch_tools.session import limits
+
+MIB = limits.MIB
+
+
+def max_message_bytes() -> int:
+    """One message decompressed (rosbag2 per-message compression): the file layer's message limit."""
+    return limits.current().message_bytes
+
+
+def max_chunk_bytes() -> int:
+    """One chunk decompressed (rosbag's default chunk is 768 KiB): the file layer's chunk limit."""
+    return limits.current().chunk_bytes
+
 MAX_DEFINITION_BYTES = 256 << 10  # one message definition, blank and comment lines dropped
 FILE_INFLATION = 64  # a file-compressed bag may decompress to 64x its size ...
 MIN_FILE_LIMIT_BYTES = 64 * MIB  # ... and at least to this (a temporary file of at most this, for a tiny bag)
