@@ -49,10 +49,12 @@ def _wait_capped(proc: subprocess.Popen, timeout_s: float) -> None:
     raise subprocess.TimeoutExpired(proc.args, timeout_s)
 
 
-def run_cli(*args: str, cwd: Path, env: dict | None = None, timeout_s: float = 120) -> tuple[int, str, str, float]:
-    """(exit code, stdout, stderr, peak RSS in MB, measured in the child: tests/peak_rss.py) of one CLI run under AS_CAP."""
+def run_cli(*args: str, cwd: Path, env: dict | None = None, timeout_s: float = 120,
+            as_cap: int = AS_CAP) -> tuple[int, str, str, float]:
+    """(exit code, stdout, stderr, peak RSS in MB, measured in the child: tests/peak_rss.py) of one CLI run under an
+    address-space cap (AS_CAP unless given)."""
     def cap() -> None:
-        resource.setrlimit(resource.RLIMIT_AS, (AS_CAP, AS_CAP))
+        resource.setrlimit(resource.RLIMIT_AS, (as_cap, as_cap))
 
     out, err = cwd / ".stdout", cwd / ".stderr"
     with open(out, "wb") as fo, open(err, "wb") as fe:
@@ -186,7 +188,12 @@ RESULTS: list[dict] = []  # what each hostile run measured (printed at the end w
 
 
 def check_bomb(path: Path, command: str, tmp_path: Path) -> None:
-    code, out, err, peak_mb = run_cli(*COMMANDS[command](path, tmp_path), cwd=tmp_path)
+    # view loads the Rerun SDK, which reserves address space it never touches (1.9 GiB virtual once a
+    # recording is open, measured): under 2 GiB of
+    # address space an ordinary allocation then fails now and then (a MemoryError, not a bomb). The
+    # cap is the safety net; the peak RSS below is the measure, held to the same bound.
+    as_cap = 2 * AS_CAP if command == "view" else AS_CAP
+    code, out, err, peak_mb = run_cli(*COMMANDS[command](path, tmp_path), cwd=tmp_path, as_cap=as_cap)
     RESULTS.append({"file": path.name, "command": command, "exit": code, "peak_rss_mb": round(peak_mb)})
     print(json.dumps(RESULTS[-1]))
     assert_one_line(err)
