@@ -84,13 +84,22 @@ class Sink:
         return {}
 
 
-class _Inline:
-    """A sink that cannot block, called where its item is produced; an error disables it."""
+class _Runner:
+    """What both ways of running a sink share: its first failure disables it, said once."""
 
     def __init__(self, sink: Sink) -> None:
         self.sink = sink
         self.skipped = 0
         self.failed: str | None = None
+
+    def _fail(self, reason: str) -> None:
+        if self.failed is None:
+            self.failed = reason
+            log.warning("%s stopped (%s); the recording goes on without it", self.sink.option, reason)
+
+
+class _Inline(_Runner):
+    """A sink that cannot block, called where its item is produced; an error disables it."""
 
     def put(self, kind: str, item: Any) -> None:
         if self.failed:
@@ -99,11 +108,6 @@ class _Inline:
             getattr(self.sink, kind)(item)
         except Exception as exc:  # noqa: BLE001 - a sink never stops the recording
             self._fail(f"{type(exc).__name__}: {exc}")
-
-    def _fail(self, reason: str) -> None:
-        if self.failed is None:
-            self.failed = reason
-            log.warning("%s stopped (%s); the recording goes on without it", self.sink.option, reason)
 
     def finish(self, timeout_s: float) -> None:
         if self.failed:
@@ -120,16 +124,14 @@ class _Inline:
             self._fail(f"closing: {type(exc).__name__}: {exc}")
 
 
-class _Worker:
+class _Worker(_Runner):
     """One sink on its own thread."""
 
     def __init__(self, sink: Sink, *, wait_when_full_s: float) -> None:
-        self.sink = sink
+        super().__init__(sink)
         self.wait_when_full_s = wait_when_full_s
         self.queue: queue.Queue = queue.Queue(maxsize=QUEUE_ITEMS)
         self._held: tuple[Any, Any] | None = None  # taken from the queue while merging, not yet handled
-        self.skipped = 0
-        self.failed: str | None = None
         self.thread = threading.Thread(target=self._run, name=f"etouch-sink-{sink.name}", daemon=True)
         self.thread.start()
 
@@ -204,11 +206,6 @@ class _Worker:
             self.sink.close()
         except Exception as exc:  # noqa: BLE001
             self._fail(f"closing: {type(exc).__name__}: {exc}")
-
-    def _fail(self, reason: str) -> None:
-        if self.failed is None:
-            self.failed = reason
-            log.warning("%s stopped (%s); the recording goes on without it", self.sink.option, reason)
 
     def stop(self, timeout_s: float) -> None:
         try:
