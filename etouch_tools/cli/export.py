@@ -60,8 +60,9 @@ def _expand(paths: list[Path], *, classified: bool) -> list[Path]:
             continue
         found = sorted(p for p in path.rglob("*.etouch.mcap") if not p.name.startswith("."))
         if not classified:
-            sessions = sorted(p for p in path.rglob("*.mcap") if not p.name.startswith(".") and p not in set(found))
-            found = expand_inputs([path]) if sessions else found
+            outputs = set(found)
+            if any(not p.name.startswith(".") and p not in outputs for p in path.rglob("*.mcap")):
+                found = expand_inputs([path])  # sessions beside the outputs: classify's reading of a folder
         if not found:
             what = "classified files (NAME.etouch.mcap; run classify first)" if classified else ".mcap session files"
             raise InvalidDataError(f"{path}: directory holds no {what}")
