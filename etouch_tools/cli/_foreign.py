@@ -3,53 +3,17 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
-
-from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_OK, console, error, fail, printable, warn
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_OK, console, error, printable, warn
 
 SHOWN_COMMANDS = 4
 
 
-def is_log(path: Path) -> bool:
-    """A bag or MCAP, not a dataset directory (those hold a manifest.csv)."""
-    from etouch_tools.ingest.bags import is_foreign_path
-
-    from etouch_tools.dataset_dir import has_manifest
-
-    return not (path.is_dir() and has_manifest(path)) and is_foreign_path(path)
-
-
-def find_logs(source: Path) -> list[Path]:
-    """The logs a source names: itself, or the bags in a folder (bag folders whole, sessions skipped)."""
-    from etouch_tools.ingest.inspect import is_foreign_log
-
-    if is_log(source):
-        return [source]
-    from etouch_tools.dataset_dir import has_manifest
-
-    if not source.is_dir() or has_manifest(source):
-        return []
-    found: list[Path] = []
-    for path in sorted(source.iterdir()):
-        if path.is_dir():
-            found += [path] if (path / "metadata.yaml").is_file() else find_logs(path)
-        elif path.suffix.lower() in (".bag", ".db3") or (path.suffix.lower() == ".mcap" and is_foreign_log(path)):
-            found.append(path)
-    return found
-
-
-def import_logs(sources: list[Path], out_dir: Path, **options) -> int:
-    """Import every log the sources name (one session per log, or per --split-s); the exit code."""
+def import_logs(logs: list[Path], out_dir: Path, **options: Any) -> int:
+    """Import every log (one session per log, or per --split-s), printing each; the exit code."""
     from etouch_tools.errors import EtouchError
-    from etouch_tools.ingest.bagimport import output_stem
 
-    logs = [log for source in sources for log in (find_logs(source) or [source])]
-    by_stem: dict[str, Path] = {}
-    for log in logs:
-        other = by_stem.setdefault(output_stem(log), log)
-        if other != log:
-            fail(f"{other} and {log} would both be written as {output_stem(log)}.mcap in {out_dir}; "
-                 "import them with separate calls and -o folders")
     code = EXIT_OK
     for log in logs:
         try:
@@ -65,29 +29,14 @@ def import_logs(sources: list[Path], out_dir: Path, **options) -> int:
     return code
 
 
-def import_log(source: Path, out_dir: Path, *, topic: str | None, field: str | None, shape: str | None,
-               temperature_topic: str | None, proximity_topic: str | None, time_base: str | None,
-               split_s: float | None, pressure_unit: str | None, pressure_full_scale: float | None,
-               tare_s: float | None = None, invert: bool = False, overwrite: bool = False) -> int:
-    """One log; the exit code (0, or 3 when it was cut or damaged). Errors raise EtouchError."""
-    from etouch_tools.errors import InvalidDataError
-    from etouch_tools.ingest import parse_grid
-    from etouch_tools.ingest.bagimport import BagImportOptions, import_bag
-    from etouch_tools.ingest.inspect import describe, import_commands
+def import_log(source: Path, out_dir: Path, **options: Any) -> int:
+    """One log (the library's `import_log`), printed; the exit code (0, or 3 when it was cut or damaged)."""
+    from etouch_tools.ingest.logs import import_log as run
 
-    if topic is None:
-        commands = import_commands(describe(source), out_dir=str(out_dir))
-        hint = f"; for example: {commands[0]}" if commands else "; this log has no importable topic"
-        raise InvalidDataError(f"{source}: a log needs --topic{hint}")
-    options = BagImportOptions(
-        topic=topic, field=field, shape=parse_grid(shape) if shape else None, temperature_topic=temperature_topic,
-        proximity_topic=proximity_topic, time_base=time_base, split_s=split_s, pressure_unit=pressure_unit,
-        pressure_full_scale=pressure_full_scale, tare_s=tare_s, invert=invert,
-    )
-    report = import_bag(source, out_dir, options, overwrite=overwrite)
+    report = run(source, out_dir, **options)
     rows, cols = report.shape
     console.print(printable(
-        f"imported {topic} of {source}: {report.frames} frames of {rows}x{cols} taxels, "
+        f"imported {options['topic']} of {source}: {report.frames} frames of {rows}x{cols} taxels, "
         f"{report.duration_s:.1f} s ({report.time_base} times) -> {len(report.sessions)} session(s), unlabelled"),
         highlight=False, soft_wrap=True,
     )

@@ -83,12 +83,14 @@ def import_(
     """
     from rich.progress import Progress
 
-    from etouch_tools.cli._foreign import find_logs, import_logs
+    from etouch_tools.cli._foreign import import_logs
     from etouch_tools.ingest import ImportOptions, import_dataset, parse_grid
+    from etouch_tools.ingest.logs import log_sources
 
-    if len(sources) > 1 or find_logs(sources[0]):
+    logs = log_sources(sources)  # None: one capture dataset
+    if logs is not None:
         raise typer.Exit(import_logs(
-            sources, out_dir, topic=topic, field=field, shape=shape, temperature_topic=temperature_topic,
+            logs, out_dir, topic=topic, field=field, shape=shape, temperature_topic=temperature_topic,
             proximity_topic=proximity_topic, time_base=time_base, split_s=split_s,
             pressure_unit=pressure_unit, pressure_full_scale=pressure_full_scale, tare_s=tare_s, invert=invert,
             overwrite=overwrite))
