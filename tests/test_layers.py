@@ -24,6 +24,7 @@ LAYER_OF = {
     "record": 3, "classify": 3, "export": 3, "study": 3, "bench": 3,
     # 4-5: tables of decisions, fleets of files, live recording
     "tables": 4, "fleet": 5, "app": 5,
+    "api": 5.5,   # the public functions (docs/api.md), over every layer below; the CLI is their skin
     # 6: the skin
     "cli": 6, "__main__": 7, "__init__": 7,
     "__version__": 0,   # from etouch_tools import __version__: the package metadata, below everything

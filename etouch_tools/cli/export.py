@@ -27,10 +27,9 @@ def export(
     (pressure grid, temperature, electrostatic, truth label), or the same as arrays. An existing
     output is refused (exit 1, left as it is) unless --overwrite.
     """
-    from etouch_tools.session.atomic import check_new_output
-    from etouch_tools.tables import Columns, decision_table, require_pyarrow, write_csv, write_parquet
+    from etouch_tools.tables.export import expand_files, export_decisions
 
-    files = _expand(files, classified=not frames)
+    files = expand_files(files, classified=not frames)
     if frames:
         _export_frames(files, parquet=parquet, npz=npz, csv=csv, overwrite=overwrite)
         return
@@ -38,36 +37,9 @@ def export(
         fail("--npz writes frames: add --frames (decisions go to --csv or --parquet)")
     if (csv is None) == (parquet is None):
         fail("give exactly one of --csv OUT.csv or --parquet OUT.parquet")
-    if parquet is not None:
-        require_pyarrow()  # before reading anything: a missing extra is one line
-    check_new_output(csv if csv is not None else parquet, overwrite=overwrite)  # before reading the inputs
-    table = Columns.concat([decision_table(f) for f in files])
-    out = (write_csv(table, csv, overwrite=overwrite) if csv is not None
-           else write_parquet(table, parquet, overwrite=overwrite))
-    console.print(f"{printable(out)}: {len(table)} decisions from {len(files)} file(s)", highlight=False)
-
-
-def _expand(paths: list[Path], *, classified: bool) -> list[Path]:
-    """Files as given; a directory -> its classified files (NAME.etouch.mcap) for the decisions, its
-    sessions for --frames (as `classify` reads a directory; its outputs when it holds only those)."""
-    from etouch_tools.classify.batch import expand_inputs
-    from etouch_tools.errors import InvalidDataError
-
-    out: list[Path] = []
-    for path in paths:
-        if not path.is_dir():
-            out.append(path)
-            continue
-        found = sorted(p for p in path.rglob("*.etouch.mcap") if not p.name.startswith("."))
-        if not classified:
-            outputs = set(found)
-            if any(not p.name.startswith(".") and p not in outputs for p in path.rglob("*.mcap")):
-                found = expand_inputs([path])  # sessions beside the outputs: classify's reading of a folder
-        if not found:
-            what = "classified files (NAME.etouch.mcap; run classify first)" if classified else ".mcap session files"
-            raise InvalidDataError(f"{path}: directory holds no {what}")
-        out.extend(found)
-    return list(dict.fromkeys(out))
+    written = export_decisions(files, csv if csv is not None else parquet, file_format="csv" if csv is not None else "parquet",
+                               overwrite=overwrite)
+    console.print(f"{printable(written.path)}: {written.rows} decisions from {written.files} file(s)", highlight=False)
 
 
 def _export_frames(files: list[Path], *, parquet: Path | None, npz: Path | None, csv: Path | None,
