@@ -28,7 +28,8 @@ _HOMES = {
     "import_dataset": "etouch_tools.api", "label": "etouch_tools.api", "make_dataset": "etouch_tools.api",
     "train": "etouch_tools.api", "evaluate": "etouch_tools.api", "study": "etouch_tools.api",
     "load_model": "etouch_tools.api", "classify_file": "etouch_tools.api", "classify_many": "etouch_tools.api",
-    "export_decisions": "etouch_tools.api", "view": "etouch_tools.api",
+    "export_decisions": "etouch_tools.api", "view": "etouch_tools.api", "synth_dataset": "etouch_tools.api",
+    "synth_session": "etouch_tools.api",
     "TrainConfig": "etouch_tools.snn.training", "RECIPES": "etouch_tools.snn.recipes",
     "recipe_config": "etouch_tools.snn.recipes", "ClassifyOptions": "etouch_tools.classify.core",
     "BehaviourConfig": "etouch_tools.classify.behaviour", "EtouchError": "etouch_tools.errors",
@@ -36,13 +37,13 @@ _HOMES = {
 __all__ = [  # _HOMES' names (a test checks they agree), written out for linters and type checkers
     "RECIPES", "BehaviourConfig", "ClassifyOptions", "EtouchError", "TrainConfig", "__version__", "classify_file",
     "classify_many", "evaluate", "export_decisions", "import_dataset", "import_log", "label", "load_model",
-    "make_dataset", "open_session", "recipe_config", "record", "study", "train", "view",
+    "make_dataset", "open_session", "recipe_config", "record", "study", "synth_dataset", "synth_session", "train", "view",
 ]
 
 if TYPE_CHECKING:
     from etouch_tools.api import (
         classify_file, classify_many, evaluate, export_decisions, import_dataset, import_log, label, load_model,
-        make_dataset, open_session, train,
+        make_dataset, open_session, synth_dataset, synth_session, train,
     )
     from etouch_tools.classify.behaviour import BehaviourConfig
     from etouch_tools.classify.core import ClassifyOptions

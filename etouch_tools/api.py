@@ -34,6 +34,25 @@ def open_session(path: Path | str) -> SessionReader:
     return SessionReader(path)
 
 
+def synth_dataset(out_dir: Path | str, *, seed: int = 0, overwrite: bool = False, **options: Any) -> dict[str, Any]:
+    """A labelled synthetic dataset: OUT_DIR/sessions/*.mcap, manifest.csv (stratified split) and
+    dataset.json, whose content is returned (`synth.dataset.write_dataset`; options: per_class,
+    subjects, duration_s, layout, jobs, classes, progress)."""
+    from etouch_tools.synth.dataset import write_dataset
+
+    return write_dataset(out_dir, seed=seed, overwrite=overwrite, **options)
+
+
+def synth_session(path: Path | str, script: str, *, seed: int = 0, overwrite: bool = False,
+                  **options: Any) -> list[TouchLabel]:
+    """One scripted synthetic session ("neutral:5,stress:5": class:seconds in order); its truth
+    labels (`synth.dataset.write_scripted_session`; options: layout, subject, classes)."""
+    from etouch_tools.synth import parse_script
+    from etouch_tools.synth.dataset import write_scripted_session
+
+    return write_scripted_session(path, parse_script(script), seed=seed, overwrite=overwrite, **options)[1]
+
+
 def record(output: Path | str, *, stop: threading.Event | None = None, on_status: Callable[[Any], None] | None = None,
            on_ready: Callable[[list[str]], None] | None = None, **options: Any) -> LiveResult:
     """Record a session from the simulator or a device, optionally classified, viewed and sent live
@@ -144,15 +163,18 @@ def classify_file(path: Path | str, out: Path | str | None = None, *, model: SNN
 
 
 def classify_many(inputs: Sequence[Path | str], *, model: SNNModel | Path | str | None = None, engine: str = "local",
-                  options: ClassifyOptions | None = None, **run_options: Any) -> list[FileReport]:
+                  options: ClassifyOptions | None = None, out_dir: Path | str | None = None,
+                  decisions: Path | str | None = None, **run_options: Any) -> list[FileReport]:
     """Classify many files or folders on an engine: "local" (`jobs` processes) or "ray" (`workers`
-    actors at `address`; extra [fleet]) (`fleet.run.classify_many`; run_options: output, out_dir,
-    jobs, address, workers, skip_existing, decisions, on_done, ...). Reports in input order."""
+    actors at `address`; extra [fleet]) (`fleet.run.classify_many`; run_options: output, jobs,
+    address, workers, skip_existing, on_done, ...). `decisions`: also a Parquet dataset of every
+    decision there. Reports in input order."""
     from etouch_tools.fleet.run import classify_many as run
 
     loaded = _model(model)
     return run(inputs, model=loaded, model_dir=loaded.path if model is not None else None, options=options,
-               engine=engine, **run_options)
+               engine=engine, out_dir=None if out_dir is None else Path(out_dir),
+               decisions=None if decisions is None else Path(decisions), **run_options)
 
 
 def export_decisions(files: Sequence[Path | str], out: Path | str, *, file_format: str | None = None,
