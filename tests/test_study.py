@@ -293,18 +293,6 @@ def test_recipes_name_only_training_settings() -> None:
         recipe_config("no-such-recipe")
 
 
-def test_train_options_default_to_train_config() -> None:
-    """The CLI's option defaults are TrainConfig's (one set of defaults)."""
-    import inspect
-
-    from etouch_tools.cli.train import FIELD_OF, train
-
-    defaults = dataclasses.asdict(TrainConfig())
-    options = {FIELD_OF.get(n, n): p.default for n, p in inspect.signature(train).parameters.items()}
-    shared = set(options) & set(defaults)
-    assert len(shared) >= 25 and {k: options[k] for k in shared} == {k: defaults[k] for k in shared}
-
-
 def test_shipped_recipe_is_how_the_shipped_model_was_trained() -> None:
     from etouch_tools.snn.recipes import recipe_config
 

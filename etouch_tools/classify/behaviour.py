@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -61,7 +61,7 @@ def check_limit(name: str, value: object) -> float:
 
 @dataclass(frozen=True)
 class BehaviourConfig:
-    max_grip_force_n: float = 20.0  # hard limit, never exceeded
+    max_grip_force_n: float = field(default=20.0, metadata={"help": "Hard limit on the commanded grip force, in newtons."})  # never exceeded
     force_rise_n_per_s: float = 5.0  # rate limit when squeezing harder
     force_fall_n_per_s: float = 20.0  # rate limit when letting go
     initial_grip_force_n: float = 0.0  # the robot starts not holding

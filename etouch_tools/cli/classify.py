@@ -9,6 +9,8 @@ from typing import Annotated
 import typer
 
 from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_OK, EXIT_USAGE, app, console, err_console, error, fail, guarded, printable, warn
+from etouch_tools.cli._options import from_config
+from etouch_tools.classify.behaviour import BehaviourConfig  # its field is --max-grip-force-n: the default lives there once
 
 
 @app.command()
@@ -22,7 +24,7 @@ def classify(
     window_s: Annotated[float | None, typer.Option("--window-s", help="Window length in seconds; default: the model's trained window.")] = None,
     hop_s: Annotated[float | None, typer.Option("--hop-s", help="Seconds between windows (one emotion estimate and behaviour decision each); default: a quarter of the window.")] = None,
     seed: Annotated[int | None, typer.Option("--seed", help="Seed of the rate coding; default: the model card's encoder seed. Recorded in the provenance metadata.")] = None,
-    max_grip_force_n: Annotated[float, typer.Option("--max-grip-force-n", help="Hard limit on the commanded grip force, in newtons.")] = 20.0,
+    max_grip_force_n: float = from_config(BehaviourConfig, "max_grip_force_n", "--max-grip-force-n"),
     behaviour: Annotated[Path | None, typer.Option("--behaviour", help="Behaviour map JSON: class name -> gesture, grip_force_fraction, touch_gain, response_delay_s, interaction_intensity. Default: the built-in map of the four emotions; a class without an entry holds still.", show_default=False)] = None,
     jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="Worker processes for many files.")] = 1,
     fsync: Annotated[bool, typer.Option("--fsync", help="fsync each output before its rename, so it survives a power loss (slower).")] = False,
@@ -42,7 +44,7 @@ def classify(
     Exit code 0 when every file was classified, 1 when any file failed (the others still are),
     3 when a file was truncated or damaged (its complete part was classified).
     """
-    from etouch_tools.classify.behaviour import BehaviourConfig, check_limit
+    from etouch_tools.classify.behaviour import check_limit
     from etouch_tools.classify.behaviour_map import read_map_json
     from etouch_tools.classify.core import ClassifyOptions, plan
     from etouch_tools.errors import InvalidDataError

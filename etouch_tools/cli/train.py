@@ -5,15 +5,16 @@ from __future__ import annotations
 import shlex
 import signal
 import sys
+from collections.abc import Callable
+from dataclasses import fields
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from etouch_tools.cli._app import EXIT_DATA_LOST, EXIT_INTERRUPTED, app, console, err_console, guarded, is_interactive, warn
-
-# CLI option -> TrainConfig field, where the names differ.
-FIELD_OF = {"gain_jitter": "pressure_gain_jitter"}
+from etouch_tools.cli._options import from_config
+from etouch_tools.snn.training import TrainConfig  # its fields are the options: defaults and help live there once
 
 
 @app.command()
@@ -24,37 +25,37 @@ def train(
     *,
     out: Annotated[Path, typer.Option("--out", "-o", help="Model directory to write (model.safetensors + model.json).")],
     preset: Annotated[str | None, typer.Option(help="Start from a named recipe (paper, default, shipped, ...); options given on the command line override it.")] = None,
-    split: Annotated[str, typer.Option(help="manifest (its split column, else stratified), stratified (70/15/15 per class) or subject (whole subjects held out).")] = "manifest",
     val_subjects: Annotated[str | None, typer.Option(help="Comma-separated subjects for validation (implies a split by subject).")] = None,
     test_subjects: Annotated[str | None, typer.Option(help="Comma-separated subjects for test (implies a split by subject).")] = None,
     plot: Annotated[Path | None, typer.Option(help="Draw the training curves beside the confusion matrix (test, else validation) to this PNG.")] = None,
     init: Annotated[Path | None, typer.Option(help="Fine-tune from this model directory instead of a fresh network; with other classes, keep its hidden layer and train a new readout (transfer).")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a model already in --out (else refused before training).")] = False,
-    seed: Annotated[int, typer.Option(help="Seed of the split, initial weights, augmentation and encoding during training.")] = 0,
-    epochs: Annotated[int, typer.Option(min=1, help="Maximum number of epochs.")] = 120,
-    patience: Annotated[int, typer.Option(min=1, help="Stop after this many epochs without a better validation accuracy.")] = 20,
-    batch_size: Annotated[int, typer.Option(min=1, help="Windows per optimiser step.")] = 32,
-    lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 1e-3,
-    step_ms: Annotated[float, typer.Option(help="Model step (ms); features are averaged over it.")] = 125.0,
-    steps_per_window: Annotated[int, typer.Option(min=1, help="Steps per classified window (window_s = step_ms * steps / 1000).")] = 40,
-    modality_dropout: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance per window to silence temperature (and, independently, electrostatic) in training.")] = 0.25,
-    pressure_only_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance per training window to silence both temperature and electrostatic (a pressure-only skin).")] = 0.0,
-    noise_std: Annotated[float, typer.Option(min=0.0, help="Std of Gaussian noise added to normalised features in training.")] = 0.01,
-    gain_jitter: Annotated[float, typer.Option(min=0.0, max=0.9, help="Pressure scaled by U(1-j, 1+j) per training window.")] = 0.1,
-    encoder_seed: Annotated[int, typer.Option(help="Rate-coding seed stored in the model (used at inference and for validation).")] = 0,
-    splice_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance a training window is cut across two same-class sessions (touch already under way).")] = 0.0,
-    pressure_knee_kpa: Annotated[float, typer.Option(min=0.0, help="0: linear pressure normalisation; > 0: log1p(p / knee) compression.")] = 0.0,
-    flip_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance per training window and axis to mirror the skin (pads permuted with the grid).")] = 0.5,
-    max_shift_taxels: Annotated[int, typer.Option(min=0, max=6, help="Training windows' pressure image moved by up to this many taxels per axis.")] = 1,
-    zoom_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance per training window to show it as a bigger skin of the same pitch resampled onto 12x12 (smaller footprints).")] = 0.0,
-    val_pressure_only_weight: Annotated[float, typer.Option(min=0.0, max=1.0, help="Share of the validation score (model selection) measured with temperature and electrostatic silenced.")] = 0.0,
-    warmth_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance per training window that a patch of pads is still warm (cooling) from an earlier touch.")] = 0.0,
-    touch_crop_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance a training window is one touch of its session, onset-aligned and padded like a short capture.")] = 0.0,
-    uncalibrated_prob: Annotated[float, typer.Option(min=0.0, max=1.0, help="Chance a training window's pressure is scaled as a recording in uncalibrated units is (running peak -> a typical peak).")] = 0.0,
-    encoder: Annotated[str, typer.Option(help="Input encoding: rate (192 inputs, the paper's) or rate+delta (plus ON/OFF events of pressure changes, 480 inputs).")] = "rate+delta",
-    delta_threshold: Annotated[float, typer.Option(min=0.0, max=1.0, help="rate+delta: a change of normalised pressure per step that fires an ON or OFF event.")] = 0.05,
-    class_weighted: Annotated[bool, typer.Option(help="Weight the loss so that every class counts alike (balanced accuracy, for unbalanced classes).")] = True,
-    fit_window_steps: Annotated[int, typer.Option(min=0, help="When the median training session is shorter than the window, the window spans it in this many steps (short captures are not padded with seconds of rest); 0 keeps --step-ms x --steps-per-window. Giving either of those implies 0.")] = 20,
+    split: str = from_config(TrainConfig, "split"),
+    seed: int = from_config(TrainConfig, "seed"),
+    epochs: int = from_config(TrainConfig, "epochs"),
+    patience: int = from_config(TrainConfig, "patience"),
+    batch_size: int = from_config(TrainConfig, "batch_size"),
+    lr: float = from_config(TrainConfig, "lr"),
+    step_ms: float = from_config(TrainConfig, "step_ms"),
+    steps_per_window: int = from_config(TrainConfig, "steps_per_window"),
+    modality_dropout: float = from_config(TrainConfig, "modality_dropout"),
+    pressure_only_prob: float = from_config(TrainConfig, "pressure_only_prob"),
+    noise_std: float = from_config(TrainConfig, "noise_std"),
+    pressure_gain_jitter: float = from_config(TrainConfig, "pressure_gain_jitter", "--gain-jitter"),
+    encoder_seed: int = from_config(TrainConfig, "encoder_seed"),
+    splice_prob: float = from_config(TrainConfig, "splice_prob"),
+    pressure_knee_kpa: float = from_config(TrainConfig, "pressure_knee_kpa"),
+    flip_prob: float = from_config(TrainConfig, "flip_prob"),
+    max_shift_taxels: int = from_config(TrainConfig, "max_shift_taxels"),
+    zoom_prob: float = from_config(TrainConfig, "zoom_prob"),
+    val_pressure_only_weight: float = from_config(TrainConfig, "val_pressure_only_weight"),
+    warmth_prob: float = from_config(TrainConfig, "warmth_prob"),
+    touch_crop_prob: float = from_config(TrainConfig, "touch_crop_prob"),
+    uncalibrated_prob: float = from_config(TrainConfig, "uncalibrated_prob"),
+    encoder: str = from_config(TrainConfig, "encoder"),
+    delta_threshold: float = from_config(TrainConfig, "delta_threshold"),
+    class_weighted: bool = from_config(TrainConfig, "class_weighted"),
+    fit_window_steps: int = from_config(TrainConfig, "fit_window_steps"),
 ) -> None:
     """Train the LIF network (192 inputs, or 480 with --encoder rate+delta; 128 hidden; N outputs) (surrogate-gradient BPTT, cross-entropy, Adam) and write the model.
 
@@ -65,10 +66,10 @@ def train(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from etouch_tools.snn.recipes import recipe_config
-    from etouch_tools.snn.training import StopRequest, TrainConfig
+    from etouch_tools.snn.training import StopRequest
     from etouch_tools.snn.training import train as run_training
 
-    cfg = _config(ctx, preset, recipe_config, TrainConfig)
+    cfg = _config(ctx, preset, recipe_config)
     command = "etouch-tools train " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if len(sys.argv) > 2 else ""
     interactive = is_interactive()
     progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
@@ -156,18 +157,11 @@ def _epoch_line(row: dict) -> str:
             f"(best {row['best_val_acc']:.3f} @ {row['best_epoch']})")
 
 
-def _config(ctx: typer.Context, preset: str | None, recipe_config, TrainConfig):  # noqa: ANN001, N803
+def _config(ctx: typer.Context, preset: str | None, recipe_config: Callable[..., TrainConfig]) -> TrainConfig:
     """TrainConfig from the command line; with --preset, the recipe's values where no option was given."""
-    from dataclasses import fields
-
     known = {f.name for f in fields(TrainConfig)}
-    given = {}
-    for name, value in ctx.params.items():
-        key = FIELD_OF.get(name, name)
-        if key not in known:
-            continue
-        if preset is None or _typed(ctx, name):
-            given[key] = value
+    given = {name: value for name, value in ctx.params.items()
+             if name in known and (preset is None or _typed(ctx, name))}
     if (_typed(ctx, "step_ms") or _typed(ctx, "steps_per_window")) and not _typed(ctx, "fit_window_steps"):
         given["fit_window_steps"] = 0  # a window asked for is the window used
     return recipe_config(preset or "default", **given)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -27,39 +27,60 @@ from etouch_tools.snn.model import SNNModel, load_model, save_model
 from etouch_tools.snn.capturelike import Splicer, TouchCropper, capture_like
 
 
+def _setting(default: Any, help_text: str, **bounds: float) -> Any:
+    """A TrainConfig field: its default, and the help and bounds `train`'s option shows (cli/_options.py)."""
+    return field(default=default, metadata={"help": help_text, **bounds})
+
+
 @dataclass
 class TrainConfig:
-    step_ms: float = 125.0  # model step; features are box averages over it
+    """Every training setting; the defaults are `train`'s. A field with help is a `train` option."""
+
+    step_ms: float = _setting(125.0, "Model step (ms); features are averaged over it.")
     sub_steps: int = 25  # interpolation points per step (5 ms at 125 ms)
-    steps_per_window: int = 40  # 40 x 125 ms = one 5-s window
-    epochs: int = 120
-    batch_size: int = 32
-    lr: float = 1e-3
-    patience: int = 20  # epochs without a better validation score before stopping
-    seed: int = 0
-    noise_std: float = 0.01  # additive Gaussian noise on normalised features (augmentation)
-    pressure_gain_jitter: float = 0.1  # pressure scaled by U(1 - j, 1 + j) per window (augmentation)
-    modality_dropout: float = 0.25  # chance per window to silence temperature, and independently electrostatic
-    pressure_only_prob: float = 0.0  # and the chance to silence both (a pressure-only skin)
-    splice_prob: float = 0.0  # chance a training window is a random crop across two same-class sessions
-    touch_crop_prob: float = 0.0  # chance a training window is one touch of its session, onset-aligned and padded
-    uncalibrated_prob: float = 0.0  # chance a training window's pressure is scaled as an uncalibrated recording's
-    encoder_seed: int = 0  # rate-coding seed used at inference and for validation
-    split: str = "manifest"  # manifest | stratified | subject
+    steps_per_window: int = _setting(40, "Steps per classified window (window_s = step_ms * steps / 1000).", min=1)  # one 5-s window
+    epochs: int = _setting(120, "Maximum number of epochs.", min=1)
+    batch_size: int = _setting(32, "Windows per optimiser step.", min=1)
+    lr: float = _setting(1e-3, "Adam learning rate.")
+    patience: int = _setting(20, "Stop after this many epochs without a better validation accuracy.", min=1)
+    seed: int = _setting(0, "Seed of the split, initial weights, augmentation and encoding during training.")
+    noise_std: float = _setting(0.01, "Std of Gaussian noise added to normalised features in training.", min=0.0)
+    pressure_gain_jitter: float = _setting(0.1, "Pressure scaled by U(1-j, 1+j) per training window.", min=0.0, max=0.9)
+    modality_dropout: float = _setting(0.25, "Chance per window to silence temperature (and, independently, electrostatic) in training.",
+                                       min=0.0, max=1.0)
+    pressure_only_prob: float = _setting(0.0, "Chance per training window to silence both temperature and electrostatic "
+                                         "(a pressure-only skin).", min=0.0, max=1.0)
+    splice_prob: float = _setting(0.0, "Chance a training window is cut across two same-class sessions (touch already under way).",
+                                  min=0.0, max=1.0)
+    touch_crop_prob: float = _setting(0.0, "Chance a training window is one touch of its session, onset-aligned and padded like a "
+                                      "short capture.", min=0.0, max=1.0)
+    uncalibrated_prob: float = _setting(0.0, "Chance a training window's pressure is scaled as a recording in uncalibrated units is "
+                                        "(running peak -> a typical peak).", min=0.0, max=1.0)
+    encoder_seed: int = _setting(0, "Rate-coding seed stored in the model (used at inference and for validation).")
+    split: str = _setting("manifest", "manifest (its split column, else stratified), stratified (70/15/15 per class) or subject "
+                          "(whole subjects held out).")
     pressure_scale_quantile: float = 0.99  # pressure 1.0 = this quantile of the steps' peak taxel pressure
     val_encodings: int = 3  # validation scores average this many rate-coding draws (less selection noise)
-    pressure_knee_kpa: float = 0.0  # 0: linear pressure; > 0: log1p(p / knee) compression (was worse on synth data)
-    flip_prob: float = 0.5  # chance per window and axis to mirror the skin (pads permuted with the grid)
-    max_shift_taxels: int = 1  # pressure image moved by up to this many taxels per axis (augmentation)
-    zoom_prob: float = 0.0  # chance per window to show it as a bigger skin (up to 2.5x per axis) resampled to 12x12
-    val_pressure_only_weight: float = 0.0  # model selection: this share of the validation score on pressure only
-    warmth_prob: float = 0.0  # chance per training window that pads are still warm from an earlier touch
+    pressure_knee_kpa: float = _setting(0.0, "0: linear pressure normalisation; > 0: log1p(p / knee) compression.", min=0.0)  # was worse on synth data
+    flip_prob: float = _setting(0.5, "Chance per training window and axis to mirror the skin (pads permuted with the grid).",
+                                min=0.0, max=1.0)
+    max_shift_taxels: int = _setting(1, "Training windows' pressure image moved by up to this many taxels per axis.", min=0, max=6)
+    zoom_prob: float = _setting(0.0, "Chance per training window to show it as a bigger skin of the same pitch resampled onto 12x12 "
+                                "(smaller footprints).", min=0.0, max=1.0)
+    val_pressure_only_weight: float = _setting(0.0, "Share of the validation score (model selection) measured with temperature and "
+                                               "electrostatic silenced.", min=0.0, max=1.0)
+    warmth_prob: float = _setting(0.0, "Chance per training window that a patch of pads is still warm (cooling) from an earlier touch.",
+                                  min=0.0, max=1.0)
     warmth_max_c: float = 3.0  # up to this warm (a hug leaves about 3 degC on the synthetic skin)
     warmth_cool_tau_s: float = 1 / 0.06  # cooling time constant of a pad (the synthetic skin's)
-    encoder: str = "rate+delta"  # rate | rate+delta (ON/OFF events of pressure changes besides the rate code)
-    delta_threshold: float = 0.05  # rate+delta: a change of normalised pressure that fires ON or OFF
-    class_weighted: bool = True  # cross-entropy weighted so that every class counts alike (balanced accuracy)
-    fit_window_steps: int = 20  # > 0: sessions shorter than the window get a window spanning the median training session in this many steps
+    encoder: str = _setting("rate+delta", "Input encoding: rate (192 inputs, the paper's) or rate+delta (plus ON/OFF events of "
+                            "pressure changes, 480 inputs).")
+    delta_threshold: float = _setting(0.05, "rate+delta: a change of normalised pressure per step that fires an ON or OFF event.",
+                                      min=0.0, max=1.0)
+    class_weighted: bool = _setting(True, "Weight the loss so that every class counts alike (balanced accuracy, for unbalanced classes).")
+    fit_window_steps: int = _setting(20, "When the median training session is shorter than the window, the window spans it in this "
+                                     "many steps (short captures are not padded with seconds of rest); 0 keeps --step-ms x "
+                                     "--steps-per-window. Giving either of those implies 0.", min=0)
 
     @property
     def step_ns(self) -> int:
