@@ -102,7 +102,7 @@ def run(model: SNNModel, *, calls: int = 2000, rounds: int = 5, batch: int = 256
     # Training time per epoch of `train_windows` windows at batch 32 (real windows, tiled).
     train_x = windows[rng.integers(0, len(windows), train_windows)]
     train_y = rng.integers(0, 4, train_windows)
-    epoch_s = {"snn": [], "cnn": []}
+    epoch_s: dict[str, list[float]] = {"snn": [], "cnn": []}
     for _ in range(max(1, rounds // 2)):
         epoch_s["snn"].append(_train_epoch_snn(SpikingNet(n_in=model.n_inputs), train_x, train_y, rng, model=model))
         epoch_s["cnn"].append(_train_epoch_cnn(CNN1D(), train_x, train_y))

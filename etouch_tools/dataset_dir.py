@@ -15,6 +15,7 @@ from __future__ import annotations
 import csv
 import io
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
 from etouch_tools.errors import InvalidDataError
@@ -125,7 +126,7 @@ def write_manifest(path: Path | str, rows: list[dict[str, str]], columns: list[s
     write_text(path, manifest_text(rows, columns), overwrite=overwrite)
 
 
-def output_folder_overwrite(out_dir: Path | str, *, overwrite: bool, inputs: list[Path] = ()) -> bool:
+def output_folder_overwrite(out_dir: Path | str, *, overwrite: bool, inputs: Sequence[Path] = ()) -> bool:
     """Whether `atomic_directory(out_dir)` may replace what is there: an empty folder always; a
     folder with anything in it only with `overwrite`, and never when an input lies inside it
     (replacing the folder would delete the input). Creates OUT_DIR's parent folders, as `-o a/b/c`

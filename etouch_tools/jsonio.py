@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from collections.abc import Iterable
 from typing import Any
 
 from etouch_tools.errors import EtouchError, InvalidDataError
@@ -76,6 +77,7 @@ def depth_exceeds(value: Any, max_depth: int) -> bool:
     stack = [(value, 0)]
     while stack:
         node, depth = stack.pop()
+        children: Iterable[Any]
         if isinstance(node, dict):
             children = node.values()
         elif isinstance(node, list):

@@ -49,7 +49,7 @@ def merge_frames(parts: list[LiveFrames]) -> LiveFrames:
     """Consecutive blocks as one (they follow each other in the session)."""
     arrivals = [p.received_mono_ns for p in parts]
     return LiveFrames(FrameBlock.concat([p.block for p in parts]),
-                      None if any(a is None for a in arrivals) else np.concatenate(arrivals), parts[0].first_index)
+                      None if any(a is None for a in arrivals) else np.concatenate([a for a in arrivals if a is not None]), parts[0].first_index)
 
 
 class Sink:

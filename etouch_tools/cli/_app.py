@@ -7,7 +7,7 @@ import math
 import re
 import sys
 from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any, NoReturn, TypeVar
 
 import typer
 from rich.console import Console
@@ -81,7 +81,7 @@ def error(message: str) -> None:
     err_console.print(f"[bold red]error:[/] {printable(message, max_chars=MESSAGE_MAX_CHARS)}", highlight=False, soft_wrap=True)
 
 
-def fail(message: str, *, code: int = EXIT_BAD_INPUT) -> None:
+def fail(message: str, *, code: int = EXIT_BAD_INPUT) -> NoReturn:
     error(message)
     raise typer.Exit(code)
 
@@ -90,10 +90,16 @@ def warn(message: str) -> None:
     err_console.print(f"[yellow]warning:[/] {printable(message, max_chars=MESSAGE_MAX_CHARS)}", highlight=False, soft_wrap=True)
 
 
+def bad_value(message: str, ctx: typer.Context, param: typer.CallbackParam) -> typer.BadParameter:
+    """A usage error (exit 2) naming the option a callback checks."""
+    # typer types BadParameter's `param` as its own parameter class; a callback is handed click's
+    return typer.BadParameter(message, ctx=ctx, param=param)  # type: ignore[arg-type]
+
+
 def positive_number(ctx: typer.Context, param: typer.CallbackParam, value: float | None) -> float | None:
     """Option callback: a number > 0, else a usage error (exit 2) naming the option."""
     if value is not None and not (math.isfinite(value) and value > 0):
-        raise typer.BadParameter(f"must be a positive number; got {value:g}", ctx=ctx, param=param)
+        raise bad_value(f"must be a positive number; got {value:g}", ctx, param)
     return value
 
 
@@ -105,7 +111,7 @@ def grid_text(ctx: typer.Context, param: typer.CallbackParam, value: str | None)
         try:
             parse_grid(value)
         except EtouchError as exc:
-            raise typer.BadParameter(str(exc), ctx=ctx, param=param) from None
+            raise bad_value(str(exc), ctx, param) from None
     return value
 
 
@@ -114,7 +120,7 @@ def one_of(*choices: str) -> Callable[[typer.Context, typer.CallbackParam, str |
 
     def check(ctx: typer.Context, param: typer.CallbackParam, value: str | None) -> str | None:
         if value is not None and value not in choices:
-            raise typer.BadParameter(f"{value!r} is not one of {', '.join(choices)}", ctx=ctx, param=param)
+            raise bad_value(f"{value!r} is not one of {', '.join(choices)}", ctx, param)
         return value
 
     return check
@@ -153,4 +159,4 @@ def bind_address(ctx: typer.Context, param: typer.CallbackParam, value: str) -> 
     try:
         return check_bind(value)
     except EtouchError as exc:
-        raise typer.BadParameter(str(exc).split(": ", 1)[1], ctx=ctx, param=param) from None
+        raise bad_value(str(exc).split(": ", 1)[1], ctx, param) from None

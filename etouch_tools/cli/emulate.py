@@ -5,7 +5,8 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
-from typing import Annotated
+from collections.abc import Callable
+from typing import Annotated, Any
 
 import typer
 
@@ -63,7 +64,9 @@ def emulate(
                     pause_at_s=pause_at_s, pause_s=pause_s, clock_ppm=clock_ppm)
     if receive and serial_device is not None:
         raise InvalidDataError("--receive works with --udp or --pty")
-    closers, encode, damage_fn, receiver = [], None, None, None
+    closers: list[Any] = []
+    encode: Callable[..., bytes] | None = None
+    damage_fn, receiver = None, None
     key = None
     if key_file is not None:
         from functools import partial

@@ -35,10 +35,10 @@ def export(
         return
     if npz is not None:
         fail("--npz writes frames: add --frames (decisions go to --csv or --parquet)")
-    if (csv is None) == (parquet is None):
+    targets = [p for p in (csv, parquet) if p is not None]
+    if len(targets) != 1:
         fail("give exactly one of --csv OUT.csv or --parquet OUT.parquet")
-    written = export_decisions(files, csv if csv is not None else parquet, file_format="csv" if csv is not None else "parquet",
-                               overwrite=overwrite)
+    written = export_decisions(files, targets[0], file_format="csv" if csv is not None else "parquet", overwrite=overwrite)
     console.print(f"{printable(written.path)}: {written.rows} decisions from {written.files} file(s)", highlight=False)
 
 
@@ -49,13 +49,13 @@ def _export_frames(files: list[Path], *, parquet: Path | None, npz: Path | None,
 
     if csv is not None:
         fail("--frames goes to --parquet OUT.parquet or --npz OUT.npz (a row of 192 values is no CSV)")
-    if (parquet is None) == (npz is None):
-        fail("with --frames give exactly one of --parquet OUT.parquet or --npz OUT.npz")
-    if parquet is not None:
+    if parquet is not None and npz is None:
         require_pyarrow()  # before reading anything: a missing extra is one line
         report = export_frames_parquet(files, parquet, overwrite=overwrite)
-    else:
+    elif npz is not None and parquet is None:
         report = export_frames_npz(files, npz, overwrite=overwrite)
+    else:
+        fail("with --frames give exactly one of --parquet OUT.parquet or --npz OUT.npz")
     rows, cols, k, m = report.shape
     console.print(f"{printable(report.out)}: {report.frames} frames ({rows}x{cols} taxels, {k} temperature, {m} electrostatic) "
                   f"from {report.sessions} session(s)", highlight=False)

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_OK, app, console, err_console, error, grid_text, guarded, is_interactive, one_of, positive_number, printable, warn
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_OK, app, bad_value, console, err_console, error, grid_text, guarded, is_interactive, one_of, positive_number, printable, warn
 
 
 def _known_unit(ctx: typer.Context, param: typer.CallbackParam, value: str | None) -> str | None:
@@ -16,7 +16,7 @@ def _known_unit(ctx: typer.Context, param: typer.CallbackParam, value: str | Non
     from etouch_tools.ingest.shaping import PRESSURE_UNITS, UNIT_LIST
 
     if value is not None and value.strip().lower() not in (*PRESSURE_UNITS, ""):
-        raise typer.BadParameter(f"{value!r} is not a known unit; use one of {UNIT_LIST}", ctx=ctx, param=param)
+        raise bad_value(f"{value!r} is not a known unit; use one of {UNIT_LIST}", ctx, param)
     return value
 
 

@@ -42,9 +42,9 @@ def label(
         count = export_segments(file, export, absolute=absolute, overwrite=overwrite)
         console.print(printable(f"exported {count} segment(s) of {file} -> {export}"), highlight=False, soft_wrap=True)
         return
-    if (out is None) == (not in_place):
+    if segments is None or (out is None) == (not in_place):
         fail("with --segments give -o OUT or --in-place", code=EXIT_USAGE)
-    target = file if in_place else out
+    target = file if in_place or out is None else out
     if out is not None and out.resolve() == file.resolve():
         fail(f"{out}: the output is the input; use --in-place to replace it", code=EXIT_USAGE)
     notes: list[str] = []

@@ -66,13 +66,13 @@ def record(
     from etouch_tools.record.recorder import load_layout
     from etouch_tools.record.sources import parse_source
 
-    output = output_file(output, time.strftime("session-%Y%m%d-%H%M%S.mcap"))
+    path = output_file(output, time.strftime("session-%Y%m%d-%H%M%S.mcap"))
     if parse_source(source).kind != "sim" and (fast or script != DEFAULT_SCRIPT or seed != 0):
         warn("--script, --seed and --fast apply to --source sim only; ignored for a live device")
     max_size_bytes = parse_size_bytes(max_size) if max_size else None
-    _check_output(output, overwrite=overwrite, split=split_s is not None or max_size_bytes is not None)
+    _check_output(path, overwrite=overwrite, split=split_s is not None or max_size_bytes is not None)
     config = LiveConfig(
-        output=output, source=source, script=script, seed=seed, fast=fast, duration_s=duration_s, wait_s=wait_s,
+        output=path, source=source, script=script, seed=seed, fast=fast, duration_s=duration_s, wait_s=wait_s,
         layout=load_layout(layout_file) if layout_file else None, split_s=split_s, max_size_bytes=max_size_bytes,
         fsync=fsync, classify=classify, model_dir=model_dir, hop_s=hop_s, views=tuple(view or ()), bind=bind, send=send,
     )

@@ -77,9 +77,9 @@ def view(
     code = 0
     kind = "spawn" if spawn else ("connect" if connect else "serve")
     sink = RerunTarget(kind, url=connect, grpc_port=grpc_port, bind=bind)
-    if spawn and not is_loopback(bind):
-        warn(exposed_line(bind, "the native viewer's gRPC server",
-                          urls=[f"rerun+http://{url_host(h)}:{VIEWER_PORT}/proxy" for h in reachable_addresses(bind)]))
+    if spawn and (line := exposed_line(bind, "the native viewer's gRPC server",
+                                       urls=[f"rerun+http://{url_host(h)}:{VIEWER_PORT}/proxy" for h in reachable_addresses(bind)])):
+        warn(line)
     streams: list[Any] = []  # served recordings stay open while the server runs
     for path in files:
         try:

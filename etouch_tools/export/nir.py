@@ -175,7 +175,7 @@ def _nir() -> Any:
 def _lif_node(p: LIFParameters, n: int) -> Any:
     nir = _nir()
 
-    def full(v: float) -> np.ndarray:
+    def full(v: float | np.floating) -> np.ndarray:
         return np.full(n, v, np.float32)
 
     return nir.LIF(tau=full(p.tau_s), r=full(p.r), v_leak=full(0.0), v_threshold=full(p.v_threshold), v_reset=full(0.0))

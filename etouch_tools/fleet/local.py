@@ -157,6 +157,7 @@ def _worker_main(conn: Any, model_dir: str | None, options: ClassifyOptions, dec
         if job is None:
             return
         src, dst = job
+        result: Any  # (report, decisions) or the exception the file raised
         try:
             result = process_file(Path(src), Path(dst), model, options, decisions=None if decisions is None else Path(decisions),
                                   progress=lambda n: conn.send(("frames", n)))

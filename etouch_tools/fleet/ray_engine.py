@@ -17,13 +17,16 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from etouch_tools.classify.core import ClassifyOptions
 from etouch_tools.errors import EtouchError, InvalidDataError
 from etouch_tools.fleet.work import WorkerLost, probe_writable, process_file
 from etouch_tools.tables.writers import FLEET_EXTRA_HINT
 from etouch_tools.threads import one_thread
+
+if TYPE_CHECKING:
+    from etouch_tools.snn.model import SNNModel
 
 CONNECT_TIMEOUT_S = 60.0  # joining a cluster whose GCS answered the probe: only a safety net against a hang
 LOCAL_START_TIMEOUT_S = 120.0  # starting a local instance on a busy machine
@@ -45,7 +48,7 @@ class FileWorker:
         one_thread()
         self.options = options
         self.decisions = None if decisions is None else Path(decisions)
-        self.model = None
+        self.model: SNNModel | None = None
 
     def _load(self, model_ref: list[Any]) -> None:
         """Once per actor process, at its first file. The ref comes wrapped in a list so Ray does

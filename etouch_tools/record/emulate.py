@@ -12,6 +12,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,6 +20,9 @@ from etouch_tools import wellknown as wk
 from etouch_tools.errors import DeviceError, InvalidDataError
 from etouch_tools.record.wire import WireFrame, encode_base64_line, encode_line, encode_packet
 from etouch_tools.session.model import SkinLayout
+
+if TYPE_CHECKING:
+    from etouch_tools.record.commands import Command
 
 DEFAULT_SCRIPT = "neutral:5,stress:5,comfort:5,affection:5"
 CLEAN_EDGE_FRAMES = 5  # the first and last frames are never faulted, so every fault is visible
@@ -346,6 +350,9 @@ class CommandReceiver:
 
         self._stop = threading.Event()
         self.received: list = []
+        self._sock: socket.socket | None
+        self._fd: int | None
+        self._decode: Callable[[bytes], Command | None]
         if udp is not None:
             self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             try:

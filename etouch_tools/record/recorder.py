@@ -349,7 +349,7 @@ class LiveRecorder:
         self._notes_told = len(self.guard.notes)
         for note in notes:
             if self.guard.pinned and hasattr(self.source, "pin"):
-                self.source.pin(self.guard.pinned)  # type: ignore[attr-defined]
+                self.source.pin(self.guard.pinned)
             if self.options.on_note is not None:
                 self.options.on_note(f"{self.source.url}: {note}")
 

@@ -116,7 +116,7 @@ class CdrReader:
             raise ValueError("not little-endian CDR")
         self.pos = 4
 
-    def _take(self, fmt: str, align: int) -> tuple:
+    def _take(self, fmt: str, align: int) -> tuple[Any, ...]:
         self.pos += -(self.pos - 4) % align
         size = struct.calcsize("<" + fmt)
         if self.pos + size > len(self.buf):

@@ -40,7 +40,7 @@ def typestore() -> Any:
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     store = get_typestore(Stores.ROS2_HUMBLE)
-    types: dict = {}
+    types: dict[str, Any] = {}
     for name in _MSG_NAMES:
         text = (msg_dir() / f"{name}.msg").read_text()
         types.update(get_types_from_msg(text, f"etouch_msgs/msg/{name}"))

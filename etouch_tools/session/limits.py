@@ -46,7 +46,7 @@ def current() -> Limits:
 
 
 @functools.lru_cache(maxsize=8)
-def _from_env(_values: tuple) -> Limits:  # keyed on the variables' values: a lookup per chunk, not a parse
+def _from_env(_values: tuple[str | None, ...]) -> Limits:  # keyed on the variables' values: a lookup per chunk, not a parse
     return Limits(**{f"{kind}_bytes": int(_mib(kind) * MIB) for kind in _SETTINGS})
 
 

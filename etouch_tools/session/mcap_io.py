@@ -253,7 +253,7 @@ class McapFile:
         """A chunk's uncompressed records; `raw` = the file's bytes from the chunk's start, if read already."""
         data = decompress(ref, raw if raw is not None else self.raw(ref.offset, ref.end), base=ref.offset)
         self.chunks_opened.add(ref.offset)
-        return data
+        return bytes(data)
 
     def raw(self, start: int, end: int) -> bytes:
         """Bytes of the file, read (not through the map: a whole-file pass would otherwise keep
@@ -374,7 +374,7 @@ def iter_in_log_time(f: McapFile, wanted: set[int] | None, *, on_damage: Any) ->
                 on_damage(src, exc)
                 continue
         else:
-            msgs = src
+            msgs = list(src)
         for m in msgs:
             heapq.heappush(heap, (m.log_time, order, 0, m))
             order += 1

@@ -13,7 +13,7 @@ import struct
 import zlib
 from collections import defaultdict
 from collections.abc import Callable, Iterable
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import numpy as np
 import zstandard
@@ -114,7 +114,7 @@ class IndexedWriter:
 
     # -- records outside chunks --------------------------------------------------------------
 
-    def _write(self, record) -> int:
+    def _write(self, record: Any) -> int:
         rb = RecordBuilder()
         record.write(rb)
         offset = self._out.tell()
@@ -252,7 +252,8 @@ class IndexedWriter:
         )
         start = self._write(chunk)
         chunk_length = self._out.tell() - start
-        index_offsets, parts = {}, []
+        index_offsets: dict[int, int] = {}
+        parts: list[bytes] = []
         index_start = self._out.tell()
         for cid, index in b.message_indices.items():
             index_offsets[cid] = index_start + sum(map(len, parts))
@@ -283,7 +284,7 @@ class IndexedWriter:
         rb = RecordBuilder()
         offsets: list[SummaryOffset] = []
 
-        def group(opcode: int, records: Iterable) -> None:
+        def group(opcode: int, records: Iterable[Any]) -> None:
             begin = rb.count
             for rec in records:
                 rec.write(rb)

@@ -40,7 +40,7 @@ _FOOTER_LEN = FRAME.size + 20
 _U16, _U32, _U64, _QQ = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q"), struct.Struct("<QQ")
 
 
-def _unpack(st: struct.Struct, buf: Any, pos: int) -> tuple:
+def _unpack(st: struct.Struct, buf: Any, pos: int) -> tuple[Any, ...]:
     """struct.unpack at `pos` of bytes or of a FileBytes (which has no buffer interface)."""
     if isinstance(buf, FileBytes):
         raw = buf[pos : pos + st.size]
@@ -69,7 +69,7 @@ class FileBytes:
     def find(self, sub: bytes, start: int, block: int = 1 << 20) -> int:
         while start < self.size:
             data = self[start : start + block + len(sub) - 1]
-            hit = data.find(sub)
+            hit: int = data.find(sub)
             if hit >= 0:
                 return start + hit
             start += block
@@ -237,7 +237,7 @@ def _unlz4(data: Any, size: int, *, partial: bool) -> bytes:
         raise OverLimit(f"expands past the {size} bytes its header declares")
     if not dec.eof and not partial:
         raise McapDamage("lz4 frame ends early")
-    return out
+    return bytes(out)
 
 
 def complete_records_end(data: Any) -> int:

@@ -87,11 +87,11 @@ class FrameBlock:
 
     @property
     def rows(self) -> int:
-        return self.pressure_kpa.shape[1]
+        return int(self.pressure_kpa.shape[1])
 
     @property
     def cols(self) -> int:
-        return self.pressure_kpa.shape[2]
+        return int(self.pressure_kpa.shape[2])
 
     def __getitem__(self, index: slice) -> FrameBlock:
         return FrameBlock(

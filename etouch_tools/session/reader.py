@@ -72,7 +72,7 @@ class SessionReader:
             self.scan.reason = self.scan.reason or problem
             self._chunk_problems.append(problem)
         self._counts: dict[int, int] | None = None
-        self._frame_chunks: tuple | None = None
+        self._frame_chunks: tuple[list[tuple[ChunkRef, np.ndarray]] | None] | None = None
         self._check_schemas()
 
     @property
@@ -201,7 +201,8 @@ class SessionReader:
 
     def layout(self) -> SkinLayout:
         for msg in self.iter_raw([wk.TOPIC_LAYOUT]):
-            return self._decoded(codec.decode_layout, msg)
+            layout: SkinLayout = self._decoded(codec.decode_layout, msg)
+            return layout
         if self.data_lost and self.problems():  # it may have been in what could not be read
             raise CorruptRecordingError(f"{self.path}: no skin layout ({wk.TOPIC_LAYOUT}) could be read: {self.problems()[0]}")
         profile = getattr(self._mcap.header, "profile", "") or ""

@@ -96,7 +96,7 @@ def _add_frame_stats(summary: SessionSummary, reader: SessionReader) -> None:
         prev_seq = int(seq[-1])
         first_t = int(block.log_time_ns[0]) if first_t is None else first_t
         last_t = int(block.log_time_ns[-1])
-    if first_t is None:
+    if first_t is None or last_t is None:
         return
     summary.start_time_ns, summary.end_time_ns = first_t, last_t
     if summary.frames > 1:

@@ -32,6 +32,7 @@ import queue
 import threading
 from dataclasses import dataclass
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -89,7 +90,7 @@ def _blocks(reader: SessionReader):
     yield from reader.iter_frame_blocks(frames_per_block=FRAMES_PER_BLOCK)
 
 
-def export_frames_parquet(paths: list[Path | str], out: Path | str, *, overwrite: bool = False) -> FramesReport:
+def export_frames_parquet(paths: Sequence[Path | str], out: Path | str, *, overwrite: bool = False) -> FramesReport:
     """One row per frame of every session (see the module docstring for the columns).
 
     A second thread compresses and writes the row groups while the next frames are read (both
@@ -192,20 +193,19 @@ def _record_batch(pa: Any, s: _Session, block: FrameBlock, first_frame: int, fir
     return pa.RecordBatch.from_arrays(columns, schema=_schema(pa, s.shape))
 
 
-def export_frames_npz(paths: list[Path | str], out: Path | str, *, overwrite: bool = False) -> FramesReport:
+def export_frames_npz(paths: Sequence[Path | str], out: Path | str, *, overwrite: bool = False) -> FramesReport:
     """Every session's frames as arrays in one `.npz` (see the module docstring for the names)."""
     out = check_new_output(out, overwrite=overwrite)
-    paths = [Path(p) for p in paths]
     sessions: list[_Session] = []
     shape = None
-    for path in paths:  # first the sizes, so the arrays are allocated once
+    for path in map(Path, paths):  # first the sizes, so the arrays are allocated once
         with SessionReader(path) as reader:
             sessions.append(_open(path, reader))
             shape = _check_shape(shape, sessions[-1])
     rows, cols, k, m = shape or (0, 0, 0, 0)
     n = sum(s.frames for s in sessions)
     class_names = _class_names(sessions)
-    arrays = {
+    arrays: dict[str, Any] = {
         "pressure_kpa": np.zeros((n, rows, cols), np.float32), "temperature_c": np.zeros((n, k), np.float32),
         "electrostatic": np.zeros((n, m), np.float32), "log_time_ns": np.zeros(n, np.int64), "t_s": np.zeros(n),
         "sequence": np.zeros(n, np.uint64), "frame": np.zeros(n, np.int64), "session": np.zeros(n, np.int32),
