@@ -7,6 +7,7 @@ a session file, `label_map` of a model card): the ids are the model's output neu
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
+from typing import Any
 
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError
@@ -78,7 +79,7 @@ def names_of_label_map(mapping: Mapping[str, object], *, where: str = "label_map
     ids = sorted(int(k) for k in keys)
     if ids != list(range(len(ids))):
         raise InvalidDataError(f"{where}: label map ids must be 0..{len(ids) - 1}, got {ids[:20]}")
-    names = [mapping[str(i)] for i in ids]
+    names: list[Any] = [mapping[str(i)] for i in ids]
     if not all(isinstance(n, str) for n in names):
         raise InvalidDataError(f"{where}: label map names must be strings")
     long = next((n for n in names if len(n) > MAX_NAME_CHARS), None)

@@ -75,3 +75,10 @@ def test_label_wants_a_copy_or_in_place(tmp_path: Path) -> None:
         etouch_tools.label(tmp_path / "s.mcap", tmp_path / "s.csv")
     with pytest.raises(InvalidDataError, match="the output is the input"):
         etouch_tools.label(tmp_path / "s.mcap", tmp_path / "s.csv", out=tmp_path / "s.mcap")
+
+
+def test_the_package_says_it_is_typed() -> None:
+    """PEP 561: py.typed ships with the package (CI installs the wheel, so this checks the wheel)."""
+    from importlib.resources import files
+
+    assert (files("etouch_tools") / "py.typed").is_file()

@@ -140,6 +140,7 @@ class LiveClassifier(Sink):
                 log.warning(note)
             self.run = ClassifierStream(self.model, self.plan, self.options, prep)
         writer = parts.writer
+        assert writer is not None, "the recorder opens the part before its frames reach a sink"
 
         def attach(name: str, media_type: str, data: bytes, log_time_ns: int) -> None:
             writer.write_attachment(name, data, media_type=media_type, log_time_ns=log_time_ns)
@@ -171,6 +172,7 @@ class LiveClassifier(Sink):
 
     def _next_step_done_ns(self) -> int:
         """The time of the last sub-step of the next step: a frame at or after it completes it."""
+        assert self._origin_ns is not None, "set by the first frame"
         return self._origin_ns + (self._steps_pushed + 1) * self.plan.step_ns - self._grid_ns
 
     def finish(self) -> None:

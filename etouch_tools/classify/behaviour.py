@@ -53,8 +53,7 @@ def check_limit(name: str, value: object) -> float:
     """`value` as a limit named `name` (a BehaviourConfig field); InvalidDataError in one line when
     it is not a finite number in (0, ceiling]."""
     ceiling = LIMIT_CEILINGS[name]
-    ok = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value) and 0 < value <= ceiling
-    if not ok:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and 0 < value <= ceiling):
         raise InvalidDataError(f"behaviour limit {name} must be a finite number in (0, {ceiling:g}], got {value!r}")
     return float(value)
 
@@ -159,7 +158,7 @@ class BehaviourGenerator:
     def decide(
         self,
         time_ns: int,
-        probabilities: Sequence[float],
+        probabilities: Sequence[float] | np.ndarray,
         *,
         touch_intensity: float,
     ) -> BehaviourCommand:

@@ -181,8 +181,8 @@ def _image_plan(topic: str, msg: Any, raw: bytes, shape: tuple[int, int] | None)
         raise InvalidDataError(
             f"{topic}: image encoding {msg.encoding!r} is not supported (use mono8, mono16 or 32FC1)"
         )
-    dtype, full_scale = IMAGE_ENCODINGS[encoding]
-    dtype = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
+    kind, full_scale = IMAGE_ENCODINGS[encoding]
+    dtype = np.dtype(kind).newbyteorder(">" if msg.is_bigendian else "<")
     rows, cols, step = int(msg.height), int(msg.width), int(msg.step)
     if rows * cols == 0 or step < cols * dtype.itemsize:
         raise InvalidDataError(f"{topic}: an image of {cols}x{rows} pixels with a row step of {step} bytes is not usable")

@@ -16,6 +16,7 @@ import bz2
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import Any
 from pathlib import Path
 
 from etouch_tools.errors import InvalidDataError
@@ -35,7 +36,7 @@ class Connection:
     id: int
     topic: str
     msgtype: str  # pkg/msg/Type
-    msgdef: object  # rosbags MessageDefinition
+    msgdef: Any  # rosbags MessageDefinition
     md5sum: str
     callerid: str | None = None
     latching: int | None = None

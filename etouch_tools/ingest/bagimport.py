@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -152,15 +153,15 @@ class _Stream:
         if first is None:
             raise InvalidDataError(f"{src.path}: no message of {topic} could be read ({src.damage or 'none'})")
         first_raw = bytes(first[1])
-        first = self._decode(memoryview(first_raw))  # a memoryview: rosbags then returns arrays as views of it
-        self.first = first
+        decoded = self._decode(memoryview(first_raw))  # a memoryview: rosbags then returns arrays as views of it
+        self.first = decoded
         try:
-            self.plan: FieldPlan = make_plan(topic, self.msgtype, first, first_raw, field=field_path,
+            self.plan: FieldPlan = make_plan(topic, self.msgtype, decoded, first_raw, field=field_path,
                                              shape=shape, fields_of=src.fields, grid=grid, ros1=src.is_ros1)
         except InvalidDataError as exc:
             raise InvalidDataError(f"{src.path}: {exc}") from None
 
-    def _decode(self, raw: bytes) -> object:
+    def _decode(self, raw: bytes | memoryview) -> object:
         try:
             return self.src.deserialize(raw, self.msgtype)
         except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds on bad bytes
@@ -260,7 +261,7 @@ class _Sessions:
         self.split_ns = int(round(options.split_s * 1e9)) if options.split_s else 0
         self.unit, self.unit_factor = pressure_unit(options.pressure_unit)
         self.full_scale = float(options.pressure_full_scale or plan.full_scale) * self.unit_factor
-        self.report = BagImportReport(str(source), time_base=time_base, shape=tuple(plan.shape))
+        self.report = BagImportReport(str(source), time_base=time_base, shape=(plan.shape[0], plan.shape[1]))
         self.first_ns: int | None = None
         self.last_ns: int | None = None
         self.rate_hz = 0.0
@@ -312,6 +313,7 @@ class _Sessions:
             self._held("temperature", times),
             self._held("proximity", times),
         )
+        assert self.writer is not None, "a session is open while frames arrive"
         self.writer.write_frames(block)
         self.sequence += n
         self.session_frames += n
@@ -352,7 +354,12 @@ class _Sessions:
         if self.writer is None:
             return
         tmp, final = self.parts[-1]
-        aux = {f"{k}_topic": v[2] for k, v in self.aux.items()}
+        aux: dict[str, Any] = {f"{k}_topic": v[2] for k, v in self.aux.items()}
+        if self.options.tare_s:
+            aux["tare_s"] = str(self.options.tare_s)
+        if self.options.invert:
+            aux["inverted"] = "true"
+        assert self.writer.layout is not None, "written when the session was opened"
         self.writer.write_metadata(wk.METADATA_SESSION, session_metadata(
             session_id=final.stem, source="import", layout=self.writer.layout,
             generator=f"etouch-tools import {__version__}",
@@ -361,8 +368,6 @@ class _Sessions:
             shape=f"{self.plan.shape[0]}x{self.plan.shape[1]}", time_base=self.time_base,
             split_index=str(self.index), split_s=str(self.options.split_s or ""),
             frames=str(self.session_frames), start_time_ns=str(self.session_start_ns), **aux,
-            **({"tare_s": str(self.options.tare_s)} if self.options.tare_s else {}),
-            **({"inverted": "true"} if self.options.invert else {}),
         ))
         self.writer.close()
         self.writer = None

@@ -112,8 +112,9 @@ class SalvageDb3:
             conn = by_id.get(topic_id)
             if conn is not None:
                 page_end = cell_at - (cell_at % page_size) + page_size
-                _, values = _cell(self._data, cell_at, page_end, usable, page_size, whole)
-                yield conn, t, values[3]
+                cell = _cell(self._data, cell_at, page_end, usable, page_size, whole)
+                assert cell is not None, "the message walk found this cell"
+                yield conn, t, cell[1][3]
 
     def _connections(self, found: dict, definitions: dict) -> None:
         from rosbags.interfaces import MessageDefinition, MessageDefinitionFormat
@@ -187,7 +188,8 @@ def _record(payload: bytes) -> list:
     while pos < header_len:
         serial, pos = _varint(payload, pos)
         types.append(serial)
-    values, pos = [], header_len
+    values: list[int | float | bytes | str | None] = []
+    pos = header_len
     for serial in types:
         if serial == 0:
             values.append(None)

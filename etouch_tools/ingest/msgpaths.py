@@ -16,6 +16,7 @@ from __future__ import annotations
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -220,7 +221,7 @@ class _Walker:
     def __init__(self, fields_of: FieldsOf, raw: bytes, *, ros1: bool) -> None:
         self.fields_of, self.raw, self.ros1 = fields_of, raw, ros1
         self.start = 0 if ros1 else 4  # CDR: a 4-byte encapsulation header, alignment counts after it
-        self.order = "<" if ros1 or raw[1] == 1 else ">"
+        self.order: Literal["<", ">"] = "<" if ros1 or raw[1] == 1 else ">"
         self.hits: list[int] = []
         self.lengths: list[int] = []
         self.dtype: np.dtype | None = None
@@ -243,8 +244,8 @@ class _Walker:
             self.budget -= 1
             if self.budget < 0:
                 raise _Unsupported("too many fields")
-            on_path = bool(sel) and sel[0].name == name
-            pos = self.field(node, spec, pos, sel[0] if on_path else None, sel[1:] if on_path else None)
+            step = sel[0] if sel and sel[0].name == name else None
+            pos = self.field(node, spec, pos, step, sel[1:] if sel and step is not None else None)
         return pos
 
     def field(self, node: int, spec, pos: int, step: Step | None, rest: tuple[Step, ...] | None) -> int:

@@ -92,7 +92,7 @@ class PressureShaper:
         if self.shaping.tare_s is None or self._rest is not None:
             return [self._shape(times_ns, values)]
         self._held.append((times_ns, values))
-        if int(times_ns[-1]) - self._t0 < self.shaping.tare_s * 1e9:
+        if int(times_ns[-1]) - (self._t0 or 0) < self.shaping.tare_s * 1e9:
             return []
         return self._release()
 
@@ -105,7 +105,7 @@ class PressureShaper:
     def _release(self) -> list[tuple[np.ndarray, np.ndarray]]:
         times = np.concatenate([t for t, _ in self._held])
         values = np.concatenate([self._signed(v) for _, v in self._held])
-        inside = times - self._t0 < self.shaping.tare_s * 1e9
+        inside = times - (self._t0 or 0) < (self.shaping.tare_s or 0.0) * 1e9  # held only while a tare is asked
         self._rest = np.median(values[inside].reshape(int(inside.sum()), -1), axis=0)
         out = [self._shape(t, v) for t, v in self._held]
         self._held = []

@@ -351,7 +351,7 @@ class CommandReceiver:
         self._stop = threading.Event()
         self.received: list = []
         self._sock: socket.socket | None
-        self._fd: int | None
+        self._fd: int | None  # None: nothing to receive on
         self._decode: Callable[[bytes], Command | None]
         if udp is not None:
             self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -374,12 +374,15 @@ class CommandReceiver:
     def _run(self) -> None:
         from etouch_tools.record.commands import received
 
+        fd = self._fd
+        if fd is None:
+            return
         while not self._stop.is_set():
-            ready, _, _ = select.select([self._fd], [], [], 0.05)
+            ready, _, _ = select.select([fd], [], [], 0.05)
             if not ready:
                 continue
             try:
-                data = self._sock.recv(65536) if self._sock is not None else os.read(self._fd, 65536)
+                data = self._sock.recv(65536) if self._sock is not None else os.read(fd, 65536)
             except (BlockingIOError, InterruptedError):
                 continue
             except OSError:  # the line closed

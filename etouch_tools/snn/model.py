@@ -65,7 +65,7 @@ class SNNModel:
             raise ModelError(f"{path or 'model'}: model card lacks or mangles 'class_names'") from None
         except InvalidDataError as exc:
             raise ModelError(str(exc)) from None
-        encoder = card.get("encoder") if isinstance(card.get("encoder"), dict) else {}
+        encoder: dict[str, Any] = card["encoder"] if isinstance(card.get("encoder"), dict) else {}
         self.encoder_kind = check_encoder(str(encoder.get("kind", "rate")), where=str(path or "model"))
         self.delta_threshold = float(encoder.get("delta_threshold", 0.0))
         self.n_inputs = n_inputs(self.encoder_kind)

@@ -294,7 +294,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x7EA1]))
     net = SpikingNet(n_in=n_inputs(cfg.encoder), n_out=len(ds.class_names))
     class_weight = _class_weight(tr.y, len(ds.class_names)) if cfg.class_weighted else None
-    if transfer:
+    if transfer and base is not None:  # transfer implies a base model
         _keep_hidden_layer(net, base, init)
     elif base is not None:
         net.load_arrays(base.arrays)
@@ -366,7 +366,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     if interrupted is not None and not history:
         raise TrainingInterrupted(f"{data_dir}: interrupted in the first epoch: nothing saved")
     model = SNNModel(best["arrays"], card_base)
-    evaluation = {}
+    evaluation: dict[str, dict[str, Any] | None] = {}
     for name, part, w in (("val", "val", va), ("test", "test", te), ("test_pressure_only", "test", pressure_only(te))):
         if len(split[part]):
             probs = session_predictions(model, w, len(split[part]), seed=cfg.encoder_seed)

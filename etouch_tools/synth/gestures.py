@@ -10,6 +10,7 @@ affection share gestures (holds, strokes) with overlapping parameters on purpose
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -116,7 +117,7 @@ class Patch:
         )
 
 
-def _hand(kind: str, fingers: int, subject: Subject, rng: np.random.Generator) -> dict[str, np.ndarray]:
+def _hand(kind: str, fingers: int, subject: Subject, rng: np.random.Generator) -> dict[str, Any]:
     """Footprints of a hand part: 'tip' fingertips, 'flat' fingers, 'palm', 'grip' (tips + thumb), 'fist' (knuckles)."""
     s = subject.hand_scale * float(rng.uniform(0.9, 1.1))
     spacing = FINGER_SPACING_MM * s
@@ -188,7 +189,7 @@ def _contact(
     approach_s: float,
     retreat_s: float,
     at: tuple[float, float] | None = None,
-    **extra: float,
+    **extra: Any,
 ) -> Contact:
     x, y = at if at is not None else patch.point(rng)
     temp = subject.palm_temperature_c if kind == "palm" else subject.finger_temperature_c

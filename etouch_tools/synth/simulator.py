@@ -251,7 +251,7 @@ class SkinSimulator:
     def _pressure_chunk(self, pressure: np.ndarray, t_s: np.ndarray) -> np.ndarray:
         lay = self.layout
         grid = pressure.reshape(-1, lay.rows, lay.cols)
-        out = grid.copy()
+        out: np.ndarray = grid.copy()
         ct = np.float32(self.crosstalk)
         out[:, 1:, :] += ct * grid[:, :-1, :]
         out[:, :-1, :] += ct * grid[:, 1:, :]
