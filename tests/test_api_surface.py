@@ -82,3 +82,13 @@ def test_the_package_says_it_is_typed() -> None:
     from importlib.resources import files
 
     assert (files("etouch_tools") / "py.typed").is_file()
+
+
+def test_record_refuses_an_existing_output_before_recording(tmp_path: Path) -> None:
+    from etouch_tools.session.atomic import OutputExistsError
+
+    out = tmp_path / "live.mcap"
+    out.write_bytes(b"precious")
+    with pytest.raises(OutputExistsError, match="exists; pass --overwrite"):
+        etouch_tools.record(out, source="sim", script="neutral:1", fast=True)
+    assert out.read_bytes() == b"precious"

@@ -46,6 +46,7 @@ class LiveConfig:
     views: tuple[str, ...] = ()  # live viewers: rerun (spawn), rerun+http://..., OUT.rrd, foxglove[:PORT]
     bind: str = "127.0.0.1"  # the address a served view (foxglove, the spawned rerun viewer) listens on
     send: str | None = None  # with classify: udp://HOST:PORT or serial:///dev/ttyX?baud=N
+    overwrite: bool = False  # replace an existing output (else refused before anything is recorded)
     session_extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -68,6 +69,7 @@ def record_live(config: LiveConfig, *, stop: threading.Event | None = None,
     from etouch_tools.record.sources import open_source, parse_source
 
     spec = parse_source(config.source)
+    check_output(config)
     if config.send and not config.classify:
         raise InvalidDataError("--send sends the live decisions: it needs --classify")
     lossless = spec.kind == "sim" and config.fast
@@ -92,6 +94,17 @@ def record_live(config: LiveConfig, *, stop: threading.Event | None = None,
     finally:
         fanout.close()
     return LiveResult(result, fanout.summary(), notes)
+
+
+def check_output(config: LiveConfig) -> None:
+    """The recording's first file may be written: an existing one is refused unless `overwrite`."""
+    from etouch_tools.record.parts import part_path
+    from etouch_tools.session.atomic import OutputExistsError
+
+    split = config.split_s is not None or config.max_size_bytes is not None
+    target = part_path(Path(config.output), 1) if split else Path(config.output)
+    if (target.exists() or target.is_symlink()) and not config.overwrite:
+        raise OutputExistsError(f"{target}: exists; pass --overwrite to replace it")
 
 
 def build_fanout(config: LiveConfig, *, wait_when_full_s: float) -> tuple[FanOut, list[str]]:

@@ -70,11 +70,13 @@ def record(
     if parse_source(source).kind != "sim" and (fast or script != DEFAULT_SCRIPT or seed != 0):
         warn("--script, --seed and --fast apply to --source sim only; ignored for a live device")
     max_size_bytes = parse_size_bytes(max_size) if max_size else None
-    _check_output(path, overwrite=overwrite, split=split_s is not None or max_size_bytes is not None)
+    if path.suffix != ".mcap":
+        warn(f"{path}: session files usually end in .mcap")
     config = LiveConfig(
         output=path, source=source, script=script, seed=seed, fast=fast, duration_s=duration_s, wait_s=wait_s,
         layout=load_layout(layout_file) if layout_file else None, split_s=split_s, max_size_bytes=max_size_bytes,
         fsync=fsync, classify=classify, model_dir=model_dir, hop_s=hop_s, views=tuple(view or ()), bind=bind, send=send,
+        overwrite=overwrite,
     )
     stop = threading.Event()
     with _stop_on_signals(stop), _status_line(enabled=not quiet and not as_json and is_interactive()) as on_status:
@@ -92,17 +94,6 @@ def record(
 def _print_lines(lines: list[str]) -> None:
     for line in lines:  # on stderr: stdout stays the --json summary
         err_console.print(line, highlight=False, soft_wrap=True)
-
-
-def _check_output(output: Path, *, overwrite: bool, split: bool) -> None:
-    from etouch_tools.errors import InvalidDataError
-    from etouch_tools.record.parts import part_path
-
-    target = part_path(output, 1) if split else output
-    if target.exists() and not overwrite:
-        raise InvalidDataError(f"{target}: exists; pass --overwrite to replace it")
-    if output.suffix != ".mcap":
-        warn(f"{output}: session files usually end in .mcap")
 
 
 @contextmanager
