@@ -1,5 +1,5 @@
 """The type checker runs in CI: mypy is a dev dependency, .ci/run calls it after ruff, and the file
-layer (session/) is checked strictly ([tool.mypy] in pyproject.toml)."""
+layer (session/) and the model (snn/) are checked strictly ([tool.mypy] in pyproject.toml)."""
 
 from __future__ import annotations
 
@@ -24,5 +24,7 @@ def test_the_file_layer_is_checked_strictly() -> None:
     assert mypy["files"] == ["etouch_tools"]
     (session,) = [o for o in mypy["overrides"] if o["module"] == ["etouch_tools.session.*"]]
     assert all(session.get(flag) is True for flag in STRICT_FLAGS), session
+    (snn,) = [o for o in mypy["overrides"] if o["module"] == ["etouch_tools.snn.*"]]  # less warn_return_any (numpy, torch)
+    assert all(snn.get(flag) is True for flag in STRICT_FLAGS if flag != "warn_return_any"), snn
     skipped = {m for o in mypy["overrides"] if o.get("ignore_errors") for m in o["module"]}
-    assert not any(m.startswith("etouch_tools.session") for m in skipped)
+    assert not any(m.startswith(("etouch_tools.session", "etouch_tools.snn")) for m in skipped)

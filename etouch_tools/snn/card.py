@@ -93,7 +93,7 @@ SCHEMA: dict[str, tuple[bool, Callable[[Any], str | None]]] = {
 }
 
 
-def _lookup(card: dict, path: str) -> tuple[bool, Any]:
+def _lookup(card: dict[str, Any], path: str) -> tuple[bool, Any]:
     """(present, value) of a dotted path; absent when any parent is absent or not an object."""
     node: Any = card
     for part in path.split("."):
@@ -103,7 +103,7 @@ def _lookup(card: dict, path: str) -> tuple[bool, Any]:
     return True, node
 
 
-def check_card(card: dict, *, where: str) -> None:
+def check_card(card: dict[str, Any], *, where: str) -> None:
     """ModelError naming the first field that is missing, of the wrong type or out of range."""
     for path, (required, check) in SCHEMA.items():
         parent = path.rpartition(".")[0]
@@ -122,7 +122,7 @@ def check_card(card: dict, *, where: str) -> None:
     _check_relations(card, where=where)
 
 
-def _check_relations(card: dict, *, where: str) -> None:
+def _check_relations(card: dict[str, Any], *, where: str) -> None:
     if card["step_ns"] % card["sub_steps"]:
         raise ModelError(f"{where}: model card field sub_steps ({card['sub_steps']}) must divide step_ns ({card['step_ns']})")
     norm = card["normalisation"]

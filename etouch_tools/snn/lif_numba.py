@@ -30,8 +30,9 @@ def _kernel() -> Any:
             _ERROR = str(exc)
             return None
 
-        @numba.njit(cache=True, nogil=True)
-        def network(spikes, w1_t, b1, w2_t, b2, beta, threshold, hidden, out):  # pragma: no cover - compiled
+        @numba.njit(cache=True, nogil=True)  # type: ignore[untyped-decorator]  # numba is not analysed
+        def network(spikes: np.ndarray, w1_t: np.ndarray, b1: np.ndarray, w2_t: np.ndarray, b2: np.ndarray,
+                    beta: float, threshold: float, hidden: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
             steps, batch, n_in = spikes.shape
             n_hid = w1_t.shape[1]
             n_out = w2_t.shape[1]

@@ -412,7 +412,7 @@ def check_model_output(out_dir: Path | str, *, overwrite: bool) -> None:
                              hint="a model is there; pass --overwrite to replace it (or choose another --out)")
 
 
-def _keep_hidden_layer(net, base: SNNModel, init) -> None:
+def _keep_hidden_layer(net: Any, base: SNNModel, init: Path | str | None) -> None:
     """Transfer to other classes: the model's input->hidden weights, frozen; the readout starts fresh."""
     import torch
 
@@ -426,7 +426,7 @@ def _keep_hidden_layer(net, base: SNNModel, init) -> None:
     net.fc1.requires_grad_(False)
 
 
-def check_every_class_trains(ds, split: dict[str, list[int]], *, mode: str) -> None:
+def check_every_class_trains(ds: Dataset, split: dict[str, list[int]], *, mode: str) -> None:
     """A model cannot learn a class it never sees: refuse a split whose training part lacks one
     (as `--split subject` did when one class's every segment came from the held-out people)."""
     labels = ds.labels()
