@@ -8,13 +8,14 @@ import dataclasses
 import pytest
 import typer
 
+from etouch_tools.app.live import LiveConfig
 from etouch_tools.classify.behaviour import BehaviourConfig
 from etouch_tools.cli import app
 from etouch_tools.cli._options import from_config
 from etouch_tools.snn.training import TrainConfig
 
 # command -> the dataclass its options come from
-SOURCES = {"train": TrainConfig, "classify": BehaviourConfig}
+SOURCES = {"train": TrainConfig, "classify": BehaviourConfig, "record": LiveConfig}
 
 
 def _options(command: str) -> dict[str, object]:

@@ -13,6 +13,7 @@ from typing import Annotated, Any
 
 import typer
 
+from etouch_tools.app.live import LiveConfig  # its fields are the options: defaults and help live there once
 from etouch_tools.cli._app import (
     EXIT_DATA_LOST,
     EXIT_INTERRUPTED,
@@ -25,8 +26,7 @@ from etouch_tools.cli._app import (
     is_interactive,
     warn,
 )
-
-DEFAULT_SCRIPT = "neutral:5,stress:5,comfort:10,affection:10"
+from etouch_tools.cli._options import from_config
 
 
 @app.command()
@@ -34,20 +34,20 @@ DEFAULT_SCRIPT = "neutral:5,stress:5,comfort:10,affection:10"
 def record(
     *,
     output: Annotated[str, typer.Option("-o", "--output", help="Session file to write (.mcap); with splitting, NAME-001.mcap, ...; a directory (existing, or ending in /): session-YYYYMMDD-HHMMSS.mcap inside it.", show_default=False)],
-    source: Annotated[str, typer.Option("--source", help="sim, udp://HOST:PORT (listen) or serial:///dev/ttyX?baud=N.")] = "sim",
-    script: Annotated[str, typer.Option("--script", help="Simulator only: CLASS:SECONDS segments in order, e.g. neutral:5,stress:5.")] = DEFAULT_SCRIPT,
-    seed: Annotated[int, typer.Option("--seed", help="Simulator only: seed of the synthetic touch (recorded in the file).")] = 0,
-    fast: Annotated[bool, typer.Option("--fast", help="Simulator only: generate as fast as possible instead of in real time.")] = False,
+    source: str = from_config(LiveConfig, "source", "--source"),
+    script: str = from_config(LiveConfig, "script", "--script"),
+    seed: int = from_config(LiveConfig, "seed", "--seed"),
+    fast: bool = from_config(LiveConfig, "fast", "--fast"),
     duration_s: Annotated[float | None, typer.Option("--duration", help="Stop after this many seconds of frames (s); a live source is waited for first.", min=0.0, show_default=False)] = None,
     wait_s: Annotated[float | None, typer.Option("--wait-s", help="Live only: give up (exit 1) when no frame arrived within this many seconds.", min=0.0, show_default=False)] = None,
     layout_file: Annotated[Path | None, typer.Option("--layout", help="Skin layout: a JSON file of SkinLayout fields or a session .mcap to copy it from (default: from the device's first frames, or the canonical skin).", show_default=False)] = None,
     split_s: Annotated[float | None, typer.Option("--split-s", help="Start a new part every this many seconds (s); each part is a whole session.", min=0.1, show_default=False)] = None,
     max_size: Annotated[str | None, typer.Option("--max-size", help="Start a new part when a part reaches this size (e.g. 200MB, 1GiB).", show_default=False)] = None,
-    fsync: Annotated[bool, typer.Option("--fsync", help="fsync at every flush (once a second): survives power loss, not only a killed process.")] = False,
-    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing output file.")] = False,
+    fsync: bool = from_config(LiveConfig, "fsync", "--fsync"),
+    overwrite: bool = from_config(LiveConfig, "overwrite", "--overwrite"),
     view: Annotated[list[str] | None, typer.Option("--view", help="Also show the session live (repeatable): rerun (the native viewer), rerun+http://HOST:PORT/proxy (a running viewer), OUT.rrd (save the live stream), foxglove[:PORT] (serve it to Foxglove over WebSocket, port 8765). A viewer failure never stops the recording.", show_default=False)] = None,
-    bind: Annotated[str, typer.Option("--bind", help="Address a served view (foxglove, the native viewer of --view rerun) listens on; anything but 127.0.0.1 makes the session reachable from the network.", callback=bind_address)] = "127.0.0.1",
-    classify: Annotated[bool, typer.Option("--classify", help="Also run the SNN live and write the spike, emotion and behaviour channels.")] = False,
+    bind: str = from_config(LiveConfig, "bind", "--bind", callback=bind_address),
+    classify: bool = from_config(LiveConfig, "classify", "--classify"),
     model_dir: Annotated[str | None, typer.Option("--model", help="With --classify: a model directory (default: the shipped model).", show_default=False)] = None,
     hop_s: Annotated[float | None, typer.Option("--hop-s", help="With --classify: a decision every this many seconds, rounded to whole model steps (default: a quarter of the window).", min=0.0, show_default=False)] = None,
     send: Annotated[str | None, typer.Option("--send", help="With --classify: send every decision to the robot, udp://HOST:PORT or serial:///dev/ttyX?baud=N (wire format: docs/live-recording.md); what the link cannot take is dropped and counted.", show_default=False)] = None,
@@ -60,14 +60,14 @@ def record(
     arrived, 3 when frames were lost (sequence gaps), 1 when the source cannot be used,
     130 when interrupted before the first frame.
     """
-    from etouch_tools.app.live import LiveConfig, record_live
+    from etouch_tools.app.live import record_live
     from etouch_tools.outpath import output_file
     from etouch_tools.record.parts import parse_size_bytes
     from etouch_tools.record.recorder import load_layout
     from etouch_tools.record.sources import parse_source
 
     path = output_file(output, time.strftime("session-%Y%m%d-%H%M%S.mcap"))
-    if parse_source(source).kind != "sim" and (fast or script != DEFAULT_SCRIPT or seed != 0):
+    if parse_source(source).kind != "sim" and (fast or script != LiveConfig.script or seed != LiveConfig.seed):
         warn("--script, --seed and --fast apply to --source sim only; ignored for a live device")
     max_size_bytes = parse_size_bytes(max_size) if max_size else None
     if path.suffix != ".mcap":
