@@ -155,7 +155,7 @@ def decode_frames(raws: list[bytes]) -> FrameBlock:
     return FrameBlock.concat([_decode_frame_slow(r) for r in raws])
 
 
-def decode_frames_at(buf: bytes, data_offsets: np.ndarray, length: int) -> FrameBlock:
+def decode_frames_at(buf: bytes | bytearray, data_offsets: np.ndarray, length: int) -> FrameBlock:
     """Decode `length`-byte TactileFrame messages that sit at `data_offsets` in `buf` (a chunk's
     uncompressed records): a strided view when they are evenly spaced, else one gather; no
     per-message Python object either way."""

@@ -249,11 +249,11 @@ class McapFile:
 
     # -- chunks ----------------------------------------------------------------------------
 
-    def chunk_records(self, ref: ChunkRef, raw: bytes | None = None) -> bytes:
+    def chunk_records(self, ref: ChunkRef, raw: bytes | None = None) -> bytes | bytearray:
         """A chunk's uncompressed records; `raw` = the file's bytes from the chunk's start, if read already."""
         data = decompress(ref, raw if raw is not None else self.raw(ref.offset, ref.end), base=ref.offset)
         self.chunks_opened.add(ref.offset)
-        return bytes(data)
+        return data
 
     def raw(self, start: int, end: int) -> bytes:
         """Bytes of the file, read (not through the map: a whole-file pass would otherwise keep
@@ -281,13 +281,13 @@ class McapFile:
                 problems.append(str(exc))
         return problems
 
-    def learn_definitions(self, data: bytes) -> None:
+    def learn_definitions(self, data: bytes | bytearray) -> None:
         """Schemas and channels defined inside one chunk's uncompressed records."""
         for op, pos, length in records(data, 0, len(data)):
             if op in (Op.SCHEMA, Op.CHANNEL):
                 self._summary_record(op, data[pos + FRAME.size : pos + FRAME.size + length])
 
-    def chunk_messages(self, ref: ChunkRef, data: bytes, wanted: set[int] | None) -> list[Msg]:
+    def chunk_messages(self, ref: ChunkRef, data: bytes | bytearray, wanted: set[int] | None) -> list[Msg]:
         indexed = self._indexed_messages(ref, data, wanted) if wanted is not None and ref.index else None
         if indexed is not None:
             return indexed
@@ -299,7 +299,7 @@ class McapFile:
                     out.append(parse_message(data, pos, length))
         return out
 
-    def _indexed_messages(self, ref: ChunkRef, data: bytes, wanted: set[int]) -> list[Msg] | None:
+    def _indexed_messages(self, ref: ChunkRef, data: bytes | bytearray, wanted: set[int]) -> list[Msg] | None:
         """The wanted messages at their MessageIndex offsets, in file order: a few labels need not
         walk a chunk of ~300 frames. None when an entry does not point at a message of its channel."""
         found: list[tuple[int, int]] = []
@@ -367,6 +367,7 @@ def iter_in_log_time(f: McapFile, wanted: set[int] | None, *, on_damage: Any) ->
     for start_ns, _offset, src in sources:
         while heap and heap[0][0] < start_ns:
             yield heapq.heappop(heap)[3]
+        msgs: Iterable[Msg]
         if isinstance(src, ChunkRef):
             try:
                 msgs = f.chunk_messages(src, f.chunk_records(src), wanted)
@@ -374,7 +375,7 @@ def iter_in_log_time(f: McapFile, wanted: set[int] | None, *, on_damage: Any) ->
                 on_damage(src, exc)
                 continue
         else:
-            msgs = list(src)
+            msgs = src
         for m in msgs:
             heapq.heappush(heap, (m.log_time, order, 0, m))
             order += 1

@@ -228,7 +228,7 @@ def _unlz4(data: Any, size: int, *, partial: bool) -> bytes:
 
     dec = lz4.frame.LZ4FrameDecompressor()
     try:
-        out = dec.decompress(bytes(data), max_length=size + 1)
+        out: bytes = dec.decompress(bytes(data), max_length=size + 1)
     except RuntimeError:
         if not partial:
             raise
@@ -237,7 +237,7 @@ def _unlz4(data: Any, size: int, *, partial: bool) -> bytes:
         raise OverLimit(f"expands past the {size} bytes its header declares")
     if not dec.eof and not partial:
         raise McapDamage("lz4 frame ends early")
-    return bytes(out)
+    return out
 
 
 def complete_records_end(data: Any) -> int:

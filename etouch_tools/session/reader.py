@@ -259,7 +259,7 @@ class SessionReader:
             if len(block):
                 yield block
 
-    def chunk_frames(self, data: bytes, entries: np.ndarray, ref: ChunkRef | None = None) -> FrameBlock:
+    def chunk_frames(self, data: bytes | bytearray, entries: np.ndarray, ref: ChunkRef | None = None) -> FrameBlock:
         """The frames of one chunk's uncompressed records, from their MessageIndex entries (checked
         against the records: an index that does not match them is noted, and the records walked)."""
         times, offsets = entries[:, 0], entries[:, 1].astype(np.int64)
@@ -283,7 +283,7 @@ class SessionReader:
     def _frame_channel(self) -> int:
         return next((cid for cid, ch in self._mcap.channels.items() if ch.topic == wk.TOPIC_FRAME), -1)
 
-    def _walked_frames(self, data: bytes, ref: ChunkRef | None) -> FrameBlock:
+    def _walked_frames(self, data: bytes | bytearray, ref: ChunkRef | None) -> FrameBlock:
         """A chunk's frames read from its records in file order (its index did not match them)."""
         if ref is not None:
             self._mcap.note_bad_index(ref)
