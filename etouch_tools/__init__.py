@@ -82,7 +82,7 @@ def _subpackage(name: str) -> property:
             import inspect
 
             module.__class__ = _CallableSubpackage
-            module.__signature__ = inspect.signature(getattr(importlib.import_module("etouch_tools.api"), name))  # type: ignore[attr-defined]
+            setattr(module, "__signature__", inspect.signature(getattr(importlib.import_module("etouch_tools.api"), name)))
         return module
 
     def set_(_package: types.ModuleType, value: Any) -> None:

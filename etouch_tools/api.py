@@ -95,8 +95,8 @@ def label(path: Path | str, segments: Path | str, *, out: Path | str | None = No
         raise InvalidDataError(f"{path}: label into a copy (out=...) or in_place=True, one of them")
     if out is not None and Path(out).resolve() == Path(path).resolve():
         raise InvalidDataError(f"{out}: the output is the input; label it in place instead")
-    return label_file(path, segments, out=path if in_place else out, absolute=absolute,  # type: ignore[arg-type]
-                      overwrite=overwrite or in_place, notes=notes)
+    target = path if in_place or out is None else out  # out is given unless in_place (checked above)
+    return label_file(path, segments, out=target, absolute=absolute, overwrite=overwrite or in_place, notes=notes)
 
 
 def make_dataset(sessions: Sequence[Path | str], out_dir: Path | str, *, min_s: float = 0.0,
