@@ -38,6 +38,7 @@ def shared_data_path(*parts: str) -> Path:
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "shared_data(*subpaths): needs these paths under ../shared/data")
+    config.addinivalue_line("markers", "after_others: runs after every other collected test")
 
 
 @pytest.hookimpl(tryfirst=True)  # before skip marks: an empty parameter set fails too when required
@@ -45,6 +46,38 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
     for marker in item.iter_markers("shared_data"):
         for sub in marker.args:
             shared_data_path(*Path(sub).parts)
+
+
+# -- which tests ran in this session, and how (the docs' `covered-by` checks read it) -----------------
+
+_OUTCOMES: dict[str, str] = {}   # test node id without parameters -> "passed" | "failed" | "skipped"
+_COLLECTED: set[str] = set()
+
+
+def _base_id(nodeid: str) -> str:
+    return nodeid.split("[", 1)[0]
+
+
+def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Tests marked `after_others` run last, so they can see how the others went."""
+    _COLLECTED.update(_base_id(item.nodeid) for item in items)
+    late = [item for item in items if item.get_closest_marker("after_others")]
+    items[:] = [item for item in items if not item.get_closest_marker("after_others")] + late
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    base, before = _base_id(report.nodeid), _OUTCOMES.get(_base_id(report.nodeid))
+    if report.failed:
+        _OUTCOMES[base] = "failed"
+    elif report.skipped and before != "failed":
+        _OUTCOMES[base] = "skipped"
+    elif report.when == "call" and before is None:
+        _OUTCOMES[base] = "passed"
+
+
+def outcome_in_this_session(nodeid: str) -> str | None:
+    """How a test (every parameter of it) went earlier in this run; None if it was not collected."""
+    return _OUTCOMES.get(nodeid, "not run") if nodeid in _COLLECTED else None
 
 
 def make_block(n: int, *, layout: SkinLayout | None = None, seed: int = 0, start_ns: int = START_NS) -> FrameBlock:

@@ -10,8 +10,8 @@ the line right before its opening fence, by one of
   `etouch-tools` on PATH and the env vars `SHARED_DATA` (the absolute path of `shared/data`) and
   `REPO` (the repo root); each must exit 0;
 - `<!-- docs: covered-by tests/FILE.py::TEST -->`: for commands that need a device, a GUI or minutes
-  of work; checked statically: the test function exists and its source names every
-  `etouch-tools` subcommand and every `--option` of the block.
+  of work: the test function exists, its source names every `etouch-tools` subcommand and every
+  `--option` of the block, and it passes (earlier in the same run, or run on its own then).
 
 A command block with neither marker fails (page and line named). Other fences (a wire format, a
 plain text table) are not commands and are left alone.
@@ -34,7 +34,7 @@ import typer
 
 from etouch_tools.cli import app
 
-from conftest import REQUIRE_SHARED_DATA, SHARED_DATA
+from conftest import REQUIRE_SHARED_DATA, SHARED_DATA, outcome_in_this_session
 
 REPO = Path(__file__).resolve().parents[1]
 PAGES = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
@@ -210,6 +210,29 @@ def _test_source(file: Path, name: str) -> str | None:
     return None if node is None else ast.get_source_segment(file.read_text(encoding="utf-8"), node)
 
 
+@functools.cache
+def _run_test_alone(nodeid: str) -> tuple[int, str]:
+    done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider", nodeid], cwd=REPO,
+                          capture_output=True, text=True, timeout=30 * 60)
+    return done.returncode, done.stdout[-3000:]
+
+
+def _check_the_test_passes(where: str, nodeid: str) -> None:
+    """The named test passed in this run (it ran before this one), or passes when run now on its own."""
+    outcome = outcome_in_this_session(nodeid)
+    if outcome in (None, "not run"):
+        code, out = _run_test_alone(nodeid)
+        outcome = "failed" if code else "skipped" if re.search(r"\d+ skipped", out) else "passed"
+        detail = out
+    else:
+        detail = "earlier in this run"
+    if outcome == "skipped" and not REQUIRE_SHARED_DATA:
+        pytest.skip(f"{where}: {nodeid} skipped here ({detail[-300:]})")
+    assert outcome == "passed", f"{where}: {nodeid} {outcome} ({detail})"
+
+
+@pytest.mark.slow  # it may run the named test, which may take minutes
+@pytest.mark.after_others
 @pytest.mark.parametrize("block", COVERED_BLOCKS, ids=lambda b: b.where)
 def test_covered_by_names_a_test_that_runs_the_commands(block: Block) -> None:
     file_name, test_name = COVERED.fullmatch(block.marker).groups()  # type: ignore[union-attr]
@@ -218,12 +241,12 @@ def test_covered_by_names_a_test_that_runs_the_commands(block: Block) -> None:
     source = _test_source(file, test_name)
     assert source is not None, f"{block.where}: no test {test_name} in {file_name}"
     assert test_name.split("::")[-1].startswith("test"), f"{block.where}: {test_name} is not a test"
-    if block.lang not in SHELL:
-        return
-    needed = [w for words, _, _ in _etouch_invocations(block.body) for w in words]
-    needed += [o for cmd in _commands(block.body) for o in _options(cmd)]
-    missing = sorted({w for w in needed if w not in source})
-    assert not missing, f"{block.where}: {file_name}::{test_name} never mentions {', '.join(missing)}"
+    if block.lang in SHELL:
+        needed = [w for words, _, _ in _etouch_invocations(block.body) for w in words]
+        needed += [o for cmd in _commands(block.body) for o in _options(cmd)]
+        missing = sorted({w for w in needed if w not in source})
+        assert not missing, f"{block.where}: {file_name}::{test_name} never mentions {', '.join(missing)}"
+    _check_the_test_passes(block.where, f"{file_name}::{test_name}")
 
 
 def _env() -> dict[str, str]:
