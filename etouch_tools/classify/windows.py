@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from etouch_tools.session.codec import pack_spikes, unpack_spikes  # noqa: F401 - the old home
-from etouch_tools.snn.features import PRESSURE
+from etouch_tools.snn.features import N_FEATURES, padded_window
 
 
 @dataclass
@@ -31,7 +31,7 @@ class Windower:
             raise ValueError("window and hop must be at least one step")
         self.window_steps, self.hop_steps, self.step_ns = window_steps, hop_steps, step_ns
         self.batch_windows = batch_windows
-        self._feats = np.zeros((0, 192), np.float32)
+        self._feats = np.zeros((0, N_FEATURES), np.float32)
         self._ends = np.zeros(0, np.int64)
         self._first_step = 0  # absolute index of _feats[0]
         self._next_start = 0  # absolute index of the next window's first step
@@ -75,13 +75,10 @@ class Windower:
         return batch
 
     def _padded(self) -> WindowBatch:
-        """A short recording: its steps, then "no touch" (pressure 0, the rest held), as the model card's training did."""
-        n = len(self._feats)
-        pad = np.repeat(self._feats[-1:], self.window_steps - n, axis=0)
-        pad[:, PRESSURE] = 0.0
+        """A short recording: one window padded as training pads it."""
         self.windows_made += 1
         return WindowBatch(
-            np.concatenate([self._feats, pad])[None],
+            padded_window(self._feats, self.window_steps)[None],
             np.array([self._ends[0] - self.step_ns], np.int64),
             np.array([self._ends[-1]], np.int64),
         )

@@ -278,8 +278,14 @@ def windows_from_steps(features: np.ndarray, steps_per_window: int, *, hop_steps
     if n == 0:
         raise InvalidDataError("no complete model step in the recording")
     if n < steps_per_window:
-        pad = np.repeat(features[-1:], steps_per_window - n, axis=0)
-        pad[:, PRESSURE] = 0.0
-        return np.concatenate([features, pad])[None]
+        return padded_window(features, steps_per_window)[None]
     starts = range(0, n - steps_per_window + 1, hop)
     return np.stack([features[s:s + steps_per_window] for s in starts])
+
+
+def padded_window(features: np.ndarray, steps_per_window: int) -> np.ndarray:
+    """The one window of a recording shorter than a window: its steps, then "no touch" (pressure 0,
+    the other modalities holding their last value). Training and classify both pad with this."""
+    pad = np.repeat(features[-1:], steps_per_window - len(features), axis=0)
+    pad[:, PRESSURE] = 0.0
+    return np.concatenate([features, pad])

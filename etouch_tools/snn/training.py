@@ -22,7 +22,7 @@ from etouch_tools.snn.augment import residual_warmth, spatial
 from etouch_tools.errors import EtouchError  # noqa: I001 (own line: keeps this import apart from others' edits)
 from etouch_tools.snn.dataset import SPLIT_NAMES, Dataset, assign_splits, index_map, load_dataset
 from etouch_tools.snn.encode import check_encoder, encode, encoder_card, n_inputs
-from etouch_tools.snn.features import ELECTROSTATIC, PRESSURE, TEMPERATURE, Normalisation, windows_from_steps
+from etouch_tools.snn.features import ELECTROSTATIC, N_FEATURES, PRESSURE, TEMPERATURE, Normalisation, windows_from_steps
 from etouch_tools.snn.model import SNNModel, load_model, save_model
 from etouch_tools.snn.capturelike import Splicer, TouchCropper, capture_like
 
@@ -117,7 +117,7 @@ def make_windows(ds: Dataset, indices: list[int], norm: Normalisation | None, st
         ss += [k] * len(w)
         ps += [(it.has_temperature, it.has_electrostatic)] * len(w)
     if not xs:
-        return Windows(np.zeros((0, steps, 192), np.float32), np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2), bool))
+        return Windows(np.zeros((0, steps, N_FEATURES), np.float32), np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2), bool))
     return Windows(np.concatenate(xs), np.array(ys), np.array(ss), np.array(ps, bool).reshape(-1, 2))
 
 
