@@ -88,7 +88,7 @@ def _cut_session(path: Path, out_dir: Path, *, min_s: float, report: DatasetRepo
             report.unlabelled.append(str(path))
             return []
         layout = reader.layout()
-        if uncalibrated(layout):
+        if layout.pressure_uncalibrated:  # a cut segment is then scaled by its own running peak
             report.uncalibrated.append(str(path))
         session = reader.metadata_json(wk.METADATA_SESSION)
         subjects = reader.metadata_json(METADATA_SEGMENTS).get("subjects", [])
@@ -139,12 +139,6 @@ def _write_piece(path: Path, piece: FrameBlock, *, layout, label: TouchLabel, la
             writer.write_label(label)
     except EtouchError as exc:
         raise InvalidDataError(f"{source}: segment {index}: {exc}") from None
-
-
-def uncalibrated(layout) -> bool:
-    """Pressure in a unit other than kPa with no full scale: the SNN's preprocessing then scales it
-    per recording by its running peak (snn/features.py), so a cut segment is scaled by its own peak."""
-    return layout.pressure_unit.strip().lower() not in ("kpa", "") and not layout.pressure_full_scale > 0
 
 
 def _unique(stem: str, used: set[str]) -> str:

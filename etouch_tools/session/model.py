@@ -47,6 +47,12 @@ class SkinLayout:
         return self.rows * self.cols
 
     @property
+    def pressure_uncalibrated(self) -> bool:
+        """Pressure in a unit other than kPa with no full scale to convert it: the SNN's preprocessing
+        then scales each recording by its running peak (`snn.features.running_peak_scaled`)."""
+        return self.pressure_unit.strip().lower() not in ("kpa", "") and not self.pressure_full_scale > 0
+
+    @property
     def temperature_count(self) -> int:
         return len(self.temperature_names)
 

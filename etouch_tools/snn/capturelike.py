@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from etouch_tools.snn.dataset import Dataset
-from etouch_tools.snn.features import PRESSURE, windows_from_steps
+from etouch_tools.snn.features import PRESSURE, running_peak_scaled, windows_from_steps
 
 TOUCH_LOAD_SHARE = 0.1  # a touch is on while the load exceeds this share of the session's peak load
 MAX_LEAD_STEPS = 2  # a crop starts up to this many steps before the onset (segmentation is not exact)
@@ -68,8 +68,7 @@ def as_uncalibrated(raw_window: np.ndarray, reference_kpa: float) -> np.ndarray:
     """(steps, 192) raw window with its pressure scaled as the preprocessor scales a recording
     in uncalibrated units: each step by reference / the running peak step pressure."""
     out = raw_window.copy()
-    peaks = np.maximum.accumulate(out[:, PRESSURE].max(axis=1))
-    out[:, PRESSURE] *= (reference_kpa / np.maximum(peaks, 1e-9))[:, None].astype(out.dtype)
+    running_peak_scaled(out, reference_kpa)
     return out
 
 

@@ -154,9 +154,8 @@ class Preprocessor:
                                           ("electrostatic", lay.electrostatic_count, N_ELECTROSTATIC, self.has_electrostatic)):
             if used and count != target:
                 notes.append(f"resampled {name} {count} -> {target} channels (linear along the strip)")
-        unit = lay.pressure_unit.strip().lower()
-        if unit not in ("kpa", ""):
-            if lay.pressure_full_scale > 0:
+        if lay.pressure_unit.strip().lower() not in ("kpa", ""):
+            if not lay.pressure_uncalibrated:
                 self._pressure_gain = CANONICAL_FULL_SCALE_KPA / lay.pressure_full_scale
                 notes.append(f"pressure in {lay.pressure_unit!r}: scaled by the layout's full scale "
                              f"({lay.pressure_full_scale:g} -> {CANONICAL_FULL_SCALE_KPA:g} kPa)")
@@ -226,11 +225,7 @@ class Preprocessor:
         """Pressure to kPa (layout full scale, or per recording when uncalibrated); warming. In place."""
         steps[:, PRESSURE] *= self._pressure_gain
         if self._adaptive_pressure and len(steps):
-            # The running peak of the recording maps to the peak of a typical training interaction
-            # (not to the top of the scale: that would make every touch a grab). Causal: streams.
-            peaks = np.maximum.accumulate(np.maximum(steps[:, PRESSURE].max(axis=1), self._running_max))
-            self._running_max = float(peaks[-1])
-            steps[:, PRESSURE] *= (self._reference_kpa / np.maximum(peaks, 1e-9))[:, None]
+            self._running_max = running_peak_scaled(steps, self._reference_kpa, running_max=self._running_max)
         self._warming(steps)
 
     def _warming(self, steps: np.ndarray) -> None:
@@ -289,3 +284,13 @@ def padded_window(features: np.ndarray, steps_per_window: int) -> np.ndarray:
     pad = np.repeat(features[-1:], steps_per_window - len(features), axis=0)
     pad[:, PRESSURE] = 0.0
     return np.concatenate([features, pad])
+
+
+def running_peak_scaled(steps: np.ndarray, reference_kpa: float, *, running_max: float = 0.0) -> float:
+    """Uncalibrated pressure, in place: each step's pressure times reference / the recording's running
+    peak step pressure so far (starting from `running_max`); returns the new running peak. The peak
+    maps to a typical training touch's peak, not to the top of the scale (that would make every
+    touch a grab). Causal, so a stream and a file are scaled alike."""
+    peaks = np.maximum.accumulate(np.maximum(steps[:, PRESSURE].max(axis=1), running_max))
+    steps[:, PRESSURE] *= (reference_kpa / np.maximum(peaks, 1e-9))[:, None].astype(steps.dtype)
+    return float(peaks[-1])
