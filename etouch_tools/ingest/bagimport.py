@@ -21,7 +21,7 @@ from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.ingest.arrays import FieldPlan, get_path, make_plan
 from etouch_tools.ingest.bags import ForeignSource
-from etouch_tools.ingest.shaping import PressureShaper, PressureShaping, pressure_unit, uncalibrated_note
+from etouch_tools.ingest.shaping import PressureShaper, ShapingOptions, pressure_unit, uncalibrated_note
 from etouch_tools.session.atomic import check_new_output, publish, temp_path
 from etouch_tools.session.model import FrameBlock, SkinLayout
 from etouch_tools.session.timing import median_rate_hz
@@ -32,7 +32,7 @@ TIME_BASES = ("header", "log")
 
 
 @dataclass
-class BagImportOptions:
+class BagImportOptions(ShapingOptions):
     topic: str
     field: str | None = None  # path of the array; default: the type's only numeric array
     shape: tuple[int, int] | None = None  # default: a MultiArray's dims or an Image's size
@@ -40,15 +40,7 @@ class BagImportOptions:
     proximity_topic: str | None = None
     time_base: str | None = None  # header | log; default: header when the message has one
     split_s: float | None = None
-    pressure_unit: str | None = None
-    pressure_full_scale: float | None = None
     sensor_model: str | None = None
-    tare_s: float | None = None  # subtract each taxel's median over the first tare_s seconds
-    invert: bool = False  # negate the values (a reading that falls when pressed)
-
-    def shaping(self) -> PressureShaping:
-        return PressureShaping(unit=self.pressure_unit, full_scale=self.pressure_full_scale, tare_s=self.tare_s,
-                               invert=self.invert)
 
 
 @dataclass

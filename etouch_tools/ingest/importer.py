@@ -22,7 +22,7 @@ from etouch_tools.dataset_dir import (
     LABEL_MAP_NAME, MANIFEST_NAME, SESSIONS_DIR, member_path, ordered_columns, output_folder_overwrite, read_manifest,
     write_manifest,
 )
-from etouch_tools.ingest.shaping import PRESSURE_UNITS, PressureShaper, PressureShaping, pressure_unit, uncalibrated_note
+from etouch_tools.ingest.shaping import PRESSURE_UNITS, PressureShaper, ShapingOptions, pressure_unit, uncalibrated_note
 from etouch_tools.session.atomic import atomic_directory, atomic_path, write_text
 from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
 from etouch_tools.session.timing import median_rate_hz
@@ -33,19 +33,11 @@ UNLABELLED = "(unlabelled)"  # the report's name for captures without a label
 
 
 @dataclass
-class ImportOptions:
+class ImportOptions(ShapingOptions):
     """How to read the source: options the format cannot carry itself."""
 
     rate_hz: float | None = None  # nominal frame rate; times frames that have no time_s
     grid: tuple[int, int] | None = None  # rows, cols of .csv captures
-    pressure_unit: str | None = None  # default: the capture's meta, else "raw"
-    pressure_full_scale: float | None = None  # in pressure_unit; default: meta, else 0 (unknown)
-    tare_s: float | None = None  # subtract each taxel's median over the first tare_s seconds
-    invert: bool = False  # negate the values (a reading that falls when pressed)
-
-    def shaping(self) -> PressureShaping:
-        return PressureShaping(unit=self.pressure_unit, full_scale=self.pressure_full_scale, tare_s=self.tare_s,
-                               invert=self.invert)
 
 
 @dataclass

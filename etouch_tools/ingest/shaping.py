@@ -68,6 +68,20 @@ class PressureShaping:
         return self.invert or self.tare_s is not None
 
 
+@dataclass(kw_only=True)
+class ShapingOptions:
+    """The pressure options every importer takes (captures and bags alike)."""
+
+    pressure_unit: str | None = None  # default: what the source says, else "raw"
+    pressure_full_scale: float | None = None  # in pressure_unit; default: the source's, else 0 (unknown)
+    tare_s: float | None = None  # subtract each taxel's median over the first tare_s seconds
+    invert: bool = False  # negate the values (a reading that falls when pressed)
+
+    def shaping(self) -> PressureShaping:
+        return PressureShaping(unit=self.pressure_unit, full_scale=self.pressure_full_scale, tare_s=self.tare_s,
+                               invert=self.invert)
+
+
 @dataclass
 class PressureShaper:
     """Shapes one recording's pressure blocks in order. With a tare, blocks are held until the
