@@ -28,7 +28,7 @@ def export(
     output is refused (exit 1, left as it is) unless --overwrite.
     """
     from etouch_tools.session.atomic import check_new_output
-    from etouch_tools.tables import Columns, decision_table, require_pyarrow, write_csv, write_parquet
+    from etouch_tools.tables import Columns, decision_table, write_csv, write_parquet
 
     files = _expand(files, classified=not frames)
     if frames:
@@ -36,15 +36,22 @@ def export(
         return
     if npz is not None:
         fail("--npz writes frames: add --frames (decisions go to --csv or --parquet)")
-    if (csv is None) == (parquet is None):
-        fail("give exactly one of --csv OUT.csv or --parquet OUT.parquet")
-    if parquet is not None:
-        require_pyarrow()  # before reading anything: a missing extra is one line
+    _one_output(csv=csv, parquet=parquet, what="give exactly one of --csv OUT.csv or --parquet OUT.parquet")
     check_new_output(csv if csv is not None else parquet, overwrite=overwrite)  # before reading the inputs
     table = Columns.concat([decision_table(f) for f in files])
     out = (write_csv(table, csv, overwrite=overwrite) if csv is not None
            else write_parquet(table, parquet, overwrite=overwrite))
     console.print(f"{printable(out)}: {len(table)} decisions from {len(files)} file(s)", highlight=False)
+
+
+def _one_output(*, parquet: Path | None, what: str, **other: Path | None) -> None:
+    """Exactly one output format; Parquet's extra checked before anything is read (a missing one is one line)."""
+    from etouch_tools.tables.writers import require_pyarrow
+
+    if (parquet is None) == all(v is None for v in other.values()):
+        fail(what)
+    if parquet is not None:
+        require_pyarrow()
 
 
 def _expand(paths: list[Path], *, classified: bool) -> list[Path]:
@@ -73,14 +80,11 @@ def _expand(paths: list[Path], *, classified: bool) -> list[Path]:
 def _export_frames(files: list[Path], *, parquet: Path | None, npz: Path | None, csv: Path | None,
                    overwrite: bool) -> None:
     from etouch_tools.tables.frames import export_frames_npz, export_frames_parquet
-    from etouch_tools.tables.writers import require_pyarrow
 
     if csv is not None:
         fail("--frames goes to --parquet OUT.parquet or --npz OUT.npz (a row of 192 values is no CSV)")
-    if (parquet is None) == (npz is None):
-        fail("with --frames give exactly one of --parquet OUT.parquet or --npz OUT.npz")
+    _one_output(npz=npz, parquet=parquet, what="with --frames give exactly one of --parquet OUT.parquet or --npz OUT.npz")
     if parquet is not None:
-        require_pyarrow()  # before reading anything: a missing extra is one line
         report = export_frames_parquet(files, parquet, overwrite=overwrite)
     else:
         report = export_frames_npz(files, npz, overwrite=overwrite)
