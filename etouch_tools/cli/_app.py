@@ -21,7 +21,7 @@ EXIT_OK = 0
 EXIT_BAD_INPUT = 1  # a file, model or device could not be used; one line says why
 EXIT_USAGE = 2  # wrong command-line usage (typer/click's own code)
 EXIT_DATA_LOST = 3  # finished, but some data were missing or damaged (as `mcap recover`)
-EXIT_INTERRUPTED = 130  # Ctrl-C before anything could be saved
+EXIT_INTERRUPTED = 130  # Ctrl-C: nothing half-written is left (an interrupted train has saved its best model so far)
 
 app = typer.Typer(
     name="etouch-tools",
