@@ -9,6 +9,10 @@ Safety and smoothness, in this order:
   changes when another class has led the smoothed estimate by `switch_margin` for
   `switch_decisions` decisions in a row, so one noisy window never flips the gesture;
 - low confidence blends the targets toward hold still's (neutral's entry in the built-in map);
+- an unsure window (the model's decision: top-1 minus top-2 probability below its margin,
+  snn/decision.py) is held still through the same rule: it switches no class, its confidence is
+  taken as at most `min_confidence` (so the targets are hold still's) and its command says so
+  (confidence <= min_confidence, gesture hold still's);
 - grip force moves at most `force_rise_n_per_s` up and `force_fall_n_per_s` down (letting go is
   allowed to be faster than squeezing), and never exceeds `max_grip_force_n`.
 
@@ -162,8 +166,10 @@ class BehaviourGenerator:
         probabilities: Sequence[float],
         *,
         touch_intensity: float,
+        unsure: bool = False,
     ) -> BehaviourCommand:
-        """One decision from the estimate of the window ending at `time_ns`."""
+        """One decision from the estimate of the window ending at `time_ns` (`unsure`: the model's
+        decision found no clear leader: hold still, no class switch)."""
         probs = np.asarray(probabilities, np.float64)
         if probs.shape != (len(self.class_names),) or not np.isfinite(probs).all():
             raise InvalidDataError(f"behaviour: need {len(self.class_names)} finite probabilities, got {probs.tolist()}")
@@ -171,8 +177,10 @@ class BehaviourGenerator:
             raise InvalidDataError("behaviour: decisions must come in time order")
         if not np.isfinite(touch_intensity):
             raise InvalidDataError(f"behaviour: touch intensity {touch_intensity!r} is not a finite number")
-        self._update_emotion(probs)
+        self._update_emotion(probs, switch=not unsure)
         confidence = float(self._smoothed[self._current])
+        if unsure:  # the low-confidence rule does the holding: weight 0 at min_confidence
+            confidence = min(confidence, self.config.min_confidence)
         cmd = self._targets(confidence, float(np.clip(touch_intensity, 0.0, 1.0)))
         dt_s = 0.0 if self._last_time_ns is None else (time_ns - self._last_time_ns) / 1e9
         self._force_n = self._rate_limited(cmd[0], dt_s)
@@ -184,7 +192,7 @@ class BehaviourGenerator:
             grip_force_n=self._force_n,
             response_delay_s=cmd[1],
             interaction_intensity=cmd[2],
-            gesture=self.table[self.emotion].name,
+            gesture=HOLD_STILL.name if unsure else self.table[self.emotion].name,
         )
         return self.checked(command)
 
@@ -206,12 +214,14 @@ class BehaviourGenerator:
 
     # -- internals -------------------------------------------------------------------------------
 
-    def _update_emotion(self, probs: np.ndarray) -> None:
+    def _update_emotion(self, probs: np.ndarray, *, switch: bool = True) -> None:
         a = self.config.smoothing
         self._smoothed = probs.copy() if self._smoothed is None else a * probs + (1 - a) * self._smoothed
         leader = int(np.argmax(self._smoothed))
         if self._current < 0:  # no resting class: the first estimate sets the class
             self._current = leader
+            return
+        if not switch:  # an unsure window neither advances nor resets a challenger
             return
         leads = leader != self._current and (
             self._smoothed[leader] - self._smoothed[self._current] >= self.config.switch_margin

@@ -94,6 +94,7 @@ class ClassifierStream:
         self.last_infer_ns = time.perf_counter_ns() - started_ns
         probs = np.asarray(out.probabilities, np.float32)
         ids = probs.argmax(axis=1)
+        unsure = out.unsure if out.unsure is not None else np.zeros(len(ids), bool)
         in_packed, in_counts = codec.pack_spikes(out.input_spikes)
         hid_packed, hid_counts = codec.pack_spikes(out.hidden_spikes)
         intensity = touch_intensity(batch.features[:, :, PRESSURE])
@@ -114,7 +115,7 @@ class ClassifierStream:
                 stamp_ns=end, frame_id=self.frame_id, window_start_ns=start, window_end_ns=end,
                 class_name=self.class_names[cid], class_id=cid, confidence=float(probs[k, cid]),
                 class_names=self.class_names, probabilities=probs[k], model_id=self.model.model_id)))
-            cmd = self.behaviour.decide(end, probs[k], touch_intensity=float(intensity[k]))
+            cmd = self.behaviour.decide(end, probs[k], touch_intensity=float(intensity[k]), unsure=bool(unsure[k]))
             msgs.append(DerivedMessage(wk.TOPIC_BEHAVIOUR, end, codec.encode_behaviour_command(
                 stamp_ns=end, frame_id=self.frame_id, **cmd.fields())))
             self.decision_ns.append(end)

@@ -55,6 +55,7 @@ def train(
     delta_threshold: Annotated[float, typer.Option(min=0.0, max=1.0, help="rate+delta: a change of normalised pressure per step that fires an ON or OFF event.")] = 0.05,
     class_weighted: Annotated[bool, typer.Option(help="Weight the loss so that every class counts alike (balanced accuracy, for unbalanced classes).")] = True,
     fit_window_steps: Annotated[int, typer.Option(min=0, help="When the median training session is shorter than the window, the window spans it in this many steps (short captures are not padded with seconds of rest); 0 keeps --step-ms x --steps-per-window. Giving either of those implies 0.")] = 20,
+    calibrate: Annotated[bool, typer.Option("--calibrate", help="Fit the model's decision (temperature, class prior shift, unsure margin) on the validation sessions and store it in the card (docs/snn.md, 'The decision').")] = False,
 ) -> None:
     """Train the LIF network (192 inputs, or 480 with --encoder rate+delta; 128 hidden; N outputs) (surrogate-gradient BPTT, cross-entropy, Adam) and write the model.
 
@@ -103,7 +104,7 @@ def train(
             model, report = run_training(data_dir, cfg, out_dir=out, init=init, on_load=on_load, on_epoch=on_epoch,
                                          command=command, val_subjects=tuple(_names(val_subjects)),
                                          test_subjects=tuple(_names(test_subjects)), on_split=on_split, stop=stop,
-                                         overwrite=overwrite)
+                                         overwrite=overwrite, calibrate=calibrate)
         except KeyboardInterrupt:
             err_console.print("interrupted: nothing saved", highlight=False)
             raise typer.Exit(EXIT_INTERRUPTED) from None
@@ -135,6 +136,8 @@ def train(
         if s:
             f1 = " ".join(f"{k} {v['f1']:.2f}" for k, v in s["per_class"].items())
             console.print(f"  {name:18s} accuracy {s['accuracy']:.3f}  balanced {s['balanced_accuracy']:.3f}  macro-F1 {s['macro_f1']:.3f}  F1: {f1}")
+    if calibrate:
+        console.print("  " + decision_line(model), highlight=False)
     console.print(f"wrote {out} ({model.model_id}); {tr['epochs_run']} epochs, best epoch {tr['best_epoch']}{_val(tr)}, "
                   f"{tr['seconds']:.0f} s ({tr['median_epoch_s']:.2f} s/epoch)")
     if report["skipped"]:
@@ -216,3 +219,14 @@ def training_notes(card: dict) -> list[str]:
                      "sessions chose the epoch, so their score is optimistic")
     return notes
 
+
+
+def decision_line(model) -> str:
+    """The model's decision in one line (train --calibrate, calibrate)."""
+    d, fit = model.decision, (model.card.get("decision") or {}).get("fit") or {}
+    shift = ", ".join(f"{n} {v:+.2f}" for n, v in zip(model.class_names, d.log_prior_shift or ()))
+    return (f"decision: temperature {d.temperature:.3g}, log prior shift [{shift or 'none'}], unsure below a "
+            f"top-1 - top-2 gap of {d.unsure_margin:.3f}"
+            + (f" (fitted on {fit.get('windows')} windows of the {fit.get('data')}: NLL {fit['nll_before']:.3f} -> "
+               f"{fit['nll_after']:.3f}, {100 * fit['unsure_wrong_share']:.0f} % of wrong and "
+               f"{100 * fit['unsure_right_share']:.0f} % of right answers unsure)" if fit else ""))

@@ -14,6 +14,7 @@ from collections.abc import Callable
 from typing import Any
 
 from etouch_tools.errors import ModelError
+from etouch_tools.snn.decision import MAX_SHIFT, TEMPERATURE_RANGE
 
 MAX_STEPS_PER_WINDOW = 4096  # steps of one window (the shipped model: 40); bounds the (B, T, inputs) arrays
 MAX_SUB_STEPS = 1000  # sub-steps a step averages (the shipped model: 25)
@@ -50,6 +51,14 @@ def _string_list(x: Any) -> str | None:
     if not isinstance(x, list) or not all(isinstance(n, str) for n in x):
         return "must be a list of strings"
     return None
+
+
+def _number_list(lo: float, hi: float) -> Callable[[Any], str | None]:
+    def check(x: Any) -> str | None:
+        ok = isinstance(x, list) and all(_number(lo, hi)(v) is None for v in x)
+        return None if ok else f"must be a list of finite numbers in [{lo:g}, {hi:g}]"
+
+    return check
 
 
 _OBJECT = _kind(dict, name="a JSON object")
@@ -90,6 +99,12 @@ SCHEMA: dict[str, tuple[bool, Callable[[Any], str | None]]] = {
     "training.config": (False, _OBJECT),
     "training.config.pressure_only_prob": (False, _number(0.0, 1.0)),
     "data": (False, _OBJECT),
+    # the calibrated decision (snn/decision.py); absent: the identity, softmax of the counts
+    "decision": (False, _OBJECT),
+    "decision.temperature": (False, _number(*TEMPERATURE_RANGE)),
+    "decision.log_prior_shift": (False, _number_list(-MAX_SHIFT, MAX_SHIFT)),
+    "decision.unsure_margin": (False, _number(0.0, 1.0)),
+    "decision.fit": (False, _OBJECT),
 }
 
 
@@ -129,6 +144,10 @@ def _check_relations(card: dict, *, where: str) -> None:
     for lo, hi in (("temperature_lo_c", "temperature_hi_c"), ("electrostatic_lo", "electrostatic_hi")):
         if not norm[hi] > norm[lo]:
             raise ModelError(f"{where}: model card field normalisation.{hi} must be above normalisation.{lo}")
+    shift = (card.get("decision") or {}).get("log_prior_shift")
+    if shift is not None and len(shift) != len(card["class_names"]):
+        raise ModelError(f"{where}: model card field decision.log_prior_shift has {len(shift)} values for "
+                         f"{len(card['class_names'])} classes")
 
 
 def _shown(value: Any) -> str:

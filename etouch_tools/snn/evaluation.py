@@ -50,6 +50,31 @@ def evaluate(model: SNNModel, data_dir: Path | str, *, split: str = "test", seed
     return report
 
 
+def calibrate(model: SNNModel, data_dir: Path | str, *, split: str = "all", seed: int | None = None,
+              unsure_wrong_share: float = 0.5, progress: Callable[[int, int], None] | None = None) -> tuple[SNNModel, dict[str, Any]]:
+    """`model` with its decision (snn/decision.py) fitted on the windows of one split of a dataset
+    it was not trained on (its classes; other labels skipped). Returns (model, the fit's report)."""
+    from etouch_tools.snn.training import fitted_decision
+
+    if split not in EVAL_SPLITS:
+        raise InvalidDataError(f"unknown split {split!r} (one of {', '.join(EVAL_SPLITS)})")
+    ds = load_dataset(data_dir, step_ns=model.step_ns, sub_steps=model.sub_steps,
+                      uncalibrated_peak_kpa=model.normalisation.pressure_typical_peak_kpa, progress=progress,
+                      class_names=model.class_names)
+    idx = list(range(len(ds.items))) if split == "all" else _splits(model, ds)[split]
+    if not idx:
+        raise InvalidDataError(f"{data_dir}: the {split} split is empty (use --split all for sessions without a split)")
+    if ds.manifest_sha256 and ds.manifest_sha256 == (model.card.get("data") or {}).get("manifest_sha256") and split in ("all", "train"):
+        raise InvalidDataError(f"{data_dir}: the model was trained on these sessions; calibrate on sessions it never saw "
+                               "(another dataset, or --split val/test of its own)")
+    windows = make_windows(ds, idx, model.normalisation, model.steps_per_window, modalities=model.modalities)
+    seed = model.encoder_seed if seed is None else seed
+    calibrated = fitted_decision(model, windows, seed=seed, unsure_wrong_share=unsure_wrong_share,
+                                 data=f"{split} split of {Path(data_dir).name} ({len(idx)} sessions)")
+    fit = dict(calibrated.card["decision"]["fit"], skipped=list(ds.skipped), label_notes=list(ds.notes))
+    return calibrated, fit
+
+
 def _splits(model: SNNModel, ds: Dataset) -> dict[str, list[int]]:
     """The split the model was trained with when this is its training data; else the manifest's."""
     data = model.card.get("data") or {}

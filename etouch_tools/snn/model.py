@@ -21,6 +21,7 @@ from etouch_tools.errors import InvalidDataError, ModelError
 from etouch_tools.session.model import SkinLayout
 from etouch_tools.snn import lif, lif_numba
 from etouch_tools.snn.card import check_card
+from etouch_tools.snn.decision import Decision
 from etouch_tools.snn.encode import check_encoder, encode, n_inputs
 from etouch_tools.snn.features import N_FEATURES, Normalisation, Preprocessor
 
@@ -45,11 +46,12 @@ def default_model_dir() -> Path:
 
 @dataclass
 class InferenceResult:
-    probabilities: np.ndarray  # (B, classes) float32, softmax of the output spike counts
+    probabilities: np.ndarray  # (B, classes) float32: the card's decision applied to the output spike counts
     input_spikes: np.ndarray  # (B, T, n_inputs) bool (192, or 480 with delta events)
     hidden_spikes: np.ndarray  # (B, T, 128) bool
     output_spikes: np.ndarray  # (B, T, classes) bool
     output_counts: np.ndarray  # (B, classes) int32
+    unsure: np.ndarray | None = None  # (B,) bool: top-1 - top-2 probability below the decision's margin
 
 
 class SNNModel:
@@ -93,11 +95,22 @@ class SNNModel:
             arch = card["architecture"]
             self.beta, self.threshold = float(arch["beta"]), float(arch["threshold"])
             self.normalisation = Normalisation.from_json(card["normalisation"])
+            self.decision = Decision.from_card(card, where=str(path or "model"))
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelError(f"{path or 'model'}: model card lacks or mangles {exc}") from None
         self.window_s = self.step_ns * self.steps_per_window / 1e9
         # Transposed once: (n_in, n_out) for the row-major GEMMs of both paths.
         self._wt = {k: np.ascontiguousarray(v.T) if v.ndim == 2 else v for k, v in self.arrays.items()}
+
+    def with_decision(self, decision: Decision, *, fit: dict[str, Any] | None = None) -> SNNModel:
+        """The same network with another decision (snn/decision.py) in its card; `fit` says how it
+        was fitted (kept in the card as decision.fit). Save it with save_model."""
+        rule = json.dumps(decision.to_json(), sort_keys=True).encode()
+        # another decision gives other probabilities from the same weights: another id (weights, then rule)
+        base_id = str(self.card.get("model_id") or "etouch-snn").split("+")[0]
+        model_id = base_id if decision.is_identity else f"{base_id}+d{hashlib.sha256(rule).hexdigest()[:6]}"
+        card = dict(self.card, model_id=model_id, decision={**decision.to_json(), **({"fit": fit} if fit else {})})
+        return SNNModel(self.arrays, card, weights_sha256=self.weights_sha256)
 
     def preprocessor(self, layout: SkinLayout) -> Preprocessor:
         """A fresh streaming preprocessor for one recording on `layout` (LayoutMismatchError if unmappable)."""
@@ -133,7 +146,8 @@ class SNNModel:
         spikes = self.encode(windows, rng)
         hidden, out = self.run_spikes(spikes, backend=backend)
         counts = out.sum(axis=1, dtype=np.int32)
-        return InferenceResult(softmax(counts), spikes, hidden, out, counts)
+        probs = self.decision.probabilities(counts)
+        return InferenceResult(probs, spikes, hidden, out, counts, self.decision.unsure(probs))
 
     def run_spikes(self, spikes: np.ndarray, *, backend: str = "auto") -> tuple[np.ndarray, np.ndarray]:
         """(B, T, n_inputs) bool input spikes -> (hidden (B, T, 128), output (B, T, classes)) bool spikes."""
@@ -177,9 +191,8 @@ class SNNModel:
 
 
 def softmax(counts: np.ndarray) -> np.ndarray:
-    z = counts.astype(np.float64)
-    z = np.exp(z - z.max(axis=-1, keepdims=True))
-    return (z / z.sum(axis=-1, keepdims=True)).astype(np.float32)
+    """Uncalibrated probabilities: the identity decision (what a card without `decision` gets)."""
+    return Decision().probabilities(counts)
 
 
 def sha256_file(path: Path) -> str:

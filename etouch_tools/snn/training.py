@@ -20,6 +20,7 @@ from etouch_tools.errors import InvalidDataError, ModelError
 from etouch_tools.snn import lif, metrics
 from etouch_tools.snn.augment import residual_warmth, spatial
 from etouch_tools.errors import EtouchError  # noqa: I001 (own line: keeps this import apart from others' edits)
+from etouch_tools.snn.decision import fit_decision
 from etouch_tools.snn.dataset import SPLIT_NAMES, Dataset, assign_splits, index_map, load_dataset
 from etouch_tools.snn.encode import check_encoder, encode, encoder_card, n_inputs
 from etouch_tools.snn.features import ELECTROSTATIC, PRESSURE, TEMPERATURE, Normalisation, windows_from_steps
@@ -169,6 +170,19 @@ def session_predictions(model: SNNModel, w: Windows, n_sessions: int, *, seed: i
     return probs / np.maximum(counts, 1)[:, None]
 
 
+def window_logits(model: SNNModel, w: Windows, *, seed: int) -> np.ndarray:
+    """(W, classes) output spike counts of every window (rate coding seeded): what a decision is fitted on."""
+    rng = np.random.default_rng(seed)
+    counts = [model.infer(w.x[start:start + 256], rng=rng).output_counts for start in range(0, len(w.x), 256)]
+    return np.concatenate(counts) if counts else np.zeros((0, len(model.class_names)), np.int32)
+
+
+def fitted_decision(model: SNNModel, w: Windows, *, seed: int, unsure_wrong_share: float, data: str) -> SNNModel:
+    """`model` with its decision fitted on windows it was not trained on (snn/decision.py's rule)."""
+    decision, report = fit_decision(window_logits(model, w, seed=seed), w.y, unsure_wrong_share=unsure_wrong_share)
+    return model.with_decision(decision, fit={**report, "data": data, "encoder_seed": seed})
+
+
 def make_card(cfg: TrainConfig, norm: Normalisation, *, class_names: tuple[str, ...] = wk.EMOTIONS,
               modalities: dict[str, bool] | None = None, **extra: Any) -> dict[str, Any]:
     return {
@@ -207,13 +221,16 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
           val_subjects: tuple[str, ...] = (), test_subjects: tuple[str, ...] = (),
           on_split: Callable[[dict[str, list[str]], dict[str, int]], None] | None = None,
           stop: StopRequest | None = None, manifest: Path | None = None,
-          every_class_trains: bool = True, overwrite: bool = False) -> tuple[SNNModel, dict[str, Any]]:
+          every_class_trains: bool = True, overwrite: bool = False, calibrate: bool = False,
+          unsure_wrong_share: float = 0.5) -> tuple[SNNModel, dict[str, Any]]:
     """Train on a dataset directory and write the model; returns (model, report). Named val/test
     subjects choose those parts; `manifest` names another manifest of the directory's files (a
     study's fold) instead of DATA_DIR/manifest.csv. A split leaving a class without a training
     session is refused (InvalidDataError naming the class) unless `every_class_trains` is False
     (a study's fold, whose scores count such a class as missed). A model already in OUT_DIR is
-    refused before any work (OutputExistsError) unless `overwrite`. `stop.requested` ends training after the current batch with the
+    refused before any work (OutputExistsError) unless `overwrite`. `calibrate`: the decision
+    (snn/decision.py) is fitted on the validation windows and stored in the card; the reported
+    scores are then the calibrated model's. `stop.requested` ends training after the current batch with the
     best model so far (report["interrupted_epoch"] names the epoch cut short)."""
     import torch
     import torch.nn.functional as F
@@ -345,6 +362,9 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     if interrupted is not None and not history:
         raise TrainingInterrupted(f"{data_dir}: interrupted in the first epoch: nothing saved")
     model = SNNModel(best["arrays"], card_base)
+    if calibrate:
+        model = fitted_decision(model, va, seed=cfg.encoder_seed, unsure_wrong_share=unsure_wrong_share,
+                                data=f"validation split ({len(split['val'])} sessions)")
     evaluation = {}
     for name, part, w in (("val", "val", va), ("test", "test", te), ("test_pressure_only", "test", pressure_only(te))):
         if len(split[part]):
@@ -352,6 +372,8 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
             evaluation[name] = metrics.scores(ds.labels()[split[part]], probs.argmax(1), ds.class_names)
     evaluation["baseline_test"] = baseline_scores(ds, split["train"], split["test"], norm, cfg.step_ns / 1e9) if split["test"] else None
     card = dict(card_base)
+    if calibrate:
+        card["decision"] = model.card["decision"]
     card["training"] = {
         "config": asdict(cfg), "optimizer": "Adam", "loss": "cross-entropy on output spike counts"
         + (", classes weighted alike over the training windows" if cfg.class_weighted else ""),

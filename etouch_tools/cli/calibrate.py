@@ -1,0 +1,52 @@
+"""`etouch-tools calibrate`: fit a model's decision on labelled sessions it never saw."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from etouch_tools.cli._app import EXIT_DATA_LOST, app, console, err_console, guarded, is_interactive, warn
+
+
+@app.command()
+@guarded
+def calibrate(
+    model_dir: Annotated[Path, typer.Argument(help="Model directory to calibrate (left as it is).", show_default=False)],
+    data_dir: Annotated[Path, typer.Argument(help="Labelled sessions the model was not trained on (manifest.csv + sessions).", show_default=False)],
+    *,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Model directory to write: the same weights, the fitted decision in its card.")],
+    split: Annotated[str, typer.Option(help="Sessions to fit on: all, or test, val, train of the manifest.")] = "all",
+    unsure_wrong_share: Annotated[float, typer.Option(min=0.0, max=0.99, help="Share of the fitting windows' wrong answers that the unsure margin makes unsure (0: never unsure).")] = 0.5,
+    seed: Annotated[int | None, typer.Option(help="Rate-coding seed; default: the model's encoder seed.")] = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a model already in --out.")] = False,
+) -> None:
+    """Fit the decision (temperature by log-likelihood, class prior shift to balanced predicted
+    shares, unsure margin) on DATA_DIR and write MODEL_DIR's network with it to --out.
+
+    classify, evaluate and view then use the calibrated probabilities; an unsure window holds still.
+    Exit code 3 if some sessions could not be used (each is named on stderr).
+    """
+    from rich.progress import Progress
+
+    from etouch_tools.cli.train import decision_line
+    from etouch_tools.snn import load_model, save_model
+    from etouch_tools.snn.evaluation import calibrate as run
+    from etouch_tools.snn.training import check_model_output
+
+    model = load_model(model_dir)
+    check_model_output(out, overwrite=overwrite)
+    with Progress(console=err_console, disable=not is_interactive(), transient=True) as progress:
+        task = progress.add_task("reading sessions", total=None)
+        calibrated, fit = run(model, data_dir, split=split, seed=seed, unsure_wrong_share=unsure_wrong_share,
+                              progress=lambda done, total: progress.update(task, completed=done, total=total))
+    for line in fit["label_notes"]:
+        warn(line)
+    for line in fit["skipped"]:
+        warn(f"skipped {line}")
+    saved = save_model(out, calibrated.arrays, calibrated.card)
+    console.print("  " + decision_line(saved), highlight=False)
+    console.print(f"wrote {out} ({saved.model_id}, the weights of {model.model_id})", highlight=False)
+    if fit["skipped"]:
+        raise typer.Exit(EXIT_DATA_LOST)
