@@ -190,5 +190,9 @@ def test_train_calibrate_and_the_calibrate_command(datasets: tuple[Path, Path], 
     assert model.card["decision"]["fit"]["data"].startswith("all split of held")
     result = runner.invoke(app, ["calibrate", str(out), str(held), "-o", str(cal)])
     assert result.exit_code == 1 and "--overwrite" in result.output  # nothing replaced unasked
+    result = runner.invoke(app, ["calibrate", str(out), str(held), "-o", str(cal), "--capture-like", "--overwrite"])
+    assert result.exit_code == 0, result.output
+    fit = load_model(cal).card["decision"]["fit"]
+    assert "capture-like windows" in fit["data"] and fit["windows"] > 16  # 16 sessions' windows, and their captures
     result = runner.invoke(app, ["calibrate", str(out), str(train), "-o", str(tmp_path / "on-train")])
     assert result.exit_code == 1 and "trained on these sessions" in result.output

@@ -19,6 +19,7 @@ def calibrate(
     out: Annotated[Path, typer.Option("--out", "-o", help="Model directory to write: the same weights, the fitted decision in its card.")],
     split: Annotated[str, typer.Option(help="Sessions to fit on: all, or test, val, train of the manifest.")] = "all",
     unsure_wrong_share: Annotated[float, typer.Option(min=0.0, max=0.99, help="Share of the fitting windows' wrong answers that the unsure margin makes unsure (0: never unsure).")] = 0.5,
+    capture_like: Annotated[bool, typer.Option("--capture-like", help="Also fit on one window per session as a segmented raw capture of a pressure-only sensor shows it (one touch from its onset, padded, uncalibrated scaling): for models meant for short captures of other sensors.")] = False,
     seed: Annotated[int | None, typer.Option(help="Rate-coding seed; default: the model's encoder seed.")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a model already in --out.")] = False,
 ) -> None:
@@ -40,6 +41,7 @@ def calibrate(
     with Progress(console=err_console, disable=not is_interactive(), transient=True) as progress:
         task = progress.add_task("reading sessions", total=None)
         calibrated, fit = run(model, data_dir, split=split, seed=seed, unsure_wrong_share=unsure_wrong_share,
+                              capture_like=capture_like,
                               progress=lambda done, total: progress.update(task, completed=done, total=total))
     for line in fit["label_notes"]:
         warn(line)

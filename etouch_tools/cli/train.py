@@ -225,7 +225,7 @@ def decision_line(model) -> str:
     """The model's decision in one line (train --calibrate, calibrate)."""
     d, fit = model.decision, (model.card.get("decision") or {}).get("fit") or {}
     shift = ", ".join(f"{n} {v:+.2f}" for n, v in zip(model.class_names, d.log_prior_shift or ()))
-    return (f"decision: temperature {d.temperature:.3g}, log prior shift [{shift or 'none'}], unsure below a "
+    return (f"decision: temperature {d.temperature:.3g}, log prior shift ({shift or 'none'}), unsure below a "
             f"top-1 - top-2 gap of {d.unsure_margin:.3f}"
             + (f" (fitted on {fit.get('windows')} windows of the {fit.get('data')}: NLL {fit['nll_before']:.3f} -> "
                f"{fit['nll_after']:.3f}, {100 * fit['unsure_wrong_share']:.0f} % of wrong and "

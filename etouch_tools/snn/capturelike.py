@@ -89,6 +89,26 @@ def capture_like(raw: np.ndarray, sessions: np.ndarray, rng: np.random.Generator
             raw[k] = as_uncalibrated(raw[k], reference_kpa)
 
 
+def capture_windows(raw_by_session: list[np.ndarray], steps: int, *, norm, reference_kpa: float,
+                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised (W, steps, 192) windows as a segmented capture of a pressure-only sensor in raw
+    units reaches the model: one touch of each session from its onset, padded, scaled as an
+    uncalibrated recording, temperature and electrostatic absent; and the sessions they came from
+    (W,). Sessions without a touch give none. For fitting a decision (snn/decision.py) on such
+    captures without real labels."""
+    cropper = TouchCropper(raw_by_session, steps, floor_kpa=norm.pressure_floor_kpa)
+    xs, kept = [], []
+    for k in range(len(raw_by_session)):
+        crop = cropper.window(k, rng)
+        if crop is not None:
+            raw = as_uncalibrated(crop, reference_kpa)[None]
+            xs.append(norm.apply(raw, temperature=False, electrostatic=False)[0])
+            kept.append(k)
+    if not xs:
+        return np.zeros((0, steps, 192), np.float32), np.zeros(0, int)
+    return np.stack(xs).astype(np.float32), np.array(kept)
+
+
 class Splicer:
     """Training windows cut at random offsets across two sessions of the same class, so the
     network sees touch that started before the window and goes on after it (as in a long

@@ -51,10 +51,15 @@ def evaluate(model: SNNModel, data_dir: Path | str, *, split: str = "test", seed
 
 
 def calibrate(model: SNNModel, data_dir: Path | str, *, split: str = "all", seed: int | None = None,
-              unsure_wrong_share: float = 0.5, progress: Callable[[int, int], None] | None = None) -> tuple[SNNModel, dict[str, Any]]:
+              unsure_wrong_share: float = 0.5, capture_like: bool = False,
+              progress: Callable[[int, int], None] | None = None) -> tuple[SNNModel, dict[str, Any]]:
     """`model` with its decision (snn/decision.py) fitted on the windows of one split of a dataset
-    it was not trained on (its classes; other labels skipped). Returns (model, the fit's report)."""
-    from etouch_tools.snn.training import fitted_decision
+    it was not trained on (its classes; other labels skipped). `capture_like`: each session also
+    gives one window as a segmented raw capture of a pressure-only sensor shows it
+    (snn/capturelike.capture_windows), so the decision is fitted for both kinds of recording.
+    Returns (model, the fit's report)."""
+    from etouch_tools.snn.capturelike import capture_windows
+    from etouch_tools.snn.training import Windows, fitted_decision
 
     if split not in EVAL_SPLITS:
         raise InvalidDataError(f"unknown split {split!r} (one of {', '.join(EVAL_SPLITS)})")
@@ -69,8 +74,16 @@ def calibrate(model: SNNModel, data_dir: Path | str, *, split: str = "all", seed
                                "(another dataset, or --split val/test of its own)")
     windows = make_windows(ds, idx, model.normalisation, model.steps_per_window, modalities=model.modalities)
     seed = model.encoder_seed if seed is None else seed
-    calibrated = fitted_decision(model, windows, seed=seed, unsure_wrong_share=unsure_wrong_share,
-                                 data=f"{split} split of {Path(data_dir).name} ({len(idx)} sessions)")
+    what = f"{split} split of {Path(data_dir).name} ({len(idx)} sessions)"
+    if capture_like:
+        x, kept = capture_windows([ds.items[i].raw for i in idx], model.steps_per_window, norm=model.normalisation,
+                                  reference_kpa=model.normalisation.pressure_typical_peak_kpa,
+                                  rng=np.random.default_rng([seed, 0xCA97]))
+        y = ds.labels()[idx][kept] if len(kept) else np.zeros(0, int)
+        windows = Windows(np.concatenate([windows.x, x]), np.concatenate([windows.y, y]),
+                          np.concatenate([windows.session, kept]), np.concatenate([windows.present, np.zeros((len(y), 2), bool)]))
+        what += f", with {len(y)} capture-like windows"
+    calibrated = fitted_decision(model, windows, seed=seed, unsure_wrong_share=unsure_wrong_share, data=what)
     fit = dict(calibrated.card["decision"]["fit"], skipped=list(ds.skipped), label_notes=list(ds.notes))
     return calibrated, fit
 
