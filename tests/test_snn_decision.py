@@ -87,6 +87,16 @@ def test_todays_default_model_loads_unchanged_and_gives_the_same_probabilities()
     out = load_model(None).with_decision(Decision()).infer(windows, rng=np.random.default_rng(2))
     np.testing.assert_array_equal(out.probabilities, softmax(out.output_counts))
     assert not out.unsure.any()
+    if "decision" not in card:  # ... whose probabilities are those of before the decision existed
+        np.testing.assert_array_equal(model.infer(windows, rng=np.random.default_rng(2)).probabilities, out.probabilities)
+
+
+def test_a_card_with_a_null_decision_is_the_identity(tmp_path: Path) -> None:
+    shutil.copytree(default_model_dir(), tmp_path / "m")
+    card = json.loads((tmp_path / "m" / "model.json").read_text())
+    card["decision"] = None
+    (tmp_path / "m" / "model.json").write_text(json.dumps(card))
+    assert load_model(tmp_path / "m").decision == Decision()
 
 
 def test_a_decision_travels_in_the_card_and_bad_fields_are_refused(tmp_path: Path) -> None:
@@ -196,3 +206,20 @@ def test_train_calibrate_and_the_calibrate_command(datasets: tuple[Path, Path], 
     assert "capture-like windows" in fit["data"] and fit["windows"] > 16  # 16 sessions' windows, and their captures
     result = runner.invoke(app, ["calibrate", str(out), str(train), "-o", str(tmp_path / "on-train")])
     assert result.exit_code == 1 and "trained on these sessions" in result.output
+
+
+def test_a_calibrated_model_exported_to_nir_says_its_readout_is_the_decision(tmp_path: Path) -> None:
+    pytest.importorskip("nir")
+    from etouch_tools.export.nir import TARGETS, lif_parameters, metadata
+
+    model = load_model(None)
+    target = TARGETS["generic"]
+    def params(m):
+        return lif_parameters(beta=m.beta, threshold=m.threshold, dt_s=target.dt_s, unit_gain=target.unit_gain,
+                              threshold_above=target.threshold_above)
+
+    plain = metadata(model, params(model), target)
+    assert "decision" not in plain and "argmax of the output spike counts" in plain["readout"]
+    calibrated = model.with_decision(Decision(2.0, (0.1, -0.1, 0.0, 0.0), 0.2))
+    meta = metadata(calibrated, params(calibrated), target)
+    assert json.loads(meta["decision"]) == calibrated.decision.to_json() and "log_prior_shift" in meta["readout"]

@@ -208,6 +208,11 @@ def metadata(model: SNNModel, p: LIFParameters, target: Target) -> dict[str, Any
         "input_encoding": "binary spikes, one time bin per dt; the input encoder and preprocessing: see the model card",
         "discretisation": DISCRETISATION,
         "lif_semantics": json.dumps(lif.SEMANTICS, sort_keys=True),
+        # a calibrated model's class is argmax(counts / T + shift), not of the counts: say so (identity: no key)
+        **({} if model.decision.is_identity else {
+            "readout": "probabilities = softmax(counts / temperature + log_prior_shift) (the card's decision); "
+                       "class = their argmax; unsure when top-1 - top-2 < unsure_margin",
+            "decision": json.dumps(model.decision.to_json(), sort_keys=True)}),
     }
 
 
