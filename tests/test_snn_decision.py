@@ -198,6 +198,9 @@ def test_train_calibrate_and_the_calibrate_command(datasets: tuple[Path, Path], 
     model = load_model(cal)
     assert model.weights_sha256 == load_model(out).weights_sha256
     assert model.card["decision"]["fit"]["data"].startswith("all split of held")
+    result = runner.invoke(app, ["evaluate", str(held), "--model", str(cal), "--split", "all", "--json"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.output)["decision"] == model.decision.to_json()
     result = runner.invoke(app, ["calibrate", str(out), str(held), "-o", str(cal)])
     assert result.exit_code == 1 and "--overwrite" in result.output  # nothing replaced unasked
     result = runner.invoke(app, ["calibrate", str(out), str(held), "-o", str(cal), "--capture-like", "--overwrite"])

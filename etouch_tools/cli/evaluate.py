@@ -57,6 +57,10 @@ def evaluate(
 
 def print_report(r: dict[str, Any]) -> None:
     console.print(f"[bold]{r['model_id']}[/] on {r['data_dir']} ({r['split']}, {r['sessions']} sessions, encoder seed {r['encoder_seed']})")
+    d = r.get("decision") or {}
+    if d and (d["temperature"] != 1.0 or any(d["log_prior_shift"] or ()) or d["unsure_margin"] > 0):
+        console.print(f"  decision: temperature {d['temperature']:.3g}, log prior shift {d['log_prior_shift']}, "
+                      f"unsure margin {d['unsure_margin']:.3f} (the model card's)", markup=False)
     for note in r["notes"]:
         console.print(f"  note: {note}")
     base = r["baseline"]

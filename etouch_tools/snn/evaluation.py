@@ -38,6 +38,7 @@ def evaluate(model: SNNModel, data_dir: Path | str, *, split: str = "test", seed
     report = metrics.scores(y_true, y_pred, ds.class_names)
     report.update({
         "model_id": model.model_id, "weights_sha256": model.weights_sha256, "data_dir": str(data_dir),
+        "decision": model.decision.to_json(),
         "split": split, "encoder_seed": seed, "sessions": len(idx), "skipped": ds.skipped,
         "label_notes": list(ds.notes),
         "chance": 1.0 / len(ds.class_names),
