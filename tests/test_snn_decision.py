@@ -226,3 +226,33 @@ def test_a_calibrated_model_exported_to_nir_says_its_readout_is_the_decision(tmp
     calibrated = model.with_decision(Decision(2.0, (0.1, -0.1, 0.0, 0.0), 0.2))
     meta = metadata(calibrated, params(calibrated), target)
     assert json.loads(meta["decision"]) == calibrated.decision.to_json() and "log_prior_shift" in meta["readout"]
+
+
+def _script(name: str):
+    import importlib.util
+    import sys
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_zero_shot_script_scores_decisions_on_the_classify_path(datasets: tuple[Path, Path], tmp_path: Path) -> None:
+    zs = _script("shipped_zero_shot")
+    _, held = datasets
+    model = load_model(None)
+    captures = zs.cached(model, held, tmp_path / "held", seed=0)
+    assert len(captures) == 16 and (tmp_path / "held.json").is_file()
+    assert zs.cached(model, held, tmp_path / "held", seed=0)[3]["probs"].tolist() == captures[3]["probs"].tolist()
+    names = list(model.class_names)
+    plain = zs.scored(captures, Decision(), names, seed=0)
+    assert set(plain["recall"]) <= set(names) and plain["unsure_window_share"] == 0.0
+    unsure = zs.scored(captures, Decision(1.0, None, 0.999999), names, seed=0)
+    assert unsure["unsure_window_share"] == 1.0 and unsure["balanced_accuracy"] == plain["balanced_accuracy"]
+    gestures = [dict(c, label=f"g{k % 2}") for k, c in enumerate(captures)]  # classes the model does not have
+    other = zs.scored(gestures, Decision(), names, seed=0)
+    assert "recall" not in other and set(other["per_gesture_top"]) == {"g0", "g1"}
+    assert sum(other["predicted_share"].values()) == pytest.approx(1.0)
