@@ -8,18 +8,18 @@ TOPIC_FRAME = "/etouch/skin/frame"
 TOPIC_LABEL_TRUTH = "/etouch/label/truth"
 TOPIC_INPUT_SPIKES = "/etouch/snn/input_spikes"
 TOPIC_HIDDEN_SPIKES = "/etouch/snn/hidden_spikes"
-TOPIC_EMOTION = "/etouch/emotion"
+TOPIC_CLASS = "/etouch/class"
 TOPIC_BEHAVIOUR = "/etouch/behaviour"
 
 # Topics written by `classify`; re-classifying replaces them.
-ANNOTATED_TOPICS = (TOPIC_INPUT_SPIKES, TOPIC_HIDDEN_SPIKES, TOPIC_EMOTION, TOPIC_BEHAVIOUR)
+ANNOTATED_TOPICS = (TOPIC_INPUT_SPIKES, TOPIC_HIDDEN_SPIKES, TOPIC_CLASS, TOPIC_BEHAVIOUR)
 
 # ROS 2 message types (package schemas/etouch_msgs).
 MSG_TACTILE_FRAME = "etouch_msgs/msg/TactileFrame"
 MSG_SKIN_LAYOUT = "etouch_msgs/msg/SkinLayout"
 MSG_TOUCH_LABEL = "etouch_msgs/msg/TouchLabel"
 MSG_SPIKE_RASTER = "etouch_msgs/msg/SpikeRaster"
-MSG_EMOTION_ESTIMATE = "etouch_msgs/msg/EmotionEstimate"
+MSG_CLASS_ESTIMATE = "etouch_msgs/msg/ClassEstimate"
 MSG_BEHAVIOUR_COMMAND = "etouch_msgs/msg/BehaviourCommand"
 
 TOPIC_TYPES = {
@@ -28,9 +28,18 @@ TOPIC_TYPES = {
     TOPIC_LABEL_TRUTH: MSG_TOUCH_LABEL,
     TOPIC_INPUT_SPIKES: MSG_SPIKE_RASTER,
     TOPIC_HIDDEN_SPIKES: MSG_SPIKE_RASTER,
-    TOPIC_EMOTION: MSG_EMOTION_ESTIMATE,
+    TOPIC_CLASS: MSG_CLASS_ESTIMATE,
     TOPIC_BEHAVIOUR: MSG_BEHAVIOUR_COMMAND,
 }
+
+# Session format version (docs/session-format.md, "What changed"), written as `format_version` in the
+# `provenance` record of classify's output: the formats differ only in classify's channels.
+FORMAT_VERSION = 2
+
+# Format 1's names, still read: the topic and message type of the class estimates
+# (schemas/etouch_msgs/v1/; BehaviourCommand kept its type name and byte layout, its fields were renamed).
+LEGACY_TOPICS = {"/etouch/emotion": TOPIC_CLASS}
+LEGACY_TYPES = {"etouch_msgs/msg/EmotionEstimate": MSG_CLASS_ESTIMATE}
 
 # The four emotion classes, in label-id order.
 EMOTIONS = ("stress", "neutral", "comfort", "affection")

@@ -41,7 +41,7 @@ def score(path: Path, window_s: float) -> dict[str, list[int]]:
     """(agreeing, decisions) overall, per class, and for cool segments after a warm one."""
     tally = {key: [0, 0] for key in ("all", "after warm", *wk.EMOTIONS)}
     with SessionReader(path) as reader:
-        decisions = [(t, msg.class_name) for t, msg in reader.decoded(wk.TOPIC_EMOTION)]
+        decisions = [(t, msg.class_name) for t, msg in reader.decoded(wk.TOPIC_CLASS)]
         labels = reader.labels()
     for k, label in enumerate(labels):
         after_warm = k > 0 and labels[k - 1].class_name in WARM and label.class_name in COOL

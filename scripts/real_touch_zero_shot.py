@@ -70,7 +70,7 @@ def classify_predictions(model, sessions: list[Session], out_dir: Path, *, seed:
         dst = out_dir / (s.path.stem + ".etouch.mcap")
         classify_file(s.path, dst, model, ClassifyOptions(seed=seed, overwrite=True))
         with SessionReader(dst) as reader:
-            probs = [np.asarray(msg.probabilities, np.float64) for _, msg in reader.decoded(wk.TOPIC_EMOTION)]
+            probs = [np.asarray(msg.probabilities, np.float64) for _, msg in reader.decoded(wk.TOPIC_CLASS)]
         dst.unlink()
         if not probs:
             raise SystemExit(f"{s.path}: classify wrote no emotion estimate")

@@ -198,7 +198,7 @@ def read_classified(path: Path | str) -> Classified:
                          for _, m in reader.decoded(topic)]).astype(bool)
 
     with SessionReader(path) as reader:
-        estimates = [m for _, m in reader.decoded(wk.TOPIC_EMOTION)]
+        estimates = [m for _, m in reader.decoded(wk.TOPIC_CLASS)]
         return Classified(rasters(reader, wk.TOPIC_INPUT_SPIKES), rasters(reader, wk.TOPIC_HIDDEN_SPIKES),
                           np.array([e.class_id for e in estimates]),
                           np.stack([np.asarray(e.probabilities, np.float32) for e in estimates]))

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from etouch_tools import wellknown as wk
 from etouch_tools.classify.behaviour import (
-    GESTURES,
+    RESPONSES,
     HOLD_STILL,
     BehaviourConfig,
     BehaviourGenerator,
@@ -30,45 +30,45 @@ def run(gen: BehaviourGenerator, names: list[str], *, touch: float = 0.5, p: flo
     return [gen.decide(i * HOP_NS, one_hot(n, p), touch_intensity=touch) for i, n in enumerate(names)]
 
 
-def test_every_emotion_reaches_its_gesture_and_steady_force():
-    for name, gesture in GESTURES.items():
+def test_every_emotion_reaches_its_response_and_steady_force():
+    for name, response in RESPONSES.items():
         gen = BehaviourGenerator(BehaviourConfig(max_grip_force_n=20.0))
         cmds = run(gen, [name] * 80, p=1.0)
         last = cmds[-1]
-        assert last.emotion == name and last.gesture == gesture.name
+        assert last.class_name == name and last.response == response.name
         # high confidence: the emotion's own targets (touch 0.5 -> the table's fraction)
-        assert last.grip_force_n == pytest.approx(gesture.grip_force_fraction * 20.0, rel=0.05)
-        assert last.response_delay_s == pytest.approx(gesture.response_delay_s, rel=0.05)
-        assert last.interaction_intensity == pytest.approx(gesture.interaction_intensity, rel=0.05)
+        assert last.grip_force_n == pytest.approx(response.grip_force_fraction * 20.0, rel=0.05)
+        assert last.response_delay_s == pytest.approx(response.response_delay_s, rel=0.05)
+        assert last.interaction_intensity == pytest.approx(response.interaction_intensity, rel=0.05)
 
 
 def test_vocabulary_is_documented_mapping():
-    assert GESTURES["stress"].name == "soften_grip_and_withdraw"
-    assert GESTURES["neutral"].name == "hold_still"
-    assert GESTURES["comfort"].name == "lean_in"
-    assert GESTURES["affection"].name == "return_hug"
-    assert GESTURES["stress"].grip_force_fraction < GESTURES["neutral"].grip_force_fraction
+    assert RESPONSES["stress"].name == "soften_grip_and_withdraw"
+    assert RESPONSES["neutral"].name == "hold_still"
+    assert RESPONSES["comfort"].name == "lean_in"
+    assert RESPONSES["affection"].name == "return_hug"
+    assert RESPONSES["stress"].grip_force_fraction < RESPONSES["neutral"].grip_force_fraction
 
 
-def test_one_noisy_window_does_not_flip_the_gesture():
+def test_one_noisy_window_does_not_flip_the_response():
     gen = BehaviourGenerator()
     cmds = run(gen, ["comfort"] * 10 + ["stress"] + ["comfort"] * 10)
-    assert {c.gesture for c in cmds[3:]} == {"lean_in"}
+    assert {c.response for c in cmds[3:]} == {"lean_in"}
 
 
 def test_a_sustained_change_switches_within_a_few_decisions():
     gen = BehaviourGenerator()
     cmds = run(gen, ["comfort"] * 10 + ["affection"] * 10)
-    switched_at = next(i for i, c in enumerate(cmds) if i >= 10 and c.emotion == "affection")
+    switched_at = next(i for i, c in enumerate(cmds) if i >= 10 and c.class_name == "affection")
     assert 10 < switched_at <= 13  # needs switch_decisions=2, not one window
-    assert cmds[10].emotion == "comfort"
+    assert cmds[10].class_name == "comfort"
 
 
 def test_alternating_noise_never_settles_on_the_noise():
     gen = BehaviourGenerator()
     names = ["neutral", "stress"] * 20
     cmds = run(gen, ["neutral"] * 5 + names)
-    assert all(c.emotion == "neutral" for c in cmds)
+    assert all(c.class_name == "neutral" for c in cmds)
 
 
 def test_force_is_rate_limited_both_ways():
@@ -103,12 +103,12 @@ def test_low_confidence_falls_back_toward_neutral():
     flat = np.array([0.22, 0.26, 0.30, 0.22])  # comfort leads, barely
     cmds = [gen.decide(i * HOP_NS, flat, touch_intensity=0.5) for i in range(60)]
     # comfort leads neutral by 0.04 < margin: stays neutral
-    assert cmds[-1].gesture == "hold_still"
+    assert cmds[-1].response == "hold_still"
     gen2 = BehaviourGenerator(BehaviourConfig(switch_margin=0.0))
     cmds2 = [gen2.decide(i * HOP_NS, flat, touch_intensity=0.5) for i in range(60)]
-    assert cmds2[-1].emotion == "comfort"
+    assert cmds2[-1].class_name == "comfort"
     # confidence 0.30 < min_confidence 0.40: neutral's targets
-    assert cmds2[-1].grip_force_n == pytest.approx(GESTURES["neutral"].grip_force_fraction * 20.0, rel=0.05)
+    assert cmds2[-1].grip_force_n == pytest.approx(RESPONSES["neutral"].grip_force_fraction * 20.0, rel=0.05)
 
 
 def test_decide_class_matches_decide():
@@ -116,9 +116,9 @@ def test_decide_class_matches_decide():
     for t in (0, HOP_NS, 2 * HOP_NS):
         ca = a.decide_class(t, "comfort", 0.7, touch_intensity=0.4)
         cb = b.decide(t, [0.1, 0.1, 0.7, 0.1], touch_intensity=0.4)
-        assert (ca.emotion, ca.gesture) == (cb.emotion, cb.gesture)
+        assert (ca.class_name, ca.response) == (cb.class_name, cb.response)
         assert ca.grip_force_n == pytest.approx(cb.grip_force_n) and ca.confidence == pytest.approx(cb.confidence)
-    assert ca.emotion == "comfort"
+    assert ca.class_name == "comfort"
 
 
 def test_bad_inputs_raise_one_clear_error():
@@ -155,7 +155,7 @@ def test_any_stream_stays_within_limits(decisions, limit_n):
         assert 0.0 <= cmd.interaction_intensity <= 1.0 and 0.0 <= cmd.confidence <= 1.0
         assert cmd.grip_force_n - prev <= cfg.force_rise_n_per_s * dt / 1e9 + 1e-6
         assert prev - cmd.grip_force_n <= cfg.force_fall_n_per_s * dt / 1e9 + 1e-6
-        assert cmd.gesture == GESTURES[cmd.emotion].name
+        assert cmd.response == RESPONSES[cmd.class_name].name
         prev = cmd.grip_force_n
 
 

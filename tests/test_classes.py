@@ -72,38 +72,38 @@ def _classify(trained, name: str, *extra: str):
 
 def _decisions(path: Path):
     with SessionReader(path) as r:
-        emotions = [m for _, m in r.decoded(wk.TOPIC_EMOTION)]
+        estimates = [m for _, m in r.decoded(wk.TOPIC_CLASS)]
         commands = [m for _, m in r.decoded(wk.TOPIC_BEHAVIOUR)]
         provenance = r.metadata_json(wk.METADATA_PROVENANCE)
-    return emotions, commands, provenance
+    return estimates, commands, provenance
 
 
 def test_classify_names_the_cards_classes_and_unmapped_classes_hold_still(trained):
     plain, report, res = _classify(trained, "plain")
-    emotions, commands, _ = _decisions(plain)
-    assert emotions and all(list(e.class_names) == list(GESTURES) and e.class_name in GESTURES for e in emotions)
-    assert set(report["emotion_share"]) == set(GESTURES)
+    estimates, commands, _ = _decisions(plain)
+    assert estimates and all(list(e.class_names) == list(GESTURES) and e.class_name in GESTURES for e in estimates)
+    assert set(report["class_share"]) == set(GESTURES)
     # no map: the built-in one has no gesture classes, so every class holds still, and that is said once
-    assert {c.gesture for c in commands} == {"hold_still"}
+    assert {c.response for c in commands} == {"hold_still"}
     assert "no entry for class(es) tap, stroke, pat: hold still" in res.stderr
-    dominant = report["dominant_emotion"]
+    dominant = report["dominant_class"]
     mapped = next(c for c in GESTURES if c != dominant)  # the dominant class stays unmapped
     beh = trained["root"] / "gestures.json"
-    beh.write_text(json.dumps({mapped: {"gesture": "look_at_touch", "grip_force_fraction": 0.2, "response_delay_s": 0.15,
+    beh.write_text(json.dumps({mapped: {"response": "look_at_touch", "grip_force_fraction": 0.2, "response_delay_s": 0.15,
                                         "interaction_intensity": 0.8}}))
     out, report, res = _classify(trained, "mapped", "--behaviour", beh)
-    emotions, commands, provenance = _decisions(out)
-    assert {c.emotion for c in commands} >= {dominant}
+    estimates, commands, provenance = _decisions(out)
+    assert {c.class_name for c in commands} >= {dominant}
     for cmd in commands:
-        if cmd.emotion == mapped:
-            assert cmd.gesture == "look_at_touch"
+        if cmd.class_name == mapped:
+            assert cmd.response == "look_at_touch"
         else:  # hold still: its delay and intensity exactly (a blend of hold still with itself)
-            assert cmd.gesture == HOLD_STILL.name
+            assert cmd.response == HOLD_STILL.name
             assert cmd.response_delay_s == pytest.approx(HOLD_STILL.response_delay_s)
             assert cmd.interaction_intensity == pytest.approx(HOLD_STILL.interaction_intensity)
     recorded = provenance["behaviour"]["map"]
-    assert recorded[mapped]["gesture"] == "look_at_touch" and recorded[dominant]["gesture"] == "hold_still"
-    assert provenance["gestures"] == {c: ("look_at_touch" if c == mapped else "hold_still") for c in GESTURES}
+    assert recorded[mapped]["response"] == "look_at_touch" and recorded[dominant]["response"] == "hold_still"
+    assert provenance["responses"] == {c: ("look_at_touch" if c == mapped else "hold_still") for c in GESTURES}
 
 
 def test_a_bad_behaviour_map_is_one_line(trained):
@@ -168,11 +168,11 @@ def test_gesture_walkthrough(tmp_path, monkeypatch):
     assert "classes: tap, stroke, pat" in res.output and "trained without" not in res.stderr
     assert load_model("gesture-model").modalities == (True, True)
     ok("synth", "session", "touch.mcap", "--script", "neutral:3,affection:3", "--seed", "4")
-    Path("gestures.json").write_text(json.dumps({"tap": {"gesture": "look_at_touch"}}))
+    Path("gestures.json").write_text(json.dumps({"tap": {"response": "look_at_touch"}}))
     res = ok("classify", "touch.mcap", "--model", "gesture-model", "--behaviour", "gestures.json",
              "-o", "touch.etouch.mcap", "--report", "report.json")
     assert all(c in res.output for c in GESTURES)  # one share column per class
-    assert set(json.loads(Path("report.json").read_text())[0]["emotion_share"]) == set(GESTURES)
+    assert set(json.loads(Path("report.json").read_text())[0]["class_share"]) == set(GESTURES)
     res = ok("evaluate", "gestures", "--model", "gesture-model", "--split", "all", "--json")
     scores = json.loads(res.stdout)
     assert scores["class_names"] == list(GESTURES) and set(scores["per_class"]) == set(GESTURES)
@@ -181,7 +181,7 @@ def test_gesture_walkthrough(tmp_path, monkeypatch):
     rrd = tmp_path / "touch.rrd"
     assert rrd_static(rrd, ent.PROBABILITIES, "SeriesLines:names") == list(GESTURES)
     assert len(set(rrd_static(rrd, ent.PROBABILITIES, "SeriesLines:colors"))) == 3  # not one shared "other" colour
-    assert set(GESTURES) <= set(rrd_static(rrd, ent.EMOTION, "StateConfiguration:values"))
+    assert set(GESTURES) <= set(rrd_static(rrd, ent.ESTIMATE, "StateConfiguration:values"))
 
 
 def test_a_dataset_needs_two_to_sixteen_classes(tmp_path):

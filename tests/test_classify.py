@@ -118,23 +118,23 @@ def test_provenance_and_model_card(classified, model) -> None:
 def test_one_estimate_per_hop_and_spike_rasters_as_documented(classified, model) -> None:
     out, _, _ = classified
     with SessionReader(out) as r:
-        emotions = list(r.decoded(wk.TOPIC_EMOTION))
+        estimates = list(r.decoded(wk.TOPIC_CLASS))
         inputs = list(r.decoded(wk.TOPIC_INPUT_SPIKES))
         hidden = list(r.decoded(wk.TOPIC_HIDDEN_SPIKES))
         behaviour = list(r.decoded(wk.TOPIC_BEHAVIOUR))
     p = plan(model, ClassifyOptions())
-    n = len(emotions)
+    n = len(estimates)
     assert n == len(inputs) == len(hidden) == len(behaviour) and n > 50
-    times = np.array([t for t, _ in emotions])
+    times = np.array([t for t, _ in estimates])
     assert (np.diff(times) == p.hop_ns).all()
-    for (t, e), (_, s), (_, h), (_, b) in zip(emotions, inputs, hidden, behaviour):
+    for (t, e), (_, s), (_, h), (_, b) in zip(estimates, inputs, hidden, behaviour):
         assert e.window_end_ns == t == s.window_end_ns and e.window_end_ns - e.window_start_ns == p.window_ns
         assert abs(float(np.sum(e.probabilities)) - 1) < 1e-5 and e.class_name == wk.EMOTIONS[e.class_id]
         assert e.confidence == pytest.approx(float(e.probabilities[e.class_id]))
         assert (s.step_count, s.neuron_count, h.neuron_count, s.layer, h.layer) == (40, model.n_inputs, 128, "input", "hidden")
         assert len(s.spikes_packed) == 40 * model.n_inputs // 8
         assert unpack_spikes(s.spikes_packed, step_count=40, neuron_count=model.n_inputs).sum() == s.spike_count
-        assert 0 <= b.grip_force_n <= 20.0 and b.gesture
+        assert 0 <= b.grip_force_n <= 20.0 and b.response
 
 
 def test_spikes_are_the_models_own(classified, scripted: Path, model) -> None:
@@ -148,7 +148,7 @@ def test_spikes_are_the_models_own(classified, scripted: Path, model) -> None:
     expected = model.infer(windows, rng=np.random.default_rng(p.seed))
     with SessionReader(out) as r:
         rasters = [m for _, m in r.decoded(wk.TOPIC_HIDDEN_SPIKES)][:32]
-        probs = [m.probabilities for _, m in r.decoded(wk.TOPIC_EMOTION)][:32]
+        probs = [m.probabilities for _, m in r.decoded(wk.TOPIC_CLASS)][:32]
     got = np.stack([unpack_spikes(m.spikes_packed, step_count=m.step_count, neuron_count=m.neuron_count) for m in rasters])
     np.testing.assert_array_equal(got, expected.hidden_spikes)
     np.testing.assert_allclose(np.stack(probs), expected.probabilities)
@@ -167,10 +167,10 @@ with AnyReader([Path(sys.argv[1])], default_typestore=get_typestore(Stores.ROS2_
         if conn.msgtype.endswith("SpikeRaster"):
             bits = sum(bin(b).count("1") for b in bytes(msg.spikes_packed))
             checks.append(bits == msg.spike_count and len(msg.spikes_packed) * 8 >= msg.step_count * msg.neuron_count)
-        if conn.msgtype.endswith("EmotionEstimate"):
+        if conn.msgtype.endswith("ClassEstimate"):
             checks.append(abs(float(sum(msg.probabilities)) - 1) < 1e-5 and msg.window_end_ns == t)
         if conn.msgtype.endswith("BehaviourCommand"):
-            checks.append(0 <= msg.grip_force_n and 0 <= msg.interaction_intensity <= 1 and bool(msg.gesture))
+            checks.append(0 <= msg.grip_force_n and 0 <= msg.interaction_intensity <= 1 and bool(msg.response))
 print(json.dumps({"counts": counts, "ok": all(checks), "checked": len(checks),
                   "imported": [m for m in sys.modules if m.startswith("etouch")]}))
 '''
@@ -201,7 +201,7 @@ def test_reclassifying_replaces_the_annotations(classified, work: Path, random_m
             topics = [c.topic for c in make_reader(f).get_summary().channels.values()]
         assert sorted(topics) == sorted(set(topics))
         assert cb[wk.TOPIC_FRAME] == ca[wk.TOPIC_FRAME]
-        assert cb[wk.TOPIC_EMOTION][1] < ca[wk.TOPIC_EMOTION][1]  # hop 2.5 s instead of 1.25 s: the new set only
+        assert cb[wk.TOPIC_CLASS][1] < ca[wk.TOPIC_CLASS][1]  # hop 2.5 s instead of 1.25 s: the new set only
         assert b.metadata_json(wk.METADATA_PROVENANCE)["hop_s"] == pytest.approx(2.5)
         with open(again, "rb") as f:
             reader = make_reader(f)
@@ -227,7 +227,7 @@ def test_report_json(classified) -> None:
     assert len(rows) == 1
     row = rows[0]
     assert row["output"] == str(out) and row["windows"] > 50 and row["ok"]
-    assert sum(row["emotion_share"].values()) == pytest.approx(1.0)
+    assert sum(row["class_share"].values()) == pytest.approx(1.0)
     assert 0.0 <= row["truth_agreement"] <= 1.0
 
 
@@ -343,7 +343,7 @@ def test_truncated_input_is_classified_as_far_as_it_goes(tmp_path: Path, scripte
     with SessionReader(out) as r:
         assert not r.truncated  # the output is a whole, indexed file
         frames = r.channels()[wk.TOPIC_FRAME][1]
-        last_estimate = max(t for t, _ in r.decoded(wk.TOPIC_EMOTION))
+        last_estimate = max(t for t, _ in r.decoded(wk.TOPIC_CLASS))
         last_frame = int(r.read_frames().log_time_ns[-1])
     with SessionReader(cut) as r:
         assert frames == sum(len(b) for b in r.iter_frame_blocks())  # every complete chunk
@@ -459,7 +459,7 @@ def test_nan_frames_fail_the_file_and_leave_nothing(tmp_path: Path, random_model
 
 
 def test_foreign_annotations_mixed_into_frame_chunks_are_replaced(tmp_path: Path, random_model_dir: Path) -> None:
-    """Another tool wrote emotion messages into the same chunks as the frames: those chunks are
+    """Another tool wrote class estimates into the same chunks as the frames: those chunks are
     opened, the old estimates dropped, every other message kept."""
     block, labels = synthesize_session("stress:8,comfort:8", seed=4)
     path = tmp_path / "foreign.mcap"
@@ -472,7 +472,7 @@ def test_foreign_annotations_mixed_into_frame_chunks_are_replaced(tmp_path: Path
             part = block[i:i + 200]
             w.write_frames(part)
             t = int(part.log_time_ns[-1])
-            w.write(wk.TOPIC_EMOTION, log_time_ns=t, window_start_ns=max(0, t - 10**9), window_end_ns=t, class_name="neutral",
+            w.write(wk.TOPIC_CLASS, log_time_ns=t, window_start_ns=max(0, t - 10**9), window_end_ns=t, class_name="neutral",
                     class_id=1, confidence=1.0, class_names=list(wk.EMOTIONS),
                     probabilities=np.array([0, 1, 0, 0], np.float32), model_id="someone-else")
     out = tmp_path / "foreign.etouch.mcap"
@@ -482,10 +482,10 @@ def test_foreign_annotations_mixed_into_frame_chunks_are_replaced(tmp_path: Path
     for topic in (wk.TOPIC_FRAME, wk.TOPIC_LAYOUT, wk.TOPIC_LABEL_TRUTH):
         assert dst[topic] == src[topic]
     with SessionReader(out) as r:
-        ids = {m.model_id for _, m in r.decoded(wk.TOPIC_EMOTION)}
+        ids = {m.model_id for _, m in r.decoded(wk.TOPIC_CLASS)}
         model_id = r.metadata_json(wk.METADATA_PROVENANCE)["model_id"]
     assert ids == {model_id}
-    assert len(dst[wk.TOPIC_EMOTION]) == len(dst[wk.TOPIC_BEHAVIOUR]) != len(src[wk.TOPIC_EMOTION])
+    assert len(dst[wk.TOPIC_CLASS]) == len(dst[wk.TOPIC_BEHAVIOUR]) != len(src[wk.TOPIC_CLASS])
 
 
 def test_window_and_hop_options(tmp_path: Path, scripted: Path, random_model_dir: Path) -> None:
@@ -497,7 +497,7 @@ def test_window_and_hop_options(tmp_path: Path, scripted: Path, random_model_dir
     assert "hop rounded to 0.625 s" in result.output
     with SessionReader(out) as r:
         rasters = [m for _, m in r.decoded(wk.TOPIC_INPUT_SPIKES)]
-        times = np.array([t for t, _ in r.decoded(wk.TOPIC_EMOTION)])
+        times = np.array([t for t, _ in r.decoded(wk.TOPIC_CLASS)])
         prov = r.metadata_json(wk.METADATA_PROVENANCE)
     assert {m.step_count for m in rasters} == {20} and {len(m.spikes_packed) for m in rasters} == {20 * load_model(random_model_dir).n_inputs // 8}
     assert (np.diff(times) == 625_000_000).all()
@@ -538,9 +538,9 @@ def test_one_pass_and_two_pass_write_the_same_annotations(tmp_path: Path, model)
     two = classify_file(path, tmp_path / "two.mcap", model, ClassifyOptions(one_pass=False))
     assert one.one_pass and not two.one_pass
     a, b = raw_messages(tmp_path / "one.mcap"), raw_messages(tmp_path / "two.mcap")
-    assert a == b and len(a[wk.TOPIC_EMOTION]) == one.windows == two.windows > 10
+    assert a == b and len(a[wk.TOPIC_CLASS]) == one.windows == two.windows > 10
     assert a[wk.TOPIC_FRAME] == raw_messages(path)[wk.TOPIC_FRAME]
-    assert (one.truth_agreement, one.emotion_share) == (two.truth_agreement, two.emotion_share)
+    assert (one.truth_agreement, one.class_share) == (two.truth_agreement, two.class_share)
 
 
 def test_damaged_chunk_in_an_indexed_file_is_one_line(tmp_path: Path, random_model_dir: Path) -> None:

@@ -125,18 +125,18 @@ def test_the_hand_written_raster_encoder_matches_rosbags(frame_id: str, layer: s
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_the_hand_written_emotion_and_behaviour_encoders_match_rosbags(seed: int) -> None:
+def test_the_hand_written_class_and_behaviour_encoders_match_rosbags(seed: int) -> None:
     rng = np.random.default_rng(seed)
     names = ["stress", "neutral", "comfort", "affection", "x" * int(rng.integers(0, 5))][: int(rng.integers(1, 6))]
     probs = rng.random(len(names)).astype(np.float32)
     frame_id = "s" * int(rng.integers(0, 9))
     stamp = int(rng.integers(0, 2_000_000_000 * 10**9))  # sec fits the int32 of builtin_interfaces/Time
-    emotion = dict(window_start_ns=stamp - 5, window_end_ns=stamp, class_name=names[-1], class_id=len(names) - 1,
+    estimate = dict(window_start_ns=stamp - 5, window_end_ns=stamp, class_name=names[-1], class_id=len(names) - 1,
                    confidence=float(rng.random()), class_names=names, probabilities=probs, model_id="m" * int(rng.integers(0, 20)))
-    assert codec.encode_emotion_estimate(stamp_ns=stamp, frame_id=frame_id, **emotion) == codec.encode(
-        wk.MSG_EMOTION_ESTIMATE, header=(stamp, frame_id), **emotion)
-    command = dict(emotion=names[0], confidence=float(rng.random()), grip_force_n=float(rng.random() * 20),
+    assert codec.encode_class_estimate(stamp_ns=stamp, frame_id=frame_id, **estimate) == codec.encode(
+        wk.MSG_CLASS_ESTIMATE, header=(stamp, frame_id), **estimate)
+    command = dict(class_name=names[0], confidence=float(rng.random()), grip_force_n=float(rng.random() * 20),
                    response_delay_s=float(rng.random()), interaction_intensity=float(rng.random()),
-                   gesture="g" * int(rng.integers(0, 12)))
+                   response="g" * int(rng.integers(0, 12)))
     assert codec.encode_behaviour_command(stamp_ns=stamp, frame_id=frame_id, **command) == codec.encode(
         wk.MSG_BEHAVIOUR_COMMAND, header=(stamp, frame_id), **command)

@@ -160,9 +160,9 @@ def test_the_user_scripts_make_the_heat_map_and_the_decision_log(tmp_path, demo_
     logs = results["behaviour_log"]["out"]
     assert len(logs) == len(decisions) >= 3
     for (t, cmd), line in zip(decisions, logs):
-        assert line["timestamp"] == _stamp(t) and line["level"] == (3 if cmd.emotion == "stress" else 2)
-        assert line["message"].startswith(f"{cmd.emotion} (conf {float(cmd.confidence):.2f})")
-        assert line["message"].endswith("response: " + (cmd.gesture.replace("_", " ") or "-"))
+        assert line["timestamp"] == _stamp(t) and line["level"] == (3 if cmd.class_name == "stress" else 2)
+        assert line["message"].startswith(f"{cmd.class_name} (conf {float(cmd.confidence):.2f})")
+        assert line["message"].endswith("response: " + (cmd.response.replace("_", " ") or "-"))
 
 
 def _free_tcp_port() -> int:
@@ -198,11 +198,11 @@ def test_record_serves_the_live_session_over_the_foxglove_websocket_protocol(tmp
                     assert msg["name"] == "etouch-tools record"
                 if msg["op"] == "advertise":
                     channels = {c["topic"]: c for c in msg["channels"]}
-                    subs = [{"id": k, "channelId": channels[t]["id"]} for k, t in enumerate((wk.TOPIC_FRAME, wk.TOPIC_EMOTION))]
+                    subs = [{"id": k, "channelId": channels[t]["id"]} for k, t in enumerate((wk.TOPIC_FRAME, wk.TOPIC_CLASS))]
                     ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
             elif data[0] == 1:  # binary message data: opcode, subscription id, log time, payload
                 sub, log_time = struct.unpack_from("<IQ", data, 1)
-                got.append(((wk.TOPIC_FRAME, wk.TOPIC_EMOTION)[sub], log_time, bytes(data[13:])))
+                got.append(((wk.TOPIC_FRAME, wk.TOPIC_CLASS)[sub], log_time, bytes(data[13:])))
         ws.close()
         stdout, stderr = rec.communicate(timeout=60)
     finally:
@@ -213,7 +213,7 @@ def test_record_serves_the_live_session_over_the_foxglove_websocket_protocol(tmp
         assert (c["encoding"], c["schemaEncoding"], c["schemaName"]) == ("cdr", "ros2msg", wk.TOPIC_TYPES[topic])
         assert c["schema"] == codec.msgdef(wk.TOPIC_TYPES[topic])
     with SessionReader(out) as r:
-        in_file = {(m_topic, m.log_time_ns): bytes(m.data) for m_topic in (wk.TOPIC_FRAME, wk.TOPIC_EMOTION)
+        in_file = {(m_topic, m.log_time_ns): bytes(m.data) for m_topic in (wk.TOPIC_FRAME, wk.TOPIC_CLASS)
                    for m in r.iter_raw([m_topic])}
     assert len(got) >= 60 and {t for t, _, _ in got} >= {wk.TOPIC_FRAME}
     for topic, log_time, payload in got:  # what Foxglove gets is what the file holds, byte for byte

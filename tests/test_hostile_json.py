@@ -37,14 +37,14 @@ def one_error_line(proc: subprocess.CompletedProcess) -> str:
 
 
 def classified_without_decisions(path: Path, card: bytes) -> Path:
-    """A file with an emotion channel but no decision yet, carrying CARD as its model.json."""
+    """A file with a class channel but no decision yet, carrying CARD as its model.json."""
     layout = SkinLayout.canonical()
     block = make_block(50)
     with SessionWriter(path) as w:
         w.write_metadata("session", session_metadata(session_id=path.stem, source="test", layout=layout, seed=0))
         w.write_layout(layout, log_time_ns=int(block.log_time_ns[0]))
         w.write_frames(block)
-        w.channel_id(wk.TOPIC_EMOTION)
+        w.channel_id(wk.TOPIC_CLASS)
         w.write_attachment("model.json", card, media_type="application/json", log_time_ns=int(block.log_time_ns[0]))
     return path
 
@@ -106,5 +106,5 @@ def test_skip_existing_with_hostile_provenance_reclassifies(tmp_path: Path, valu
     from etouch_tools.session.reader import SessionReader
 
     with SessionReader(forged) as reader:  # classified again: the real provenance is there now
-        assert wk.TOPIC_EMOTION in reader.channels()
+        assert wk.TOPIC_CLASS in reader.channels()
         assert reader.metadata()[wk.METADATA_PROVENANCE]["model_id"] != value

@@ -69,10 +69,10 @@ def test_live_view_saves_every_frame_and_udp_classify_writes_channels(tmp_path, 
     assert summary["frames"] == em["frames_acquired"] == 600
     with SessionReader(out) as r:
         counts = {t: n for t, (_type, n) in r.channels().items()}
-    assert counts[wk.TOPIC_EMOTION] == counts[wk.TOPIC_BEHAVIOUR] == summary["classified_windows"] == 9  # (3 s - 1) / 0.25 + 1
+    assert counts[wk.TOPIC_CLASS] == counts[wk.TOPIC_BEHAVIOUR] == summary["classified_windows"] == 9  # (3 s - 1) / 0.25 + 1
     times, frames, pressure = rrd_column(rrd, "/skin/pressure", "DepthImage:buffer")
     assert len(times) == 600 and (frames == np.arange(600)).all()
-    _t, _f, probs = rrd_column(rrd, "/emotion/probabilities", "Scalars:scalars")
+    _t, _f, probs = rrd_column(rrd, "/class/probabilities", "Scalars:scalars")
     assert len(probs) == summary["classified_windows"]
 
 

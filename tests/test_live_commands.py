@@ -87,11 +87,11 @@ def test_every_command_round_trips(decision, seq, probs, a, b, c, conf, rconf, g
 def _file_decisions(path: Path) -> list[tuple]:
     """What the file says of each decision, in the command's terms."""
     with SessionReader(path) as r:
-        est = [m for _, m in r.decoded(wk.TOPIC_EMOTION)]
+        est = [m for _, m in r.decoded(wk.TOPIC_CLASS)]
         beh = [m for _, m in r.decoded(wk.TOPIC_BEHAVIOUR)]
     assert len(est) == len(beh)
     return [(int(e.window_start_ns), int(e.window_end_ns), int(e.class_id), str(e.class_name), float(e.confidence),
-             tuple(float(p) for p in e.probabilities), str(b.emotion), float(b.confidence), str(b.gesture),
+             tuple(float(p) for p in e.probabilities), str(b.class_name), float(b.confidence), str(b.response),
              float(b.grip_force_n), float(b.response_delay_s), float(b.interaction_intensity)) for e, b in zip(est, beh)]
 
 

@@ -50,7 +50,7 @@ def test_decision_table_has_one_row_per_decision(classified) -> None:
     path = classified["out"] / "r0.etouch.mcap"
     table = decision_table(path)
     with SessionReader(path) as reader:
-        windows = reader.channels()[wk.TOPIC_EMOTION][1]
+        windows = reader.channels()[wk.TOPIC_CLASS][1]
     assert len(table) == windows > 0
     assert set(table.data["truth"]) <= {"stress", "comfort", None} and None in table.data["truth"]
     assert table.data["robot_id"][0] == "test"  # the session metadata's source: it names no robot

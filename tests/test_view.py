@@ -19,8 +19,8 @@ rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
 ALL_ENTITIES = {
-    ent.PRESSURE, ent.TEMPERATURE, ent.ELECTROSTATIC, ent.INPUT_SPIKES, ent.HIDDEN_SPIKES, ent.EMOTION,
-    ent.TRUTH, ent.PROBABILITIES, ent.GRIP_FORCE, ent.RESPONSE_DELAY, ent.INTENSITY, ent.GESTURE, ent.EVENTS,
+    ent.PRESSURE, ent.TEMPERATURE, ent.ELECTROSTATIC, ent.INPUT_SPIKES, ent.HIDDEN_SPIKES, ent.ESTIMATE,
+    ent.TRUTH, ent.PROBABILITIES, ent.GRIP_FORCE, ent.RESPONSE_DELAY, ent.INTENSITY, ent.RESPONSE, ent.EVENTS,
     ent.INFO,
 }
 
@@ -111,16 +111,16 @@ def test_spike_rasters_round_trip(annotated, layer, entity, neurons):
     assert rrd_static(rrd, entity, "SeriesPoints:markers") is not None
 
 
-def test_emotion_truth_and_probabilities(annotated):
+def test_class_truth_and_probabilities(annotated):
     truth, report, rrd = annotated
     start = truth.block.log_time_ns[0]
-    t, _, states = rrd_column(rrd, ent.EMOTION, "StateChange:state")
-    assert report.emotion_windows == len(truth.emotions) == len(t)
-    assert [s[0] for s in states.to_pylist()] == [c for _, c, _ in truth.emotions]
-    np.testing.assert_array_equal(t, np.array([w for w, _, _ in truth.emotions]) - start)
+    t, _, states = rrd_column(rrd, ent.ESTIMATE, "StateChange:state")
+    assert report.class_windows == len(truth.estimates) == len(t)
+    assert [s[0] for s in states.to_pylist()] == [c for _, c, _ in truth.estimates]
+    np.testing.assert_array_equal(t, np.array([w for w, _, _ in truth.estimates]) - start)
     t, _, probs = rrd_column(rrd, ent.PROBABILITIES, "Scalars:scalars")
     got = probs.flatten().to_numpy().reshape(len(t), 4)
-    np.testing.assert_array_equal(got, np.stack([p for _, _, p in truth.emotions]).astype(np.float64))
+    np.testing.assert_array_equal(got, np.stack([p for _, _, p in truth.estimates]).astype(np.float64))
     assert rrd_static(rrd, ent.PROBABILITIES, "SeriesLines:names") == list(wk.EMOTIONS)
     t, _, lane = rrd_column(rrd, ent.TRUTH, "StateChange:state")
     assert [s[0] for s in lane.to_pylist()] == ["comfort", "stress", ent.UNLABELLED]
@@ -129,7 +129,7 @@ def test_emotion_truth_and_probabilities(annotated):
     assert config == ["stress", "comfort", ent.UNLABELLED]  # emotions in label-id order
 
 
-def test_behaviour_steps_gesture_and_event_log(annotated):
+def test_behaviour_steps_response_and_event_log(annotated):
     truth, report, rrd = annotated
     assert report.decisions == len(truth.behaviour)
     for entity, key in ((ent.GRIP_FORCE, "grip_force_n"), (ent.RESPONSE_DELAY, "response_delay_s"),
@@ -137,18 +137,18 @@ def test_behaviour_steps_gesture_and_event_log(annotated):
         _, _, column = rrd_column(rrd, entity, "Scalars:scalars")
         np.testing.assert_allclose(column.flatten().to_numpy(), [c[key] for _, c in truth.behaviour], rtol=1e-7)
         assert rrd_static(rrd, entity, "SeriesLines:interpolation_mode") is not None
-    _, _, gestures = rrd_column(rrd, ent.GESTURE, "StateChange:state")
-    assert [g[0] for g in gestures.to_pylist()] == [c["gesture"] for _, c in truth.behaviour]
+    _, _, responses = rrd_column(rrd, ent.RESPONSE, "StateChange:state")
+    assert [g[0] for g in responses.to_pylist()] == [c["response"] for _, c in truth.behaviour]
     _, _, text = rrd_column(rrd, ent.EVENTS, "TextLog:text")
     _, _, level = rrd_column(rrd, ent.EVENTS, "TextLog:level")
     lines = [x[0] for x in text.to_pylist()]
     assert len(lines) == len(truth.behaviour)
     start = truth.block.log_time_ns[0]
     for line, lvl, (t, cmd) in zip(lines, level.to_pylist(), truth.behaviour):
-        assert line.split()[:3] == [f"{(t - start) / 1e9:.2f}", "s", cmd["emotion"]]
+        assert line.split()[:3] == [f"{(t - start) / 1e9:.2f}", "s", cmd["class_name"]]
         assert f"grip {cmd['grip_force_n']:.2f} N" in line
-        assert cmd["gesture"].replace("_", " ") in line
-        assert lvl[0] == ("WARN" if cmd["emotion"] == "stress" else "INFO")
+        assert "response: " + cmd["response"].replace("_", " ") in line
+        assert lvl[0] == ("WARN" if cmd["class_name"] == "stress" else "INFO")
 
 
 def test_metadata_is_visible(annotated):
@@ -193,7 +193,7 @@ def test_frames_only_file_shows_frames_and_says_what_is_missing(tmp_path):
     assert "\n" not in line and "no annotated channels" in line and "etouch-tools classify" in line
     paths = set(RrdReader(tmp_path / "raw.rrd").store().schema().entity_paths())
     assert {ent.PRESSURE, ent.TEMPERATURE, ent.ELECTROSTATIC, ent.INFO} <= paths
-    assert not paths & {ent.INPUT_SPIKES, ent.EMOTION, ent.TRUTH, ent.GESTURE}
+    assert not paths & {ent.INPUT_SPIKES, ent.ESTIMATE, ent.TRUTH, ent.RESPONSE}
     assert "no annotated channels" in rrd_static(tmp_path / "raw.rrd", ent.INFO, "TextDocument:text")[0]
 
 
@@ -208,7 +208,7 @@ def test_partly_annotated_file_names_the_missing_channels(tmp_path):
                 w.write_raw(msg.topic, msg.data, log_time_ns=msg.log_time_ns, msgtype=msg.msgtype)
     report = export_rrd(tmp_path / "part.mcap", tmp_path / "part.rrd")
     assert report.missing_line() == f"{tmp_path / 'part.mcap'}: missing hidden spikes ({wk.TOPIC_HIDDEN_SPIKES}), behaviour ({wk.TOPIC_BEHAVIOUR})"
-    assert report.emotion_windows == 3 and report.decisions == 0
+    assert report.class_windows == 3 and report.decisions == 0
 
 
 def test_cli_many_files_one_rrd_each(tmp_path):

@@ -41,8 +41,8 @@ def test_demo_makes_a_classified_session_and_its_view(tmp_path, model_args):
         seed = r.metadata_json(wk.METADATA_SESSION)["seed"]
     assert all(counts.get(t, 0) > 0 for t in wk.ANNOTATED_TOPICS)
     assert counts[wk.TOPIC_FRAME] == 8000 and counts[wk.TOPIC_LABEL_TRUTH] == 4 and int(seed) == 7
-    t, _, states = rrd_column(out / "demo.rrd", ent.EMOTION, "StateChange:state")
-    assert len(t) == counts[wk.TOPIC_EMOTION]
+    t, _, states = rrd_column(out / "demo.rrd", ent.ESTIMATE, "StateChange:state")
+    assert len(t) == counts[wk.TOPIC_CLASS]
     assert {s[0] for s in states.to_pylist()} <= set(wk.EMOTIONS)
     lanes = rrd_column(out / "demo.rrd", ent.TRUTH, "StateChange:state")[2].to_pylist()
     assert [s[0] for s in lanes] == ["neutral", "comfort", "affection", "stress", ent.UNLABELLED]

@@ -18,7 +18,7 @@ pytest.importorskip("PIL", reason="Pillow (the dev extra, via matplotlib) decode
 
 DATA_VIEWS = {
     "Pressure (kPa)", "Temperature (°C)", "Electrostatic (0-1)", "Input spikes (neuron)", "Hidden spikes (neuron)",
-    "Emotion: truth, estimate, gesture", "Class probabilities", "Grip force (N)", "Response delay (s)",
+    "Class: truth, estimate, response", "Class probabilities", "Grip force (N)", "Response delay (s)",
     "Interaction intensity",
 }
 TEXT_VIEWS = {"Session", "Behaviour decisions"}
@@ -60,7 +60,7 @@ def test_the_paint_check_fails_on_empty_views(viewer, tmp_path):
     from etouch_tools.view import entities as ent
     from etouch_tools.view.blueprint import build_blueprint
 
-    views = dict.fromkeys(("frames", "temperature", "electrostatic", "input_spikes", "hidden_spikes", "emotion",
+    views = dict.fromkeys(("frames", "temperature", "electrostatic", "input_spikes", "hidden_spikes", "class",
                            "truth", "behaviour"), True)
     rec = rr.RecordingStream(ent.APP_ID, recording_id="empty-views")
     rec.save(tmp_path / "empty.rrd", default_blueprint=build_blueprint(views))
@@ -71,7 +71,7 @@ def test_the_paint_check_fails_on_empty_views(viewer, tmp_path):
     viewer.client.open(str(tmp_path / "empty.rrd"))
     viewer.wait_for_recording("empty-views")
     # one view of each kind (each capture is a full offscreen paint, ~2 s)
-    sample = {"Pressure (kPa)", "Input spikes (neuron)", "Emotion: truth, estimate, gesture", "Grip force (N)",
+    sample = {"Pressure (kPa)", "Input spikes (neuron)", "Class: truth, estimate, response", "Grip force (N)",
               "Behaviour decisions", "Session"}
     _, shots = viewer.shots(time_s=2.0, names=sample)
     assert {s.name for s in shots} == sample
@@ -108,7 +108,7 @@ def test_serve_web_serves_the_page_and_the_recording(viewer, tmp_path):
             assert page.status == 200 and b"<html" in page.read().lower()
         viewer.client.open(f"rerun+http://127.0.0.1:{grpc_port}/proxy")
         state = viewer.wait_for_recording(recording_id_for(path, path.stem))
-        assert {v.name for v in state.views} >= {"Pressure (kPa)", "Emotion: truth, estimate, gesture"}
+        assert {v.name for v in state.views} >= {"Pressure (kPa)", "Class: truth, estimate, response"}
     finally:
         proc.terminate()
         proc.wait(timeout=20)

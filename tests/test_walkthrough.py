@@ -52,10 +52,10 @@ def test_the_walkthrough_ends_in_a_screenshot(tmp_path):
     assert model.class_names == ("pat", "stroke", "tap") and model.modalities == (False, False)
     with open(tmp_path / "tuesday-decisions.csv", newline="") as f:
         rows = list(csv.DictReader(f))
-    assert {"p_pat", "p_stroke", "p_tap", "estimate", "gesture", "truth"} <= set(rows[0])
+    assert {"p_pat", "p_stroke", "p_tap", "estimate", "response", "truth"} <= set(rows[0])
     labelled = [r for r in rows if r["truth"]]
     assert {r["truth"] for r in labelled} == {"pat", "stroke", "tap"}
-    assert {r["gesture"] for r in rows} <= RESPONSES and len({r["gesture"] for r in rows} - {"hold_still"}) >= 2
+    assert {r["response"] for r in rows} <= RESPONSES and len({r["response"] for r in rows} - {"hold_still"}) >= 2
     agreement = sum(r["estimate"] == r["truth"] for r in labelled) / len(labelled)
     assert agreement > 1 / 3, f"the toy model is no better than chance on Tuesday ({agreement:.2f})"
 

@@ -22,7 +22,7 @@ PERIOD_NS = 5_000_000  # 200 Hz
 WINDOW_NS = 1_000_000_000
 HOP_NS = 500_000_000  # windows overlap by half: the raster must show each step once
 STEP_NS = 5_000_000
-GESTURE_OF = {"stress": "withdraw", "neutral": "hold_still", "comfort": "gentle_squeeze", "affection": "hug_back"}
+RESPONSE_OF = {"stress": "withdraw", "neutral": "hold_still", "comfort": "gentle_squeeze", "affection": "hug_back"}
 
 
 @dataclass
@@ -32,7 +32,7 @@ class Truth:
     block: FrameBlock
     labels: list[TouchLabel]
     rasters: dict[str, list[tuple[int, int, np.ndarray]]]  # layer -> (window_start_ns, window_end_ns, bits)
-    emotions: list[tuple[int, str, np.ndarray]]  # (log_time_ns, class, probabilities)
+    estimates: list[tuple[int, str, np.ndarray]]  # (log_time_ns, class, probabilities)
     behaviour: list[tuple[int, dict]]
 
 
@@ -58,7 +58,7 @@ def write_view_session(
         labels.append(TouchLabel(name, t, end, gesture="scripted"))
         t = end
     record = Truth(block=make_block(0, layout=layout, seed=seed, start_ns=start_ns), labels=labels if truth else [],
-                   rasters={"input": [], "hidden": []}, emotions=[], behaviour=[])
+                   rasters={"input": [], "hidden": []}, estimates=[], behaviour=[])
     blocks = []
     with SessionWriter(path) as w:
         w.write_metadata(wk.METADATA_SESSION, session_metadata(session_id=path.stem, source="test", layout=layout, seed=seed))
@@ -98,13 +98,13 @@ def _write_annotations(w: SessionWriter, record: Truth, labels: list[TouchLabel]
         p = 0.3 * p + 0.7 * np.eye(4, dtype=np.float32)[wk.EMOTIONS.index(truth)]
         p = (p / p.sum()).astype(np.float32)
         cls = int(np.argmax(p))
-        w.write(wk.TOPIC_EMOTION, log_time_ns=we, window_start_ns=ws, window_end_ns=we, class_name=wk.EMOTIONS[cls],
+        w.write(wk.TOPIC_CLASS, log_time_ns=we, window_start_ns=ws, window_end_ns=we, class_name=wk.EMOTIONS[cls],
                 class_id=cls, confidence=float(p[cls]), class_names=list(wk.EMOTIONS), probabilities=p,
                 model_id="test-model")
-        record.emotions.append((we, wk.EMOTIONS[cls], p))
-        cmd = dict(emotion=wk.EMOTIONS[cls], confidence=float(p[cls]), grip_force_n=float(np.float32(2.0 + cls)),
+        record.estimates.append((we, wk.EMOTIONS[cls], p))
+        cmd = dict(class_name=wk.EMOTIONS[cls], confidence=float(p[cls]), grip_force_n=float(np.float32(2.0 + cls)),
                    response_delay_s=float(np.float32(0.1 * (cls + 1))), interaction_intensity=float(np.float32(0.25 * cls)),
-                   gesture=GESTURE_OF[wk.EMOTIONS[cls]])
+                   response=RESPONSE_OF[wk.EMOTIONS[cls]])
         w.write(wk.TOPIC_BEHAVIOUR, log_time_ns=we, **cmd)
         record.behaviour.append((we, cmd))
 

@@ -32,7 +32,7 @@ class Decision:
 
     index: int  # 0, 1, 2, ... in this recording
     messages: tuple[DerivedMessage, ...]  # input spikes, hidden spikes, estimate, behaviour
-    estimate: Any  # the decoded EmotionEstimate (exactly what the file holds)
+    estimate: Any  # the decoded ClassEstimate (exactly what the file holds)
     behaviour: Any  # the decoded BehaviourCommand
     frame_sequence: int  # device sequence number of the frame that completed the window
     frame_index: int  # that frame's index among the session's frames
@@ -48,14 +48,14 @@ class Decision:
         """The command packet's values: the file's, field for field."""
         est, beh = self.estimate, self.behaviour
         names = [str(n) for n in est.class_names]
-        response = str(beh.emotion)
+        response = str(beh.class_name)
         return Command(
             decision=self.index, frame_sequence=self.frame_sequence,
             window_start_ns=int(est.window_start_ns), window_end_ns=int(est.window_end_ns),
             class_id=int(est.class_id), class_name=str(est.class_name), confidence=float(est.confidence),
             probabilities=tuple(float(p) for p in est.probabilities),
             response_class_id=names.index(response) if response in names else 255, response_class=response,
-            response_confidence=float(beh.confidence), response=str(beh.gesture),
+            response_confidence=float(beh.confidence), response=str(beh.response),
             grip_force_n=float(beh.grip_force_n), response_delay_s=float(beh.response_delay_s),
             interaction_intensity=float(beh.interaction_intensity),
         )
@@ -99,8 +99,8 @@ class LiveClassifier(Sink):
     def class_names(self) -> tuple[str, ...]:
         return tuple(self.model.class_names)
 
-    def gestures(self) -> tuple[str, ...]:
-        """The behaviour map's gesture per class, in class order (the views colour them so)."""
+    def responses(self) -> tuple[str, ...]:
+        """The behaviour map's response per class, in class order (the views colour them so)."""
         from etouch_tools.classify.behaviour_map import resolve
 
         table, _notes = resolve(self.class_names, self.options.behaviour_map)
@@ -123,7 +123,7 @@ class LiveClassifier(Sink):
         stream = ClassifierStream(self.model, self.plan, self.options, self.model.preprocessor(layout))
         messages = stream.push(block)
         if len(messages) >= 4:
-            estimate = codec.decode(wk.MSG_EMOTION_ESTIMATE, messages[2].data)
+            estimate = codec.decode(wk.MSG_CLASS_ESTIMATE, messages[2].data)
             behaviour = codec.decode(wk.MSG_BEHAVIOUR_COMMAND, messages[3].data)
             encode_command(Decision(0, tuple(messages[:4]), estimate, behaviour, 0, 0, None, 0, 0).command())
 
@@ -189,7 +189,7 @@ class LiveClassifier(Sink):
             group = tuple(messages[k : k + 4])
             for msg in group:
                 self.fanout.post(msg.topic, msg.data, log_time_ns=msg.log_time_ns)
-            estimate = codec.decode(wk.MSG_EMOTION_ESTIMATE, group[2].data)
+            estimate = codec.decode(wk.MSG_CLASS_ESTIMATE, group[2].data)
             behaviour = codec.decode(wk.MSG_BEHAVIOUR_COMMAND, group[3].data)
             seq, index, arrival = self._completing_frame(frames, int(estimate.window_end_ns))
             decision = Decision(self.decisions, group, estimate, behaviour, seq, index, arrival, decided_ns,
@@ -210,7 +210,7 @@ class LiveClassifier(Sink):
         return int(block.sequence[k]), frames.first_index + k, arrival
 
     def summary(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"classified_windows": self.decisions, "emotion_windows_by_class": dict(self.counts)}
+        out: dict[str, Any] = {"classified_windows": self.decisions, "windows_by_class": dict(self.counts)}
         if self.notes:
             out["classify_notes"] = list(self.notes)
         return out

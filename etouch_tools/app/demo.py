@@ -49,12 +49,12 @@ def run_demo(
     report = classify_file(session, classified, model, ClassifyOptions(overwrite=True))
     progress(f"exporting the Rerun view -> {rrd}")
     view = export_rrd(classified, rrd)
-    share = ", ".join(f"{k} {v:.0%}" for k, v in report.emotion_share.items() if v > 0)
+    share = ", ".join(f"{k} {v:.0%}" for k, v in report.class_share.items() if v > 0)
     agreement = "" if report.truth_agreement is None else f"; agrees with the script {report.truth_agreement:.0%} of the time"
     summary = f"{report.windows} windows classified ({share}){agreement}"
     files = [
         (session, f"synthetic session, {sum(d for _, d in steps):g} s, truth labels"),
-        (classified, "classified: + input/hidden spikes, emotion, behaviour"),
+        (classified, "classified: + input/hidden spikes, class, behaviour"),
         (rrd, "Rerun recording with the layout embedded"),
     ]
     return DemoResult(session, classified, rrd, view, summary, files)

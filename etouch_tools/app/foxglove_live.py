@@ -20,7 +20,7 @@ from etouch_tools.session.model import SkinLayout
 
 FOXGLOVE_EXTRA_HINT = "pip install 'etouch-tools[foxglove]'"
 DEFAULT_PORT = 8765  # Foxglove's own default
-LIVE_TOPICS = (wk.TOPIC_LAYOUT, wk.TOPIC_FRAME, wk.TOPIC_INPUT_SPIKES, wk.TOPIC_HIDDEN_SPIKES, wk.TOPIC_EMOTION,
+LIVE_TOPICS = (wk.TOPIC_LAYOUT, wk.TOPIC_FRAME, wk.TOPIC_INPUT_SPIKES, wk.TOPIC_HIDDEN_SPIKES, wk.TOPIC_CLASS,
                wk.TOPIC_BEHAVIOUR)
 
 

@@ -106,10 +106,10 @@ def build_fanout(config: LiveConfig, *, wait_when_full_s: float) -> tuple[FanOut
     if classifier is not None:
         sinks.append(classifier)
     class_names = classifier.class_names if classifier is not None else ()
-    gestures = classifier.gestures() if classifier is not None else ()
+    responses = classifier.responses() if classifier is not None else ()
     try:
         for view in config.views:
-            sink, note = open_view(view, class_names=class_names, gestures=gestures, bind=config.bind)
+            sink, note = open_view(view, class_names=class_names, responses=responses, bind=config.bind)
             sinks.append(sink)
             notes += [note] if note else []
         if config.send:
@@ -125,7 +125,7 @@ def build_fanout(config: LiveConfig, *, wait_when_full_s: float) -> tuple[FanOut
     return fanout, notes
 
 
-def open_view(text: str, *, class_names: tuple[str, ...], gestures: tuple[str, ...], bind: str) -> tuple[Sink, str]:
+def open_view(text: str, *, class_names: tuple[str, ...], responses: tuple[str, ...], bind: str) -> tuple[Sink, str]:
     """One `--view` value: `rerun` (the native viewer), a `rerun+http://` URL, `OUT.rrd`, or
     `foxglove[:PORT]` (a Foxglove WebSocket server; port 8765 by default)."""
     if text == "foxglove" or text.startswith("foxglove:"):
@@ -144,5 +144,5 @@ def open_view(text: str, *, class_names: tuple[str, ...], gestures: tuple[str, .
         note = exposed_line(bind, "rerun: the native viewer's gRPC server",
                             urls=[f"rerun+http://{url_host(h)}:{VIEWER_PORT}/proxy" for h in reachable_addresses(bind)]
                             ) if target.kind == "spawn" else None
-        return RerunLive(target, class_names=class_names, gestures=gestures), note or ""
+        return RerunLive(target, class_names=class_names, responses=responses), note or ""
     raise InvalidDataError(f"--view {text!r}: use rerun, rerun+http://HOST:PORT/proxy, OUT.rrd or foxglove[:PORT]")

@@ -21,8 +21,8 @@ class RerunLive(Sink):
     option = "--view"
     wants_decisions = True
 
-    def __init__(self, target: RerunTarget, *, class_names: Sequence[str] = (), gestures: Sequence[str] = ()) -> None:
-        """`class_names` and `gestures` (the behaviour map's, in class order): those of the live
+    def __init__(self, target: RerunTarget, *, class_names: Sequence[str] = (), responses: Sequence[str] = ()) -> None:
+        """`class_names` and `responses` (the behaviour map's, in class order): those of the live
         classifier, whose decisions then show too; empty without one."""
         from etouch_tools.view import entities as ent
 
@@ -30,9 +30,9 @@ class RerunLive(Sink):
         # The file view's caps (view/entities.py): as many classes as it plots, lanes of at most
         # MAX_LANE_STATES states, the rest folded into OTHER_STATE (`cap_states`) with a note.
         self.class_names = [str(n) for n in class_names][: ent.MAX_LANE_STATES]
-        self.gestures = [str(g) for g in gestures][: ent.MAX_LANE_STATES]
-        self._lanes: dict[str, list[str]] = {ent.EMOTION: list(self.class_names), ent.GESTURE: list(self.gestures)}
-        self.folded: dict[str, set[str]] = {ent.EMOTION: set(), ent.GESTURE: set()}
+        self.responses = [str(g) for g in responses][: ent.MAX_LANE_STATES]
+        self._lanes: dict[str, list[str]] = {ent.ESTIMATE: list(self.class_names), ent.RESPONSE: list(self.responses)}
+        self.folded: dict[str, set[str]] = {ent.ESTIMATE: set(), ent.RESPONSE: set()}
         self.notes: list[str] = []
         if len(class_names) > ent.MAX_LANE_STATES:
             self.notes.append(f"view: {len(class_names)} classes; the view plots the first {ent.MAX_LANE_STATES}")
@@ -54,7 +54,7 @@ class RerunLive(Sink):
 
         self.layout = layout
         self.scale = PressureScale(layout)
-        decided = {wk.TOPIC_EMOTION, wk.TOPIC_BEHAVIOUR} if self.class_names else set()
+        decided = {wk.TOPIC_CLASS, wk.TOPIC_BEHAVIOUR} if self.class_names else set()
         views = views_for(layout=layout, has=({wk.TOPIC_FRAME} | decided).__contains__, info=False)  # no session panel live
         self.rec = rr.RecordingStream(ent.APP_ID, recording_id=str(uuid.uuid4()))
         self.target(self.rec, build_blueprint(views))
@@ -69,7 +69,7 @@ class RerunLive(Sink):
             self.log.frame_statics(block, self.layout)
             if self.class_names:
                 self.log.estimate_statics(self.class_names)
-                self.log.behaviour_statics(self.gestures)
+                self.log.behaviour_statics(self.responses)
         self.scale.update(block.pressure_kpa)
         if self.scale.top_kpa > self._logged_top * SCALE_STEP:  # the colour range follows the touch as it grows
             self._log_range(int(block.log_time_ns[0]), frames.first_index)
@@ -95,9 +95,9 @@ class RerunLive(Sink):
 
         est = decision.estimate
         probabilities = np.asarray(est.probabilities, np.float64)[None, : len(self.class_names)]
-        self.log.estimates(t, [self._state(ent.EMOTION, str(est.class_name))], probabilities, frame)
-        gesture = self._state(ent.GESTURE, str(getattr(decision.behaviour, "gesture", "")))
-        self.log.behaviour(t, [decision.behaviour], frame, gestures=[gesture])
+        self.log.estimates(t, [self._state(ent.ESTIMATE, str(est.class_name))], probabilities, frame)
+        response = self._state(ent.RESPONSE, str(getattr(decision.behaviour, "response", "")))
+        self.log.behaviour(t, [decision.behaviour], frame, responses=[response])
         self.items_sent += 1
 
     def _state(self, lane: str, value: str) -> str:

@@ -4,13 +4,13 @@
     report = classify_file("s.mcap", "s.etouch.mcap", load_model(None), ClassifyOptions(hop_s=1.0))
 """
 
-from etouch_tools.classify.behaviour import GESTURES, BehaviourCommand, BehaviourConfig, BehaviourGenerator
+from etouch_tools.classify.behaviour import RESPONSES, BehaviourCommand, BehaviourConfig, BehaviourGenerator
 from etouch_tools.classify.core import ClassifyOptions, classify_file, default_output, plan
 from etouch_tools.classify.report import FileReport
 from etouch_tools.classify.windows import pack_spikes, unpack_spikes
 
 __all__ = [
-    "GESTURES",
+    "RESPONSES",
     "BehaviourCommand",
     "BehaviourConfig",
     "BehaviourGenerator",

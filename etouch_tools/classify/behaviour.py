@@ -1,18 +1,22 @@
-"""Behaviour generation: the emotion stream becomes robot commands.
+"""Behaviour generation: the class stream becomes robot commands.
 
 Each decision takes the SNN's estimate for one window (class probabilities, hence the class and its
 confidence) and the intensity of the human's touch in that window, and returns a command: grip
-force (N), response delay (s), interaction intensity (0-1) and a social gesture.
+force (N), response delay (s), interaction intensity (0-1) and a response (what the robot does,
+say "lean_in"; the human's touch is the gesture).
 
 Safety and smoothness, in this order:
-- hysteresis: the probabilities are smoothed (exponential average) and the answered emotion only
+- hysteresis: the probabilities are smoothed (exponential average) and the answered class only
   changes when another class has led the smoothed estimate by `switch_margin` for
-  `switch_decisions` decisions in a row, so one noisy window never flips the gesture;
+  `switch_decisions` decisions in a row, so one noisy window never flips the response;
 - low confidence blends the targets toward hold still's (neutral's entry in the built-in map);
+- at rest, before any estimate, the answered class is the rest class: the first class the map
+  gives an entry whose response is `hold_still` (neutral in the built-in map), else the first
+  estimate's leader;
 - grip force moves at most `force_rise_n_per_s` up and `force_fall_n_per_s` down (letting go is
   allowed to be faster than squeezing), and never exceeds `max_grip_force_n`.
 
-The class -> gesture table is a behaviour map (`behaviour_map`; the built-in one for the four
+The class -> response table is a behaviour map (`behaviour_map`; the built-in one for the four
 emotions is `behaviour_default.json`, documented in docs/classes-and-behaviour.md); a class without
 an entry holds still.
 """
@@ -27,16 +31,16 @@ from typing import Any
 import numpy as np
 
 from etouch_tools import wellknown as wk
-from etouch_tools.classify.behaviour_map import HOLD_STILL, Gesture, default_map, resolve
+from etouch_tools.classify.behaviour_map import HOLD_STILL, Response, default_map, resolve
 from etouch_tools.errors import InvalidDataError
 
-__all__ = ["GESTURES", "HOLD_STILL", "LIMIT_CEILINGS", "BehaviourCommand", "BehaviourConfig", "BehaviourGenerator", "Gesture",
+__all__ = ["HOLD_STILL", "LIMIT_CEILINGS", "RESPONSES", "BehaviourCommand", "BehaviourConfig", "BehaviourGenerator", "Response",
            "check_command", "check_limit", "touch_intensity"]
 
 
-# emotion -> gesture, from behaviour_default.json. Stress: hold less the harder the person presses
+# class -> response, from behaviour_default.json. Stress: hold less the harder the person presses
 # (negative gain) and back off at once; affection: mirror the hug.
-GESTURES: dict[str, Gesture] = default_map()
+RESPONSES: dict[str, Response] = default_map()
 
 
 # Ceilings of the configurable limits: a limit must be a finite, positive number no larger than
@@ -66,7 +70,7 @@ class BehaviourConfig:
     force_fall_n_per_s: float = 20.0  # rate limit when letting go
     initial_grip_force_n: float = 0.0  # the robot starts not holding
     smoothing: float = 0.5  # weight of the newest estimate in the running average (0-1]
-    switch_margin: float = 0.10  # a new emotion must lead the current one by this much ...
+    switch_margin: float = 0.10  # a new class must lead the current one by this much ...
     switch_decisions: int = 2  # ... in this many consecutive decisions
     min_confidence: float = 0.40  # at or below this smoothed confidence the targets are hold still's
 
@@ -112,22 +116,22 @@ def check_command(values: Mapping[str, Any], config: BehaviourConfig) -> str | N
 @dataclass(frozen=True)
 class BehaviourCommand:
     time_ns: int
-    emotion: str
+    class_name: str
     confidence: float
     grip_force_n: float
     response_delay_s: float
     interaction_intensity: float
-    gesture: str
+    response: str
 
     def fields(self) -> dict:
         """The BehaviourCommand message fields (header excluded)."""
         return {
-            "emotion": self.emotion,
+            "class_name": self.class_name,
             "confidence": float(self.confidence),
             "grip_force_n": float(self.grip_force_n),
             "response_delay_s": float(self.response_delay_s),
             "interaction_intensity": float(self.interaction_intensity),
-            "gesture": self.gesture,
+            "response": self.response,
         }
 
 
@@ -138,11 +142,10 @@ class BehaviourGenerator:
                  behaviour_map: dict | None = None) -> None:
         self.config = config or BehaviourConfig()
         self.class_names = tuple(class_names)
-        # class -> Gesture for every class (unmapped: hold still); None: the built-in map
+        # class -> Response for every class (unmapped: hold still); None: the built-in map
         self.table, self.notes = resolve(self.class_names, behaviour_map)
         self._smoothed: np.ndarray | None = None
-        # at rest: the neutral class when the model has one, else the first estimate's leader
-        self._current = self.class_names.index("neutral") if "neutral" in self.class_names else -1
+        self._current = rest_class(self.class_names, default_map() if behaviour_map is None else behaviour_map, self.table)
         self._challenger = -1
         self._challenger_run = 0
         self._force_n = self.config.initial_grip_force_n
@@ -153,7 +156,8 @@ class BehaviourGenerator:
         return {name: g.to_json() for name, g in self.table.items()}
 
     @property
-    def emotion(self) -> str:
+    def current_class(self) -> str:
+        """The class the commands answer (after hysteresis)."""
         return self.class_names[self._current]
 
     def decide(
@@ -171,7 +175,7 @@ class BehaviourGenerator:
             raise InvalidDataError("behaviour: decisions must come in time order")
         if not np.isfinite(touch_intensity):
             raise InvalidDataError(f"behaviour: touch intensity {touch_intensity!r} is not a finite number")
-        self._update_emotion(probs)
+        self._update_class(probs)
         confidence = float(self._smoothed[self._current])
         cmd = self._targets(confidence, float(np.clip(touch_intensity, 0.0, 1.0)))
         dt_s = 0.0 if self._last_time_ns is None else (time_ns - self._last_time_ns) / 1e9
@@ -179,12 +183,12 @@ class BehaviourGenerator:
         self._last_time_ns = int(time_ns)
         command = BehaviourCommand(
             time_ns=int(time_ns),
-            emotion=self.emotion,
+            class_name=self.current_class,
             confidence=confidence,
             grip_force_n=self._force_n,
             response_delay_s=cmd[1],
             interaction_intensity=cmd[2],
-            gesture=self.table[self.emotion].name,
+            response=self.table[self.current_class].name,
         )
         return self.checked(command)
 
@@ -196,17 +200,17 @@ class BehaviourGenerator:
             raise InvalidDataError(f"behaviour: a command outside the limits was refused ({problem}) at {command.time_ns} ns")
         return command
 
-    def decide_class(self, time_ns: int, emotion: str, confidence: float, *, touch_intensity: float) -> BehaviourCommand:
+    def decide_class(self, time_ns: int, class_name: str, confidence: float, *, touch_intensity: float) -> BehaviourCommand:
         """As `decide`, from a class and its confidence (the rest spread evenly over the others)."""
         k = len(self.class_names)
         conf = float(np.clip(confidence, 0.0, 1.0))
         probs = np.full(k, (1.0 - conf) / (k - 1))
-        probs[self.class_names.index(emotion)] = conf
+        probs[self.class_names.index(class_name)] = conf
         return self.decide(time_ns, probs, touch_intensity=touch_intensity)
 
     # -- internals -------------------------------------------------------------------------------
 
-    def _update_emotion(self, probs: np.ndarray) -> None:
+    def _update_class(self, probs: np.ndarray) -> None:
         a = self.config.smoothing
         self._smoothed = probs.copy() if self._smoothed is None else a * probs + (1 - a) * self._smoothed
         leader = int(np.argmax(self._smoothed))
@@ -228,19 +232,19 @@ class BehaviourGenerator:
         """(grip force N, delay s, intensity) for the current class, blended toward hold still."""
         cfg = self.config
         weight = float(np.clip((confidence - cfg.min_confidence) / (1.0 - cfg.min_confidence), 0.0, 1.0))
-        mine, neutral = self.table[self.emotion], HOLD_STILL
+        mine, rest = self.table[self.current_class], HOLD_STILL
 
-        def force(g: Gesture) -> float:
+        def force(g: Response) -> float:
             return g.grip_force_fraction * cfg.max_grip_force_n * max(0.0, 1.0 + g.touch_gain * (touch - 0.5))
 
         def blend(a: float, b: float) -> float:
             return weight * a + (1.0 - weight) * b
 
-        grip = min(blend(force(mine), force(neutral)), cfg.max_grip_force_n)
+        grip = min(blend(force(mine), force(rest)), cfg.max_grip_force_n)
         return (
             grip,
-            blend(mine.response_delay_s, neutral.response_delay_s),
-            float(np.clip(blend(mine.interaction_intensity, neutral.interaction_intensity), 0.0, 1.0)),
+            blend(mine.response_delay_s, rest.response_delay_s),
+            float(np.clip(blend(mine.interaction_intensity, rest.interaction_intensity), 0.0, 1.0)),
         )
 
     def _rate_limited(self, target_n: float, dt_s: float) -> float:
@@ -248,6 +252,13 @@ class BehaviourGenerator:
         step = target_n - self._force_n
         step = min(step, cfg.force_rise_n_per_s * dt_s) if step > 0 else max(step, -cfg.force_fall_n_per_s * dt_s)
         return float(np.clip(self._force_n + step, 0.0, cfg.max_grip_force_n))
+
+
+def rest_class(class_names: Sequence[str], behaviour_map: Mapping[str, Any], table: Mapping[str, Response]) -> int:
+    """Index of the class answered before any estimate: the first class with an entry in the map
+    whose response is hold still's (`hold_still`: neutral, in the built-in map); -1 when none has
+    (the first estimate's leader is answered)."""
+    return next((k for k, name in enumerate(class_names) if name in behaviour_map and table[name].name == HOLD_STILL.name), -1)
 
 
 def touch_intensity(pressure_features: np.ndarray) -> np.ndarray:

@@ -2,10 +2,11 @@
 
 A map is a JSON object, one entry per class name:
 
-    {"tap": {"gesture": "look_at_touch", "grip_force_fraction": 0.2, "touch_gain": 0.0,
+    {"tap": {"response": "look_at_touch", "grip_force_fraction": 0.2, "touch_gain": 0.0,
              "response_delay_s": 0.2, "interaction_intensity": 0.4}, ...}
 
-Every field but `gesture` is optional (missing fields take hold-still's values). A class without
+`response` names what the robot does (maps of format 1 called it `gesture`: still read; the
+human's touch is the gesture). Every field but `response` is optional (missing fields take hold-still's values). A class without
 an entry, and a low-confidence estimate, get "hold still" (`HOLD_STILL`). The built-in map for
 the four emotions is `behaviour_default.json` beside this module: the one source of truth.
 """
@@ -26,11 +27,12 @@ from etouch_tools.classes import check_class_name, shown_name
 from etouch_tools.errors import InvalidDataError
 
 DEFAULT_MAP_FILE = "behaviour_default.json"
-MAX_NAME_CHARS = 128  # a gesture is written into every decision and command: bounded (class names: classes.py)
+OLD_RESPONSE_KEY = "gesture"  # format 1's name of an entry's `response`
+MAX_NAME_CHARS = 128  # a response is written into every decision and command: bounded (class names: classes.py)
 
 
 @dataclass(frozen=True)
-class Gesture:
+class Response:
     """What the robot does for one class (force as a fraction of the hard limit)."""
 
     name: str
@@ -41,7 +43,7 @@ class Gesture:
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
-        return {"gesture": d.pop("name"), **d}
+        return {"response": d.pop("name"), **d}
 
 
 _LIMITS = {  # field -> (low, high) inclusive
@@ -52,19 +54,22 @@ _LIMITS = {  # field -> (low, high) inclusive
 }
 
 
-def parse_entry(value: object, *, where: str, defaults: Gesture | None = None) -> Gesture:
+def parse_entry(value: object, *, where: str, defaults: Response | None = None) -> Response:
     """One entry; missing numbers come from `defaults` (hold still), or are an error without."""
     if not isinstance(value, Mapping):
-        raise InvalidDataError(f"{where}: an entry is a JSON object with gesture, grip_force_fraction, ... (got a {type(value).__name__})")
-    unknown = sorted(set(value) - {"gesture", *_LIMITS})
+        raise InvalidDataError(f"{where}: an entry is a JSON object with response, grip_force_fraction, ... (got a {type(value).__name__})")
+    unknown = sorted(set(value) - {"response", OLD_RESPONSE_KEY, *_LIMITS})
     if unknown:
         shown = ", ".join(shown_name(k) for k in unknown[:3] if len(k) <= 64) or shown_name(unknown[0])
         shown += f" and {len(unknown) - 3} more" if len(unknown) > 3 else ""
-        raise InvalidDataError(f"{where}: unknown field(s) {shown} (gesture, {', '.join(_LIMITS)})")
-    gesture = value.get("gesture")
-    if not isinstance(gesture, str) or not gesture.strip():
-        raise InvalidDataError(f"{where}: 'gesture' must be a non-empty string")
-    _check_name(gesture.strip(), what="'gesture'", where=where)
+        raise InvalidDataError(f"{where}: unknown field(s) {shown} (response, {', '.join(_LIMITS)})")
+    if "response" in value and OLD_RESPONSE_KEY in value:
+        raise InvalidDataError(f"{where}: give 'response' or its old name 'gesture', not both")
+    key = "response" if "response" in value or OLD_RESPONSE_KEY not in value else OLD_RESPONSE_KEY
+    response = value.get(key)
+    if not isinstance(response, str) or not response.strip():
+        raise InvalidDataError(f"{where}: '{key}' must be a non-empty string")
+    _check_name(response.strip(), what=f"'{key}'", where=where)
     numbers = {}
     for key, (lo, hi) in _LIMITS.items():
         if key not in value and defaults is None:
@@ -73,11 +78,11 @@ def parse_entry(value: object, *, where: str, defaults: Gesture | None = None) -
         if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or not lo <= x <= hi:
             raise InvalidDataError(f"{where}: {key} must be a number in [{lo:g}, {hi:g}], got {_short(x)}")
         numbers[key] = float(x)
-    return Gesture(gesture.strip(), **numbers)
+    return Response(response.strip(), **numbers)
 
 
-def parse_map(data: object, *, where: str = "behaviour map", defaults: Gesture | None = None) -> dict[str, Gesture]:
-    """A JSON object of class name -> entry -> {class: Gesture}; InvalidDataError naming the problem."""
+def parse_map(data: object, *, where: str = "behaviour map", defaults: Response | None = None) -> dict[str, Response]:
+    """A JSON object of class name -> entry -> {class: Response}; InvalidDataError naming the problem."""
     if not isinstance(data, Mapping):
         raise InvalidDataError(f"{where}: a behaviour map is a JSON object of class name -> entry")
     defaults = defaults or HOLD_STILL
@@ -99,7 +104,7 @@ def _check_name(text: str, *, what: str, where: str) -> None:
         raise InvalidDataError(f"{where}: {what} {shown_name(text)} holds control characters")
 
 
-def load_map(path: Path | str) -> dict[str, Gesture]:
+def load_map(path: Path | str) -> dict[str, Response]:
     path = Path(path)
     data = jsonio.load_file(path, what="behaviour map")
     return parse_map(data, where=str(path))
@@ -111,19 +116,19 @@ def read_map_json(path: Path | str) -> dict[str, Any]:
 
 
 @lru_cache(maxsize=1)
-def _default_map() -> tuple[tuple[str, Gesture], ...]:
+def _default_map() -> tuple[tuple[str, Response], ...]:
     text = (resources.files("etouch_tools.classify") / DEFAULT_MAP_FILE).read_text(encoding="utf-8")
     data = json.loads(text)
     return tuple((name, parse_entry(entry, where=f"{DEFAULT_MAP_FILE}: {name}")) for name, entry in data.items())
 
 
-def default_map() -> dict[str, Gesture]:
+def default_map() -> dict[str, Response]:
     """The built-in map for the four emotions (a fresh dict: callers may change it)."""
     return dict(_default_map())
 
 
-def resolve(class_names: Sequence[str], behaviour_map: Mapping[str, Any] | None) -> tuple[dict[str, Gesture], list[str]]:
-    """(class -> Gesture for every class of the model, notes). None: the built-in map. A class
+def resolve(class_names: Sequence[str], behaviour_map: Mapping[str, Any] | None) -> tuple[dict[str, Response], list[str]]:
+    """(class -> Response for every class of the model, notes). None: the built-in map. A class
     without an entry holds still; entries for classes the model lacks are noted, not an error
     (one map may serve several models), but a map none of whose classes is the model's is refused:
     it was made for another model, and every command would hold still."""
@@ -147,5 +152,5 @@ def _listed(names: Iterable[str], most: int = 8) -> str:
     return ", ".join(names[:most]) + (f" and {len(names) - most} more" if len(names) > most else "")
 
 
-# Neutral's entry of the built-in map: what a class without an entry, or an unsure estimate, gets.
-HOLD_STILL: Gesture = dict(_default_map())["neutral"]
+# The built-in map's `hold_still` entry (neutral's): what a class without an entry, or an unsure estimate, gets.
+HOLD_STILL: Response = next(r for _, r in _default_map() if r.name == "hold_still")

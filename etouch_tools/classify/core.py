@@ -1,5 +1,5 @@
 """Classify one session file: stream its frames through the SNN window by window and write a new
-file holding every input record plus the annotated channels (spikes, emotion, behaviour)."""
+file holding every input record plus the annotated channels (spikes, class, behaviour)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import numpy as np
 
 from etouch_tools import wellknown as wk
 from etouch_tools.classify.behaviour import BehaviourConfig
-from etouch_tools.classify.report import FileReport, emotion_share, left_out_note, truth_agreement, truth_left_out
+from etouch_tools.classify.report import FileReport, class_share, left_out_note, truth_agreement, truth_left_out
 from etouch_tools.classify.provenance import write_provenance
 from etouch_tools.classify.rewrite import DerivedMessage, Rewriter
 from etouch_tools.classify.stream import ClassifierStream, ProgressFn
@@ -120,8 +120,8 @@ def classify_file(src: Path | str, dst: Path | str, model, options: ClassifyOpti
     ids = np.asarray(run.class_ids, np.int64)
     report.frames, report.windows = run.frames, len(ids)
     report.duration_s = run.duration_s
-    report.emotion_share = emotion_share(t, ids, p.hop_ns, model.class_names)
-    report.dominant_emotion = max(report.emotion_share, key=report.emotion_share.get) if len(ids) else None
+    report.class_share = class_share(t, ids, p.hop_ns, model.class_names)
+    report.dominant_class = max(report.class_share, key=report.class_share.get) if len(ids) else None
     report.truth_agreement, report.truth_time_s = truth_agreement(
         t, ids, hop_ns=p.hop_ns, window_ns=p.window_ns, labels=labels, class_names=model.class_names
     )

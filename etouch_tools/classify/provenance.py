@@ -53,11 +53,12 @@ def provenance(model, plan, options, stream, *, tool: str, source: Path | None =
         "tool_version": __version__,
         "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "preprocessing_notes": list(stream.prep.notes),
-        "gestures": {k: g.name for k, g in stream.behaviour.table.items()},
+        "responses": {k: g.name for k, g in stream.behaviour.table.items()},
+        "format_version": wk.FORMAT_VERSION,
     }
     order = ("model_id", "model_sha256", "encoder_seed", "window_s", "hop_s", "window_steps", "hop_steps", "step_ns",
              "inference_backend", "windows", "frames", "tool", "tool_version", "created_utc", "preprocessing_notes",
-             "behaviour", "gestures")  # the record's key order, as files have always had it
+             "behaviour", "responses", "format_version")  # the record's key order (format 1: "gestures", no version)
     values = {k: key[k] if k in key else run[k] for k in order}
     if source is not None:  # what `classify --skip-existing` compares against the input
         values.update(source_file=source.name, input_size_bytes=key["input_size_bytes"], input_mtime_ns=key["input_mtime_ns"])

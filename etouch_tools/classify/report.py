@@ -1,4 +1,4 @@
-"""Per-file numbers: share of decision time per emotion, agreement with the truth labels."""
+"""Per-file numbers: share of decision time per class, agreement with the truth labels."""
 
 from __future__ import annotations
 
@@ -25,8 +25,8 @@ class FileReport:
     frames: int = 0
     windows: int = 0
     duration_s: float = 0.0
-    emotion_share: dict[str, float] = field(default_factory=dict)
-    dominant_emotion: str | None = None
+    class_share: dict[str, float] = field(default_factory=dict)
+    dominant_class: str | None = None
     truth_agreement: float | None = None
     truth_time_s: float = 0.0  # decision time the agreement was measured over
     # truth labels that are no class of the model (so not in the agreement): label -> labelled seconds
@@ -39,7 +39,7 @@ class FileReport:
         return asdict(self)
 
 
-def emotion_share(decision_ns: np.ndarray, class_ids: np.ndarray, hop_ns: int, class_names: Sequence[str]) -> dict[str, float]:
+def class_share(decision_ns: np.ndarray, class_ids: np.ndarray, hop_ns: int, class_names: Sequence[str]) -> dict[str, float]:
     """class -> fraction of decision time; each decision holds for one hop."""
     if len(class_ids) == 0:
         return {name: 0.0 for name in class_names}

@@ -90,7 +90,7 @@ class Rewriter:
         self._pending: DerivedMessage | None = None
         self._derived_done = False
         channels = self.mcap.channels.values()
-        self._dropped = {c.id for c in channels if c.topic in wk.ANNOTATED_TOPICS}
+        self._dropped = {c.id for c in channels if wk.LEGACY_TOPICS.get(c.topic, c.topic) in wk.ANNOTATED_TOPICS}
         self._next_channel = max([c.id for c in channels] + [0]) + 1
         self._next_schema = max(list(self.mcap.schemas) + [0]) + 1
         self._derived_channels: dict[str, int] = {}

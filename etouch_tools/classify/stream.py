@@ -25,7 +25,7 @@ ProgressFn = Callable[[int], None]  # frames just processed
 
 
 class ClassifierStream:
-    """features -> windows -> SNN -> spikes, emotion and behaviour messages, for one stream of frames.
+    """features -> windows -> SNN -> spikes, class and behaviour messages, for one stream of frames.
 
     `source` names the input in error messages. `decision_ns` and `class_ids` list every
     decision so far (for reports and live listeners).
@@ -110,7 +110,7 @@ class ClassifierStream:
                 layer="input", neuron_count=n_in, spike_count=int(in_counts[k]), spikes_packed=in_packed[k].tobytes(), **raster)))
             msgs.append(DerivedMessage(wk.TOPIC_HIDDEN_SPIKES, end, codec.encode_spike_raster(
                 layer="hidden", neuron_count=n_hid, spike_count=int(hid_counts[k]), spikes_packed=hid_packed[k].tobytes(), **raster)))
-            msgs.append(DerivedMessage(wk.TOPIC_EMOTION, end, codec.encode_emotion_estimate(
+            msgs.append(DerivedMessage(wk.TOPIC_CLASS, end, codec.encode_class_estimate(
                 stamp_ns=end, frame_id=self.frame_id, window_start_ns=start, window_end_ns=end,
                 class_name=self.class_names[cid], class_id=cid, confidence=float(probs[k, cid]),
                 class_names=self.class_names, probabilities=probs[k], model_id=self.model.model_id)))

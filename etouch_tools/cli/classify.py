@@ -1,4 +1,4 @@
-"""`etouch-tools classify`: SNN emotion classification written back as annotated channels."""
+"""`etouch-tools classify`: SNN classification written back as annotated channels."""
 
 from __future__ import annotations
 
@@ -20,10 +20,10 @@ def classify(
     output: Annotated[str | None, typer.Option("-o", "--output", help="Output file (one input only), or a directory (existing, or ending in /) to write NAME.etouch.mcap into. Default: NAME.etouch.mcap next to the input.")] = None,
     out_dir: Annotated[Path | None, typer.Option("--out-dir", help="Write NAME.etouch.mcap files into this directory (created if missing).")] = None,
     window_s: Annotated[float | None, typer.Option("--window-s", help="Window length in seconds; default: the model's trained window.")] = None,
-    hop_s: Annotated[float | None, typer.Option("--hop-s", help="Seconds between windows (one emotion estimate and behaviour decision each); default: a quarter of the window.")] = None,
+    hop_s: Annotated[float | None, typer.Option("--hop-s", help="Seconds between windows (one class estimate and behaviour decision each); default: a quarter of the window.")] = None,
     seed: Annotated[int | None, typer.Option("--seed", help="Seed of the rate coding; default: the model card's encoder seed. Recorded in the provenance metadata.")] = None,
     max_grip_force_n: Annotated[float, typer.Option("--max-grip-force-n", help="Hard limit on the commanded grip force, in newtons.")] = 20.0,
-    behaviour: Annotated[Path | None, typer.Option("--behaviour", help="Behaviour map JSON: class name -> gesture, grip_force_fraction, touch_gain, response_delay_s, interaction_intensity. Default: the built-in map of the four emotions; a class without an entry holds still.", show_default=False)] = None,
+    behaviour: Annotated[Path | None, typer.Option("--behaviour", help="Behaviour map JSON: class name -> response, grip_force_fraction, touch_gain, response_delay_s, interaction_intensity. Default: the built-in map of the four emotions; a class without an entry holds still.", show_default=False)] = None,
     jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="Worker processes for many files.")] = 1,
     fsync: Annotated[bool, typer.Option("--fsync", help="fsync each output before its rename, so it survives a power loss (slower).")] = False,
     report: Annotated[Path | None, typer.Option("--report", help="Write the per-file summary as JSON to this file.")] = None,
@@ -35,7 +35,7 @@ def classify(
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace existing outputs (and --report). Without it an existing NAME.etouch.mcap is refused, left as it is; --skip-existing replaces only outdated ones.")] = False,
 ) -> None:
     """Slide the SNN over each session and write NAME.etouch.mcap: every input record unchanged, plus
-    input/hidden spike rasters per window, an emotion estimate per hop, a behaviour command per
+    input/hidden spike rasters per window, a class estimate per hop, a behaviour command per
     decision, `provenance` metadata and the model card (model.json) as an attachment.
 
     An existing output is refused (that file fails, its output left as it is) unless --overwrite.
@@ -152,10 +152,10 @@ def _print_table(reports, class_names) -> None:
         if r.skipped:  # nothing was done: no figures to show
             rows.append([printable(Path(r.output).name), "", "", *([""] * len(class_names)), "", "", "[dim]skipped[/]"])
             continue
-        shares = [f"{100 * r.emotion_share.get(c, 0.0):.0f} %" for c in class_names]
+        shares = [f"{100 * r.class_share.get(c, 0.0):.0f} %" for c in class_names]
         agree = "" if r.truth_agreement is None else f"{100 * r.truth_agreement:.1f} %"
         status = "[yellow]truncated[/]" if r.truncated else "ok"
-        rows.append([printable(Path(r.output).name), f"{r.duration_s:.1f}", str(r.windows), *shares, r.dominant_emotion or "", agree, status])
+        rows.append([printable(Path(r.output).name), f"{r.duration_s:.1f}", str(r.windows), *shares, r.dominant_class or "", agree, status])
     print_named_rows(console, ["output", "dur s", "windows", *short, "dominant", "truth", "status"], rows)
     console.print("[dim]class columns: share of decision time; truth: agreement with /etouch/label/truth "
                   "(one window after each change excluded)[/]", soft_wrap=True)

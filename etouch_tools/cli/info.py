@@ -96,7 +96,7 @@ def _print_summary(s) -> None:
     if s.labels:
         console.print("labels: " + ", ".join(f"{_shown(k)} {v:.1f} s" for k, v in s.labels.items()), highlight=False)
     if not s.annotated:
-        console.print("[dim]not classified yet: run `etouch-tools classify` for spikes, emotion and behaviour channels[/]")
+        console.print("[dim]not classified yet: run `etouch-tools classify` for spikes, class and behaviour channels[/]")
     for name, values in s.metadata.items():
         shown = ", ".join(f"{_shown(k)}={_shown(v)}" for k, v in values.items())
         console.print(f"metadata [bold]{_shown(name)}[/]: {shown}", highlight=False, soft_wrap=True)

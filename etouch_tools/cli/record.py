@@ -47,7 +47,7 @@ def record(
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing output file.")] = False,
     view: Annotated[list[str] | None, typer.Option("--view", help="Also show the session live (repeatable): rerun (the native viewer), rerun+http://HOST:PORT/proxy (a running viewer), OUT.rrd (save the live stream), foxglove[:PORT] (serve it to Foxglove over WebSocket, port 8765). A viewer failure never stops the recording.", show_default=False)] = None,
     bind: Annotated[str, typer.Option("--bind", help="Address a served view (foxglove, the native viewer of --view rerun) listens on; anything but 127.0.0.1 makes the session reachable from the network.", callback=bind_address)] = "127.0.0.1",
-    classify: Annotated[bool, typer.Option("--classify", help="Also run the SNN live and write the spike, emotion and behaviour channels.")] = False,
+    classify: Annotated[bool, typer.Option("--classify", help="Also run the SNN live and write the spike, class and behaviour channels.")] = False,
     model_dir: Annotated[str | None, typer.Option("--model", help="With --classify: a model directory (default: the shipped model).", show_default=False)] = None,
     hop_s: Annotated[float | None, typer.Option("--hop-s", help="With --classify: a decision every this many seconds, rounded to whole model steps (default: a quarter of the window).", min=0.0, show_default=False)] = None,
     send: Annotated[str | None, typer.Option("--send", help="With --classify: send every decision to the robot, udp://HOST:PORT or serial:///dev/ttyX?baud=N (wire format: docs/live-recording.md); what the link cannot take is dropped and counted.", show_default=False)] = None,

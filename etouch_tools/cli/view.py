@@ -48,7 +48,7 @@ def view(
 ) -> None:
     """Show sessions in the Rerun viewer, laid out and ready to read.
 
-    Views: pressure heat map, temperature and electrostatic plots, input and hidden spike rasters, emotion lanes beside the truth, class probabilities, behaviour step plots and a decision log.
+    Views: pressure heat map, temperature and electrostatic plots, input and hidden spike rasters, class lanes beside the truth, class probabilities, behaviour step plots and a decision log.
 
     Without a flag the native viewer is spawned when there is a display; otherwise each file is saved as NAME.rrd beside it. With --screenshot OUT.png the view is rendered headless (a Vulkan driver such as Mesa's lavapipe is needed; no display).
 
@@ -179,8 +179,8 @@ def _print_report(report: Any) -> None:
     shown = [f"{report.frames} frames ({report.duration_s:.1f} s)"]
     if report.spike_steps:
         shown.append("spikes " + ", ".join(f"{k} {v} steps" for k, v in report.spike_steps.items()))
-    if report.emotion_windows:
-        shown.append(f"{report.emotion_windows} emotion windows")
+    if report.class_windows:
+        shown.append(f"{report.class_windows} class estimates")
     if report.decisions:
         shown.append(f"{report.decisions} behaviour decisions")
     if report.truth_labels:

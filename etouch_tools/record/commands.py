@@ -1,7 +1,7 @@
 """Commands back to the robot: the wire format of one decision, and the links that carry it.
 
 Every decision of `record --classify --send URL` goes out as one command packet, the same values
-that go into the file (`/etouch/emotion` and `/etouch/behaviour`, float32 as there). All integers
+that go into the file (`/etouch/class` and `/etouch/behaviour`, float32 as there). All integers
 and floats little-endian (docs/live-recording.md has the table and a C struct):
 
     offset size  field
@@ -23,7 +23,7 @@ and floats little-endian (docs/live-recording.md has the table and a C struct):
     56     4     response_delay_s (float32)
     60     4     interaction_intensity (float32, 0-1)
     64     4n    probabilities (float32[n], the model's class order)
-    ...          class name, response class name, response (gesture) name: each a uint8 length + UTF-8
+    ...          class name, response class name, response name: each a uint8 length + UTF-8
     end    4     crc32 (zlib/IEEE 802.3) of every byte before it
 
 UDP: one packet per datagram. Serial: one line `$ETCB,<base64 of the packet>\\n`.
@@ -78,7 +78,7 @@ class Command:
     response_class_id: int
     response_class: str
     response_confidence: float
-    response: str  # the gesture the robot answers with
+    response: str  # what the robot answers with (the behaviour map's entry)
     grip_force_n: float
     response_delay_s: float
     interaction_intensity: float

@@ -137,7 +137,7 @@ class PartWriter:
             self._writer.write_label(replace(label, start_time_ns=start, end_time_ns=end))
 
     def post(self, topic: str, data: bytes, *, log_time_ns: int) -> None:
-        """A derived message (spikes, emotion, behaviour) for the file, from any thread: written
+        """A derived message (spikes, class, behaviour) for the file, from any thread: written
         into the current part by the recorder's thread at its next write, idle turn or close."""
         with self._posted_lock:
             self._posted.append((topic, data, log_time_ns))

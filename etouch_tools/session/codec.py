@@ -21,7 +21,10 @@ from etouch_tools.errors import InvalidDataError, SchemaMismatchError
 from etouch_tools.session.cdr import CDR_LE_HEADER, CdrReader, CdrWriter, check_fits, check_stamp, own_msgdef
 from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
 
-_MSG_NAMES = ("TactileFrame", "SkinLayout", "TouchLabel", "SpikeRaster", "EmotionEstimate", "BehaviourCommand")
+_MSG_NAMES = ("TactileFrame", "SkinLayout", "TouchLabel", "SpikeRaster", "ClassEstimate", "BehaviourCommand")
+# format 1's types that format 2 renamed, read from schemas/etouch_msgs/v1/ (BehaviourCommand kept its
+# name and byte layout: the current definition decodes format 1's too)
+_LEGACY_MSG_NAMES = ("EmotionEstimate",)
 
 
 def msg_dir() -> Path:
@@ -41,9 +44,9 @@ def typestore() -> Any:
 
     store = get_typestore(Stores.ROS2_HUMBLE)
     types: dict = {}
-    for name in _MSG_NAMES:
-        text = (msg_dir() / f"{name}.msg").read_text()
-        types.update(get_types_from_msg(text, f"etouch_msgs/msg/{name}"))
+    for folder, names in ((msg_dir(), _MSG_NAMES), (msg_dir().parent / "v1", _LEGACY_MSG_NAMES)):
+        for name in names:
+            types.update(get_types_from_msg((folder / f"{name}.msg").read_text(), f"etouch_msgs/msg/{name}"))
     store.register(types)
     return store
 
@@ -346,21 +349,21 @@ def encode_spike_raster(*, stamp_ns: int, frame_id: str, layer: str, window_star
     return w.octets(spikes_packed).bytes()
 
 
-def encode_emotion_estimate(*, stamp_ns: int, frame_id: str, window_start_ns: int, window_end_ns: int, class_name: str,
-                            class_id: int, confidence: float, class_names: list[str], probabilities: np.ndarray,
-                            model_id: str) -> bytes:
-    """One EmotionEstimate: the same bytes as `encode` (tested)."""
+def encode_class_estimate(*, stamp_ns: int, frame_id: str, window_start_ns: int, window_end_ns: int, class_name: str,
+                          class_id: int, confidence: float, class_names: list[str], probabilities: np.ndarray,
+                          model_id: str) -> bytes:
+    """One ClassEstimate: the same bytes as `encode` (tested), and as format 1's EmotionEstimate."""
     w = CdrWriter(stamp_ns, frame_id).pack("QQ", window_start_ns, window_end_ns, align=8).string(class_name)
     w.pack("B", class_id, align=1).pack("f", confidence, align=4)
     return w.strings(class_names).f32s(probabilities).string(model_id).bytes()
 
 
-def encode_behaviour_command(*, stamp_ns: int, frame_id: str, emotion: str, confidence: float, grip_force_n: float,
-                             response_delay_s: float, interaction_intensity: float, gesture: str) -> bytes:
+def encode_behaviour_command(*, stamp_ns: int, frame_id: str, class_name: str, confidence: float, grip_force_n: float,
+                             response_delay_s: float, interaction_intensity: float, response: str) -> bytes:
     """One BehaviourCommand: the same bytes as `encode` (tested)."""
-    w = CdrWriter(stamp_ns, frame_id).string(emotion)
+    w = CdrWriter(stamp_ns, frame_id).string(class_name)
     w.pack("ffff", confidence, grip_force_n, response_delay_s, interaction_intensity, align=4)
-    return w.string(gesture).bytes()
+    return w.string(response).bytes()
 
 
 # -- spike rasters (SpikeRaster.spikes_packed) ------------------------------------------------

@@ -101,21 +101,43 @@ class SessionReader:
 
     # -- what is in the file ------------------------------------------------------------------
 
-    def _msgtype(self, channel: Any) -> str:
-        schema = self._mcap.schemas.get(channel.schema_id) if channel.schema_id else None
-        return schema.name if schema is not None else ""
+    # Format 1's names are read as today's (wellknown.LEGACY_TOPICS, LEGACY_TYPES: the same bytes), so
+    # every consumer asks for /etouch/class whatever the file's format; `as_written` shows the file's own.
 
-    def channels(self) -> dict[str, tuple[str, int]]:
-        """topic -> (message type, message count)."""
+    def _msgtype(self, channel: Any, *, as_written: bool = False) -> str:
+        schema = self._mcap.schemas.get(channel.schema_id) if channel.schema_id else None
+        name = schema.name if schema is not None else ""
+        return name if as_written else wk.LEGACY_TYPES.get(name, name)
+
+    @staticmethod
+    def _topic(channel: Any, *, as_written: bool = False) -> str:
+        return channel.topic if as_written else wk.LEGACY_TOPICS.get(channel.topic, channel.topic)
+
+    def channels(self, *, as_written: bool = False) -> dict[str, tuple[str, int]]:
+        """topic -> (message type, message count), in today's names (a format-1 `/etouch/emotion`
+        of EmotionEstimate is `/etouch/class` of ClassEstimate); `as_written`: the file's names."""
         counts = self._message_counts()
         out: dict[str, tuple[str, int]] = {}
         for cid, ch in sorted(self._mcap.channels.items()):
-            _type, n = out.get(ch.topic, ("", 0))
-            out[ch.topic] = (self._msgtype(ch), n + counts.get(cid, 0))
+            topic = self._topic(ch, as_written=as_written)
+            _type, n = out.get(topic, ("", 0))
+            out[topic] = (self._msgtype(ch, as_written=as_written), n + counts.get(cid, 0))
         return out
 
     def topics(self) -> set[str]:
-        return {ch.topic for ch in self._mcap.channels.values()}
+        """The topics, in today's names (see `channels`)."""
+        return {self._topic(ch) for ch in self._mcap.channels.values()}
+
+    @property
+    def format_version(self) -> int:
+        """The session format of the file's classify channels: its `format_version` metadata (in the
+        provenance record); 1 without one (formats 1 and 2 differ only in those channels)."""
+        meta = self.metadata()
+        for name in (wk.METADATA_PROVENANCE, wk.METADATA_SESSION):
+            value = meta.get(name, {}).get("format_version", "")
+            if value.isdigit():
+                return int(value)
+        return 1
 
     def _message_counts(self) -> dict[int, int]:
         if self._counts is not None:
@@ -181,13 +203,13 @@ class SessionReader:
     def iter_raw(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
         """Messages of the given topics (all when None), as undecoded bytes, in log-time order."""
         chans = self._mcap.channels
-        wanted = None if topics is None else {cid for cid, ch in chans.items() if ch.topic in set(topics)}
+        wanted = None if topics is None else {cid for cid, ch in chans.items() if self._topic(ch) in set(topics)}
         if wanted is not None and not wanted:
             return
         for m in iter_in_log_time(self._mcap, wanted, on_damage=self._damaged):
             ch = chans.get(m.channel_id)
             if ch is not None:
-                yield RawMessage(ch.topic, self._msgtype(ch), m.log_time, bytes(m.data))
+                yield RawMessage(self._topic(ch), self._msgtype(ch), m.log_time, bytes(m.data))
         self.scan.chunks_read = len(self._mcap.chunks_opened)
 
     def _damaged(self, ref: ChunkRef, exc: Exception) -> None:
@@ -373,10 +395,12 @@ class SessionReader:
     def _check_schemas(self) -> None:
         """Our topics must carry our message types, whatever else the file holds."""
         for ch in self._mcap.channels.values():
-            expected = wk.TOPIC_TYPES.get(ch.topic)
-            msgtype = self._msgtype(ch)
-            if expected and (msgtype != expected or ch.message_encoding != "cdr"):
+            expected = wk.TOPIC_TYPES.get(self._topic(ch))
+            if expected and (self._msgtype(ch) != expected or ch.message_encoding != "cdr"):
+                msgtype = self._msgtype(ch, as_written=True)
                 lost = f" ({self._mcap.skipped[0]})" if not msgtype and self._mcap.skipped else ""
+                if ch.topic in wk.LEGACY_TOPICS:  # a format-1 topic: name format 1's type
+                    expected = next(old for old, new in wk.LEGACY_TYPES.items() if new == expected)
                 raise SchemaMismatchError(
                     f"{self.path}: {ch.topic} carries {msgtype or 'no schema'} ({ch.message_encoding}), "
                     f"expected {expected} (cdr){lost}"

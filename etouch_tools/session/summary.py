@@ -45,14 +45,14 @@ def summarize(path: Path | str) -> SessionSummary:
     """Read a whole session file once and describe it. Raises EtouchError on unreadable files."""
     path = Path(path)
     with SessionReader(path) as reader:
-        channels = reader.channels()
+        channels = reader.channels(as_written=True)  # what the file holds, in its own names
         summary = SessionSummary(
             path=str(path),
             size_bytes=path.stat().st_size,
             truncated=reader.truncated,
             channels={t: n for t, (_, n) in channels.items()},
             channel_types={t: ty for t, (ty, _) in channels.items()},
-            annotated=any(t in channels for t in wk.ANNOTATED_TOPICS),
+            annotated=any(t in reader.topics() for t in wk.ANNOTATED_TOPICS),
             has_frames=wk.TOPIC_FRAME in channels,
         )
         if wk.TOPIC_LAYOUT in channels:

@@ -36,7 +36,7 @@ class _Classified:
     start_ns: int
     class_names: list[str]
     model_id: str
-    emotions: list[Any]  # EmotionEstimate messages, decision order
+    estimates: list[Any]  # ClassEstimate messages, decision order
     behaviours: list[Any]  # BehaviourCommand messages, same order
     labels: list[TouchLabel]
 
@@ -55,20 +55,20 @@ class _Classified:
 
 def _read(path: Path, reader: SessionReader) -> _Classified:
     channels = reader.channels()
-    if wk.TOPIC_EMOTION not in channels:
-        raise InvalidDataError(f"{path}: not classified yet (no {wk.TOPIC_EMOTION}); run `etouch-tools classify` first")
-    emotions = [m for _, m in reader.decoded(wk.TOPIC_EMOTION)]
+    if wk.TOPIC_CLASS not in channels:
+        raise InvalidDataError(f"{path}: not classified yet (no {wk.TOPIC_CLASS}); run `etouch-tools classify` first")
+    estimates = [m for _, m in reader.decoded(wk.TOPIC_CLASS)]
     behaviours = [m for _, m in reader.decoded(wk.TOPIC_BEHAVIOUR)]
-    if len(behaviours) != len(emotions):
-        raise InvalidDataError(f"{path}: {len(emotions)} emotion estimates but {len(behaviours)} behaviour commands")
+    if len(behaviours) != len(estimates):
+        raise InvalidDataError(f"{path}: {len(estimates)} class estimates but {len(behaviours)} behaviour commands")
     provenance = reader.metadata_json(wk.METADATA_PROVENANCE)
-    class_names = (list(check_class_names(emotions[0].class_names, where=f"{path}: {wk.TOPIC_EMOTION} class names"))
-                   if emotions else _card_classes(path, reader))
+    class_names = (list(check_class_names(estimates[0].class_names, where=f"{path}: {wk.TOPIC_CLASS} class names"))
+                   if estimates else _card_classes(path, reader))
     layout_times = [m.log_time_ns for m in reader.iter_raw([wk.TOPIC_LAYOUT])]
-    start_ns = layout_times[0] if layout_times else (int(emotions[0].window_start_ns) if emotions else 0)
-    model_id = str(emotions[0].model_id) if emotions else str(provenance.get("model_id", ""))
+    start_ns = layout_times[0] if layout_times else (int(estimates[0].window_start_ns) if estimates else 0)
+    model_id = str(estimates[0].model_id) if estimates else str(provenance.get("model_id", ""))
     return _Classified(path, reader.metadata().get(wk.METADATA_SESSION, {}), provenance, int(start_ns), class_names,
-                       model_id, emotions, behaviours, reader.labels())
+                       model_id, estimates, behaviours, reader.labels())
 
 
 def _card_classes(path: Path, reader: SessionReader) -> list[str]:
@@ -109,10 +109,10 @@ def decision_table(path: Path | str) -> Columns:
 
 
 def _decisions(c: _Classified) -> Columns:
-    n = len(c.emotions)
-    starts = [int(m.window_start_ns) for m in c.emotions]
-    ends = [int(m.window_end_ns) for m in c.emotions]
-    probs = np.array([np.asarray(m.probabilities, np.float32) for m in c.emotions], np.float32).reshape(n, len(c.class_names))
+    n = len(c.estimates)
+    starts = [int(m.window_start_ns) for m in c.estimates]
+    ends = [int(m.window_end_ns) for m in c.estimates]
+    probs = np.array([np.asarray(m.probabilities, np.float32) for m in c.estimates], np.float32).reshape(n, len(c.class_names))
     t = Columns()
     t.add("session_id", "string", [c.session_id] * n)
     t.add("robot_id", "string", [c.robot_id] * n)
@@ -123,18 +123,18 @@ def _decisions(c: _Classified) -> Columns:
     t.add("window_end_ns", "int64", ends)
     t.add("decided_at", "timestamp[ns, UTC]", list(ends))
     t.add("t_s", "float64", [(e - c.start_ns) / 1e9 for e in ends])
-    t.add("estimate", "string", [str(m.class_name) for m in c.emotions])
-    t.add("estimate_id", "int16", [int(m.class_id) for m in c.emotions])
-    t.add("confidence", "float32", [float(m.confidence) for m in c.emotions])
+    t.add("estimate", "string", [str(m.class_name) for m in c.estimates])
+    t.add("estimate_id", "int16", [int(m.class_id) for m in c.estimates])
+    t.add("confidence", "float32", [float(m.confidence) for m in c.estimates])
     for k, name in enumerate(c.class_names):
         t.add(f"p_{name}", "float32", [float(v) for v in probs[:, k]])
     b = c.behaviours
-    t.add("behaviour_emotion", "string", [str(m.emotion) for m in b])
-    t.add("behaviour_confidence", "float32", [float(m.confidence) for m in b])
+    t.add("response_class", "string", [str(m.class_name) for m in b])
+    t.add("response_confidence", "float32", [float(m.confidence) for m in b])
     t.add("grip_force_n", "float32", [float(m.grip_force_n) for m in b])
     t.add("response_delay_s", "float32", [float(m.response_delay_s) for m in b])
     t.add("interaction_intensity", "float32", [float(m.interaction_intensity) for m in b])
-    t.add("gesture", "string", [str(m.gesture) for m in b])
+    t.add("response", "string", [str(m.response) for m in b])
     # the last instant the window covers: the newest touch the estimate saw
     t.add("truth", "string", _truth_at(c.labels, np.asarray(ends, np.int64) - 1))
     t.add("model_id", "string", [c.model_id] * n)
@@ -174,8 +174,8 @@ def _frame_stats(reader: SessionReader) -> dict[str, int]:
 def _session(c: _Classified, frames: dict[str, int], *, truncated: bool) -> Columns:
     from etouch_tools.classify.report import truth_agreement
 
-    ids = np.array([int(m.class_id) for m in c.emotions], np.int64)
-    decided = np.array([int(m.window_end_ns) for m in c.emotions], np.int64)
+    ids = np.array([int(m.class_id) for m in c.estimates], np.int64)
+    decided = np.array([int(m.window_end_ns) for m in c.estimates], np.int64)
     counts = np.bincount(ids, minlength=len(c.class_names)) if len(ids) else np.zeros(len(c.class_names), np.int64)
     shares = counts / max(1, len(ids))
     period_ns = (frames["last_ns"] - frames["first_ns"]) / max(1, frames["frames"] - 1)

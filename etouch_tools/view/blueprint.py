@@ -7,11 +7,12 @@ from typing import Any
 from etouch_tools.view import entities as ent
 
 
-def build_blueprint(views: dict[str, bool]) -> Any:
-    """Rows: skin | SNN rasters | emotion | behaviour, log and session info; only views with data.
+def build_blueprint(views: dict[str, Any]) -> Any:
+    """Rows: skin | SNN rasters | class | behaviour, log and session info; only views with data.
 
-    `views` maps frames, temperature, electrostatic, input_spikes, hidden_spikes, emotion, truth,
-    behaviour (default False) and info (default True) to whether the file has them.
+    `views` maps frames, temperature, electrostatic, input_spikes, hidden_spikes, class, truth,
+    behaviour (default False) and info (default True) to whether the file has them, and
+    pressure_unit to the layout's pressure unit (default kPa; "raw" for uncalibrated counts).
     """
     import rerun.blueprint as rrb
 
@@ -20,7 +21,7 @@ def build_blueprint(views: dict[str, bool]) -> Any:
 
     skin = []
     if views.get("frames"):
-        skin.append(rrb.Spatial2DView(origin=ent.PRESSURE, name="Pressure (kPa)"))
+        skin.append(rrb.Spatial2DView(origin=ent.PRESSURE, name=f"Pressure ({views.get('pressure_unit') or 'kPa'})"))
         if views.get("temperature"):
             skin.append(rrb.TimeSeriesView(origin=ent.TEMPERATURE, name="Temperature (°C)", plot_legend=no_legend))
         if views.get("electrostatic"):
@@ -39,20 +40,20 @@ def build_blueprint(views: dict[str, bool]) -> Any:
     if rasters:
         rows.append(rrb.Horizontal(*rasters))
 
-    lanes = [e for key, e in (("truth", ent.TRUTH), ("emotion", ent.EMOTION), ("behaviour", ent.GESTURE)) if views.get(key)]
-    emotion: list[Any] = []
+    lanes = [e for key, e in (("truth", ent.TRUTH), ("class", ent.ESTIMATE), ("behaviour", ent.RESPONSE)) if views.get(key)]
+    classes: list[Any] = []
     if lanes:
-        emotion.append(rrb.StateTimelineView(origin="/", contents=lanes, name="Emotion: truth, estimate, gesture"))
-    if views.get("emotion"):
-        emotion.append(
+        classes.append(rrb.StateTimelineView(origin="/", contents=lanes, name="Class: truth, estimate, response"))
+    if views.get("class"):
+        classes.append(
             rrb.TimeSeriesView(
                 origin=ent.PROBABILITIES,
                 name="Class probabilities",
                 axis_y=rrb.ScalarAxis(range=(0.0, 1.0), zoom_lock=True),
             )
         )
-    if emotion:
-        rows.append(rrb.Horizontal(*emotion))
+    if classes:
+        rows.append(rrb.Horizontal(*classes))
 
     bottom: list[Any] = []
     if views.get("behaviour"):

@@ -13,13 +13,13 @@ TEMPERATURE = "/skin/temperature"
 ELECTROSTATIC = "/skin/electrostatic"
 INPUT_SPIKES = "/snn/input_spikes"
 HIDDEN_SPIKES = "/snn/hidden_spikes"
-EMOTION = "/emotion/estimate"
-TRUTH = "/emotion/truth"
-PROBABILITIES = "/emotion/probabilities"
+ESTIMATE = "/class/estimate"
+TRUTH = "/class/truth"
+PROBABILITIES = "/class/probabilities"
 GRIP_FORCE = "/behaviour/grip_force_n"
 RESPONSE_DELAY = "/behaviour/response_delay_s"
 INTENSITY = "/behaviour/interaction_intensity"
-GESTURE = "/behaviour/gesture"
+RESPONSE = "/behaviour/response"
 EVENTS = "/behaviour/events"
 INFO = "/session/info"
 
@@ -91,7 +91,7 @@ TEMPERATURE_SPIKE_COLOR = 0xE53935FF
 ELECTROSTATIC_SPIKE_COLOR = 0x1E88E5FF
 HIDDEN_SPIKE_COLOR = 0x8E24AAFF
 
-# Gesture lanes get colours from this cycle, in order of first appearance.
-GESTURE_COLORS = (0x26A69AFF, 0x5C6BC0FF, 0xFFA726FF, 0xAB47BCFF, 0x8D6E63FF, 0x29B6F6FF, 0xD4E157FF, 0xEC407AFF)
+# Response lanes get colours from this cycle, in order of first appearance.
+RESPONSE_COLORS = (0x26A69AFF, 0x5C6BC0FF, 0xFFA726FF, 0xAB47BCFF, 0x8D6E63FF, 0x29B6F6FF, 0xD4E157FF, 0xEC407AFF)
 
 PRESSURE_COLORMAP = "Inferno"

@@ -130,8 +130,8 @@ class _Exporter:
             self._log_truth()
         self._log_spikes(wk.TOPIC_INPUT_SPIKES, ent.INPUT_SPIKES, "input")
         self._log_spikes(wk.TOPIC_HIDDEN_SPIKES, ent.HIDDEN_SPIKES, "hidden")
-        if self.plan.has(wk.TOPIC_EMOTION):
-            self._log_emotion()
+        if self.plan.has(wk.TOPIC_CLASS):
+            self._log_class()
         if self.plan.has(wk.TOPIC_BEHAVIOUR):
             self._log_behaviour()
         if self.reader.data_lost:
@@ -320,21 +320,21 @@ class _Exporter:
             ),
         )
 
-    # -- emotion estimates ---------------------------------------------------------------------
+    # -- class estimates -----------------------------------------------------------------------
 
-    def _log_emotion(self) -> None:
+    def _log_class(self) -> None:
         times, states, probs = [], [], []
         class_names: list[str] | None = None
-        for log_time_ns, msg in self.reader.decoded(wk.TOPIC_EMOTION):
+        for log_time_ns, msg in self.reader.decoded(wk.TOPIC_CLASS):
             names = [str(n) for n in msg.class_names]
             if class_names is None:
                 class_names = names
             elif names != class_names:
-                raise InvalidDataError(f"{self.reader.path}: {wk.TOPIC_EMOTION} class names change at {log_time_ns} ns")
+                raise InvalidDataError(f"{self.reader.path}: {wk.TOPIC_CLASS} class names change at {log_time_ns} ns")
             p = np.asarray(msg.probabilities, np.float64)
             if len(p) != len(names):
                 raise InvalidDataError(
-                    f"{self.reader.path}: {wk.TOPIC_EMOTION} has {len(p)} probabilities for {len(names)} classes"
+                    f"{self.reader.path}: {wk.TOPIC_CLASS} has {len(p)} probabilities for {len(names)} classes"
                 )
             times.append(log_time_ns)
             states.append(str(msg.class_name))
@@ -345,14 +345,14 @@ class _Exporter:
         t = np.array(times, np.int64)
         probabilities = np.stack(probs)
         if len(class_names) > ent.MAX_LANE_STATES:
-            self.report.cap(f"emotion: {len(class_names)} classes; the view plots the first {ent.MAX_LANE_STATES}")
+            self.report.cap(f"class: {len(class_names)} classes; the view plots the first {ent.MAX_LANE_STATES}")
             class_names, probabilities = class_names[: ent.MAX_LANE_STATES], probabilities[:, : ent.MAX_LANE_STATES]
         states, _shown, folded = ent.cap_states(states, [*class_names, *states])
         if folded:
-            self.report.cap(f"emotion: {folded} more estimated classes than the lane shows, as {ent.OTHER_STATE!r}")
+            self.report.cap(f"class: {folded} more estimated classes than the lane shows, as {ent.OTHER_STATE!r}")
         self.log.estimate_statics(class_names, extra_states=states)
         self.log.estimates(t, states, probabilities, self._frame_at(t))
-        self.report.emotion_windows = len(times)
+        self.report.class_windows = len(times)
 
     # -- behaviour commands --------------------------------------------------------------------
 
@@ -362,24 +362,25 @@ class _Exporter:
             return
         t = np.array([r[0] for r in rows], np.int64)
         commands = [m for _, m in rows]
-        gestures = [str(m.gesture) for m in commands]
-        shown, order, folded = ent.cap_states(gestures, [*_mapped_gestures(self.plan.metadata), *gestures])
+        responses = [str(m.response) for m in commands]
+        shown, order, folded = ent.cap_states(responses, [*_mapped_responses(self.plan.metadata), *responses])
         if folded:
-            self.report.cap(f"behaviour: {len(order) - 1 + folded} distinct gestures; the lane shows "
+            self.report.cap(f"behaviour: {len(order) - 1 + folded} distinct responses; the lane shows "
                                      f"{ent.MAX_LANE_STATES}, the other {folded} as {ent.OTHER_STATE!r}")
         self.log.behaviour_statics(order)
-        self.log.behaviour(t, commands, self._frame_at(t), gestures=shown)
+        self.log.behaviour(t, commands, self._frame_at(t), responses=shown)
         self.report.decisions = len(rows)
 
 
-def _mapped_gestures(metadata: dict[str, dict[str, str]]) -> list[str]:
-    """The behaviour map's gestures in class order (`provenance`), so a file and a live view of the
-    same session colour them alike; none when the file does not say."""
+def _mapped_responses(metadata: dict[str, dict[str, str]]) -> list[str]:
+    """The behaviour map's responses in class order (`provenance`; format 1 called them `gestures`),
+    so a file and a live view of the same session colour them alike; none when the file does not say."""
+    provenance = metadata.get(wk.METADATA_PROVENANCE, {})
     try:
-        gestures = jsonio.loads(metadata.get(wk.METADATA_PROVENANCE, {}).get("gestures", "{}"), where="provenance gestures")
+        responses = jsonio.loads(provenance.get("responses", provenance.get("gestures", "{}")), where="provenance responses")
     except EtouchError:
         return []
-    return [str(g) for g in gestures.values()] if isinstance(gestures, dict) else []
+    return [str(g) for g in responses.values()] if isinstance(responses, dict) else []
 
 
 def _label_map_names(metadata: dict[str, dict[str, str]]) -> list[str]:

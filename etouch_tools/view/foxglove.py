@@ -75,11 +75,11 @@ export const output = "{BEHAVIOUR_LOG_TOPIC}";
 export default function script(event: Input<"{wk.TOPIC_BEHAVIOUR}">): Log {{
   const m = event.message;
   const stamp = m.header.stamp;
-  const response = m.gesture.replace(/_/g, " ") || "-";
+  const response = m.response.replace(/_/g, " ") || "-";
   return {{
     timestamp: {{ sec: stamp.sec, nsec: stamp.nsec ?? stamp.nanosec }},
-    level: m.emotion === "stress" ? 3 : 2,
-    message: `${{m.emotion}} (conf ${{m.confidence.toFixed(2)}})  grip ${{m.grip_force_n.toFixed(2)}} N  ` +
+    level: m.class_name === "stress" ? 3 : 2,
+    message: `${{m.class_name}} (conf ${{m.confidence.toFixed(2)}})  grip ${{m.grip_force_n.toFixed(2)}} N  ` +
       `delay ${{m.response_delay_s.toFixed(2)}} s  intensity ${{m.interaction_intensity.toFixed(2)}}  response: ${{response}}`,
     name: "behaviour",
     file: "",
@@ -101,7 +101,7 @@ def session_layout(class_names: tuple[str, ...] = wk.EMOTIONS) -> Any:
     def row(*items: tuple[float, Any]) -> Any:
         return fl.SplitContainer(direction="row", items=[fl.SplitItem(proportion=p, content=c) for p, c in items])
 
-    frame, emotion, behaviour = wk.TOPIC_FRAME, wk.TOPIC_EMOTION, wk.TOPIC_BEHAVIOUR
+    frame, estimate, behaviour = wk.TOPIC_FRAME, wk.TOPIC_CLASS, wk.TOPIC_BEHAVIOUR
     heat_map = fl.ImagePanel(title="Pressure (0-1 of the highest so far)", config=fl.ImageConfig(
         image_mode=fl.ImageModeConfig(image_topic=PRESSURE_IMAGE_TOPIC, color_mode="colormap", color_map="turbo",
                                       min_value=0.0, max_value=1.0)))
@@ -112,10 +112,10 @@ def session_layout(class_names: tuple[str, ...] = wk.EMOTIONS) -> Any:
         show_legend=False, min_y_value=0.0, max_y_value=1.0))
     lanes = fl.StateTransitionsPanel(title="Class: truth, estimate, response", config=fl.StateTransitionsConfig(paths=[
         fl.StateTransitionsSeries(value=f"{wk.TOPIC_LABEL_TRUTH}.class_name", label="truth"),
-        fl.StateTransitionsSeries(value=f"{emotion}.class_name", label="estimate"),
-        fl.StateTransitionsSeries(value=f"{behaviour}.gesture", label="response"),
+        fl.StateTransitionsSeries(value=f"{estimate}.class_name", label="estimate"),
+        fl.StateTransitionsSeries(value=f"{behaviour}.response", label="response"),
     ]))
-    probabilities = plot("Class probabilities", [(f"{emotion}.probabilities[{k}]", name) for k, name in enumerate(class_names)],
+    probabilities = plot("Class probabilities", [(f"{estimate}.probabilities[{k}]", name) for k, name in enumerate(class_names)],
                          min_y_value=0.0, max_y_value=1.0)
     commands = plot("Behaviour commands", [(f"{behaviour}.grip_force_n", "grip force (N)"),
                                            (f"{behaviour}.response_delay_s", "response delay (s)"),

@@ -21,7 +21,7 @@ from etouch_tools.session.reader import SessionReader
 _ANNOTATED_WHAT = {
     wk.TOPIC_INPUT_SPIKES: "input spikes",
     wk.TOPIC_HIDDEN_SPIKES: "hidden spikes",
-    wk.TOPIC_EMOTION: "emotion",
+    wk.TOPIC_CLASS: "class estimates",
     wk.TOPIC_BEHAVIOUR: "behaviour",
 }
 
@@ -36,7 +36,7 @@ class ViewReport:
     frames: int = 0
     duration_s: float = 0.0
     spike_steps: dict[str, int] = field(default_factory=dict)  # layer -> steps shown
-    emotion_windows: int = 0
+    class_windows: int = 0
     decisions: int = 0
     truth_labels: int = 0
     pressure_range_kpa: float = 0.0  # top of the heat map's colour scale
@@ -94,9 +94,10 @@ def views_for(*, layout: SkinLayout | None, has: Callable[[str], bool], info: bo
         "electrostatic": layout is None or layout.electrostatic_count > 0,
         "input_spikes": has(wk.TOPIC_INPUT_SPIKES),
         "hidden_spikes": has(wk.TOPIC_HIDDEN_SPIKES),
-        "emotion": has(wk.TOPIC_EMOTION),
+        "class": has(wk.TOPIC_CLASS),
         "truth": has(wk.TOPIC_LABEL_TRUTH),
         "behaviour": has(wk.TOPIC_BEHAVIOUR),
+        "pressure_unit": layout.pressure_unit if layout is not None else "kPa",  # "raw": uncalibrated counts
         **({} if info else {"info": False}),
     }
 

@@ -115,50 +115,50 @@ class RerunLog:
         names = [str(n) for n in class_names]
         for name in names:
             self.colors.color(name)
-        self.state_config(ent.EMOTION, list(dict.fromkeys([*self.colors.order(set(names)), *extra_states])))
+        self.state_config(ent.ESTIMATE, list(dict.fromkeys([*self.colors.order(set(names)), *extra_states])))
         colors = np.array([self.colors.color(n) for n in names], dtype=np.uint32)
         self.static(ent.PROBABILITIES, self.rr.SeriesLines(names=names, colors=colors, widths=[2.0] * len(names)))
 
     def estimates(self, times_ns: np.ndarray, states: list[str], probabilities: np.ndarray, frames: np.ndarray | None) -> None:
         rr = self.rr
-        self.send(ent.EMOTION, times_ns, rr.StateChange.columns(state=states), frames)
+        self.send(ent.ESTIMATE, times_ns, rr.StateChange.columns(state=states), frames)
         self.send(ent.PROBABILITIES, times_ns, rr.Scalars.columns(scalars=np.asarray(probabilities, np.float64)), frames)
 
     # -- behaviour -----------------------------------------------------------------------------------
 
-    def behaviour_statics(self, gestures: Sequence[str]) -> None:
-        """Step plots and the gesture lane (colours in the order given: the behaviour map's)."""
+    def behaviour_statics(self, responses: Sequence[str]) -> None:
+        """Step plots and the response lane (colours in the order given: the behaviour map's)."""
         rr = self.rr
         for entity, label in ((ent.GRIP_FORCE, "grip force (N)"), (ent.RESPONSE_DELAY, "response delay (s)"),
                               (ent.INTENSITY, "interaction intensity (0-1)")):
             self.static(entity, rr.SeriesLines(names=[label], widths=[2.0], interpolation_mode="StepAfter"))
-        palette = {g: ent.GESTURE_COLORS[i % len(ent.GESTURE_COLORS)] for i, g in enumerate(dict.fromkeys(gestures))}
-        self.static(ent.GESTURE, rr.StateConfiguration(
+        palette = {g: ent.RESPONSE_COLORS[i % len(ent.RESPONSE_COLORS)] for i, g in enumerate(dict.fromkeys(responses))}
+        self.static(ent.RESPONSE, rr.StateConfiguration(
             values=list(palette), labels=[g.replace("_", " ") or "(none)" for g in palette],
             colors=np.array(list(palette.values()), dtype=np.uint32)))
 
     def behaviour(self, times_ns: np.ndarray, commands: list[Any], frames: np.ndarray | None, *,
-                  gestures: list[str] | None = None) -> None:
-        """BehaviourCommand messages (decoded) at their decision times; `gestures`: the lane's
-        states (default: each command's gesture)."""
+                  responses: list[str] | None = None) -> None:
+        """BehaviourCommand messages (decoded) at their decision times; `responses`: the lane's
+        states (default: each command's response)."""
         rr = self.rr
         for entity, fieldname in ((ent.GRIP_FORCE, "grip_force_n"), (ent.RESPONSE_DELAY, "response_delay_s"),
                                   (ent.INTENSITY, "interaction_intensity")):
             values = np.array([float(getattr(m, fieldname)) for m in commands], np.float64)
             self.send(entity, times_ns, rr.Scalars.columns(scalars=values), frames)
-        states = [str(m.gesture) for m in commands] if gestures is None else gestures
-        self.send(ent.GESTURE, times_ns, rr.StateChange.columns(state=states), frames)
+        states = [str(m.response) for m in commands] if responses is None else responses
+        self.send(ent.RESPONSE, times_ns, rr.StateChange.columns(state=states), frames)
         lines = [event_line(int(t) - self.start_ns, m) for t, m in zip(np.asarray(times_ns).tolist(), commands)]
-        levels = ["WARN" if str(m.emotion) == "stress" else "INFO" for m in commands]
+        levels = ["WARN" if str(m.class_name) == "stress" else "INFO" for m in commands]
         self.send(ent.EVENTS, times_ns, rr.TextLog.columns(text=lines, level=levels), frames)
 
 
 def event_line(rel_time_ns: int, msg: Any) -> str:
     """One readable line per behaviour decision, starting with its time since the session start."""
     return (
-        f"{rel_time_ns / 1e9:7.2f} s  {str(msg.emotion):<9} (conf {float(msg.confidence):.2f})  "
+        f"{rel_time_ns / 1e9:7.2f} s  {str(msg.class_name):<9} (conf {float(msg.confidence):.2f})  "
         f"grip {float(msg.grip_force_n):.2f} N  delay {float(msg.response_delay_s):.2f} s  "
-        f"intensity {float(msg.interaction_intensity):.2f}  gesture: {str(msg.gesture).replace('_', ' ') or '-'}"
+        f"intensity {float(msg.interaction_intensity):.2f}  response: {str(msg.response).replace('_', ' ') or '-'}"
     )
 
 

@@ -10,7 +10,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/SkinLayout.msg"
   "msg/TouchLabel.msg"
   "msg/SpikeRaster.msg"
-  "msg/EmotionEstimate.msg"
+  "msg/ClassEstimate.msg"
   "msg/BehaviourCommand.msg"
   DEPENDENCIES std_msgs
 )

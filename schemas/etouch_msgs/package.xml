@@ -2,8 +2,8 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>etouch_msgs</name>
-  <version>0.1.0</version>
-  <description>Messages of etouch-tools: e-skin frames and layout, touch labels, SNN spike rasters, emotion estimates and behaviour commands.</description>
+  <version>0.2.0</version>
+  <description>Messages of etouch-tools: e-skin frames and layout, touch labels, SNN spike rasters, class estimates and behaviour commands.</description>
   <maintainer email="dev@etouch.invalid">etouch-tools developers</maintainer>
   <license>Apache-2.0</license>
 
