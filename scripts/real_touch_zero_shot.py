@@ -60,7 +60,7 @@ def step_features(model, layout: SkinLayout, block: FrameBlock) -> np.ndarray:
 
 
 def classify_predictions(model, sessions: list[Session], out_dir: Path, *, seed: int) -> np.ndarray:
-    """Each capture through `classify` (the user's path: NAME.etouch.mcap with emotion estimates
+    """Each capture through `classify` (the user's path: NAME.etouch.mcap with class estimates
     every quarter window); the prediction is the class of the mean estimated probabilities."""
     from etouch_tools.classify.core import ClassifyOptions, classify_file
 
@@ -73,7 +73,7 @@ def classify_predictions(model, sessions: list[Session], out_dir: Path, *, seed:
             probs = [np.asarray(msg.probabilities, np.float64) for _, msg in reader.decoded(wk.TOPIC_CLASS)]
         dst.unlink()
         if not probs:
-            raise SystemExit(f"{s.path}: classify wrote no emotion estimate")
+            raise SystemExit(f"{s.path}: classify wrote no class estimate")
         preds.append(int(np.argmax(np.mean(probs, axis=0))))
     return np.array(preds)
 
