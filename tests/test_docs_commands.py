@@ -83,7 +83,7 @@ def test_udp_recording_commands(tmp_path: Path) -> None:
                                      "--view", str(tmp_path / "live.rrd"))
     assert code == 0, err
     with SessionReader(tmp_path / "live.mcap") as r:
-        assert r.channels()["/etouch/emotion"][1] >= 1
+        assert r.channels()["/etouch/class"][1] >= 1
     assert (tmp_path / "live.rrd").stat().st_size > 0
 
 

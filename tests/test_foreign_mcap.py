@@ -201,7 +201,7 @@ def test_a_session_rewritten_by_another_writer_reads_classifies_and_recovers(var
     assert reference_read(tmp_path / "r.mcap")["messages"] == reference_read(real_session)["messages"]
     assert _cli(["classify", path, "-o", tmp_path / "c.mcap", "--model", _model_dir(tmp_path)]).exit_code == 0
     with SessionReader(tmp_path / "c.mcap") as c:
-        assert c.channels()["/etouch/emotion"][1] > 0 and c.read_frames().log_time_ns.tolist() == want.log_time_ns.tolist()
+        assert c.channels()["/etouch/class"][1] > 0 and c.read_frames().log_time_ns.tolist() == want.log_time_ns.tolist()
 
 
 def _model_dir(tmp_path: Path) -> Path:

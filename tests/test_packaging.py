@@ -14,12 +14,14 @@ def test_schemas_are_found_from_any_directory(tmp_path: Path) -> None:
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     code = (
         "import etouch_tools; from etouch_tools.session import codec; d = codec.msg_dir(); "
-        "print(etouch_tools.__file__); print(d); print(sorted(p.name for p in d.iterdir()))"
+        "print(etouch_tools.__file__); print(d); print(sorted(p.name for p in d.iterdir())); "
+        "print(sorted(p.name for p in (d.parent / 'v1').glob('*.msg')))"
     )
     done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, check=True)
-    package_file, where, names = done.stdout.splitlines()
+    package_file, where, names, v1_names = done.stdout.splitlines()
     assert names == str(sorted(f"{n}.msg" for n in (
-        "BehaviourCommand", "EmotionEstimate", "SkinLayout", "SpikeRaster", "TactileFrame", "TouchLabel")))
+        "BehaviourCommand", "ClassEstimate", "SkinLayout", "SpikeRaster", "TactileFrame", "TouchLabel")))
+    assert v1_names == str(["BehaviourCommand.msg", "EmotionEstimate.msg"])  # format 1's, still read
     package_dir = Path(package_file).resolve().parent
     if "site-packages" in package_dir.parts:  # a wheel install carries the .msg files inside the package
         assert Path(where).is_relative_to(package_dir / "_schemas")
