@@ -119,3 +119,17 @@ def test_a_map_of_format_1_still_reads() -> None:
     old = BehaviourGenerator(class_names=("a", "b"), behaviour_map={"a": {"gesture": "wave"}, "b": {"response": "nod"}})
     assert [old.table[c].name for c in ("a", "b")] == ["wave", "nod"]
     assert old.table_json()["a"]["response"] == "wave"
+
+
+def test_the_view_of_a_format_1_file_shows_its_classes_and_responses(tmp_path: Path) -> None:
+    from view_sessions import rrd_column
+
+    from etouch_tools.view import entities as ent
+    from etouch_tools.view import export_rrd
+
+    report = export_rrd(V1_FILE, tmp_path / "v1.rrd")
+    assert report.class_windows == report.decisions == len(V1_VALUES["estimates"]) and not report.missing
+    _t, _f, states = rrd_column(tmp_path / "v1.rrd", ent.ESTIMATE, "StateChange:state")
+    assert [s[0] for s in states.to_pylist()] == [e["class_name"] for e in V1_VALUES["estimates"]]
+    _t, _f, responses = rrd_column(tmp_path / "v1.rrd", ent.RESPONSE, "StateChange:state")
+    assert [s[0] for s in responses.to_pylist()] == [b["gesture"] for b in V1_VALUES["behaviour"]]
