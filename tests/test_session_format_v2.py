@@ -133,3 +133,15 @@ def test_the_view_of_a_format_1_file_shows_its_classes_and_responses(tmp_path: P
     assert [s[0] for s in states.to_pylist()] == [e["class_name"] for e in V1_VALUES["estimates"]]
     _t, _f, responses = rrd_column(tmp_path / "v1.rrd", ent.RESPONSE, "StateChange:state")
     assert [s[0] for s in responses.to_pylist()] == [b["gesture"] for b in V1_VALUES["behaviour"]]
+
+
+def test_skip_existing_redoes_an_output_of_another_format(tmp_path: Path, monkeypatch) -> None:
+    from etouch_tools.fleet.work import up_to_date
+
+    src, dst = tmp_path / "s.mcap", tmp_path / "s.etouch.mcap"
+    src.write_bytes((GOLDEN / "session-v1.etouch.mcap").read_bytes())
+    model, options = load_model(None), ClassifyOptions(window_s=1.0, hop_s=0.125)
+    classify_file(src, dst, model, options)
+    assert up_to_date(src, dst, model, options)
+    monkeypatch.setattr(wk, "FORMAT_VERSION", wk.FORMAT_VERSION + 1)  # as the next format will be
+    assert not up_to_date(src, dst, model, options)

@@ -24,8 +24,9 @@ AttachmentFn = Callable[[str, str, bytes, int], None]  # (name, media type, data
 
 def identity(model, plan, options, *, behaviour_table: dict, source: Path | None = None) -> dict[str, Any]:
     """The provenance values that decide what `classify` writes for an input: the model, the
-    options (window, hop, seed, backend, behaviour with its resolved class map) and the input's
-    size and mtime. An output whose provenance holds all of them is up to date (`--skip-existing`)."""
+    options (window, hop, seed, backend, behaviour with its resolved class map), the session format
+    and the input's size and mtime. An output whose provenance holds all of them is up to date
+    (`--skip-existing`): one of an older format is not."""
     values: dict[str, Any] = {
         "model_id": model.model_id,
         "model_sha256": model.weights_sha256,
@@ -37,6 +38,7 @@ def identity(model, plan, options, *, behaviour_table: dict, source: Path | None
         "step_ns": plan.step_ns,
         "inference_backend": options.backend,
         "behaviour": {**asdict(options.behaviour), "map": behaviour_table},
+        "format_version": wk.FORMAT_VERSION,
     }
     if source is not None:
         st = source.stat()
@@ -54,7 +56,6 @@ def provenance(model, plan, options, stream, *, tool: str, source: Path | None =
         "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "preprocessing_notes": list(stream.prep.notes),
         "responses": {k: g.name for k, g in stream.behaviour.table.items()},
-        "format_version": wk.FORMAT_VERSION,
     }
     order = ("model_id", "model_sha256", "encoder_seed", "window_s", "hop_s", "window_steps", "hop_steps", "step_ns",
              "inference_backend", "windows", "frames", "tool", "tool_version", "created_utc", "preprocessing_notes",
