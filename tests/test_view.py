@@ -66,7 +66,7 @@ def test_pressure_is_bit_exact_with_both_timelines(annotated):
     assert rrd_static(rrd, ent.PRESSURE, "DepthImage:colormap") is not None
     # the highest 99th percentile of one frame's taxels (view.rerun_log.PressureScale)
     top = float(np.percentile(block.pressure_kpa.reshape(len(block), -1), 99.0, axis=1).max())
-    assert report.pressure_range_kpa == pytest.approx(top)
+    assert report.pressure_range == pytest.approx(top)
     assert rrd_static(rrd, ent.PRESSURE, "DepthImage:depth_range")[0] == pytest.approx([0.0, top])
     # one static value only: the viewer kept the first of two (measured with the headless viewer)
     assert len(rrd_column(rrd, ent.PRESSURE, "DepthImage:depth_range", static=True)[2]) == 1

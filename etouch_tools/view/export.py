@@ -213,7 +213,7 @@ class _Exporter:
         # logged once, after the pass that measures it (a second static value was not applied by the viewer)
         self.log.pressure_range(top)
         unit = layout.pressure_unit if layout is not None else "kPa"
-        self.report.pressure_range_kpa = top
+        self.report.pressure_range = top
         self.report.notes.append(f"pressure colour scale 0-{top:.3g} {unit} (the highest 99th percentile of one frame)")
 
     # -- ground truth --------------------------------------------------------------------------

@@ -39,7 +39,7 @@ class ViewReport:
     class_windows: int = 0
     decisions: int = 0
     truth_labels: int = 0
-    pressure_range_kpa: float = 0.0  # top of the heat map's colour scale
+    pressure_range: float = 0.0  # top of the heat map's colour scale, in the layout's pressure unit (kPa or raw)
     truncated: bool = False
     missing: list[str] = field(default_factory=list)  # topics the view would show but the file lacks
     notes: list[str] = field(default_factory=list)
