@@ -50,7 +50,7 @@ def window_probabilities(model, imported: Path, work: Path, *, seed: int) -> lis
         dst = work / (src.stem + ".etouch.mcap")
         classify_file(src, dst, raw, ClassifyOptions(seed=seed, overwrite=True))
         with SessionReader(dst) as reader:
-            probs = [np.asarray(m.probabilities, np.float64) for _, m in reader.decoded(wk.TOPIC_EMOTION)]
+            probs = [np.asarray(m.probabilities, np.float64) for _, m in reader.decoded(wk.TOPIC_CLASS)]
         dst.unlink()
         out.append({"label": row["label"], "subject": row["subject"], "gesture": row.get("gesture", row.get("source_label", "")),
                     "probs": np.array(probs)})

@@ -134,14 +134,14 @@ def test_unsure_windows_hold_still_and_switch_no_class() -> None:
     for i in range(6):
         a = sure.decide(i * HOP_NS, _probs("affection", 0.9), touch_intensity=0.5)
         b = unsure.decide(i * HOP_NS, _probs("affection", 0.9), touch_intensity=0.5, unsure=True)
-    assert a.emotion == "affection" and a.gesture != HOLD_STILL.name
-    assert b.emotion == "neutral" and b.gesture == HOLD_STILL.name  # no switch, the hold response
+    assert a.class_name == "affection" and a.response != HOLD_STILL.name
+    assert b.class_name == "neutral" and b.response == HOLD_STILL.name  # no switch, the hold response
     assert b.confidence <= cfg.min_confidence  # recorded in the command's existing field
     assert b.interaction_intensity == pytest.approx(HOLD_STILL.interaction_intensity)
     assert b.response_delay_s == pytest.approx(HOLD_STILL.response_delay_s)
     # the hold ends with the first sure windows: the switch follows the usual hysteresis
     c = [unsure.decide((6 + i) * HOP_NS, _probs("affection", 0.9), touch_intensity=0.5) for i in range(2)]
-    assert [x.emotion for x in c] == ["neutral", "affection"]
+    assert [x.class_name for x in c] == ["neutral", "affection"]
 
 
 def test_classify_marks_unsure_windows_in_the_behaviour_commands(tmp_path: Path) -> None:
@@ -157,14 +157,14 @@ def test_classify_marks_unsure_windows_in_the_behaviour_commands(tmp_path: Path)
         dst = tmp_path / f"{name}.etouch.mcap"
         classify_file(src, dst, model, ClassifyOptions(seed=1))
         with SessionReader(dst) as r:
-            outs[name] = ([m for _, m in r.decoded(wk.TOPIC_EMOTION)], [m for _, m in r.decoded(wk.TOPIC_BEHAVIOUR)])
+            outs[name] = ([m for _, m in r.decoded(wk.TOPIC_CLASS)], [m for _, m in r.decoded(wk.TOPIC_BEHAVIOUR)])
     emotions, commands = outs["unsure"]
-    assert commands and all(c.gesture == HOLD_STILL.name and c.confidence <= BehaviourConfig().min_confidence for c in commands)
-    assert {c.emotion for c in commands} == {"neutral"}
+    assert commands and all(c.response == HOLD_STILL.name and c.confidence <= BehaviourConfig().min_confidence for c in commands)
+    assert {c.class_name for c in commands} == {"neutral"}
     # the estimates keep their (calibrated) probabilities: temperature 2 applied to the same counts
     for e, e0 in zip(emotions, outs["base"][0]):
         np.testing.assert_allclose(e.probabilities, d.from_probabilities(np.asarray(e0.probabilities)), atol=1e-5)
-    assert any(c.gesture != HOLD_STILL.name for c in outs["base"][1])
+    assert any(c.response != HOLD_STILL.name for c in outs["base"][1])
 
 
 @pytest.fixture(scope="module")
