@@ -45,7 +45,7 @@ class LiveConfig:
     split_s: float | None = None
     max_size_bytes: int | None = None
     fsync: bool = _option(False, "fsync at every flush (once a second): survives power loss, not only a killed process.")
-    classify: bool = _option(False, "Also run the SNN live and write the spike, emotion and behaviour channels.")
+    classify: bool = _option(False, "Also run the SNN live and write the spike, class and behaviour channels.")
     model_dir: str | None = None  # with classify: None is the shipped model
     hop_s: float | None = None  # with classify: a decision every this many seconds (None: a quarter window)
     views: tuple[str, ...] = ()  # live viewers: rerun (spawn), rerun+http://..., OUT.rrd, foxglove[:PORT]
@@ -125,10 +125,10 @@ def build_fanout(config: LiveConfig, *, wait_when_full_s: float) -> tuple[FanOut
     if classifier is not None:
         sinks.append(classifier)
     class_names = classifier.class_names if classifier is not None else ()
-    gestures = classifier.gestures() if classifier is not None else ()
+    responses = classifier.responses() if classifier is not None else ()
     try:
         for view in config.views:
-            sink, note = open_view(view, class_names=class_names, gestures=gestures, bind=config.bind)
+            sink, note = open_view(view, class_names=class_names, responses=responses, bind=config.bind)
             sinks.append(sink)
             notes += [note] if note else []
         if config.send:
@@ -144,7 +144,7 @@ def build_fanout(config: LiveConfig, *, wait_when_full_s: float) -> tuple[FanOut
     return fanout, notes
 
 
-def open_view(text: str, *, class_names: tuple[str, ...], gestures: tuple[str, ...], bind: str) -> tuple[Sink, str]:
+def open_view(text: str, *, class_names: tuple[str, ...], responses: tuple[str, ...], bind: str) -> tuple[Sink, str]:
     """One `--view` value: `rerun` (the native viewer), a `rerun+http://` URL, `OUT.rrd`, or
     `foxglove[:PORT]` (a Foxglove WebSocket server; port 8765 by default)."""
     if text == "foxglove" or text.startswith("foxglove:"):
@@ -163,5 +163,5 @@ def open_view(text: str, *, class_names: tuple[str, ...], gestures: tuple[str, .
         note = exposed_line(bind, "rerun: the native viewer's gRPC server",
                             urls=[f"rerun+http://{url_host(h)}:{VIEWER_PORT}/proxy" for h in reachable_addresses(bind)]
                             ) if target.kind == "spawn" else None
-        return RerunLive(target, class_names=class_names, gestures=gestures), note or ""
+        return RerunLive(target, class_names=class_names, responses=responses), note or ""
     raise InvalidDataError(f"--view {text!r}: use rerun, rerun+http://HOST:PORT/proxy, OUT.rrd or foxglove[:PORT]")

@@ -42,17 +42,26 @@ def export(
     console.print(f"{printable(written.path)}: {written.rows} decisions from {written.files} file(s)", highlight=False)
 
 
+def _one_output(*, parquet: Path | None, what: str, **other: Path | None) -> None:
+    """Exactly one output format; Parquet's extra checked before anything is read (a missing one is one line)."""
+    from etouch_tools.tables.writers import require_pyarrow
+
+    if (parquet is None) == all(v is None for v in other.values()):
+        fail(what)
+    if parquet is not None:
+        require_pyarrow()
+
+
 def _export_frames(files: list[Path], *, parquet: Path | None, npz: Path | None, csv: Path | None,
                    overwrite: bool) -> None:
     from etouch_tools.tables.frames import export_frames_npz, export_frames_parquet
-    from etouch_tools.tables.writers import require_pyarrow
 
     if csv is not None:
         fail("--frames goes to --parquet OUT.parquet or --npz OUT.npz (a row of 192 values is no CSV)")
-    if parquet is not None and npz is None:
-        require_pyarrow()  # before reading anything: a missing extra is one line
+    _one_output(npz=npz, parquet=parquet, what="with --frames give exactly one of --parquet OUT.parquet or --npz OUT.npz")
+    if parquet is not None:
         report = export_frames_parquet(files, parquet, overwrite=overwrite)
-    elif npz is not None and parquet is None:
+    elif npz is not None:
         report = export_frames_npz(files, npz, overwrite=overwrite)
     else:
         fail("with --frames give exactly one of --parquet OUT.parquet or --npz OUT.npz")

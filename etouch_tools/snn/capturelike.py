@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from etouch_tools.snn.dataset import Dataset
-from etouch_tools.snn.features import PRESSURE, windows_from_steps
+from etouch_tools.snn.features import PRESSURE, Normalisation, running_peak_scaled, windows_from_steps
 
 TOUCH_LOAD_SHARE = 0.1  # a touch is on while the load exceeds this share of the session's peak load
 MAX_LEAD_STEPS = 2  # a crop starts up to this many steps before the onset (segmentation is not exact)
@@ -68,8 +68,7 @@ def as_uncalibrated(raw_window: np.ndarray, reference_kpa: float) -> np.ndarray:
     """(steps, 192) raw window with its pressure scaled as the preprocessor scales a recording
     in uncalibrated units: each step by reference / the running peak step pressure."""
     out = raw_window.copy()
-    peaks = np.maximum.accumulate(out[:, PRESSURE].max(axis=1))
-    out[:, PRESSURE] *= (reference_kpa / np.maximum(peaks, 1e-9))[:, None].astype(out.dtype)
+    running_peak_scaled(out, reference_kpa)
     return out
 
 
@@ -87,6 +86,26 @@ def capture_like(raw: np.ndarray, sessions: np.ndarray, rng: np.random.Generator
     if uncalibrated_prob > 0:
         for k in np.flatnonzero(rng.random(len(raw)) < uncalibrated_prob):
             raw[k] = as_uncalibrated(raw[k], reference_kpa)
+
+
+def capture_windows(raw_by_session: list[np.ndarray], steps: int, *, norm: Normalisation, reference_kpa: float,
+                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised (W, steps, 192) windows as a segmented capture of a pressure-only sensor in raw
+    units reaches the model: one touch of each session from its onset, padded, scaled as an
+    uncalibrated recording, temperature and electrostatic absent; and the sessions they came from
+    (W,). Sessions without a touch give none. For fitting a decision (snn/decision.py) on such
+    captures without real labels."""
+    cropper = TouchCropper(raw_by_session, steps, floor_kpa=norm.pressure_floor_kpa)
+    xs, kept = [], []
+    for k in range(len(raw_by_session)):
+        crop = cropper.window(k, rng)
+        if crop is not None:
+            raw = as_uncalibrated(crop, reference_kpa)[None]
+            xs.append(norm.apply(raw, temperature=False, electrostatic=False)[0])
+            kept.append(k)
+    if not xs:
+        return np.zeros((0, steps, 192), np.float32), np.zeros(0, int)
+    return np.stack(xs).astype(np.float32), np.array(kept)
 
 
 class Splicer:
