@@ -25,6 +25,7 @@ from typing import Any
 from etouch_tools import jsonio
 from etouch_tools.classes import check_class_name, shown_name
 from etouch_tools.errors import InvalidDataError
+from etouch_tools.notes import RESULT, Note
 
 DEFAULT_MAP_FILE = "behaviour_default.json"
 OLD_RESPONSE_KEY = "gesture"  # format 1's name of an entry's `response`
@@ -137,13 +138,13 @@ def resolve(class_names: Sequence[str], behaviour_map: Mapping[str, Any] | None)
         raise InvalidDataError(f"behaviour map: none of its classes ({_listed(table)}) is a class of the model "
                                f"({_listed(class_names)}); it was made for another model")
     out = {name: table.get(name, HOLD_STILL) for name in class_names}
-    notes = []
+    notes: list[str] = []
     unmapped = [n for n in class_names if n not in table]
     if unmapped:
-        notes.append(f"behaviour: no entry for class(es) {', '.join(unmapped)}: hold still")
+        notes.append(Note(f"behaviour: no entry for class(es) {', '.join(unmapped)}: hold still", kind=RESULT))
     extra = [n for n in table if n not in class_names]
     if extra and behaviour_map is not None:
-        notes.append(f"behaviour: the map's class(es) {', '.join(extra)} are not the model's; ignored")
+        notes.append(Note(f"behaviour: the map's class(es) {', '.join(extra)} are not the model's; ignored", kind=RESULT))
     return out, notes
 
 

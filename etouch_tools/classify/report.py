@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from etouch_tools.classes import label_key
+from etouch_tools.notes import FILE, Note
 from etouch_tools.session.model import TouchLabel
 
 
@@ -115,8 +116,8 @@ def truth_left_out(labels: Sequence[TouchLabel], class_names: Sequence[str]) -> 
     return out, share
 
 
-def left_out_note(left_out: dict[str, float], share: float) -> str:
+def left_out_note(left_out: dict[str, float], share: float) -> Note:
     shown = ", ".join(f"{name!r} ({seconds:.1f} s)" for name, seconds in sorted(left_out.items(), key=lambda kv: -kv[1])[:8])
     more = f" and {len(left_out) - 8} more" if len(left_out) > 8 else ""
-    return (f"truth: agreement measured without the labels {shown}{more}, {100 * share:.1f} % of the labelled time "
-            "(they are no class of the model)")
+    return Note(f"truth: agreement measured without the labels {shown}{more}, {100 * share:.1f} % of the labelled time "
+                "(they are no class of the model)", kind=FILE)

@@ -127,14 +127,14 @@ def _warn_notes(reports) -> None:
     """Notes a user must see (not only in --report): modalities not used or missing, unmapped classes,
     pressure normalised per recording or scaled by a full scale,
     files retried after their worker died, decisions that could not be written."""
-    from etouch_tools.fleet.work import RETRIED
+    from etouch_tools.notes import FILE, RESULT, kind_of
 
     files: dict[str, list[str]] = {}  # note -> files (a batch of one robot's files says it once)
     for r in reports:
         for note in r.notes:
-            if note.startswith(("modalities:", "behaviour:", "pressure in")):  # each changes the result
+            if kind_of(note) == RESULT:
                 files.setdefault(note, []).append(Path(r.input).name)
-            elif note.startswith(RETRIED) or "decisions not written" in note or note.startswith("truth:"):
+            elif kind_of(note) == FILE:
                 warn(f"{r.input}: {note}")
     for note, names in files.items():
         warn(f"{names[0] if len(names) == 1 else f'{len(names)} files'}: {note}")

@@ -16,6 +16,7 @@ from etouch_tools.classify.core import ClassifyOptions, plan, safe_classify
 from etouch_tools.classify.provenance import encode, identity
 from etouch_tools.classify.report import FileReport
 from etouch_tools.errors import EtouchError, InvalidDataError
+from etouch_tools.notes import FILE, Note
 
 MAX_ATTEMPTS = 3  # per file, when its worker process dies (killed, out of memory, node lost)
 RETRIED = "retried:"  # the note of a file classified after its worker died
@@ -108,11 +109,12 @@ def tables_for(dst: Path, decisions: Path) -> tuple[Any, str | None]:
         write_fragment(decisions, table, output=dst)
         return row, None
     except (EtouchError, OSError) as exc:
-        return None, f"{dst}: decisions not written ({exc})"
+        return None, Note(f"{dst}: decisions not written ({exc})", kind=FILE)
 
 
 def retried_note(attempts: int, reason: str) -> str:
-    return f"{RETRIED} its worker process died {attempts - 1} time(s) on it ({reason}); classified on attempt {attempts}"
+    return Note(f"{RETRIED} its worker process died {attempts - 1} time(s) on it ({reason}); classified on attempt {attempts}",
+                kind=FILE)
 
 
 def sweep_temps(dst: Path) -> None:

@@ -29,6 +29,7 @@ import numpy as np
 
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError, LayoutMismatchError
+from etouch_tools.notes import RESULT, Note
 from etouch_tools.session.model import FrameBlock, SkinLayout
 from etouch_tools.snn import resample
 
@@ -157,19 +158,20 @@ class Preprocessor:
         if lay.pressure_unit.strip().lower() not in ("kpa", ""):
             if not lay.pressure_uncalibrated:
                 self._pressure_gain = CANONICAL_FULL_SCALE_KPA / lay.pressure_full_scale
-                notes.append(f"pressure in {lay.pressure_unit!r}: scaled by the layout's full scale "
-                             f"({lay.pressure_full_scale:g} -> {CANONICAL_FULL_SCALE_KPA:g} kPa)")
+                notes.append(Note(f"pressure in {lay.pressure_unit!r}: scaled by the layout's full scale "
+                                  f"({lay.pressure_full_scale:g} -> {CANONICAL_FULL_SCALE_KPA:g} kPa)", kind=RESULT))
             else:
                 self._adaptive_pressure = True
-                notes.append(f"pressure in {lay.pressure_unit!r} without calibration: normalised per recording "
-                             f"(its running peak step pressure maps to {self._reference_kpa:.0f} kPa, a typical touch's peak)")
+                notes.append(Note(f"pressure in {lay.pressure_unit!r} without calibration: normalised per recording "
+                                  f"(its running peak step pressure maps to {self._reference_kpa:.0f} kPa, a typical touch's peak)",
+                                  kind=RESULT))
         rate = lay.sample_rate_hz
         if rate and abs(rate - wk.CANONICAL_SAMPLE_RATE_HZ) > 1e-6:
             notes.append(f"frames at {rate:g} Hz interpolated onto the {self.step_ns // self.sub_steps / 1e6:g} ms sub-step grid")
 
     def _modality_notes(self) -> list[str]:
         """At most two notes, starting "modalities:": what the model lacks, and what the file lacks."""
-        lay, notes = self.layout, []
+        lay, notes = self.layout, list[str]()
         pairs = (("temperature", lay.temperature_count, N_TEMPERATURE, self.model_modalities[0]),
                  ("electrostatic", lay.electrostatic_count, N_ELECTROSTATIC, self.model_modalities[1]))
         unused = [(name, count) for name, count, _, wanted in pairs if count > 0 and not wanted]
@@ -177,16 +179,16 @@ class Preprocessor:
             names = " and ".join(name for name, _ in unused)
             counts = " and ".join(f"{count} {name}" for name, count in unused)
             inputs = sum(target for name, count, target, wanted in pairs if count > 0 and not wanted)
-            notes.append(f"modalities: the model was trained without {names} channels; this file's {counts} channels "
-                         f"are treated as absent (those {inputs} inputs stay silent)")
+            notes.append(Note(f"modalities: the model was trained without {names} channels; this file's {counts} channels "
+                              f"are treated as absent (those {inputs} inputs stay silent)", kind=RESULT))
         lacking = [(name, target) for name, count, target, wanted in pairs if count == 0 and wanted]
         if lacking:
             names = " and no ".join(name for name, _ in lacking)
             inputs = sum(target for _, target in lacking)
             seen = ("absent modality, seen in training" if self.absence_trained
                     else "the model never saw it absent in training: its estimates may be off")
-            notes.append(f"modalities: no {names} channels in this file, which the model was trained with: "
-                         f"those {inputs} inputs stay silent ({seen})")
+            notes.append(Note(f"modalities: no {names} channels in this file, which the model was trained with: "
+                              f"those {inputs} inputs stay silent ({seen})", kind=RESULT))
         return notes
 
     def frame_features(self, block: FrameBlock) -> np.ndarray:
