@@ -17,7 +17,7 @@ import numpy as np
 
 from etouch_tools import wellknown as wk
 from etouch_tools.app.fanout import FanOut, LiveFrames, Sink, merge_frames
-from etouch_tools.classify.rewrite import DerivedMessage
+from etouch_tools.session.rewrite import DerivedMessage
 from etouch_tools.record.commands import Command
 from etouch_tools.record.parts import PartWriter
 from etouch_tools.session import codec

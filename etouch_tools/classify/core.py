@@ -15,12 +15,13 @@ from etouch_tools import wellknown as wk
 from etouch_tools.classify.behaviour import BehaviourConfig
 from etouch_tools.classify.report import FileReport, emotion_share, left_out_note, truth_agreement, truth_left_out
 from etouch_tools.classify.provenance import write_provenance
-from etouch_tools.classify.rewrite import DerivedMessage, Rewriter
+from etouch_tools.classify.rewrite import CLASSIFY_RULES
 from etouch_tools.classify.stream import ClassifierStream, ProgressFn
 from etouch_tools.errors import EtouchError, InvalidDataError
 from etouch_tools.outpath import output_file
 from etouch_tools.session.atomic import atomic_path, check_new_output
 from etouch_tools.session.reader import SessionReader
+from etouch_tools.session.rewrite import DerivedMessage, Rewriter
 
 
 @dataclass(frozen=True)
@@ -147,7 +148,8 @@ def _rewrite(tmp: Path, stream: ClassifierStream, p: Plan, options: ClassifyOpti
         yield from stream.finish()
 
     with open(tmp, "wb") as out:
-        rewriter = Rewriter(reader, out, sink=stream if one_pass else None, derived=None if one_pass else derived())
+        rewriter = Rewriter(reader, out, rules=CLASSIFY_RULES, sink=stream if one_pass else None,
+                            derived=None if one_pass else derived())
         stats = rewriter.run(lambda o: _finish(o, stream.model, p, options, stream, src))
         out.flush()
         if options.fsync:
@@ -167,11 +169,8 @@ def _check_paths(src: Path, dst: Path, *, overwrite: bool) -> None:
 
 def _finish(out, model, p: Plan, options: ClassifyOptions, stream: ClassifierStream, src: Path) -> None:
     """Provenance metadata and the model card, after all messages."""
-    from mcap.records import Attachment
-
     def attach(name: str, media_type: str, data: bytes, _log_time_ns: int) -> None:
-        out.add_attachment(Attachment(create_time=time.time_ns(), log_time=stream.last_frame_ns, name=name,
-                                      media_type=media_type, data=data))
+        out.write_attachment(name, data, media_type=media_type, log_time_ns=stream.last_frame_ns)
 
     write_provenance(out.add_metadata, attach, model, p, options, stream, tool="etouch-tools classify", source=src)
 

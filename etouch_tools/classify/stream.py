@@ -14,7 +14,7 @@ import numpy as np
 
 from etouch_tools import wellknown as wk
 from etouch_tools.classify.behaviour import BehaviourGenerator, touch_intensity
-from etouch_tools.classify.rewrite import DerivedMessage
+from etouch_tools.session.rewrite import DerivedMessage
 from etouch_tools.classify.windows import WindowBatch, Windower
 from etouch_tools.errors import EtouchError
 from etouch_tools.session import codec

@@ -1,4 +1,5 @@
-"""The one MCAP writer that can copy chunks verbatim: used by classify's rewriter and `recover`.
+"""The one MCAP writer of the package: `SessionWriter` writes through it, and the rewriter (`classify`,
+`label`, `recover`) copies chunks verbatim with it.
 
 Records are serialised with the public `mcap.records` classes; messages and chunks with
 `struct` (they are hot). Derived or re-chunked messages go into zstd chunks with full message
@@ -10,6 +11,7 @@ metadata indexes, summary offsets; no empty groups) and the footer.
 from __future__ import annotations
 
 import struct
+import time
 import zlib
 from collections import defaultdict
 from collections.abc import Callable, Iterable
@@ -38,7 +40,7 @@ from mcap.records import (
 
 from etouch_tools.session.mcap_io import FRAME, MAGIC, MESSAGE_DATA_AT, MESSAGE_HEAD, Op
 
-CHUNK_SIZE_BYTES = 256 * 1024
+CHUNK_SIZE_BYTES = 256 * 1024  # ~1.5 s of canonical frames: small loss on a crash, +1.5 % size vs 1 MiB
 # zstd level of the chunks classify writes: its derived messages (spike rasters, estimates) are
 # 43 % of their size at level 1 and at level 3 alike, level 1 compresses them ~30 % faster.
 # Session frames keep level 3 (SessionWriter): 41 % vs 50 % of their size, for ~12 % more time.
@@ -159,6 +161,11 @@ class IndexedWriter:
             )
         )
 
+    def write_attachment(self, name: str, data: bytes, *, media_type: str, log_time_ns: int) -> None:
+        """A new attachment, created now."""
+        self.add_attachment(Attachment(create_time=time.time_ns(), log_time=int(log_time_ns), name=name,
+                                       data=data, media_type=media_type))
+
     # -- messages ------------------------------------------------------------------------------
 
     def add_message(self, message: Message) -> None:
@@ -268,6 +275,10 @@ class IndexedWriter:
             )
         )
         b.reset()
+
+    def message_counts(self) -> dict[int, int]:
+        """Channel id -> messages written so far (copied chunks included)."""
+        return dict(self._counts)
 
     def _counted(self, channel_id: int, n: int, start_ns: int, end_ns: int) -> None:
         self._counts[channel_id] += n

@@ -13,17 +13,16 @@ import time
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from mcap.records import Attachment, Channel, Message, Schema
+from mcap.records import Channel, Message, Schema
 from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
 
 from etouch_tools import __version__
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.session import codec
-from etouch_tools.session.mcap_out import IndexedWriter
+from etouch_tools.session.mcap_out import CHUNK_SIZE_BYTES, IndexedWriter
 from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
 
-CHUNK_SIZE_BYTES = 256 * 1024  # ~1.5 s of canonical frames: small loss on a crash, +1.5 % size vs 1 MiB
 FLUSH_INTERVAL_S = 1.0
 
 
@@ -138,8 +137,7 @@ class SessionWriter:
         self._writer.add_metadata(name, as_text)
 
     def write_attachment(self, name: str, data: bytes, *, media_type: str, log_time_ns: int) -> None:
-        self._writer.add_attachment(Attachment(create_time=time.time_ns(), log_time=int(log_time_ns), name=name,
-                                               data=data, media_type=media_type))
+        self._writer.write_attachment(name, data, media_type=media_type, log_time_ns=log_time_ns)
 
     # -- durability ----------------------------------------------------------------------------
 
