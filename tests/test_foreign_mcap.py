@@ -15,7 +15,7 @@ from click.testing import CliRunner
 from mcap.reader import make_reader
 
 from etouch_tools.cli import app
-from etouch_tools.recover import recover
+from etouch_tools.session.recover import recover
 from etouch_tools.session.reader import SessionReader
 
 from conftest import SHARED_DATA

@@ -248,7 +248,7 @@ _RUNNER = r"""
 import json, sys, traceback
 from pathlib import Path
 from etouch_tools.errors import EtouchError
-from etouch_tools.recover import recover
+from etouch_tools.session.recover import recover
 from etouch_tools.session.summary import summarize
 from etouch_tools.classify.core import classify_file
 from etouch_tools.snn import load_model

@@ -16,10 +16,11 @@ LAYER_OF = {
     "netbind": 0.5,   # where servers listen: above errors only
     "jsonio": 1,   # above errors only: the one bounded JSON reader
     # 1: the file layer and the vocabulary
-    "session": 1, "outpath": 1, "classes": 1,
+    "outpath": 0.7,   # output names: above errors only, below the file layer that applies them
+    "session": 1, "classes": 1,
     "dataset_dir": 1.5,   # the dataset folder: above the file layer (its atomic writes), below every reader of datasets
     # 2: what reads, makes, recognises or shows one session
-    "ingest": 2, "synth": 2, "snn": 2, "view": 2, "recover": 2,
+    "ingest": 2, "synth": 2, "snn": 2, "view": 2,
     # 3: what uses the model or the simulator
     "record": 3, "classify": 3, "export": 3, "study": 3, "bench": 3,
     # 4-5: tables of decisions, fleets of files, live recording

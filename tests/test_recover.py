@@ -16,7 +16,7 @@ from mcap.stream_reader import breakup_chunk
 from mcap.records import Chunk, Message
 
 from etouch_tools import wellknown as wk
-from etouch_tools.recover import recover
+from etouch_tools.session.recover import recover
 from etouch_tools.session.reader import SessionReader
 from tests.conftest import make_block, write_session
 

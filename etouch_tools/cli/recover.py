@@ -25,7 +25,7 @@ def recover(
     Exit code 0 when the input was whole, 3 when data were lost (a cut tail, damaged chunks),
     1 when nothing could be recovered.
     """
-    from etouch_tools.recover import recover as run_recover
+    from etouch_tools.session.recover import recover as run_recover
 
     if _is_ros1_bag(file):
         _recover_ros1(file, output, overwrite=overwrite, as_json=as_json)

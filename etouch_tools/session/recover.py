@@ -5,7 +5,8 @@ every chunk whose CRC checks out is kept; damaged chunks are skipped and counted
 record framing itself is damaged, the walk resynchronises on the next well-formed chunk.
 Schemas and channels are taken from wherever they survive (top level, inside chunks, or the
 summary); ids are kept. A whole, valid file comes out with every record (an empty one too).
-The input is only ever read.
+The copy is the one rewriter's (`session.rewrite`, in salvage mode: every chunk opened, checked
+and re-chunked). The input is only ever read.
 """
 
 from __future__ import annotations
@@ -14,14 +15,13 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.records import Message
-
-from etouch_tools import __version__
 from etouch_tools.errors import CorruptRecordingError, InvalidDataError
 from etouch_tools.outpath import output_file
 from etouch_tools.session.atomic import atomic_path, check_new_output
-from etouch_tools.session.mcap_io import MAGIC, McapDamage, McapFile, Msg
-from etouch_tools.session.mcap_out import IndexedWriter
+from etouch_tools.session.mcap_io import MAGIC, McapFile
+from etouch_tools.session.rewrite import Rewriter, RewriteRules
+
+RECOVER_RULES = RewriteRules(tool="recover", salvage=True, profile="")  # nothing dropped
 
 
 @dataclass
@@ -63,12 +63,13 @@ def recover(source: Path | str, output: Path | str, *, overwrite: bool = False) 
         raise CorruptRecordingError(f"{source}: empty file")
     if head != MAGIC:
         raise CorruptRecordingError(f"{source}: not an MCAP file")
-    with atomic_path(output, overwrite=overwrite) as partial:
-        with McapFile(source, resync=True) as mf, open(partial, "wb") as out:
-            kept = _collect(mf, report)
-            if not kept and not mf.channels and not mf.metadata and not mf.attachments and report.data_lost:
+    with atomic_path(output, overwrite=overwrite) as tmp:
+        with McapFile(source, resync=True) as mf, open(tmp, "wb") as out:
+            _walked(mf, report)
+            rewriter = Rewriter(mf, out, rules=RECOVER_RULES)
+            _counted(rewriter, rewriter.run(lambda _out: None), mf, report)
+            if not report.messages_kept and not report.orphan_messages and not mf.channels and not mf.metadata and not mf.attachments and report.data_lost:
                 raise CorruptRecordingError(f"{source}: nothing recoverable ({'; '.join(report.problems) or 'no records'})")
-            _write(mf, kept, out, report)
     return report
 
 
@@ -87,50 +88,21 @@ def _check_paths(source: Path, output: Path, *, overwrite: bool) -> None:
     check_new_output(output, overwrite=overwrite)
 
 
-def _collect(mf: McapFile, report: RecoverReport) -> list[Msg]:
-    """Every message of the intact chunks and the top level, in file order; chunk schemas/channels learnt."""
+def _walked(mf: McapFile, report: RecoverReport) -> None:
+    """What the walk met; schemas and channels defined only inside chunks learnt before the copy."""
     report.complete = mf.data_ended and mf.stopped_at is None and mf.buf[mf.size - len(MAGIC):] == MAGIC
     report.resyncs, report.bytes_skipped = mf.resyncs, mf.bytes_skipped
     report.problems.extend(p for p in mf.problems if "no footer" not in p or not report.complete)
-    events: list[tuple[int, list[Msg]]] = [(pos, [m]) for (pos, _l), m in zip(mf.loose, mf.loose_messages(None))]
-    for ref in mf.chunks:
-        try:
-            data = mf.chunk_records(ref)
-            msgs = mf.chunk_messages(ref, data, None)
-            mf.learn_definitions(data)
-        except (McapDamage, ValueError) as exc:
-            report.chunks_damaged += 1
-            report.problems.append(f"chunk {ref.start_ns}-{ref.end_ns} ns damaged, skipped ({exc})")
-            continue
-        report.chunks_kept += 1
-        events.append((ref.offset, msgs))
-    events.sort(key=lambda e: e[0])
-    return [m for _pos, msgs in events for m in msgs]
+    mf.load_chunk_definitions()  # a damaged chunk is counted by the copy
 
 
-def _write(mf: McapFile, kept: list[Msg], out, report: RecoverReport) -> None:
-    w = IndexedWriter(out)
-    profile = mf.header.profile if mf.header is not None else ""
-    w.start(profile, f"etouch-tools {__version__} recover")
-    usable = {cid: ch for cid, ch in mf.channels.items() if ch.schema_id == 0 or ch.schema_id in mf.schemas}
-    for sid in sorted({ch.schema_id for ch in usable.values()} - {0}):
-        w.add_schema(mf.schemas[sid])
-    for cid in sorted(usable):
-        w.add_channel(usable[cid])
-    for m in kept:
-        ch = usable.get(m.channel_id)
-        if ch is None:
-            report.orphan_messages += 1
-            continue
-        w.add_message(Message(channel_id=m.channel_id, sequence=m.sequence, log_time=m.log_time,
-                              publish_time=m.publish_time, data=bytes(m.data)))
-        report.messages[ch.topic] = report.messages.get(ch.topic, 0) + 1
+def _counted(rewriter: Rewriter, stats, mf: McapFile, report: RecoverReport) -> None:
+    report.chunks_kept, report.chunks_damaged = stats.chunks_rebuilt + stats.chunks_copied, stats.chunks_damaged
+    report.problems.extend(stats.problems)
+    for cid, n in sorted(rewriter.kept_counts().items()):
+        topic = mf.channels[cid].topic
+        report.messages[topic] = report.messages.get(topic, 0) + n
+    report.orphan_messages = stats.orphan_messages
     if report.orphan_messages:
         report.problems.append(f"{report.orphan_messages} messages on channels whose definition was lost")
-    for meta in mf.metadata:
-        w.add_metadata(meta.name, dict(meta.metadata))
-        report.metadata += 1
-    for pos, length in mf.attachments:
-        w.add_attachment(mf.attachment(pos, length))
-        report.attachments += 1
-    w.finish()
+    report.metadata, report.attachments = stats.metadata_copied, stats.attachments_copied
