@@ -23,15 +23,20 @@ from etouch_tools import wellknown as wk
 from etouch_tools.classes import check_name_length, shown_name, unify_labels
 from etouch_tools.dataset_dir import MAX_CELL_CHARS
 from etouch_tools.errors import InvalidDataError
+from etouch_tools.session import codec
 from etouch_tools.session.atomic import atomic_open, atomic_path, check_new_output
 from etouch_tools.session.model import TouchLabel
 from etouch_tools.session.reader import SessionReader
-from etouch_tools.session.writer import SessionWriter
+from etouch_tools.session.rewrite import DerivedMessage, Rewriter, RewriteRules
+from etouch_tools.session.writer import metadata_values
 
 EPOCH_THRESHOLD_S = 1e9
 METADATA_SEGMENTS = "label_segments"
 REQUIRED = ("start_s", "end_s", "label")
 OPTIONAL = ("gesture", "subject")
+# a labelled copy: every record of the input but its truth labels and what described them
+LABEL_RULES = RewriteRules(tool="label", drop_topics=frozenset({wk.TOPIC_LABEL_TRUTH}),
+                           drop_metadata=frozenset({wk.METADATA_LABEL_MAP, METADATA_SEGMENTS}))
 
 
 @dataclass(frozen=True)
@@ -185,23 +190,16 @@ def label_file(path: Path | str, segments_csv: Path | str, *, out: Path | str, a
 
 def _rewrite(reader: SessionReader, out: Path, labels: list[TouchLabel], label_map: dict[str, str],
              segments_meta: dict, *, overwrite: bool) -> None:
-    from mcap.reader import make_reader
+    """The input copied record by record (chunks without labels verbatim), the new labels merged in by time."""
+    derived = (DerivedMessage(wk.TOPIC_LABEL_TRUTH, label.start_time_ns, codec.encode_label(label, frame_id="skin"))
+               for label in sorted(labels, key=lambda lab: lab.start_time_ns))
 
-    with atomic_path(out, overwrite=overwrite) as tmp:
-        with SessionWriter(tmp) as writer:
-            for msg in reader.iter_raw():
-                if msg.topic != wk.TOPIC_LABEL_TRUTH:
-                    writer.write_raw(msg.topic, msg.data, log_time_ns=msg.log_time_ns, msgtype=msg.msgtype)
-            for label in labels:
-                writer.write_label(label)
-            for name, values in reader.metadata().items():
-                if name not in (wk.METADATA_LABEL_MAP, METADATA_SEGMENTS):
-                    writer.write_metadata(name, values)
-            writer.write_metadata(wk.METADATA_LABEL_MAP, label_map)
-            writer.write_metadata(METADATA_SEGMENTS, segments_meta)
-            with reader.path.open("rb") as f:
-                for att in make_reader(f).iter_attachments():
-                    writer.write_attachment(att.name, att.data, media_type=att.media_type, log_time_ns=att.log_time)
+    def finish(writer) -> None:
+        writer.add_metadata(wk.METADATA_LABEL_MAP, metadata_values(label_map))
+        writer.add_metadata(METADATA_SEGMENTS, metadata_values(segments_meta))
+
+    with atomic_path(out, overwrite=overwrite) as tmp, open(tmp, "wb") as f:
+        Rewriter(reader, f, rules=LABEL_RULES, derived=derived).run(finish)
 
 
 def export_segments(path: Path | str, csv_out: Path | str, *, absolute: bool = False, overwrite: bool = False) -> int:

@@ -133,8 +133,7 @@ class SessionWriter:
 
     def write_metadata(self, name: str, values: dict[str, Any]) -> None:
         """A metadata record; values that are not strings are stored as JSON."""
-        as_text = {k: v if isinstance(v, str) else json.dumps(v) for k, v in values.items()}
-        self._writer.add_metadata(name, as_text)
+        self._writer.add_metadata(name, metadata_values(values))
 
     def write_attachment(self, name: str, data: bytes, *, media_type: str, log_time_ns: int) -> None:
         self._writer.write_attachment(name, data, media_type=media_type, log_time_ns=log_time_ns)
@@ -162,6 +161,11 @@ class SessionWriter:
         self._stream.flush()
         if self._owns_stream:
             self._stream.close()
+
+
+def metadata_values(values: dict[str, Any]) -> dict[str, str]:
+    """A metadata record's values as MCAP stores them: strings, anything else as JSON."""
+    return {k: v if isinstance(v, str) else json.dumps(v) for k, v in values.items()}
 
 
 def session_metadata(
