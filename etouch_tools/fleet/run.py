@@ -136,7 +136,7 @@ def _start(engine: str, *, jobs: int, address, workers, files: int, model, model
 def _frames(files: list[Path]) -> int | None:
     """Frames in the files, from their summaries only (None when one has none)."""
     from etouch_tools import wellknown as wk
-    from etouch_tools.session.mcap_io import summary_topic_counts
+    from etouch_tools.session.mcap_scan import summary_topic_counts
 
     total = 0
     for f in files:

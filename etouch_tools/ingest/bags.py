@@ -371,23 +371,21 @@ def _check_mcap_chunks(path: Path) -> None:
     """Refuse a bag folder's MCAP storage whose index declares a chunk over the limit (rosbags would
     inflate it whole). A chunk that lies about its size is not caught here: a single MCAP file
     given directly is read through session.McapFile instead, which bounds every chunk."""
-    from mcap.reader import make_reader
-
     from etouch_tools.ingest.bounds import MIB, max_chunk_bytes
+    from etouch_tools.session.mcap_scan import McapDamage, read_summary
 
     limit = max_chunk_bytes()
 
     files = sorted(path.glob("*.mcap")) if path.is_dir() else [path] if path.suffix.lower() == ".mcap" else []
     for file in files:
         try:
-            with file.open("rb") as f:
-                summary = make_reader(f).get_summary()
-        except Exception:  # noqa: BLE001 - no readable summary: the readers say what is wrong
+            summary = read_summary(file, chunks=True)
+        except (McapDamage, OSError):  # no readable summary: the readers say what is wrong
             continue
-        for chunk in (summary.chunk_indexes if summary else []):
-            if chunk.uncompressed_size > limit:
+        for offset, uncompressed_size in (summary.chunk_sizes if summary else []):
+            if uncompressed_size > limit:
                 raise InvalidDataError(
-                    f"{file}: the chunk at byte {chunk.chunk_start_offset:,} declares {chunk.uncompressed_size / MIB:,.0f} MiB "
+                    f"{file}: the chunk at byte {offset:,} declares {uncompressed_size / MIB:,.0f} MiB "
                     f"uncompressed, over the {limit / MIB:,.0f} MiB limit; not read"
                 )
 

@@ -57,18 +57,15 @@ def is_foreign_log(path: Path | str) -> bool:
         return False
     if path.is_dir() or path.suffix.lower() != ".mcap":
         return True
-    from mcap.reader import make_reader
+    from etouch_tools.session.mcap_scan import McapDamage, first_definitions, read_summary
 
     try:
-        with path.open("rb") as f:
-            summary = make_reader(f).get_summary()
-    except Exception:  # noqa: BLE001 - damaged or not MCAP: the session reader says what is wrong
+        summary = read_summary(path)
+    except (McapDamage, OSError):  # damaged or not MCAP: the session reader says what is wrong
         return False
-    if summary is not None and summary.channels:
-        topics = {ch.topic for ch in summary.channels.values()}
-        encodings = {s.encoding for s in summary.schemas.values()}
-    else:
-        topics, encodings = _first_channels(path)
+    schemas, channels = (summary.schemas, summary.channels) if summary is not None and summary.channels else first_definitions(path)
+    topics = {ch.topic for ch in channels.values()}
+    encodings = {s.encoding for s in schemas.values()}
     return bool(topics) and wk.TOPIC_FRAME not in topics and bool(encodings & set(ROS_SCHEMA_ENCODINGS))
 
 
@@ -80,27 +77,6 @@ def not_a_session(path: Path | str) -> str:
     if path.suffix.lower() == ".mcap" and path.is_file() and is_foreign_log(path):
         return f"{path}: {import_hint(path, 'a ROS log (MCAP)')}"
     return ""
-
-
-def _first_channels(path: Path, *, records: int = 2000) -> tuple[set[str], set[str]]:
-    """Topics and schema encodings among an unindexed MCAP's first records (channels come early)."""
-    from mcap.records import Channel, Schema
-    from mcap.stream_reader import StreamReader
-
-    topics: set[str] = set()
-    encodings: set[str] = set()
-    try:
-        with path.open("rb") as f:
-            for i, record in enumerate(StreamReader(f).records):
-                if isinstance(record, Schema):
-                    encodings.add(record.encoding)
-                elif isinstance(record, Channel):
-                    topics.add(record.topic)
-                if i >= records:
-                    break
-    except Exception:  # noqa: BLE001 - a damaged tail: what was read decides
-        pass
-    return topics, encodings
 
 
 def describe(path: Path | str) -> LogDescription:

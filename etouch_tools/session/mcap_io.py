@@ -21,10 +21,11 @@ from mcap import records as R
 
 from etouch_tools.session import limits
 from etouch_tools.session.mcap_records import (  # noqa: F401 - re-exported: the reader's vocabulary
-    _FOOTER_LEN, _PARSERS, _QQ, _U16, COMPRESSIONS, FRAME, MAGIC, MESSAGE_DATA_AT, MESSAGE_HEAD, ChunkRef,
+    _U16, COMPRESSIONS, FRAME, MAGIC, MESSAGE_DATA_AT, MESSAGE_HEAD, ChunkRef,
     FileBytes, McapDamage, Msg, Op, OverLimit, _unpack, chunk_ref, decompress, index_entries, index_fits, parse,
     parse_message, records,
 )
+from etouch_tools.session.mcap_scan import summary_records, summary_start
 
 _LIMITED = {Op.SCHEMA: "schema", Op.CHANNEL: "schema", Op.METADATA: "schema", Op.HEADER: "schema",
             Op.MESSAGE: "message", Op.ATTACHMENT: "attachment"}  # record -> the limit its length is held to
@@ -206,27 +207,16 @@ class McapFile:
         return self.size
 
     def _read_footer(self) -> None:
-        size, buf = self.size, self.buf
-        if size < len(MAGIC) * 2 + _FOOTER_LEN or buf[size - len(MAGIC) :] != MAGIC:
+        start, problem = summary_start(self.buf, self.size)
+        if start is None:
+            self.problem = self.problem or problem
             return
-        at = size - len(MAGIC) - _FOOTER_LEN
-        opcode, length = _unpack(FRAME, buf, at)
-        if opcode != Op.FOOTER or length != 20:
-            self.problem = self.problem or "summary unreadable: no footer before the closing magic"
-            return
-        summary_start, _offsets_start = _unpack(_QQ, buf, at + FRAME.size)
         self.complete = self.data_ended and self.stopped_at is None
-        if not summary_start:
-            return
-        if not len(MAGIC) <= summary_start <= at:
-            self.complete = False
-            self.problem = self.problem or f"summary unreadable: summary start {summary_start} outside the file"
+        if not start:
             return
         try:
-            summary = buf[summary_start:at]
-            for op, pos, length in records(summary, 0, len(summary)):
-                if op in (Op.SCHEMA, Op.CHANNEL, Op.STATISTICS):
-                    self._summary_record(op, summary[pos + FRAME.size : pos + FRAME.size + length])
+            for op, body in summary_records(self.buf, start, self.size):
+                self._summary_record(op, body)
         except (McapDamage, ValueError, struct.error, EOFError) as exc:
             self.complete = False
             self.problem = self.problem or f"summary unreadable: {exc}"
@@ -380,38 +370,3 @@ def iter_in_log_time(f: McapFile, wanted: set[int] | None, *, on_damage: Any) ->
             order += 1
     while heap:
         yield heapq.heappop(heap)[3]
-
-
-def summary_topic_counts(path: Path | str) -> dict[str, int] | None:
-    """topic -> message count from the footer's summary alone (no walk of the data section);
-    None when the file has no readable summary with channels and statistics."""
-    with open(path, "rb") as fh:
-        size = os.fstat(fh.fileno()).st_size
-        tail_at = size - len(MAGIC) - _FOOTER_LEN
-        if tail_at < len(MAGIC):
-            return None
-        tail = os.pread(fh.fileno(), _FOOTER_LEN + len(MAGIC), tail_at)
-        if tail[-len(MAGIC):] != MAGIC or _unpack(FRAME, tail, 0) != (Op.FOOTER, 20):
-            return None
-        summary_start, _offsets = _unpack(_QQ, tail, FRAME.size)
-        if not len(MAGIC) <= summary_start <= tail_at:
-            return None
-        summary = os.pread(fh.fileno(), tail_at - summary_start, summary_start)
-    topics, stats = {}, None
-    try:
-        for op, pos, length in records(summary, 0, len(summary)):
-            if op in (Op.CHANNEL, Op.STATISTICS):
-                rec = parse(op, summary[pos + FRAME.size : pos + FRAME.size + length])
-                if op == Op.CHANNEL:
-                    topics[rec.id] = rec.topic
-                else:
-                    stats = rec
-    except (McapDamage, ValueError, struct.error, EOFError):
-        return None
-    if stats is None or not topics or (stats.message_count and not stats.channel_message_counts):
-        return None
-    counts: dict[str, int] = {}
-    for cid, n in stats.channel_message_counts.items():
-        if cid in topics:
-            counts[topics[cid]] = counts.get(topics[cid], 0) + n
-    return counts
