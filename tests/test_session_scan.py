@@ -52,3 +52,14 @@ def test_not_mcap_is_no_definitions(tmp_path: Path) -> None:
     assert first_definitions(other) == ({}, {})
     with pytest.raises(McapDamage):
         read_summary(other)
+
+
+def test_a_schema_over_the_limit_still_says_its_name_and_encoding(session: Path, monkeypatch) -> None:
+    monkeypatch.setenv("ETOUCH_MAX_SCHEMA_MIB", "0.0001")  # ~100 bytes: every schema of a session is over it
+    summary = read_summary(session)
+    with open(session, "rb") as fh:
+        theirs = make_reader(fh).get_summary().schemas
+    assert {i: (s.name, s.encoding) for i, s in summary.schemas.items()} == {i: (s.name, s.encoding) for i, s in theirs.items()}
+    assert all(s.data == b"" for s in summary.schemas.values())  # the text is not read
+    schemas, _channels = first_definitions(session)
+    assert {s.name for s in schemas.values()} == {s.name for s in theirs.values()}

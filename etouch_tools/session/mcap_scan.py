@@ -71,21 +71,35 @@ def read_summary(path: Path | str, *, chunks: bool = False) -> Summary | None:
         out = Summary()
         try:
             for op, body in summary_records(buf, start, size, kinds):
-                if len(body) > cap:
-                    continue
                 if op == Op.CHUNK_INDEX:
                     out.chunk_sizes.append(_chunk_size(body))
                     continue
-                rec = parse(op, body)
+                rec = _bounded(op, body, cap)
+                if rec is None:
+                    continue
                 if op == Op.SCHEMA:
                     out.schemas.setdefault(rec.id, rec)
                 elif op == Op.CHANNEL:
                     out.channels.setdefault(rec.id, rec)
                 else:
                     out.statistics = rec
-        except (ValueError, struct.error, EOFError) as exc:
+        except (ValueError, struct.error, EOFError) as exc:  # UnicodeDecodeError is a ValueError
             raise McapDamage(f"{path}: summary unreadable: {exc}") from None
     return out
+
+
+def _bounded(op: int, body, cap: int):
+    """The record; over the schema limit: a schema's id, name and encoding alone (its text is not
+    read, but what kind of definition it is still tells a ROS log), any other record None."""
+    if len(body) <= cap:
+        return parse(op, body)
+    if op != Op.SCHEMA:
+        return None
+    (sid, name_len) = struct.unpack_from("<HI", body, 0)
+    name = bytes(body[6 : 6 + name_len]).decode()
+    (encoding_len,) = struct.unpack_from("<I", body, 6 + name_len)
+    encoding = bytes(body[10 + name_len : 10 + name_len + encoding_len]).decode()
+    return R.Schema(id=sid, name=name, encoding=encoding, data=b"")
 
 
 def _chunk_size(body: bytes) -> tuple[int, int]:
@@ -127,10 +141,9 @@ def first_definitions(path: Path | str, *, max_records: int = 2000) -> tuple[dic
     cap = limits.current().schema_bytes
 
     def take(op: int, body) -> None:
-        if len(body) > cap:
-            return
-        rec = parse(op, body)
-        (schemas if op == Op.SCHEMA else channels).setdefault(rec.id, rec)
+        rec = _bounded(op, body, cap)
+        if rec is not None:
+            (schemas if op == Op.SCHEMA else channels).setdefault(rec.id, rec)
 
     with open(path, "rb") as fh:
         size = os.fstat(fh.fileno()).st_size
