@@ -27,9 +27,9 @@ def replace_section(page: Path, name: str, body: str) -> None:
     head, rest = text.split(start, 1)
     _, tail = rest.split(end, 1)
     page.parent.mkdir(parents=True, exist_ok=True)
-    tmp = page.with_name(f".{page.name}.partial")
-    tmp.write_text(f"{head}{start}\n{body.strip()}\n{end}{tail}", encoding="utf-8")
-    tmp.replace(page)
+    from etouch_tools.session.atomic import write_text
+
+    write_text(page, f"{head}{start}\n{body.strip()}\n{end}{tail}", overwrite=True)  # the page's region is this script's
 
 
 def _fmt(r: dict) -> str:

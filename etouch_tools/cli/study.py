@@ -51,9 +51,9 @@ def study(
         warn(f"skipped {line}")
     print_study(result)
     if json_out:
-        tmp = json_out.with_name(f".{json_out.name}.partial")
-        tmp.write_text(json.dumps(result, indent=1) + "\n")
-        tmp.replace(json_out)
+        from etouch_tools.session.atomic import write_text
+
+        write_text(json_out, json.dumps(result, indent=1) + "\n", overwrite=True)  # replaced, as before: a report of a run
         console.print(f"wrote {json_out}")
     if plot:
         from etouch_tools.study.plots import study_figure

@@ -29,9 +29,9 @@ from etouch_tools.classify.core import ClassifyOptions
 from etouch_tools.classify.report import FileReport
 from etouch_tools.errors import EtouchError, InvalidDataError
 from etouch_tools.fleet.work import (
-    MAX_ATTEMPTS, RunKey, WorkerLost, check_engine_options, file_size, output_dirs, retried_note, sweep_dataset_temps,
-    sweep_temps, tables_for,
+    MAX_ATTEMPTS, RunKey, WorkerLost, check_engine_options, file_size, output_dirs, retried_note, tables_for,
 )
+from etouch_tools.session.atomic import sweep_temps
 
 SKIPPED_NOTE = "output up to date: skipped"
 
@@ -112,7 +112,7 @@ def classify_many(inputs: Sequence[Path | str], *, model, options: ClassifyOptio
         for i in todo:
             sweep_temps(pairs[i][1])  # temp files of attempts whose process was killed
         if decisions is not None:
-            sweep_dataset_temps(decisions)
+            sweep_temps(decisions, inside=True, recursive=True)  # killed workers' fragments: all work is done
     if decisions is not None and rows:
         from etouch_tools.tables import write_sessions
 

@@ -16,6 +16,7 @@ from etouch_tools.classify.core import ClassifyOptions, plan, safe_classify
 from etouch_tools.classify.provenance import encode, identity
 from etouch_tools.classify.report import FileReport
 from etouch_tools.errors import EtouchError, InvalidDataError
+from etouch_tools.session.atomic import sweep_temps
 
 MAX_ATTEMPTS = 3  # per file, when its worker process dies (killed, out of memory, node lost)
 RETRIED = "retried:"  # the note of a file classified after its worker died
@@ -89,7 +90,7 @@ def process_file(src: Path, dst: Path, model, options: ClassifyOptions, *, decis
     """Classify one file, then write its decisions fragment: (report, session row or None).
     Runs in the worker; the same on every engine."""
     src, dst = Path(src), Path(dst)
-    sweep_temps(dst)  # an earlier attempt whose process was killed
+    sweep_temps(dst)  # an earlier attempt whose process was killed: session/atomic's one sweep
     report = safe_classify(src, dst, model, options, progress=progress)
     row = None
     if decisions is not None and report.ok:
@@ -113,20 +114,6 @@ def tables_for(dst: Path, decisions: Path) -> tuple[Any, str | None]:
 
 def retried_note(attempts: int, reason: str) -> str:
     return f"{RETRIED} its worker process died {attempts - 1} time(s) on it ({reason}); classified on attempt {attempts}"
-
-
-def sweep_temps(dst: Path) -> None:
-    """Remove temp files an earlier, killed attempt at `dst` left (session/atomic names them)."""
-    from etouch_tools.session.atomic import sweep_temps as sweep
-
-    sweep(dst)
-
-
-def sweep_dataset_temps(decisions: Path) -> None:
-    """After a run: temp files left in the decisions dataset by killed workers (all work is done)."""
-    from etouch_tools.session.atomic import sweep_dir_temps
-
-    sweep_dir_temps(decisions, recursive=True)
 
 
 def probe_writable(dirs: list[str]) -> str | None:

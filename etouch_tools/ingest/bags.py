@@ -141,13 +141,12 @@ class ForeignSource:
 
     def _decompressed_folder(self) -> Path:
         """A file-compressed bag folder, decompressed with a cap into a temporary folder; else the folder itself."""
-        import tempfile
         from pathlib import PurePath
 
         from ruamel.yaml import YAML
 
         from etouch_tools.ingest.bounds import LimitExceeded, file_limit, zstd_file_bounded
-        from etouch_tools.session.atomic import TEMP_SUFFIX
+        from etouch_tools.session.atomic import scratch_dir
 
         meta_path = self.path / "metadata.yaml"
         if meta_path.stat().st_size > 16 << 20:
@@ -157,7 +156,7 @@ class ForeignSource:
         info = meta.get("rosbag2_bagfile_information", {}) if isinstance(meta, dict) else {}
         if str(info.get("compression_mode", "")).lower() != "file" or info.get("compression_format") != "zstd":
             return self.path
-        folder = tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=TEMP_SUFFIX, dir=self.temp_dir)
+        folder = scratch_dir(self.path.name, parent=self.temp_dir)
         self._tmp = Path(folder)  # removed by close(), on success or failure
         names = []
         for rel in info.get("relative_file_paths", []):

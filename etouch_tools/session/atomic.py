@@ -3,8 +3,9 @@
 Every output the tool writes (session files, tables, models, images, reports, dataset folders) is
 made through `atomic_path`, `atomic_open` or `atomic_directory`, so a reader never sees half a file
 and a killed writer leaves only temporaries. Temporaries are named by construction
-(`.NAME.<pid>-<token>.etouch-tmp`, beside NAME), so `sweep_temps` removes exactly what a killed
-writer left and nothing else.
+(`.NAME.<pid>-<token>.etouch-tmp`, beside NAME: `temp_path`; a scratch folder, `scratch_dir`), so
+`sweep_temps`, the one sweep, removes exactly what a killed writer left and nothing else. Nothing
+else in the package renames files (tests/test_layers_files.py holds it to that).
 
 An existing output is never replaced unless the caller passes `overwrite=True` (the CLI's
 `--overwrite`): without it, the existing file is left byte-identical and `OutputExistsError` names
@@ -18,6 +19,7 @@ import contextlib
 import os
 import secrets
 import shutil
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -35,6 +37,14 @@ def temp_path(final: Path | str) -> Path:
     """A fresh temporary name beside `final` (unique per process and call)."""
     final = Path(final)
     return final.with_name(f".{final.name}.{os.getpid()}-{secrets.token_hex(4)}{TEMP_SUFFIX}")
+
+
+def scratch_dir(name: str, *, parent: Path | str | None = None) -> Path:
+    """A fresh, empty temporary folder named for `name` in `parent` (None: the system's temp folder).
+    The caller removes it; one a killed process left is swept like any temporary."""
+    path = temp_path(Path(parent if parent is not None else tempfile.gettempdir()) / name)
+    path.mkdir()
+    return path
 
 
 def is_temp_path(path: Path | str) -> bool:
@@ -151,17 +161,15 @@ def atomic_directory(final: Path | str, *, overwrite: bool = False) -> Iterator[
             shutil.rmtree(tmp, ignore_errors=True)
 
 
-def sweep_temps(final: Path | str) -> int:
-    """Remove the temporaries earlier (killed) writers of `final` left beside it; returns how many."""
-    final = Path(final)
-    return _remove(final.parent.glob(f".{_glob_escape(final.name)}.*{TEMP_SUFFIX}"))
-
-
-def sweep_dir_temps(directory: Path | str, *, recursive: bool = False) -> int:
-    """Remove every temporary under `directory` (after a run whose writers are all done)."""
-    directory = Path(directory)
+def sweep_temps(target: Path | str, *, inside: bool = False, recursive: bool = False) -> int:
+    """Remove the temporaries earlier (killed) writers of `target` left beside it; with `inside`,
+    every temporary in the folder `target` (`recursive`: at any depth), after a run whose writers
+    are all done. Returns how many were removed."""
+    target = Path(target)
+    if not inside:
+        return _remove(target.parent.glob(f".{_glob_escape(target.name)}.*{TEMP_SUFFIX}"))
     pattern = f".*{TEMP_SUFFIX}"
-    return _remove(directory.rglob(pattern) if recursive else directory.glob(pattern))
+    return _remove(target.rglob(pattern) if recursive else target.glob(pattern))
 
 
 def _remove(paths: Iterator[Path]) -> int:
@@ -192,5 +200,5 @@ def _fsync_path(path: Path) -> None:
 
 __all__ = [
     "OutputExistsError", "TEMP_SUFFIX", "atomic_directory", "atomic_open", "atomic_path", "check_new_output",
-    "is_temp_path", "publish", "sweep_dir_temps", "sweep_temps", "temp_path", "write_bytes", "write_text",
+    "is_temp_path", "publish", "scratch_dir", "sweep_temps", "temp_path", "write_bytes", "write_text",
 ]

@@ -34,12 +34,15 @@ def confusion_axes(ax: Any, confusion: list[list[int]], names: list[str], title:
 
 
 def _save(fig: Any, plt: Any, path: Path) -> None:
+    from etouch_tools.session.atomic import atomic_path
+
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.partial.png")
     fig.tight_layout()
-    fig.savefig(tmp)
-    plt.close(fig)
-    tmp.replace(path)
+    try:
+        with atomic_path(path, overwrite=True) as tmp:  # a figure of a run is replaced, as before
+            fig.savefig(tmp, format=path.suffix.lstrip(".") or "png")  # the temp's name says no format
+    finally:
+        plt.close(fig)
 
 
 def confusion_figure(confusion: list[list[int]], names: list[str], path: Path, *, title: str) -> None:
