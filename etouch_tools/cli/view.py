@@ -11,6 +11,7 @@ import typer
 from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_USAGE, app, bind_address, console, err_console, error, guarded, printable, warn
 from etouch_tools.errors import EtouchError
 from etouch_tools.netbind import DEFAULT_BIND, exposed_line, is_loopback, reachable_addresses, url_host
+from etouch_tools.outpath import stem_of
 from etouch_tools.view.targets import DEFAULT_GRPC_URL, VIEWER_PORT, has_display
 
 
@@ -141,7 +142,7 @@ def _save_targets(files: list[Path], save: Path | None) -> dict[Path, Path]:
     else:
         if save is not None:
             save.mkdir(parents=True, exist_ok=True)
-        targets = {f: (save if save is not None else f.parent) / (_stem(f) + ".rrd") for f in files}
+        targets = {f: (save if save is not None else f.parent) / (stem_of(f) + ".rrd") for f in files}
     outs = list(targets.values())
     if len(set(o.resolve() for o in outs)) < len(outs):
         error("two inputs have the same name; their .rrd files would collide")
@@ -152,10 +153,6 @@ def _save_targets(files: list[Path], save: Path | None) -> dict[Path, Path]:
             error(f"{out}: would overwrite an input file")
             raise typer.Exit(EXIT_USAGE)
     return targets
-
-
-def _stem(path: Path) -> str:
-    return path.name[: -len(".mcap")] if path.name.endswith(".mcap") else path.name
 
 
 def _with_progress(path: Path, run: Any) -> Any:

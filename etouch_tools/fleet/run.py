@@ -66,7 +66,8 @@ def classify_many(inputs: Sequence[Path | str], *, model, options: ClassifyOptio
     the cluster at `address`, else a local Ray instance). `model` is the loaded model, `model_dir`
     where workers load it from (None: the shipped one). `on_progress` gets frame counts as files
     are classified (local engine), `on_done` every report (skipped files too)."""
-    from etouch_tools.classify.batch import expand_inputs, output_directory, output_paths
+    from etouch_tools.classify.batch import expand_inputs, output_paths
+    from etouch_tools.outpath import output_directory
 
     options = options or ClassifyOptions()
     check_engine_options(engine=engine, address=address, workers=workers, jobs=jobs)

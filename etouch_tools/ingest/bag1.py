@@ -341,12 +341,12 @@ def recover_bag1(source: Path | str, output: Path | str, *, overwrite: bool = Fa
     """Write every complete message of a (cut) ROS 1 bag into a fresh, indexed ROS 1 bag (atomically)."""
     from rosbags.rosbag1 import Writer
 
-    from etouch_tools.outpath import output_file
+    from etouch_tools.outpath import RECOVERED_TAG, derived_output, is_input, output_file
     from etouch_tools.session.atomic import atomic_path, check_new_output
 
     source = Path(source)
-    output = output_file(output, f"{source.stem}.recovered.bag")
-    if output.resolve() == source.resolve():
+    output = output_file(output, derived_output(source, RECOVERED_TAG, suffix=".bag").name)
+    if is_input(source, output):
         raise InvalidDataError(f"{output}: is the input; write the recovered bag elsewhere")
     check_new_output(output, overwrite=overwrite)
     reader = SalvageReader(source).open()

@@ -22,6 +22,7 @@ from etouch_tools.classes import unify_labels
 from etouch_tools.errors import EtouchError, InvalidDataError
 from etouch_tools.dataset_dir import LABEL_MAP_NAME, MANIFEST_NAME, SESSIONS_DIR, output_folder_overwrite, write_manifest
 from etouch_tools.ingest.segments import METADATA_SEGMENTS, label_map_for
+from etouch_tools.outpath import stem_of
 from etouch_tools.session.atomic import atomic_directory, write_text
 from etouch_tools.session.model import FrameBlock, TouchLabel
 from etouch_tools.session.reader import SessionReader
@@ -129,7 +130,7 @@ def _write_piece(path: Path, piece: FrameBlock, *, layout, label: TouchLabel, la
     try:
         with SessionWriter(path) as writer:  # inside the dataset's temporary folder
             writer.write_metadata(wk.METADATA_SESSION, session_metadata(
-                session_id=path.name.removesuffix(".mcap"), source="dataset",
+                session_id=stem_of(path), source="dataset",
                 layout=layout, generator=f"etouch-tools dataset {__version__}", source_file=str(source),
                 segment_index=str(index), subject=subject, gesture=label.gesture,
             ))

@@ -11,12 +11,11 @@ and re-chunked). The input is only ever read.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from etouch_tools.errors import CorruptRecordingError, InvalidDataError
-from etouch_tools.outpath import output_file
+from etouch_tools.outpath import RECOVERED_TAG, derived_output, is_input, output_file
 from etouch_tools.session.atomic import atomic_path, check_new_output
 from etouch_tools.session.mcap_io import MAGIC, McapFile
 from etouch_tools.session.rewrite import Rewriter, RewriteRules
@@ -75,16 +74,14 @@ def recover(source: Path | str, output: Path | str, *, overwrite: bool = False) 
 
 def default_output(source: Path) -> Path:
     """NAME.mcap -> NAME.recovered.mcap next to it."""
-    stem = source.name[: -len(".mcap")] if source.name.endswith(".mcap") else source.stem
-    return source.with_name(f"{stem}.recovered.mcap")
+    return derived_output(source, RECOVERED_TAG)
 
 
 def _check_paths(source: Path, output: Path, *, overwrite: bool) -> None:
     if not source.is_file():
         raise CorruptRecordingError(f"{source}: no such file")
-    if output.exists():
-        if output.resolve() == source.resolve() or os.path.samefile(output, source):
-            raise InvalidDataError(f"{output}: is the input; recover never writes over its input")
+    if is_input(source, output):
+        raise InvalidDataError(f"{output}: is the input; recover never writes over its input")
     check_new_output(output, overwrite=overwrite)
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from etouch_tools.errors import EtouchError
+from etouch_tools.outpath import stem_of
 from etouch_tools.session.atomic import atomic_open
 from etouch_tools.tables.columns import Columns
 
@@ -118,7 +119,7 @@ def fragment_path(root: Path, decisions: Columns, *, output: Path) -> Path:
 
 def _fragment_name(output: Path) -> str:
     digest = hashlib.sha1(str(Path(output).resolve()).encode()).hexdigest()[:10]
-    return f"{Path(output).name.removesuffix('.mcap')}-{digest}.parquet"
+    return f"{stem_of(output)}-{digest}.parquet"
 
 
 def has_fragment(root: Path | str, *, output: Path) -> bool:
