@@ -18,7 +18,7 @@ from etouch_tools.classify.provenance import write_provenance
 from etouch_tools.classify.rewrite import CLASSIFY_RULES
 from etouch_tools.classify.stream import ClassifierStream, ProgressFn
 from etouch_tools.errors import EtouchError, InvalidDataError
-from etouch_tools.outpath import output_file
+from etouch_tools.outpath import CLASSIFIED_TAG, derived_output, is_input, output_file
 from etouch_tools.session.atomic import atomic_path, check_new_output
 from etouch_tools.session.reader import SessionReader
 from etouch_tools.session.rewrite import DerivedMessage, Rewriter
@@ -83,10 +83,7 @@ def plan(model, options: ClassifyOptions) -> Plan:
 
 def default_output(src: Path) -> Path:
     """NAME.mcap -> NAME.etouch.mcap next to it (NAME.etouch.mcap maps onto itself: refused later)."""
-    name = src.name
-    stem = name[: -len(".mcap")] if name.endswith(".mcap") else src.stem
-    stem = stem[: -len(".etouch")] if stem.endswith(".etouch") else stem
-    return src.with_name(f"{stem}.etouch.mcap")
+    return derived_output(src, CLASSIFIED_TAG, once=True)
 
 
 def classify_file(src: Path | str, dst: Path | str, model, options: ClassifyOptions | None = None,
@@ -162,7 +159,7 @@ def _check_paths(src: Path, dst: Path, *, overwrite: bool) -> None:
         from etouch_tools.errors import CorruptRecordingError
 
         raise CorruptRecordingError(f"{src}: no such file" if not src.exists() else f"{src}: not a file")
-    if dst.resolve() == src.resolve() or (dst.exists() and os.path.samefile(dst, src)):
+    if is_input(src, dst):
         raise InvalidDataError(f"{src}: the output would overwrite the input; pass -o OUT or --out-dir DIR")
     check_new_output(dst, overwrite=overwrite)
 
