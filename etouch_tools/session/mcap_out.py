@@ -38,7 +38,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
-from etouch_tools.session.mcap_io import FRAME, MAGIC, MESSAGE_DATA_AT, MESSAGE_HEAD, Op
+from etouch_tools.session.mcap_records import FRAME, MAGIC, MESSAGE_DATA_AT, MESSAGE_HEAD, Op
 
 CHUNK_SIZE_BYTES = 256 * 1024  # ~1.5 s of canonical frames: small loss on a crash, +1.5 % size vs 1 MiB
 # zstd level of the chunks classify writes: its derived messages (spike rasters, estimates) are
