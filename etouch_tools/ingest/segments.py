@@ -27,6 +27,7 @@ from etouch_tools.session import codec
 from etouch_tools.session.atomic import atomic_open, atomic_path, check_new_output
 from etouch_tools.session.model import TouchLabel
 from etouch_tools.session.reader import SessionReader
+from etouch_tools.session.mcap_out import SESSION_ZSTD_LEVEL
 from etouch_tools.session.rewrite import DerivedMessage, Rewriter, RewriteRules
 from etouch_tools.session.writer import metadata_values
 
@@ -34,9 +35,11 @@ EPOCH_THRESHOLD_S = 1e9
 METADATA_SEGMENTS = "label_segments"
 REQUIRED = ("start_s", "end_s", "label")
 OPTIONAL = ("gesture", "subject")
-# a labelled copy: every record of the input but its truth labels and what described them
+# a labelled copy: every record of the input but its truth labels and what described them; the
+# chunks that held old labels are re-chunked (frames mostly): the session files' compression
 LABEL_RULES = RewriteRules(tool="label", drop_topics=frozenset({wk.TOPIC_LABEL_TRUTH}),
-                           drop_metadata=frozenset({wk.METADATA_LABEL_MAP, METADATA_SEGMENTS}))
+                           drop_metadata=frozenset({wk.METADATA_LABEL_MAP, METADATA_SEGMENTS}),
+                           zstd_level=SESSION_ZSTD_LEVEL)
 
 
 @dataclass(frozen=True)

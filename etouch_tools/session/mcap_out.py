@@ -45,6 +45,7 @@ CHUNK_SIZE_BYTES = 256 * 1024  # ~1.5 s of canonical frames: small loss on a cra
 # 43 % of their size at level 1 and at level 3 alike, level 1 compresses them ~30 % faster.
 # Session frames keep level 3 (SessionWriter): 41 % vs 50 % of their size, for ~12 % more time.
 DERIVED_ZSTD_LEVEL = 1
+SESSION_ZSTD_LEVEL = 3
 DERIVED_CHUNK_SPAN_NS = 5_000_000_000  # close a chunk after 5 s of log time: keeps derived messages near their frames
 
 
@@ -95,7 +96,7 @@ class IndexedWriter:
     """A small MCAP writer that can also take input chunks verbatim."""
 
     def __init__(self, stream: BinaryIO, *, chunk_size_bytes: int = CHUNK_SIZE_BYTES,
-                 chunk_span_ns: int | None = DERIVED_CHUNK_SPAN_NS, zstd_level: int = 3) -> None:
+                 chunk_span_ns: int | None = DERIVED_CHUNK_SPAN_NS, zstd_level: int = SESSION_ZSTD_LEVEL) -> None:
         self._out = stream
         self._zstd = zstandard.ZstdCompressor(level=zstd_level)  # one per writer: the bytes of zstandard.compress
         self._chunk_size = chunk_size_bytes

@@ -18,9 +18,11 @@ from etouch_tools.errors import CorruptRecordingError, InvalidDataError
 from etouch_tools.outpath import RECOVERED_TAG, derived_output, is_input, output_file
 from etouch_tools.session.atomic import atomic_path, check_new_output
 from etouch_tools.session.mcap_io import MAGIC, McapFile
+from etouch_tools.session.mcap_out import SESSION_ZSTD_LEVEL
 from etouch_tools.session.rewrite import Rewriter, RewriteRules
 
-RECOVER_RULES = RewriteRules(tool="recover", salvage=True, profile="")  # nothing dropped
+# nothing dropped; every chunk re-chunked: frames mostly, so the session files' compression
+RECOVER_RULES = RewriteRules(tool="recover", salvage=True, profile="", zstd_level=SESSION_ZSTD_LEVEL)
 
 
 @dataclass

@@ -34,7 +34,7 @@ from etouch_tools import wellknown as wk
 from etouch_tools.errors import CorruptRecordingError
 from etouch_tools.session import codec
 from etouch_tools.session.mcap_io import ChunkRef, McapDamage, McapFile, Op, OverLimit
-from etouch_tools.session.mcap_out import DERIVED_ZSTD_LEVEL, IndexedWriter
+from etouch_tools.session.mcap_out import DERIVED_ZSTD_LEVEL, SESSION_ZSTD_LEVEL, IndexedWriter
 from etouch_tools.session.model import FrameBlock
 from etouch_tools.session.reader import SessionReader
 
@@ -49,6 +49,7 @@ class RewriteRules:
     drop_attachments: frozenset[str] = frozenset()  # attachments (by name) left out
     salvage: bool = False  # recover: every chunk opened, checked and re-chunked; damage skipped and counted
     profile: str = "ros2"  # the header's profile when the input has no header
+    zstd_level: int = DERIVED_ZSTD_LEVEL  # of the chunks written anew: classify's derived messages; frames re-chunked: SESSION_ZSTD_LEVEL
 
 
 @dataclass
@@ -100,7 +101,7 @@ class Rewriter:
         # trusted: a whole file whose summary reads; damage in it is an error (salvage: never)
         self._trusted = not rules.salvage and self.mcap.complete and self.mcap.summary
         self.stats = RewriteStats(truncated=not self.mcap.complete, stopped_at_byte=self.mcap.stopped_at)
-        self._out = IndexedWriter(out, zstd_level=DERIVED_ZSTD_LEVEL)
+        self._out = IndexedWriter(out, zstd_level=rules.zstd_level)
         frame_chunks = reader.frame_chunks_in_time_order() if sink is not None and reader is not None else None
         self._sink = sink if frame_chunks is not None else None
         self._frame_entries = {ref.offset: entries for ref, entries in frame_chunks or ()}
