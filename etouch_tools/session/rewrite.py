@@ -34,7 +34,7 @@ from etouch_tools import wellknown as wk
 from etouch_tools.errors import CorruptRecordingError
 from etouch_tools.session import codec
 from etouch_tools.session.mcap_io import ChunkRef, McapDamage, McapFile, Op, OverLimit
-from etouch_tools.session.mcap_out import DERIVED_ZSTD_LEVEL, SESSION_ZSTD_LEVEL, IndexedWriter
+from etouch_tools.session.mcap_out import DERIVED_ZSTD_LEVEL, IndexedWriter
 from etouch_tools.session.model import FrameBlock
 from etouch_tools.session.reader import SessionReader
 
@@ -49,7 +49,7 @@ class RewriteRules:
     drop_attachments: frozenset[str] = frozenset()  # attachments (by name) left out
     salvage: bool = False  # recover: every chunk opened, checked and re-chunked; damage skipped and counted
     profile: str = "ros2"  # the header's profile when the input has no header
-    zstd_level: int = DERIVED_ZSTD_LEVEL  # of the chunks written anew: classify's derived messages; frames re-chunked: SESSION_ZSTD_LEVEL
+    zstd_level: int = DERIVED_ZSTD_LEVEL  # of the chunks written anew (derived messages); frames re-chunked: mcap_out.SESSION_ZSTD_LEVEL
 
 
 @dataclass
