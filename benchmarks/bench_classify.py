@@ -124,7 +124,7 @@ def measure_cli(src: Path, model_dir: str | None, out: Path) -> dict:
     """The command end to end in a subprocess: wall time from spawn to exit; its own CPU and peak RSS."""
     import time
 
-    args = [sys.executable, "-m", "etouch_tools", "classify", str(src), "-o", str(out)]
+    args = [sys.executable, "-m", "etouch_tools", "classify", str(src), "-o", str(out), "--overwrite"]  # each round replaces its scratch output
     args += ["--model", model_dir] if model_dir else []
     t0 = time.perf_counter()
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
