@@ -15,12 +15,13 @@ from etouch_tools import wellknown as wk
 from etouch_tools.classify.behaviour import BehaviourConfig
 from etouch_tools.classify.report import FileReport, class_share, left_out_note, truth_agreement, truth_left_out
 from etouch_tools.classify.provenance import write_provenance
-from etouch_tools.classify.rewrite import DerivedMessage, Rewriter
+from etouch_tools.classify.rewrite import CLASSIFY_RULES
 from etouch_tools.classify.stream import ClassifierStream, ProgressFn
 from etouch_tools.errors import EtouchError, InvalidDataError
-from etouch_tools.outpath import output_file
+from etouch_tools.outpath import CLASSIFIED_TAG, derived_output, is_input, output_file
 from etouch_tools.session.atomic import atomic_path, check_new_output
 from etouch_tools.session.reader import SessionReader
+from etouch_tools.session.rewrite import DerivedMessage, Rewriter
 
 
 @dataclass(frozen=True)
@@ -82,10 +83,7 @@ def plan(model, options: ClassifyOptions) -> Plan:
 
 def default_output(src: Path) -> Path:
     """NAME.mcap -> NAME.etouch.mcap next to it (NAME.etouch.mcap maps onto itself: refused later)."""
-    name = src.name
-    stem = name[: -len(".mcap")] if name.endswith(".mcap") else src.stem
-    stem = stem[: -len(".etouch")] if stem.endswith(".etouch") else stem
-    return src.with_name(f"{stem}.etouch.mcap")
+    return derived_output(src, CLASSIFIED_TAG, once=True)
 
 
 def classify_file(src: Path | str, dst: Path | str, model, options: ClassifyOptions | None = None,
@@ -147,7 +145,8 @@ def _rewrite(tmp: Path, stream: ClassifierStream, p: Plan, options: ClassifyOpti
         yield from stream.finish()
 
     with open(tmp, "wb") as out:
-        rewriter = Rewriter(reader, out, sink=stream if one_pass else None, derived=None if one_pass else derived())
+        rewriter = Rewriter(reader, out, rules=CLASSIFY_RULES, sink=stream if one_pass else None,
+                            derived=None if one_pass else derived())
         stats = rewriter.run(lambda o: _finish(o, stream.model, p, options, stream, src))
         out.flush()
         if options.fsync:
@@ -160,18 +159,15 @@ def _check_paths(src: Path, dst: Path, *, overwrite: bool) -> None:
         from etouch_tools.errors import CorruptRecordingError
 
         raise CorruptRecordingError(f"{src}: no such file" if not src.exists() else f"{src}: not a file")
-    if dst.resolve() == src.resolve() or (dst.exists() and os.path.samefile(dst, src)):
+    if is_input(src, dst):
         raise InvalidDataError(f"{src}: the output would overwrite the input; pass -o OUT or --out-dir DIR")
     check_new_output(dst, overwrite=overwrite)
 
 
 def _finish(out, model, p: Plan, options: ClassifyOptions, stream: ClassifierStream, src: Path) -> None:
     """Provenance metadata and the model card, after all messages."""
-    from mcap.records import Attachment
-
     def attach(name: str, media_type: str, data: bytes, _log_time_ns: int) -> None:
-        out.add_attachment(Attachment(create_time=time.time_ns(), log_time=stream.last_frame_ns, name=name,
-                                      media_type=media_type, data=data))
+        out.write_attachment(name, data, media_type=media_type, log_time_ns=stream.last_frame_ns)
 
     write_provenance(out.add_metadata, attach, model, p, options, stream, tool="etouch-tools classify", source=src)
 

@@ -29,9 +29,9 @@ from etouch_tools.classify.core import ClassifyOptions
 from etouch_tools.classify.report import FileReport
 from etouch_tools.errors import EtouchError, InvalidDataError
 from etouch_tools.fleet.work import (
-    MAX_ATTEMPTS, RunKey, WorkerLost, check_engine_options, file_size, output_dirs, retried_note, sweep_dataset_temps,
-    sweep_temps, tables_for,
+    MAX_ATTEMPTS, RunKey, WorkerLost, check_engine_options, file_size, output_dirs, retried_note, tables_for,
 )
+from etouch_tools.session.atomic import sweep_temps
 
 SKIPPED_NOTE = "output up to date: skipped"
 
@@ -66,7 +66,8 @@ def classify_many(inputs: Sequence[Path | str], *, model, options: ClassifyOptio
     the cluster at `address`, else a local Ray instance). `model` is the loaded model, `model_dir`
     where workers load it from (None: the shipped one). `on_progress` gets frame counts as files
     are classified (local engine), `on_done` every report (skipped files too)."""
-    from etouch_tools.classify.batch import expand_inputs, output_directory, output_paths
+    from etouch_tools.classify.batch import expand_inputs, output_paths
+    from etouch_tools.outpath import output_directory
 
     options = options or ClassifyOptions()
     check_engine_options(engine=engine, address=address, workers=workers, jobs=jobs)
@@ -112,7 +113,7 @@ def classify_many(inputs: Sequence[Path | str], *, model, options: ClassifyOptio
         for i in todo:
             sweep_temps(pairs[i][1])  # temp files of attempts whose process was killed
         if decisions is not None:
-            sweep_dataset_temps(decisions)
+            sweep_temps(decisions, inside=True, recursive=True)  # killed workers' fragments: all work is done
     if decisions is not None and rows:
         from etouch_tools.tables import write_sessions
 
@@ -136,7 +137,7 @@ def _start(engine: str, *, jobs: int, address, workers, files: int, model, model
 def _frames(files: list[Path]) -> int | None:
     """Frames in the files, from their summaries only (None when one has none)."""
     from etouch_tools import wellknown as wk
-    from etouch_tools.session.mcap_io import summary_topic_counts
+    from etouch_tools.session.mcap_scan import summary_topic_counts
 
     total = 0
     for f in files:

@@ -141,13 +141,12 @@ class ForeignSource:
 
     def _decompressed_folder(self) -> Path:
         """A file-compressed bag folder, decompressed with a cap into a temporary folder; else the folder itself."""
-        import tempfile
         from pathlib import PurePath
 
         from ruamel.yaml import YAML
 
         from etouch_tools.ingest.bounds import LimitExceeded, file_limit, zstd_file_bounded
-        from etouch_tools.session.atomic import TEMP_SUFFIX
+        from etouch_tools.session.atomic import scratch_dir
 
         meta_path = self.path / "metadata.yaml"
         if meta_path.stat().st_size > 16 << 20:
@@ -157,7 +156,7 @@ class ForeignSource:
         info = meta.get("rosbag2_bagfile_information", {}) if isinstance(meta, dict) else {}
         if str(info.get("compression_mode", "")).lower() != "file" or info.get("compression_format") != "zstd":
             return self.path
-        folder = tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=TEMP_SUFFIX, dir=self.temp_dir)
+        folder = scratch_dir(self.path.name, parent=self.temp_dir)
         self._tmp = Path(folder)  # removed by close(), on success or failure
         names = []
         for rel in info.get("relative_file_paths", []):
@@ -371,23 +370,21 @@ def _check_mcap_chunks(path: Path) -> None:
     """Refuse a bag folder's MCAP storage whose index declares a chunk over the limit (rosbags would
     inflate it whole). A chunk that lies about its size is not caught here: a single MCAP file
     given directly is read through session.McapFile instead, which bounds every chunk."""
-    from mcap.reader import make_reader
-
     from etouch_tools.ingest.bounds import MIB, max_chunk_bytes
+    from etouch_tools.session.mcap_scan import McapDamage, read_summary
 
     limit = max_chunk_bytes()
 
     files = sorted(path.glob("*.mcap")) if path.is_dir() else [path] if path.suffix.lower() == ".mcap" else []
     for file in files:
         try:
-            with file.open("rb") as f:
-                summary = make_reader(f).get_summary()
-        except Exception:  # noqa: BLE001 - no readable summary: the readers say what is wrong
+            summary = read_summary(file, chunks=True)
+        except (McapDamage, OSError):  # no readable summary: the readers say what is wrong
             continue
-        for chunk in (summary.chunk_indexes if summary else []):
-            if chunk.uncompressed_size > limit:
+        for offset, uncompressed_size in (summary.chunk_sizes if summary else []):
+            if uncompressed_size > limit:
                 raise InvalidDataError(
-                    f"{file}: the chunk at byte {chunk.chunk_start_offset:,} declares {chunk.uncompressed_size / MIB:,.0f} MiB "
+                    f"{file}: the chunk at byte {offset:,} declares {uncompressed_size / MIB:,.0f} MiB "
                     f"uncompressed, over the {limit / MIB:,.0f} MiB limit; not read"
                 )
 

@@ -1,4 +1,5 @@
-"""The one MCAP writer that can copy chunks verbatim: used by classify's rewriter and `recover`.
+"""The one MCAP writer of the package: `SessionWriter` writes through it, and the rewriter (`classify`,
+`label`, `recover`) copies chunks verbatim with it.
 
 Records are serialised with the public `mcap.records` classes; messages and chunks with
 `struct` (they are hot). Derived or re-chunked messages go into zstd chunks with full message
@@ -10,6 +11,7 @@ metadata indexes, summary offsets; no empty groups) and the footer.
 from __future__ import annotations
 
 import struct
+import time
 import zlib
 from collections import defaultdict
 from collections.abc import Callable, Iterable
@@ -36,13 +38,14 @@ from mcap.records import (
     SummaryOffset,
 )
 
-from etouch_tools.session.mcap_io import FRAME, MAGIC, MESSAGE_DATA_AT, MESSAGE_HEAD, Op
+from etouch_tools.session.mcap_records import FRAME, MAGIC, MESSAGE_DATA_AT, MESSAGE_HEAD, Op
 
-CHUNK_SIZE_BYTES = 256 * 1024
+CHUNK_SIZE_BYTES = 256 * 1024  # ~1.5 s of canonical frames: small loss on a crash, +1.5 % size vs 1 MiB
 # zstd level of the chunks classify writes: its derived messages (spike rasters, estimates) are
 # 43 % of their size at level 1 and at level 3 alike, level 1 compresses them ~30 % faster.
 # Session frames keep level 3 (SessionWriter): 41 % vs 50 % of their size, for ~12 % more time.
 DERIVED_ZSTD_LEVEL = 1
+SESSION_ZSTD_LEVEL = 3
 DERIVED_CHUNK_SPAN_NS = 5_000_000_000  # close a chunk after 5 s of log time: keeps derived messages near their frames
 
 
@@ -93,7 +96,7 @@ class IndexedWriter:
     """A small MCAP writer that can also take input chunks verbatim."""
 
     def __init__(self, stream: BinaryIO, *, chunk_size_bytes: int = CHUNK_SIZE_BYTES,
-                 chunk_span_ns: int | None = DERIVED_CHUNK_SPAN_NS, zstd_level: int = 3) -> None:
+                 chunk_span_ns: int | None = DERIVED_CHUNK_SPAN_NS, zstd_level: int = SESSION_ZSTD_LEVEL) -> None:
         self._out = stream
         self._zstd = zstandard.ZstdCompressor(level=zstd_level)  # one per writer: the bytes of zstandard.compress
         self._chunk_size = chunk_size_bytes
@@ -158,6 +161,11 @@ class IndexedWriter:
                 data_size=len(att.data), name=att.name, media_type=att.media_type,
             )
         )
+
+    def write_attachment(self, name: str, data: bytes, *, media_type: str, log_time_ns: int) -> None:
+        """A new attachment, created now."""
+        self.add_attachment(Attachment(create_time=time.time_ns(), log_time=int(log_time_ns), name=name,
+                                       data=data, media_type=media_type))
 
     # -- messages ------------------------------------------------------------------------------
 
@@ -269,6 +277,10 @@ class IndexedWriter:
             )
         )
         b.reset()
+
+    def message_counts(self) -> dict[int, int]:
+        """Channel id -> messages written so far (copied chunks included)."""
+        return dict(self._counts)
 
     def _counted(self, channel_id: int, n: int, start_ns: int, end_ns: int) -> None:
         self._counts[channel_id] += n

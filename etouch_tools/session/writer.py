@@ -13,17 +13,16 @@ import time
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from mcap.records import Attachment, Channel, Message, Schema
+from mcap.records import Channel, Message, Schema
 from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
 
 from etouch_tools import __version__
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.session import codec
-from etouch_tools.session.mcap_out import IndexedWriter
+from etouch_tools.session.mcap_out import CHUNK_SIZE_BYTES, IndexedWriter
 from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
 
-CHUNK_SIZE_BYTES = 256 * 1024  # ~1.5 s of canonical frames: small loss on a crash, +1.5 % size vs 1 MiB
 FLUSH_INTERVAL_S = 1.0
 
 
@@ -134,12 +133,10 @@ class SessionWriter:
 
     def write_metadata(self, name: str, values: dict[str, Any]) -> None:
         """A metadata record; values that are not strings are stored as JSON."""
-        as_text = {k: v if isinstance(v, str) else json.dumps(v) for k, v in values.items()}
-        self._writer.add_metadata(name, as_text)
+        self._writer.add_metadata(name, metadata_values(values))
 
     def write_attachment(self, name: str, data: bytes, *, media_type: str, log_time_ns: int) -> None:
-        self._writer.add_attachment(Attachment(create_time=time.time_ns(), log_time=int(log_time_ns), name=name,
-                                               data=data, media_type=media_type))
+        self._writer.write_attachment(name, data, media_type=media_type, log_time_ns=log_time_ns)
 
     # -- durability ----------------------------------------------------------------------------
 
@@ -164,6 +161,11 @@ class SessionWriter:
         self._stream.flush()
         if self._owns_stream:
             self._stream.close()
+
+
+def metadata_values(values: dict[str, Any]) -> dict[str, str]:
+    """A metadata record's values as MCAP stores them: strings, anything else as JSON."""
+    return {k: v if isinstance(v, str) else json.dumps(v) for k, v in values.items()}
 
 
 def session_metadata(
