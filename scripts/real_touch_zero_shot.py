@@ -13,7 +13,7 @@ from etouch_tools import wellknown as wk
 from etouch_tools.ingest import read_manifest
 from etouch_tools.session.model import FrameBlock, SkinLayout
 from etouch_tools.session.reader import SessionReader
-from etouch_tools.snn import metrics
+from etouch_tools.snn import metrics, touch_features
 from etouch_tools.study import score_predictions
 
 SYNTHETIC_DURATION_S = 5.0
@@ -83,7 +83,7 @@ def window_summaries(model, steps: np.ndarray) -> np.ndarray:
     from etouch_tools.snn import windows_from_steps
 
     windows = windows_from_steps(steps, model.steps_per_window)
-    return np.array([metrics.summary_features(w, step_s=model.step_ns / 1e9, contact=NORMALISED_CONTACT) for w in windows])
+    return np.array([touch_features.summary_features(w, step_s=model.step_ns / 1e9, contact=NORMALISED_CONTACT) for w in windows])
 
 
 def synthetic_reference(model, *, per_class: int, seed: int) -> tuple[np.ndarray, np.ndarray]:

@@ -83,9 +83,11 @@ def test_skips_without_data_and_changes_nothing(report, tmp_path: Path) -> None:
 
 
 def test_summary_features_finite_for_short_and_empty_touch() -> None:
+    from etouch_tools.snn import touch_features
+
     for steps in (np.zeros((1, 192)), np.zeros((40, 192)), np.random.default_rng(2).random((7, 192))):
-        x = metrics.summary_features(steps, step_s=0.125)
-        assert x.shape == (len(metrics.SUMMARY_FEATURES),) and np.isfinite(x).all()
+        x = touch_features.summary_features(steps, step_s=0.125)
+        assert x.shape == (len(touch_features.SUMMARY_FEATURES),) and np.isfinite(x).all()
 
 
 def test_logistic_baseline_learns_separable_classes() -> None:

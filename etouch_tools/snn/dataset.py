@@ -253,6 +253,14 @@ def assign_splits(ds: Dataset, *, mode: str, seed: int, val_subjects: tuple[str,
     return {s: sorted(v) for s, v in out.items()}
 
 
+def group_blocks(values: list[str] | set[str], k: int, *, seed: int) -> dict[str, int]:
+    """Grouped k-fold: each group value -> one of k blocks (values sorted, then shuffled with
+    `seed`, dealt out in turn), so that a group's sessions are never on both sides of a fold.
+    The one grouped fold assignment: `evaluate`'s baseline and `study --nested --inner-folds`."""
+    order = np.random.default_rng(seed).permutation(sorted(values))
+    return {str(v): j % k for j, v in enumerate(order)}
+
+
 def _named_subjects(ds: Dataset, subjects: list[str], val: tuple[str, ...], test: tuple[str, ...]) -> dict[str, str]:
     """subject -> split for the subjects named on the command line; unknown or doubly named ones refused."""
     chosen: dict[str, str] = {}

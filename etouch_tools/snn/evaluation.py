@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 
 from etouch_tools.errors import InvalidDataError
-from etouch_tools.snn import metrics
-from etouch_tools.snn.dataset import Dataset, assign_splits, load_dataset
+from etouch_tools.snn import metrics, touch_features
+from etouch_tools.snn.dataset import Dataset, assign_splits, group_blocks, load_dataset
 from etouch_tools.snn.model import SNNModel
 from etouch_tools.snn.training import make_windows, session_predictions
 
@@ -60,29 +60,27 @@ def _splits(model: SNNModel, ds: Dataset) -> dict[str, list[int]]:
 
 
 def _baseline(ds: Dataset, splits: dict[str, list[int]], idx: list[int], split: str, step_s: float) -> dict[str, Any]:
-    """Summary-feature logistic regression: fit on the train split and score the same sessions;
-    for `all` (or when evaluating train), 5-fold cross-validation grouped by subject."""
-    labels = ds.labels()
-
-    def feats(ii: list[int]) -> np.ndarray:
-        return metrics.summaries([ds.items[i].raw for i in ii], step_s=step_s)
-
+    """The summary-feature baseline (`metrics.baseline_predict`): fit on the train split and score
+    the same sessions; for `all` (or when evaluating train), 5-fold cross-validation grouped by
+    subject (`group_blocks`; by session when fewer than 5 subjects)."""
+    labels, n_classes = ds.labels(), len(ds.class_names)
+    x = touch_features.feature_matrix([it.raw for it in ds.items], step_s=step_s)
     if split in ("test", "val") and splits["train"]:
-        clf = metrics.LogisticBaseline().fit(feats(splits["train"]), labels[splits["train"]], len(ds.class_names))
-        out = metrics.scores(labels[idx], clf.predict(feats(idx)), ds.class_names)
+        out = metrics.scores(labels[idx], metrics.baseline_predict(x[splits["train"]], labels[splits["train"]], x[idx],
+                                                                   n_classes=n_classes), ds.class_names)
         out["protocol"] = "fit on the train split, scored on the same sessions as the model"
         return out
-    subjects = sorted({ds.items[i].subject for i in idx})
-    group_of = {s: k % 5 for k, s in enumerate(np.random.default_rng(0).permutation(subjects))} if len(subjects) >= 5 else None
-    fold = np.array([group_of[ds.items[i].subject] if group_of else k % 5 for k, i in enumerate(idx)])
+    subjects = {ds.items[i].subject for i in idx}
+    block = group_blocks(subjects, 5, seed=0) if len(subjects) >= 5 else None
+    fold = np.array([block[ds.items[i].subject] if block else k % 5 for k, i in enumerate(idx)])
     pred = np.zeros(len(idx), int)
-    x, y = feats(idx), labels[idx]
+    x, y = x[idx], labels[idx]
     for f in range(5):
         test = fold == f
         if test.any() and (~test).any():
-            pred[test] = metrics.LogisticBaseline().fit(x[~test], y[~test], len(ds.class_names)).predict(x[test])
+            pred[test] = metrics.baseline_predict(x[~test], y[~test], x[test], n_classes=n_classes)
     out = metrics.scores(y, pred, ds.class_names)
-    out["protocol"] = "5-fold cross-validation on the evaluated sessions" + (" grouped by subject" if group_of else "")
+    out["protocol"] = "5-fold cross-validation on the evaluated sessions" + (" grouped by subject" if block else "")
     return out
 
 

@@ -1,4 +1,4 @@
-"""Classification metrics and the summary-feature baseline (numpy logistic regression)."""
+"""Classification metrics and the summary-feature baseline (numpy logistic regression on touch features)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from etouch_tools import wellknown as wk
-from etouch_tools.snn.features import PRESSURE
+from etouch_tools.snn import touch_features
 
 # The paper's reported figures, shown beside ours (per-class accuracy; F1 range).
 PAPER_ACCURACY = {"stress": 0.92, "neutral": 0.90, "comfort": 0.88, "affection": 0.85}
@@ -51,52 +51,15 @@ def scores(y_true: np.ndarray, y_pred: np.ndarray, names: tuple[str, ...] = wk.E
 
 # -- summary-feature baseline (the one reference every report uses: evaluate, train, study) ----
 
-SUMMARY_FEATURES = (
-    "duration_s", "mean_load", "peak_load", "load_std", "mean_contact_area", "peak_contact_area",
-    "peak_taxel", "mean_abs_dload_dt", "peak_abs_dload_dt", "centroid_speed", "load_peaks_per_s",
-    "time_in_contact",
-)
 
-
-CONTACT_KPA = 5.0  # a taxel is touched above this (kPa, the raw step features)
-
-
-def summary_features(steps: np.ndarray, *, step_s: float, floor_kpa: float = 0.0, contact: float = CONTACT_KPA) -> np.ndarray:
-    """One recording's step features -> the 12 SUMMARY_FEATURES of its pressure part (the first
-    144 columns, less `floor_kpa`); a taxel is touched above `contact` (in the steps' units)."""
-    p = np.clip(np.asarray(steps, np.float64)[:, PRESSURE] - floor_kpa, 0.0, None)
-    n = len(p)
-    load = p.sum(axis=1)
-    area = (p > contact).mean(axis=1)
-    d_load = np.abs(np.diff(load)) / step_s if n > 1 else np.zeros(1)
-    grid = p.reshape(n, wk.CANONICAL_ROWS, wk.CANONICAL_COLS)
-    rr, cc = np.meshgrid(np.arange(wk.CANONICAL_ROWS), np.arange(wk.CANONICAL_COLS), indexing="ij")
-    w = np.maximum(load, 1e-9)
-    centroid = np.stack([(grid * rr).sum(axis=(1, 2)) / w, (grid * cc).sum(axis=(1, 2)) / w], axis=1)
-    touching = load > 0.1 * max(load.max(), 1e-9)
-    moves = np.linalg.norm(np.diff(centroid, axis=0), axis=1)
-    both = touching[1:] & touching[:-1]
-    speed = float(moves[both].mean() / step_s) if both.any() else 0.0
-    half = load > 0.5 * max(load.max(), 1e-9)
-    peaks = int(np.sum(half[1:] & ~half[:-1]) + half[0])
-    duration = n * step_s
-    return np.array([
-        duration, load.mean(), load.max(), load.std(), area.mean(), area.max(), p.max(),
-        d_load.mean(), d_load.max(), speed, peaks / duration, touching.mean(),
-    ])
-
-
-def summaries(raws: list[np.ndarray], *, step_s: float) -> np.ndarray:
-    """(n, 12) summary features of recordings' raw step features (kPa, nothing fitted: the
-    settings are the real-touch report's from before the study harness), the baseline's input."""
-    return np.stack([summary_features(r, step_s=step_s) for r in raws])
-
-
-def baseline_predict(train_raws: list[np.ndarray], y_train: np.ndarray, eval_raws: list[np.ndarray], *,
-                     step_s: float, n_classes: int = len(wk.EMOTIONS)) -> np.ndarray:
-    """The summary-feature baseline: fit on the training recordings, predict the evaluated ones."""
-    clf = LogisticBaseline().fit(summaries(train_raws, step_s=step_s), np.asarray(y_train), n_classes)
-    return clf.predict(summaries(eval_raws, step_s=step_s))
+def baseline_predict(x_train: np.ndarray, y_train: np.ndarray, x_eval: np.ndarray, *,
+                     n_classes: int = len(wk.EMOTIONS)) -> np.ndarray:
+    """The summary-feature baseline: a LogisticBaseline on the 12 `touch_features.SUMMARY_FEATURES`
+    of the rows of `touch_features.feature_matrix` (all features; the subset is taken here),
+    fitted on the training recordings, predicting the evaluated ones."""
+    cols = touch_features.SUMMARY_INDEX
+    clf = LogisticBaseline().fit(np.asarray(x_train)[:, cols], np.asarray(y_train), n_classes)
+    return clf.predict(np.asarray(x_eval)[:, cols])
 
 
 class LogisticBaseline:

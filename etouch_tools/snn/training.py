@@ -17,7 +17,7 @@ from etouch_tools import __version__
 from etouch_tools import wellknown as wk
 from etouch_tools.classes import label_map_of
 from etouch_tools.errors import InvalidDataError, ModelError
-from etouch_tools.snn import lif, metrics
+from etouch_tools.snn import lif, metrics, touch_features
 from etouch_tools.snn.augment import residual_warmth, spatial
 from etouch_tools.errors import EtouchError  # noqa: I001 (own line: keeps this import apart from others' edits)
 from etouch_tools.snn.dataset import SPLIT_NAMES, Dataset, assign_splits, index_map, load_dataset
@@ -159,14 +159,20 @@ def _val_score(model: SNNModel, w: Windows, y: np.ndarray, cfg: TrainConfig) -> 
 
 def session_predictions(model: SNNModel, w: Windows, n_sessions: int, *, seed: int) -> np.ndarray:
     """Mean window probabilities per session (rate coding seeded) -> (n_sessions, classes)."""
-    probs = np.zeros((n_sessions, len(model.class_names)))
-    counts = np.zeros(n_sessions)
     rng = np.random.default_rng(seed)
-    for start in range(0, len(w.x), 256):
-        out = model.infer(w.x[start:start + 256], rng=rng)
-        np.add.at(probs, w.session[start:start + 256], out.probabilities)
-        np.add.at(counts, w.session[start:start + 256], 1)
-    return probs / np.maximum(counts, 1)[:, None]
+    return session_means(w.session, n_sessions, lambda x: model.infer(x, rng=rng).probabilities, w.x,
+                         n_classes=len(model.class_names))
+
+
+def session_means(session: np.ndarray, n_sessions: int, probabilities: Callable[[np.ndarray], np.ndarray],
+                  x: np.ndarray, *, n_classes: int, batch: int = 256) -> np.ndarray:
+    """The one session prediction: each session's windows' class probabilities averaged,
+    (n_sessions, n_classes); `probabilities` maps a batch of windows (in order) to theirs.
+    A session without windows gets zeros."""
+    out = np.zeros((n_sessions, n_classes))
+    for start in range(0, len(x), batch):
+        np.add.at(out, session[start:start + batch], probabilities(x[start:start + batch]))
+    return out / np.maximum(np.bincount(session, minlength=n_sessions)[:n_sessions], 1)[:, None]
 
 
 def make_card(cfg: TrainConfig, norm: Normalisation, *, class_names: tuple[str, ...] = wk.EMOTIONS,
@@ -350,7 +356,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
         if len(split[part]):
             probs = session_predictions(model, w, len(split[part]), seed=cfg.encoder_seed)
             evaluation[name] = metrics.scores(ds.labels()[split[part]], probs.argmax(1), ds.class_names)
-    evaluation["baseline_test"] = baseline_scores(ds, split["train"], split["test"], norm, cfg.step_ns / 1e9) if split["test"] else None
+    evaluation["baseline_test"] = baseline_scores(ds, split["train"], split["test"], cfg.step_ns / 1e9) if split["test"] else None
     card = dict(card_base)
     card["training"] = {
         "config": asdict(cfg), "optimizer": "Adam", "loss": "cross-entropy on output spike counts"
@@ -428,14 +434,14 @@ def _class_weight(y: np.ndarray, n_classes: int) -> Any:
     return torch.from_numpy(len(y) / (n_classes * np.maximum(counts, 1.0)))
 
 
-def baseline_scores(ds: Dataset, train_idx: list[int], eval_idx: list[int], norm: Normalisation, step_s: float) -> dict[str, Any]:
-    """Fit the summary-feature logistic regression on train_idx, score it on eval_idx."""
+def baseline_scores(ds: Dataset, train_idx: list[int], eval_idx: list[int], step_s: float) -> dict[str, Any]:
+    """The summary-feature baseline (`metrics.baseline_predict`) fitted on train_idx, scored on eval_idx."""
     def feats(idx: list[int]) -> np.ndarray:
-        return metrics.summaries([ds.items[i].raw for i in idx], step_s=step_s)
+        return touch_features.feature_matrix([ds.items[i].raw for i in idx], step_s=step_s)
 
     labels = ds.labels()
-    clf = metrics.LogisticBaseline().fit(feats(train_idx), labels[train_idx], len(ds.class_names))
-    return metrics.scores(labels[eval_idx], clf.predict(feats(eval_idx)), ds.class_names)
+    pred = metrics.baseline_predict(feats(train_idx), labels[train_idx], feats(eval_idx), n_classes=len(ds.class_names))
+    return metrics.scores(labels[eval_idx], pred, ds.class_names)
 
 
 def _dataset_info(data_dir: Path) -> dict[str, Any] | None:
