@@ -88,10 +88,10 @@ def test_every_method_sees_the_same_folds(data: Path, tmp_path: Path, monkeypatc
     real_snn = harness._snn_fold
     monkeypatch.setattr(harness, "_snn_fold", lambda ds, fold, cfg, at_step: spy("snn", lambda d, f, **k: real_snn(d, f, cfg, at_step), files)(ds, fold))
     result = harness.run_study(data, column="subject", recipes=["paper"], seeds=[0], epochs=1)
-    assert set(calls) == {"summary", "forest", "cnn", "snn"}
+    assert set(calls) == {"summary", "forest", "boost", "cnn", "snn"}
     assert all(v == calls["summary"] for v in calls.values())
     names = [m["name"] for m in result["methods"]]
-    assert names == ["summary", "forest", "cnn", "SNN paper"]
+    assert names == ["summary", "forest", "boost", "cnn", "SNN paper"]
     for m in result["methods"]:
         run = m["runs"][0]
         assert min(run["pred"]) >= 0 and len(run["pred"]) == result["sessions"]

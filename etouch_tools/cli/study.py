@@ -23,20 +23,28 @@ def study(
     *,
     cv: Annotated[str, typer.Option("--cv", help="Manifest column whose values are held out one at a time (subject, date, ...).")] = "subject",
     recipe: Annotated[str, typer.Option(help="Training recipes, comma-separated (default, paper, shipped, ...).")] = "default,paper",
-    refs: Annotated[str, typer.Option(help="References, comma-separated: summary, forest, cnn; 'none' for none.")] = "summary,forest,cnn",
+    refs: Annotated[str, typer.Option(help="References, comma-separated: summary, forest, boost, cnn; 'none' for none.")] = "summary,forest,boost,cnn",
     seeds: Annotated[str, typer.Option(help="Training seeds, comma-separated; tables show the median over them.")] = "0",
     epochs: Annotated[int | None, typer.Option(min=1, help="Cap the recipes' epochs (quick looks; default: the recipe's).")] = None,
     bootstrap_seed: Annotated[int, typer.Option(help="Seed of the bootstrap intervals.")] = 0,
+    nested: Annotated[bool, typer.Option("--nested", help="Also choose the recipe (and the references' hyper-parameters) "
+                                         "inside each outer fold on its training groups only, and score that choice.")] = False,
+    inner_folds: Annotated[int, typer.Option(min=0, help="--nested: inner folds per outer fold; 0 = leave one training "
+                                             "group out, K >= 2 = the training groups merged into K grouped folds.")] = 0,
     json_out: Annotated[Path | None, typer.Option("--json", help="Write every prediction and score as JSON here.")] = None,
     plot: Annotated[Path | None, typer.Option(help="Draw the pooled and per-fold scores to this PNG.")] = None,
 ) -> None:
     """Train each recipe once per held-out group (and seed) and score it on that group, beside a
-    summary-feature baseline, a random forest and a non-spiking CNN fitted on the same folds.
+    summary-feature baseline, a random forest and gradient-boosted trees on touch features and a
+    non-spiking CNN fitted on the same folds. --nested adds the honest score of choosing among them.
 
     Prints per-fold and pooled balanced accuracy with bootstrap intervals. Exit code 3 if some
     sessions could not be used.
     """
     from etouch_tools.study import run_study
+    from etouch_tools.threads import one_thread
+
+    one_thread()  # one BLAS/OpenMP thread: spare threads only spin on a shared 2-core box
 
     try:
         seed_list = [int(s) for s in _names(seeds)]
@@ -46,7 +54,7 @@ def study(
     def say(line: str) -> None:
         err_console.print(line, highlight=False)
     result = run_study(data_dir, column=cv, recipes=_names(recipe), refs=ref_list, seeds=seed_list, epochs=epochs,
-                       bootstrap_seed=bootstrap_seed, progress=say)
+                       bootstrap_seed=bootstrap_seed, progress=say, nested=nested, inner_folds=inner_folds)
     for line in result["skipped"]:
         warn(f"skipped {line}")
     print_study(result)
@@ -99,5 +107,33 @@ def print_study(r: dict[str, Any]) -> None:
             cells.append(f"{s['balanced_accuracy']:.3f}\n{_ci(s)}")
         f.add_row(*cells)
     console.print(f)
+    if "nested" in r:
+        print_nested(r)
     for m in r["methods"]:
         console.print(f"  {m['name']}: {m['description']}", highlight=False)
+
+
+def print_nested(r: dict[str, Any]) -> None:
+    """What each outer fold chose, and each nested score beside the best fixed row it chose among."""
+    nested = [m for m in r["methods"] if m["kind"] == "nested"]
+    if not nested:
+        return
+    inner = r["nested"]["inner_folds"]
+    t = Table(title=f"nested: chosen on the training groups ({'leave one out' if not inner else f'{inner} grouped folds'}; "
+                    "the median run)")
+    t.add_column(r["group_column"], no_wrap=True)
+    for m in nested:
+        t.add_column(m["name"], no_wrap=True)
+    for k, fold in enumerate(r["folds"]):
+        t.add_row(fold["held_out"] or "(empty)", *[m["runs"][m["median_run"]]["chosen"][k]["chosen"] for m in nested])
+    console.print(t)
+    by_name = {m["name"]: m for m in r["methods"]}
+    for m in nested:
+        p = m["runs"][m["median_run"]]["pooled"]
+        line = f"  {m['name']}: {p['balanced_accuracy']:.3f} ({_ci(p)})"
+        if m["best_fixed"]:
+            b = by_name[m["best_fixed"]]
+            q = b["runs"][b["median_run"]]["pooled"]
+            line += (f" beside the best fixed row, {b['name']}: {q['balanced_accuracy']:.3f} ({_ci(q)}), "
+                     "which was picked by its held-out scores")
+        console.print(line, highlight=False)

@@ -7,12 +7,13 @@ Every method of a study is fitted and scored on the same folds.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from etouch_tools.errors import InvalidDataError
-from etouch_tools.snn.dataset import Dataset
+from etouch_tools.snn.dataset import Dataset, group_blocks
 
 VAL_FRACTION = 0.15
 MIN_PER_CLASS = 2  # per class in a fold's training groups: one to fit, one to validate on
@@ -41,20 +42,26 @@ def group_of(ds: Dataset, column: str) -> list[str]:
     return [it.subject if column == "subject" else it.columns.get(column, "").strip() for it in ds.items]
 
 
-def group_folds(ds: Dataset, column: str, *, seed: int = 0) -> list[Fold]:
-    """One fold per value of `column`; refuses (one line) folds no method could be fitted on."""
+def group_folds(ds: Dataset, column: str, *, seed: int = 0, within: Sequence[int] | None = None,
+                blocks: int = 0) -> list[Fold]:
+    """One fold per value of `column`; refuses (one line) folds no method could be fitted on.
+    `within`: only these sessions (a nested study's inner folds, inside an outer fold's training
+    part); `blocks` > 0: the values merged into that many grouped folds (`group_blocks`)."""
     groups = np.array(group_of(ds, column))
-    values = sorted(set(groups.tolist()))
+    idx_all = np.arange(len(groups)) if within is None else np.array(sorted(within), int)
+    values = sorted(set(groups[idx_all].tolist()))
     where = f"{ds.root}: column {column!r}"
     if len(values) < 2:
         raise InvalidDataError(f"{where} has one value ({values[0]!r}); leave-one-group-out needs at least 2")
+    block_of = group_blocks(values, blocks, seed=seed) if blocks > 0 else {v: k for k, v in enumerate(values)}
     y = ds.labels()
-    present = sorted(set(y.tolist()))
+    present = sorted(set(y[idx_all].tolist()))
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xF01D]))
     folds = []
-    for value in values:
-        test = np.flatnonzero(groups == value)
-        rest = np.flatnonzero(groups != value)
+    for b in sorted(set(block_of.values())):
+        value = "+".join(v for v in values if block_of[v] == b)
+        held = np.array([block_of[g] == b for g in groups[idx_all]], bool)
+        test, rest = idx_all[held], idx_all[~held]
         train, val = [], []
         for c in present:
             idx = rest[y[rest] == c]

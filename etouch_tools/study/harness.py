@@ -13,17 +13,21 @@ import numpy as np
 
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError
-from etouch_tools.snn import metrics
+from etouch_tools.snn import metrics, touch_features
 from etouch_tools.dataset_dir import MANIFEST_NAME, write_manifest
 from etouch_tools.snn.dataset import Dataset, index_map, load_dataset
 from etouch_tools.snn.recipes import DESCRIPTIONS, RECIPES, recipe_config
 from etouch_tools.snn.training import TrainConfig, make_windows, session_predictions
+from etouch_tools.study import nested as nested_mod
 from etouch_tools.study import references
 from etouch_tools.study.folds import Fold, group_folds
 
 REFERENCES: dict[str, tuple[Callable[..., np.ndarray], str]] = {
-    "summary": (references.summary_baseline, "summary-feature baseline (class-weighted logistic regression, 12 features)"),
-    "forest": (references.forest, f"random forest on the same 12 features ({references.FOREST_TREES} trees)"),
+    "summary": (references.summary_baseline, "summary-feature baseline (class-weighted logistic regression, 12 touch features)"),
+    "forest": (references.forest, f"random forest on the {len(touch_features.NAMES)} touch features "
+                                  f"({references.FOREST_TREES} trees, classes balanced)"),
+    "boost": (references.boost, f"gradient-boosted trees on the {len(touch_features.NAMES)} touch features "
+                                f"(scikit-learn HistGradientBoosting, {references.BOOST_ITERATIONS} iterations, classes balanced)"),
     "cnn": (references.cnn, "non-spiking CNN-1D on the SNN's normalised windows"),
 }
 
@@ -31,8 +35,11 @@ REFERENCES: dict[str, tuple[Callable[..., np.ndarray], str]] = {
 def run_study(data_dir: Path | str, *, column: str = "subject", recipes: list[str] | tuple[str, ...] = ("default", "paper"),
               refs: list[str] | tuple[str, ...] = tuple(REFERENCES), seeds: list[int] | tuple[int, ...] = (0,),
               epochs: int | None = None, bootstrap_seed: int = 0,
-              progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Every recipe and reference, every seed, on one set of leave-one-`column`-out folds."""
+              progress: Callable[[str], None] | None = None, nested: bool = False, inner_folds: int = 0) -> dict[str, Any]:
+    """Every recipe and reference, every seed, on one set of leave-one-`column`-out folds.
+    `nested`: besides, the recipe (among `recipes`) and the references' hyper-parameters
+    (`references.GRIDS`) chosen inside each outer fold on its training groups alone
+    (`study.nested`; `inner_folds` 0 = leave one group out, K >= 2 = K grouped folds)."""
     for name in recipes:
         if name not in RECIPES:
             raise InvalidDataError(f"unknown recipe {name!r} (known: {', '.join(RECIPES)})")
@@ -42,13 +49,20 @@ def run_study(data_dir: Path | str, *, column: str = "subject", recipes: list[st
     base_cfg = TrainConfig()
     ds = load_dataset(data_dir, step_ns=base_cfg.step_ns, sub_steps=base_cfg.sub_steps)
     folds = group_folds(ds, column)
+    inner = nested_mod.inner_folds(ds, column, folds, k=inner_folds) if nested else []
     y = ds.labels()
     say = progress or (lambda line: None)
+    cache = nested_mod.FitCache()
     methods = []
+    grids: dict[str, dict[str, Callable[[Fold, int], np.ndarray]]] = {}
     for name in refs:
         fn, description = REFERENCES[name]
+        grid = references.GRIDS.get(name, ({},))
+        grids[name] = {_label(name, params, first=k == 0): cache.wrap(_label(name, params, first=k == 0),
+                       lambda fold, seed, fn=fn, params=params: fn(ds, fold, seed=seed, cfg=base_cfg, **params))
+                       for k, params in enumerate(grid)}
         methods.append(_run_method(name, "reference", description, seeds, folds, y, bootstrap_seed, say,
-                                   lambda fold, seed, fn=fn: fn(ds, fold, seed=seed, cfg=base_cfg), names=ds.class_names))
+                                   grids[name][name], names=ds.class_names))
     loaded: dict[tuple[int, int], tuple[Dataset, np.ndarray]] = {(base_cfg.step_ns, base_cfg.sub_steps): (ds, np.arange(len(ds.items)))}
 
     def at_step(step_ns: int, sub_steps: int) -> tuple[Dataset, np.ndarray]:
@@ -58,13 +72,21 @@ def run_study(data_dir: Path | str, *, column: str = "subject", recipes: list[st
             loaded[step_ns, sub_steps] = (other, index_map(ds, other))
         return loaded[step_ns, sub_steps]
 
+    snn_fits = {}
     for name in recipes:
         extra = {"epochs": epochs} if epochs else {}
 
         def fit(fold: Fold, seed: int, name: str = name, extra: dict = extra) -> np.ndarray:
             return _snn_fold(ds, fold, recipe_config(name, seed=seed, encoder_seed=seed, **extra), at_step)
+        snn_fits[f"SNN {name}"] = cache.wrap(f"SNN {name}", fit)
         methods.append(_run_method(f"SNN {name}", "recipe", DESCRIPTIONS.get(name, name), seeds, folds, y,
-                                   bootstrap_seed, say, fit, names=ds.class_names, recipe=name))
+                                   bootstrap_seed, say, snn_fits[f"SNN {name}"], names=ds.class_names, recipe=name))
+    if nested:
+        chosen_among = [(f"{name} nested", grid) for name, grid in grids.items() if len(grid) > 1]
+        chosen_among += [("SNN nested", snn_fits)] if snn_fits else []
+        for name, candidates in chosen_among:
+            methods.append(_nested_method(name, candidates, seeds, folds, inner, y, bootstrap_seed, say, methods,
+                                          names=ds.class_names))
     return {
         "data_dir": str(data_dir), "group_column": column, "sessions": len(ds.items), "skipped": ds.skipped,
         "class_names": list(ds.class_names), "chance": 1.0 / len(ds.class_names),
@@ -73,8 +95,35 @@ def run_study(data_dir: Path | str, *, column: str = "subject", recipes: list[st
         "files": [it.file for it in ds.items], "y": y.tolist(), "groups": [_group(ds, i, column) for i in range(len(ds.items))],
         "folds": [{"held_out": f.held_out, "n_train": len(f.train), "n_val": len(f.val), "n_test": len(f.test),
                    "train": list(f.train), "val": list(f.val), "test": list(f.test)} for f in folds],
+        "touch_features": list(touch_features.NAMES),
         "methods": methods,
+        **({"nested": {"inner_folds": inner_folds, "folds": [
+            {"held_out": f.held_out, "inner": [{"held_out": g.held_out, "train": list(g.train), "val": list(g.val),
+                                                "test": list(g.test)} for g in folds_in]}
+            for f, folds_in in zip(folds, inner, strict=True)]}} if nested else {}),
     }
+
+
+def _label(name: str, params: dict[str, Any], *, first: bool) -> str:
+    """A candidate's name: the reference's own for its fixed (first) settings."""
+    return name if first else f"{name} " + " ".join(f"{k}={v}" for k, v in params.items())
+
+
+def _nested_method(name: str, candidates: dict[str, Callable[[Fold, int], np.ndarray]], seeds: Any, folds: list[Fold],
+                   inner: list[list[Fold]], y: np.ndarray, bootstrap_seed: int, say: Callable[[str], None],
+                   fixed: list[dict[str, Any]], *, names: tuple[str, ...]) -> dict[str, Any]:
+    runs = []
+    for seed in seeds:
+        started = time.monotonic()
+        pred, chosen = nested_mod.nested_predictions(candidates, folds, inner, y, seed, name=name, say=say)
+        runs.append({**_scored(seed, y, pred, folds, bootstrap_seed, time.monotonic() - started, names), "chosen": chosen})
+    pooled = [r["pooled"]["balanced_accuracy"] for r in runs]
+    rows = [m for m in fixed if m["name"] in candidates]
+    best = max(rows, key=lambda m: m["median_balanced_accuracy"])["name"] if rows else None
+    return {"name": name, "kind": "nested", "candidates": list(candidates), "best_fixed": best,
+            "description": f"chosen per held-out group among {', '.join(candidates)} on its training groups only "
+                           "(inner folds by group), then scored once", "runs": runs,
+            "median_balanced_accuracy": float(np.median(pooled)), "median_run": int(np.argsort(pooled)[len(pooled) // 2])}
 
 
 def _group(ds: Dataset, i: int, column: str) -> str:
@@ -133,18 +182,19 @@ def _snn_fold(ds: Dataset, fold: Fold, cfg: TrainConfig,
     from etouch_tools.snn.training import train
 
     part = {**{i: "train" for i in fold.train}, **{i: "val" for i in fold.val}, **{i: "test" for i in fold.test}}
+    members = sorted(part)  # only the fold's sessions: a nested study's inner fold never lists the outer test part
     with tempfile.TemporaryDirectory(prefix="etouch-study-") as tmp:
         root = Path(tmp)
-        rows = [{"file": it.file, "label": it.label, "subject": it.subject, "split": part.get(i, "none")}
-                for i, it in enumerate(ds.items)]
+        rows = [{"file": ds.items[i].file, "label": ds.items[i].label, "subject": ds.items[i].subject, "split": part[i]}
+                for i in members]
         write_manifest(root / MANIFEST_NAME, rows, ("file", "label", "subject", "split"))
         # The fold decides the parts, whatever split the recipe names; its files stay inside the dataset.
         model, report = train(ds.root, dataclasses.replace(cfg, split="manifest"), out_dir=root / "model",
                               manifest=root / MANIFEST_NAME, every_class_trains=False)
     mds, remap = at_step(model.step_ns, model.sub_steps)
-    fold = _mapped(fold, remap)
-    if {k: sorted(v) for k, v in report["split"].items()} != {k: sorted(v) for k, v in fold.splits().items()} \
-            or tuple(model.class_names) != tuple(ds.class_names):
+    read = {k: sorted(members[j] for j in v) for k, v in report["split"].items()}
+    if read != {k: sorted(v) for k, v in fold.splits().items()} or tuple(model.class_names) != tuple(ds.class_names):
         raise InvalidDataError(f"{ds.root}: train read the fold's manifest differently (a session unusable at this step?)")
+    fold = _mapped(fold, remap)
     w = make_windows(mds, list(fold.test), model.normalisation, model.steps_per_window, modalities=model.modalities)
     return session_predictions(model, w, len(fold.test), seed=cfg.encoder_seed).argmax(1)

@@ -1,28 +1,38 @@
 """The references a recipe is measured against, each fitted on a fold exactly as the SNN is.
 
-- `summary`: the package's summary-feature baseline (`snn.metrics`, the one `evaluate` and
-  `train` print), fitted on the fold's training groups.
-- `forest`: a random forest (scikit-learn) on the same 12 summary features.
+- `summary`: the package's summary-feature baseline (`snn.metrics.baseline_predict`, the one
+  `evaluate` and `train` print: 12 of the touch features), fitted on the fold's training groups.
+- `forest`: a random forest (scikit-learn) on all the touch features (`snn.touch_features`).
+- `boost`: gradient-boosted trees (scikit-learn's HistGradientBoostingClassifier) on the same.
 - `cnn`: a non-spiking network (`snn.network.CNN1D`) on the SNN's own input, the normalised
   windows, analog instead of rate-coded; early stopping on the fold's validation part.
 
-Each returns the predicted class of every test session of the fold.
+Each returns the predicted class of every test session of the fold. `forest` and `boost` take
+keyword hyper-parameters; `GRIDS` is the tiny grid `study --nested` chooses them from.
 """
 
 from __future__ import annotations
 
+import weakref
 from typing import Any
 
 import numpy as np
 
 from etouch_tools.errors import EtouchError
-from etouch_tools.snn import metrics
+from etouch_tools.snn import metrics, touch_features
 from etouch_tools.snn.dataset import Dataset
 from etouch_tools.snn.features import Normalisation
-from etouch_tools.snn.training import TrainConfig, make_windows
+from etouch_tools.snn.training import TrainConfig, make_windows, session_means
 from etouch_tools.study.folds import Fold
 
 FOREST_TREES = 300
+BOOST_ITERATIONS = 100  # scikit-learn's defaults (100 at 0.1)
+BOOST_LEARNING_RATE = 0.1
+# Hyper-parameters `study --nested` chooses among on the training groups (the first: the fixed row's).
+GRIDS: dict[str, tuple[dict[str, Any], ...]] = {
+    "forest": ({"min_samples_leaf": 1}, {"min_samples_leaf": 5}),
+    "boost": ({"min_samples_leaf": 5}, {"min_samples_leaf": 20}),
+}
 CNN_EPOCHS = 60
 CNN_PATIENCE = 10
 
@@ -41,18 +51,48 @@ def require(module: str, what: str) -> Any:
         raise MissingExtraError(f"{what} needs {module.split('.')[0]}: pip install 'etouch-tools[study]'") from None
 
 
+def features(ds: Dataset, cfg: TrainConfig) -> np.ndarray:
+    """The touch features of every session of `ds` (nothing fitted: computed once per dataset and step)."""
+    key = (id(ds), cfg.step_ns)
+    held = _FEATURES.get(key)
+    if held is None or held[0]() is not ds:
+        held = (weakref.ref(ds), touch_features.feature_matrix([it.raw for it in ds.items], step_s=cfg.step_ns / 1e9))
+        _FEATURES[key] = held
+        weakref.finalize(ds, _FEATURES.pop, key, None)
+    return held[1]
+
+
+_FEATURES: dict[tuple[int, int], tuple[weakref.ref, np.ndarray]] = {}
+
+
 def summary_baseline(ds: Dataset, fold: Fold, *, seed: int, cfg: TrainConfig) -> np.ndarray:
-    y = ds.labels()
-    return metrics.baseline_predict([ds.items[i].raw for i in fold.fit], y[fold.fit], [ds.items[i].raw for i in fold.test],
-                                    step_s=cfg.step_ns / 1e9, n_classes=len(ds.class_names))
+    x, y = features(ds, cfg), ds.labels()
+    return metrics.baseline_predict(x[fold.fit], y[fold.fit], x[list(fold.test)], n_classes=len(ds.class_names))
 
 
-def forest(ds: Dataset, fold: Fold, *, seed: int, cfg: TrainConfig) -> np.ndarray:
+def forest(ds: Dataset, fold: Fold, *, seed: int, cfg: TrainConfig, min_samples_leaf: int = 1) -> np.ndarray:
     ensemble = require("sklearn.ensemble", "the random-forest reference")
-    x_fit, x_test = (metrics.summaries([ds.items[i].raw for i in idx], step_s=cfg.step_ns / 1e9) for idx in (fold.fit, fold.test))
-    clf = ensemble.RandomForestClassifier(n_estimators=FOREST_TREES, class_weight="balanced", random_state=seed, n_jobs=1)
-    clf.fit(x_fit, ds.labels()[fold.fit])
-    return clf.predict(x_test).astype(int)
+    x = features(ds, cfg)
+    clf = ensemble.RandomForestClassifier(n_estimators=FOREST_TREES, class_weight="balanced", random_state=seed, n_jobs=1,
+                                          min_samples_leaf=min_samples_leaf)
+    clf.fit(x[fold.fit], ds.labels()[fold.fit])
+    return clf.predict(x[list(fold.test)]).astype(int)
+
+
+def boost(ds: Dataset, fold: Fold, *, seed: int, cfg: TrainConfig, min_samples_leaf: int = 5) -> np.ndarray:
+    """Histogram gradient boosting, classes balanced by sample weights, a fixed number of
+    iterations (no early stopping: its internal split would not be grouped by person)."""
+    ensemble = require("sklearn.ensemble", "the gradient-boosting reference")
+    x, y = features(ds, cfg), ds.labels()[fold.fit]
+    counts = np.bincount(y, minlength=len(ds.class_names)).astype(np.float64)
+    weight = (len(y) / (len(ds.class_names) * np.maximum(counts, 1.0)))[y]
+    clf = ensemble.HistGradientBoostingClassifier(max_iter=BOOST_ITERATIONS, learning_rate=BOOST_LEARNING_RATE,
+                                                  min_samples_leaf=min_samples_leaf, early_stopping=False,
+                                                  random_state=seed)
+    # One OpenMP thread: on a shared 2-core box its default (every core, spinning) is many times slower.
+    with require("threadpoolctl", "the gradient-boosting reference").threadpool_limits(limits=1):
+        clf.fit(x[fold.fit], y, sample_weight=weight)
+        return clf.predict(x[list(fold.test)]).astype(int)
 
 
 def cnn(ds: Dataset, fold: Fold, *, seed: int, cfg: TrainConfig) -> np.ndarray:
@@ -96,12 +136,12 @@ def cnn(ds: Dataset, fold: Fold, *, seed: int, cfg: TrainConfig) -> np.ndarray:
 
 
 def _session_probs(net: Any, w: Any, n_sessions: int, n_classes: int) -> np.ndarray:
-    """Mean window softmax per session, like the SNN's session predictions."""
+    """Mean window softmax per session: the SNN's session prediction rule (`session_means`)."""
     import torch
 
     net.eval()
-    with torch.no_grad():
-        probs = torch.softmax(net(torch.from_numpy(w.x)), dim=1).numpy() if len(w.x) else np.zeros((0, n_classes))
-    out = np.zeros((n_sessions, n_classes))
-    np.add.at(out, w.session, probs)
-    return out / np.maximum(np.bincount(w.session, minlength=n_sessions), 1)[:, None]
+
+    def softmax(x: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return torch.softmax(net(torch.from_numpy(x)), dim=1).numpy()
+    return session_means(w.session, n_sessions, softmax, w.x, n_classes=n_classes)
