@@ -10,6 +10,9 @@ import numpy as np
 from etouch_tools.study.references import require
 
 
+KIND_COLOURS = {"reference": "tab:blue", "recipe": "tab:orange", "nested": "tab:green"}  # nested: chosen on training groups
+
+
 def _pyplot() -> Any:
     matplotlib = require("matplotlib", "--plot")
     matplotlib.use("Agg")
@@ -85,7 +88,7 @@ def study_figure(result: dict[str, Any], path: Path) -> None:
         run = m["runs"][m["median_run"]]
         lo, hi = run["pooled"]["ci"]
         ba = run["pooled"]["balanced_accuracy"]
-        ax.bar(k, ba, color="tab:orange" if m["kind"] == "recipe" else "tab:blue", alpha=0.8)
+        ax.bar(k, ba, color=KIND_COLOURS.get(m["kind"], "tab:blue"), alpha=0.8)
         ax.errorbar(k, ba, yerr=[[ba - lo], [hi - ba]], color="black", capsize=4)
         for f in run["folds"]:
             ax.plot(k + 0.25, f["balanced_accuracy"], "k.", alpha=0.6)
