@@ -36,7 +36,8 @@ def study(
 ) -> None:
     """Train each recipe once per held-out group (and seed) and score it on that group, beside a
     summary-feature baseline, a random forest and gradient-boosted trees on touch features and a
-    non-spiking CNN fitted on the same folds. --nested adds the honest score of choosing among them.
+    non-spiking CNN fitted on the same folds. --nested adds the score of choosing the recipe (and the
+    references' hyper-parameters) on each outer fold's training groups alone.
 
     Prints per-fold and pooled balanced accuracy with bootstrap intervals. Exit code 3 if some
     sessions could not be used.
