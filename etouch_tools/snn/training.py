@@ -207,14 +207,22 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
           val_subjects: tuple[str, ...] = (), test_subjects: tuple[str, ...] = (),
           on_split: Callable[[dict[str, list[str]], dict[str, int]], None] | None = None,
           stop: StopRequest | None = None, manifest: Path | None = None,
-          every_class_trains: bool = True, overwrite: bool = False) -> tuple[SNNModel, dict[str, Any]]:
+          every_class_trains: bool = True, overwrite: bool = False, init_mode: str = "auto",
+          normalisation: Normalisation | None = None, validate_on_train: bool = False,
+          card_extra: dict[str, Any] | None = None) -> tuple[SNNModel, dict[str, Any]]:
     """Train on a dataset directory and write the model; returns (model, report). Named val/test
     subjects choose those parts; `manifest` names another manifest of the directory's files (a
     study's fold) instead of DATA_DIR/manifest.csv. A split leaving a class without a training
     session is refused (InvalidDataError naming the class) unless `every_class_trains` is False
     (a study's fold, whose scores count such a class as missed). A model already in OUT_DIR is
     refused before any work (OutputExistsError) unless `overwrite`. `stop.requested` ends training after the current batch with the
-    best model so far (report["interrupted_epoch"] names the epoch cut short)."""
+    best model so far (report["interrupted_epoch"] names the epoch cut short).
+
+    Few-shot adaptation (`snn.adapt`): `init_mode="readout"` keeps the init model's classes (the
+    sessions are read in them) and its hidden layer, frozen, and fine-tunes its readout;
+    `normalisation` is used as given instead of being fitted on the training part;
+    `validate_on_train` lets a split without validation sessions select on the training ones;
+    `card_extra` adds fields to the card written."""
     import torch
     import torch.nn.functional as F
 
@@ -225,6 +233,9 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     t_start = time.perf_counter()
     check_encoder(cfg.encoder)
     base = load_model(init) if init is not None else None
+    if init_mode not in ("auto", "readout") or (init_mode == "readout" and base is None):
+        raise InvalidDataError(f"init mode {init_mode!r}: 'auto', or 'readout' with an init model")
+    readout_only = init_mode == "readout"
     if base is not None and base.step_ns != cfg.step_ns:
         cfg.step_ms, cfg.sub_steps, cfg.steps_per_window = base.step_ns / 1e6, base.sub_steps, base.steps_per_window
     if base is not None:  # fine-tuning keeps the model's inputs
@@ -233,12 +244,14 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
             cfg.delta_threshold = base.delta_threshold
     peak = base.normalisation.pressure_typical_peak_kpa if base is not None else 0.0
     ds = load_dataset(data_dir, step_ns=cfg.step_ns, sub_steps=cfg.sub_steps, uncalibrated_peak_kpa=peak, progress=on_load,
-                      manifest=manifest)
+                      manifest=manifest, class_names=tuple(base.class_names) if readout_only else None)
     # other classes than the model's: transfer (its hidden layer kept, frozen; a new readout trained)
     transfer = base is not None and tuple(base.class_names) != tuple(ds.class_names)
     split = assign_splits(ds, mode=cfg.split, seed=cfg.seed)
     if val_subjects or test_subjects:
         split = assign_splits(ds, mode="subject", seed=cfg.seed, val_subjects=val_subjects, test_subjects=test_subjects)
+    if validate_on_train and not split["val"]:
+        split = {**split, "val": list(split["train"])}  # no labelled session to spare: select on the training ones
     if not split["train"] or not split["val"]:
         raise InvalidDataError(f"{data_dir}: the split leaves no training or no validation sessions")
     if every_class_trains:
@@ -256,12 +269,14 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     subjects = {s: sorted({ds.items[i].subject for i in split[s]}) for s in SPLIT_NAMES}
     if on_split:
         on_split(subjects, {s: len(split[s]) for s in SPLIT_NAMES})
-    norm = Normalisation.fit([ds.items[i].raw for i in split["train"]], knee_kpa=cfg.pressure_knee_kpa,
-                              scale_quantile=cfg.pressure_scale_quantile)
+    norm = normalisation or Normalisation.fit([ds.items[i].raw for i in split["train"]], knee_kpa=cfg.pressure_knee_kpa,
+                                              scale_quantile=cfg.pressure_scale_quantile)
     T = cfg.steps_per_window
     tr = make_windows(ds, split["train"], None, T, hop=max(1, T // 2))
     mods = trained_modalities(ds, split["train"], cfg)
-    used = (mods["temperature"], mods["electrostatic"])
+    if readout_only and base.card.get("modalities"):  # the hidden layer's inputs stay the model's
+        mods = dict(base.card["modalities"])
+    used = (mods.get("temperature", True), mods.get("electrostatic", True))
     va = make_windows(ds, split["val"], norm, T, modalities=used)
     te = make_windows(ds, split["test"], norm, T, modalities=used)
 
@@ -277,6 +292,8 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
         _keep_hidden_layer(net, base, init)
     elif base is not None:
         net.load_arrays(base.arrays)
+        if readout_only:
+            net.fc1.requires_grad_(False)
     opt = torch.optim.Adam([p for p in net.parameters() if p.requires_grad], lr=cfg.lr)
     card_base = make_card(cfg, norm, class_names=ds.class_names, modalities=mods)
     best: dict[str, Any] = {"score": (-1.0, -np.inf), "arrays": net.arrays(), "epoch": 0, "val_acc": None}
@@ -357,9 +374,12 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
         + (", classes weighted alike over the training windows" if cfg.class_weighted else ""),
         "epochs_run": len(history), "best_epoch": best["epoch"], "best_val_acc": best["val_acc"], "history": history,
         "interrupted_epoch": interrupted, "window_fitted_to_median_s": fitted_to_s,
+        "selected_on": "train" if split["val"] == split["train"] else "val",
         "seconds": round(time.perf_counter() - t_start, 2),
         "median_epoch_s": float(np.median(epoch_s)), "init_model": None if base is None else base.model_id,
-        "init_mode": None if base is None else ("transfer: hidden layer kept, new readout" if transfer else "fine-tune"),
+        "init_mode": None if base is None else ("transfer: hidden layer kept, new readout" if transfer
+                                                else "readout: hidden layer kept, readout fine-tuned" if readout_only
+                                                else "fine-tune"),
         "command": command,
     }
     card["data"] = {
@@ -371,6 +391,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     }
     card["data"]["dataset"] = _dataset_info(Path(data_dir))
     card["metrics"] = {k: _brief(v) for k, v in evaluation.items() if v}
+    card.update(card_extra or {})
     saved = save_model(out_dir, best["arrays"], card)
     return saved, {"evaluation": evaluation, "history": history, "split": split, "skipped": ds.skipped,
                    "label_notes": list(ds.notes),

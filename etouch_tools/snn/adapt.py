@@ -1,0 +1,145 @@
+"""Few-shot adaptation to one person: K labelled touches per class fine-tune a model's readout.
+
+    new_model, report = adapt("model/", "person/", shots_per_class=3, seed=0, out_dir="adapted/")
+
+The K touches of each class are drawn with the seed from the data folder's manifest (optionally
+the rows of one subject). Training is `training.train` with the model as init in its readout
+mode: the hidden layer is kept and frozen, the readout starts from the model's and is
+fine-tuned with the model's own recipe (window, encoder, augmentation, loss); model selection
+scores the shots themselves (there is no labelled touch to spare for validation). Modes:
+
+- `readout`: the model's input normalisation is kept;
+- `readout+norm`: the normalisation is refitted on every touch of that person the manifest lists
+  (the shots and all the others; their labels are not read: unlabelled touch, like the first
+  minute a robot spends with someone), keeping the model's pressure knee, present floor and the
+  typical peak that uncalibrated recordings are scaled to.
+
+The new card's `adaptation` field records the base model, shots per class, seed, mode, subject
+and the files used (the shots, and the touches the normalisation was fitted on).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from etouch_tools.classes import label_key
+from etouch_tools.dataset_dir import MANIFEST_NAME, write_manifest
+from etouch_tools.errors import InvalidDataError, ModelError
+from etouch_tools.snn.dataset import load_dataset, read_manifest
+from etouch_tools.snn.features import Normalisation
+from etouch_tools.snn.model import SNNModel, load_model
+from etouch_tools.snn.training import TrainConfig, check_model_output, train
+
+MODES = ("readout", "readout+norm")
+DEFAULT_EPOCHS = 60
+DEFAULT_LR = 3e-3  # few optimiser steps (one batch an epoch for most K): a little above train's 1e-3
+_DRAW_TAG = 0xADA7  # the shots' draw: its own stream of the seed
+
+
+def draw_shots(rows: list[dict[str, str]], class_names: tuple[str, ...], *, shots_per_class: int, seed: int,
+               where: str) -> dict[str, list[str]]:
+    """class -> the files of its K shots, drawn with the seed from `rows` (manifest rows). A class
+    with no row gets none; one with fewer than K rows is refused (InvalidDataError)."""
+    if shots_per_class < 1:
+        raise InvalidDataError(f"{where}: --shots must be at least 1 (K = 0 is the model as it is)")
+    by_key = {label_key(name): name for name in class_names}
+    files: dict[str, list[str]] = {name: [] for name in class_names}
+    for row in rows:
+        name = by_key.get(label_key(row.get("label") or ""))
+        if name is not None and row.get("file"):
+            files[name].append(row["file"])
+    rng = np.random.default_rng(np.random.SeedSequence([seed, _DRAW_TAG]))
+    shots = {}
+    for name in class_names:  # the model's class order: the draw does not depend on the manifest's row order
+        have = sorted(files[name])
+        if have and len(have) < shots_per_class:
+            raise InvalidDataError(f"{where}: class {name!r} has {len(have)} touch{'es' if len(have) > 1 else ''}; "
+                                   f"--shots {shots_per_class} needs at least {shots_per_class} per class")
+        picks = sorted(rng.choice(len(have), size=shots_per_class, replace=False).tolist()) if have else []
+        shots[name] = [have[k] for k in picks]
+    if not any(shots.values()):
+        raise InvalidDataError(f"{where}: no touch labelled with one of the model's classes ({', '.join(class_names)})")
+    return shots
+
+
+def person_rows(data_dir: Path, *, subject: str | None, column: str = "subject") -> list[dict[str, str]]:
+    """The manifest rows of one subject (every row when None); an unknown subject is refused."""
+    _, rows, _, _ = read_manifest(data_dir)
+    if subject is None:
+        return rows
+    mine = [r for r in rows if (r.get(column) or "").strip() == subject]
+    if not mine:
+        known = sorted({(r.get(column) or "").strip() for r in rows})
+        raise InvalidDataError(f"{data_dir / MANIFEST_NAME}: no {column} {subject!r} (has: {', '.join(known)})")
+    return mine
+
+
+def adapt(model: SNNModel | Path | str, data_dir: Path | str, *, shots_per_class: int, seed: int = 0,
+          mode: str = "readout", subject: str | None = None, column: str = "subject", out_dir: Path | str,
+          epochs: int = DEFAULT_EPOCHS, lr: float = DEFAULT_LR, overwrite: bool = False,
+          command: str = "") -> tuple[SNNModel, dict[str, Any]]:
+    """Fine-tune the model's readout on K touches per class of DATA_DIR (the rows whose `column`
+    is `subject`, when given) and write the new model to OUT_DIR; returns (new model, report).
+    Deterministic for a seed. OUT_DIR holding a model is refused unless `overwrite`."""
+    data_dir = Path(data_dir)
+    if mode not in MODES:
+        raise InvalidDataError(f"unknown adaptation mode {mode!r} ({' or '.join(MODES)})")
+    base = model if isinstance(model, SNNModel) else load_model(model)
+    if base.path is None:
+        raise ModelError("adapt needs a model read from a folder (load_model), not one built in memory")
+    check_model_output(out_dir, overwrite=overwrite)
+    rows = person_rows(data_dir, subject=subject, column=column)
+    where = f"{data_dir}" + (f" ({column} {subject})" if subject is not None else "")
+    shots = draw_shots(rows, tuple(base.class_names), shots_per_class=shots_per_class, seed=seed, where=where)
+    used = [f for name in base.class_names for f in shots[name]]
+    cfg = _base_config(base, epochs=epochs, lr=lr, seed=seed)
+    with tempfile.TemporaryDirectory(prefix="etouch-adapt-") as tmp:
+        norm, norm_files = (base.normalisation, []) if mode == "readout" else _person_normalisation(base, data_dir, rows, cfg, Path(tmp))
+        label_of = {f: name for name, fs in shots.items() for f in fs}
+        manifest = Path(tmp) / "shots.csv"
+        write_manifest(manifest, [{"file": f, "label": label_of[f], "subject": subject or "", "split": "train"} for f in used],
+                       ("file", "label", "subject", "split"))
+        adaptation = {
+            "base_model": base.model_id, "shots_per_class": shots_per_class, "seed": seed, "mode": mode,
+            "subject": subject, "subject_column": column, "data_dir": data_dir.name, "files": shots,
+            "classes_without_shots": [name for name in base.class_names if not shots[name]],
+            "normalisation": "the base model's" if mode == "readout"
+            else f"refitted on {len(norm_files)} touches of the person (labels unused)",
+            "normalisation_files": norm_files,
+            "selection": "the shots themselves (no validation part)",
+        }
+        new, report = train(data_dir, cfg, out_dir=out_dir, init=base.path, manifest=manifest, every_class_trains=False,
+                            overwrite=overwrite, init_mode="readout", normalisation=norm, validate_on_train=True,
+                            card_extra={"adaptation": adaptation}, command=command)
+    return new, {**report, "adaptation": adaptation, "files": used}
+
+
+def _base_config(base: SNNModel, *, epochs: int, lr: float, seed: int) -> TrainConfig:
+    """The recipe the model was trained with (its card), for epochs and lr of adaptation; no early
+    stop (the shots choose the epoch; patience = epochs), the split the manifest's."""
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    given = ((base.card.get("training") or {}).get("config")) or {}
+    cfg = TrainConfig(**{k: v for k, v in given.items() if k in known})
+    return dataclasses.replace(cfg, epochs=epochs, patience=epochs, lr=lr, seed=seed, split="manifest")
+
+
+def _person_normalisation(base: SNNModel, data_dir: Path, rows: list[dict[str, str]], cfg: TrainConfig,
+                          tmp: Path) -> tuple[Normalisation, list[str]]:
+    """The model's normalisation refitted on every touch in `rows`, labels unread (each row gets
+    a placeholder class), read at the model's step as train reads them."""
+    files = sorted({r["file"] for r in rows if r.get("file")})
+    manifest = tmp / "person.csv"
+    write_manifest(manifest, [{"file": f, "label": base.class_names[0]} for f in files], ("file", "label"))
+    peak = base.normalisation.pressure_typical_peak_kpa
+    ds = load_dataset(data_dir, step_ns=base.step_ns, sub_steps=base.sub_steps, uncalibrated_peak_kpa=peak,
+                      manifest=manifest, class_names=tuple(base.class_names))
+    old = base.normalisation
+    fitted = Normalisation.fit([it.raw for it in ds.items], present_floor=old.present_floor, knee_kpa=old.pressure_knee_kpa,
+                               scale_quantile=cfg.pressure_scale_quantile)
+    # uncalibrated recordings were scaled to the model's typical peak; classify keeps scaling them so
+    return dataclasses.replace(fitted, pressure_typical_peak_kpa=old.pressure_typical_peak_kpa), [it.file for it in ds.items]
