@@ -29,6 +29,9 @@ def study(
     bootstrap_seed: Annotated[int, typer.Option(help="Seed of the bootstrap intervals.")] = 0,
     json_out: Annotated[Path | None, typer.Option("--json", help="Write every prediction and score as JSON here.")] = None,
     plot: Annotated[Path | None, typer.Option(help="Draw the pooled and per-fold scores to this PNG.")] = None,
+    shots: Annotated[str | None, typer.Option(help="Few-shot adaptation instead: K[,K...] touches per class of the held-out person fine-tune the readout (0 = the base model); one --recipe, one seed.")] = None,
+    draws: Annotated[int, typer.Option(min=1, help="--shots: draws of the K touches per held-out person.")] = 5,
+    shots_mode: Annotated[str, typer.Option(help="--shots: readout, or readout+norm (normalisation refitted on the person's touches, labels unused).")] = "readout",
 ) -> None:
     """Train each recipe once per held-out group (and seed) and score it on that group, beside a
     summary-feature baseline, a random forest and a non-spiking CNN fitted on the same folds.
@@ -43,6 +46,11 @@ def study(
     except ValueError:
         raise typer.BadParameter(f"--seeds {seeds!r}: comma-separated integers") from None
     ref_list = [] if refs.strip() == "none" else _names(refs)
+    if shots is not None:  # few-shot adaptation (study/fewshot.py)
+        from etouch_tools.cli._fewshot import run_shots
+
+        return run_shots(data_dir, shots=shots, draws=draws, mode=shots_mode, column=cv, recipes=_names(recipe),
+                         seeds=seed_list, epochs=epochs, bootstrap_seed=bootstrap_seed, json_out=json_out)
     def say(line: str) -> None:
         err_console.print(line, highlight=False)
     result = run_study(data_dir, column=cv, recipes=_names(recipe), refs=ref_list, seeds=seed_list, epochs=epochs,

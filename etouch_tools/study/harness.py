@@ -126,10 +126,11 @@ def _mapped(fold: Fold, remap: np.ndarray) -> Fold:
 
 
 def _snn_fold(ds: Dataset, fold: Fold, cfg: TrainConfig,
-              at_step: Callable[[int, int], tuple[Dataset, np.ndarray]]) -> np.ndarray:
+              at_step: Callable[[int, int], tuple[Dataset, np.ndarray]], *, model_dir: Path | None = None) -> np.ndarray:
     """Train a recipe on the fold, as `train` would for a user: a manifest whose split column is
     the fold's parts, every session in the dataset's order; classes of the test sessions, read at
-    the step the model chose (train may fit the window to the fold's training sessions)."""
+    the step the model chose (train may fit the window to the fold's training sessions).
+    `model_dir`: where the model is written and kept (else a temporary folder)."""
     from etouch_tools.snn.training import train
 
     part = {**{i: "train" for i in fold.train}, **{i: "val" for i in fold.val}, **{i: "test" for i in fold.test}}
@@ -139,7 +140,7 @@ def _snn_fold(ds: Dataset, fold: Fold, cfg: TrainConfig,
                 for i, it in enumerate(ds.items)]
         write_manifest(root / MANIFEST_NAME, rows, ("file", "label", "subject", "split"))
         # The fold decides the parts, whatever split the recipe names; its files stay inside the dataset.
-        model, report = train(ds.root, dataclasses.replace(cfg, split="manifest"), out_dir=root / "model",
+        model, report = train(ds.root, dataclasses.replace(cfg, split="manifest"), out_dir=model_dir or root / "model",
                               manifest=root / MANIFEST_NAME, every_class_trains=False)
     mds, remap = at_step(model.step_ns, model.sub_steps)
     fold = _mapped(fold, remap)

@@ -1,0 +1,87 @@
+"""`study --shots`: few-shot adaptation measured leave one person out (study/fewshot.py)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from etouch_tools.cli import app
+from etouch_tools.study import run_study
+from etouch_tools.study.fewshot import run_fewshot
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def people(tmp_path_factory) -> Path:
+    """Two people with 3 sessions of each class (the generator's subjects, regrouped by turn)."""
+    from etouch_tools.synth.dataset import write_dataset
+
+    out = tmp_path_factory.mktemp("shots") / "data"
+    write_dataset(out, seed=11, per_class=6, subjects=3, duration_s=2.0)
+    with (out / "manifest.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    turn: dict[str, int] = defaultdict(int)
+    for row in rows:
+        row["subject"] = f"p{turn[row['label']] % 2}"
+        turn[row["label"]] += 1
+    with (out / "manifest.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return out
+
+
+@pytest.fixture(scope="module")
+def result(people: Path) -> dict:
+    return run_fewshot(people, shots=[0, 1, 3], draws=2, epochs=1, adapt_epochs=2)
+
+
+def test_scored_touches_never_include_the_shots(result: dict) -> None:
+    files, groups = result["files"], {i: f["held_out"] for f in result["folds"] for i in f["test"]}
+    row = next(r for r in result["shots"] if r["shots"] == 1)
+    assert row["people"] == ["p0", "p1"] and len(row["runs"]) == 2
+    for run in row["runs"]:
+        scored = {files[int(i)] for i in run["pred"]}
+        shots = set(run["shot_files"])
+        assert len(shots) == 2 * 4  # one per class and person
+        assert not scored & shots
+        assert scored | shots == set(files)  # every other touch of the two people is scored
+        assert run["pooled"]["n"] == len(files) - 8
+    assert {groups[int(i)] for i in row["runs"][0]["pred"]} == {"p0", "p1"}
+    assert row["runs"][0]["shot_files"] != row["runs"][1]["shot_files"]  # each draw its own shots
+
+
+def test_a_k_no_person_can_give_is_excluded_and_said(result: dict) -> None:
+    row = next(r for r in result["shots"] if r["shots"] == 3)
+    assert row["runs"] == [] and row["median_balanced_accuracy"] is None
+    assert len(row["excluded"]) == 2 and all("3 or fewer touches" in e for e in row["excluded"])
+
+
+def test_k0_is_the_base_models_predictions(people: Path, result: dict) -> None:
+    study = run_study(people, recipes=["default"], refs=[], epochs=1)
+    base = study["methods"][0]["runs"][0]["pred"]
+    k0 = result["shots"][0]
+    assert k0["shots"] == 0 and k0["people"] == ["p0", "p1"]
+    assert [k0["runs"][0]["pred"][str(i)] for i in range(len(base))] == base
+    row = next(r for r in result["shots"] if r["shots"] == 1)
+    for run in row["runs"]:  # the paired score is the base model's on exactly the touches scored
+        idx = [int(i) for i in run["pred"]]
+        assert run["base_same_touches"]["n"] == len(idx)
+        assert run["base_same_touches"]["confusion"] != [[0] * 4] * 4
+
+
+def test_cli_prints_the_table_and_writes_json(people: Path, tmp_path: Path) -> None:
+    out = tmp_path / "shots.json"
+    ok = runner.invoke(app, ["study", str(people), "--shots", "0,1", "--draws", "1", "--recipe", "default", "--epochs", "1",
+                             "--json", str(out)])
+    assert ok.exit_code == 0, ok.output
+    assert "few-shot" in ok.output and "base*" in ok.output
+    assert [r["shots"] for r in json.loads(out.read_text())["shots"]] == [0, 1]
+    two = runner.invoke(app, ["study", str(people), "--shots", "1", "--recipe", "default,paper"])
+    assert two.exit_code == 2 and "one recipe" in two.output
