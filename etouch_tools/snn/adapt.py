@@ -37,7 +37,8 @@ from etouch_tools.snn.training import TrainConfig, check_model_output, train
 
 MODES = ("readout", "readout+norm")
 DEFAULT_EPOCHS = 60
-DEFAULT_LR = 3e-3  # few optimiser steps (one batch an epoch for most K): a little above train's 1e-3
+DEFAULT_LR = 1e-2  # a readout on few touches: few optimiser steps, so above train's 1e-3
+DEFAULT_BATCH = 8  # windows per step: several steps an epoch even for K = 1 (train's 32 would make one)
 _DRAW_TAG = 0xADA7  # the shots' draw: its own stream of the seed
 
 
@@ -81,7 +82,7 @@ def person_rows(data_dir: Path, *, subject: str | None, column: str = "subject")
 
 def adapt(model: SNNModel | Path | str, data_dir: Path | str, *, shots_per_class: int, seed: int = 0,
           mode: str = "readout", subject: str | None = None, column: str = "subject", out_dir: Path | str,
-          epochs: int = DEFAULT_EPOCHS, lr: float = DEFAULT_LR, overwrite: bool = False,
+          epochs: int = DEFAULT_EPOCHS, lr: float = DEFAULT_LR, batch_size: int = DEFAULT_BATCH, overwrite: bool = False,
           command: str = "") -> tuple[SNNModel, dict[str, Any]]:
     """Fine-tune the model's readout on K touches per class of DATA_DIR (the rows whose `column`
     is `subject`, when given) and write the new model to OUT_DIR; returns (new model, report).
@@ -97,7 +98,7 @@ def adapt(model: SNNModel | Path | str, data_dir: Path | str, *, shots_per_class
     where = f"{data_dir}" + (f" ({column} {subject})" if subject is not None else "")
     shots = draw_shots(rows, tuple(base.class_names), shots_per_class=shots_per_class, seed=seed, where=where)
     used = [f for name in base.class_names for f in shots[name]]
-    cfg = _base_config(base, epochs=epochs, lr=lr, seed=seed)
+    cfg = _base_config(base, epochs=epochs, lr=lr, batch_size=batch_size, seed=seed)
     with tempfile.TemporaryDirectory(prefix="etouch-adapt-") as tmp:
         norm, norm_files = (base.normalisation, []) if mode == "readout" else _person_normalisation(base, data_dir, rows, cfg, Path(tmp))
         label_of = {f: name for name, fs in shots.items() for f in fs}
@@ -119,13 +120,13 @@ def adapt(model: SNNModel | Path | str, data_dir: Path | str, *, shots_per_class
     return new, {**report, "adaptation": adaptation, "files": used}
 
 
-def _base_config(base: SNNModel, *, epochs: int, lr: float, seed: int) -> TrainConfig:
-    """The recipe the model was trained with (its card), for epochs and lr of adaptation; no early
+def _base_config(base: SNNModel, *, epochs: int, lr: float, batch_size: int, seed: int) -> TrainConfig:
+    """The recipe the model was trained with (its card), with adaptation's epochs, lr and batch; no early
     stop (the shots choose the epoch; patience = epochs), the split the manifest's."""
     known = {f.name for f in dataclasses.fields(TrainConfig)}
     given = ((base.card.get("training") or {}).get("config")) or {}
     cfg = TrainConfig(**{k: v for k, v in given.items() if k in known})
-    return dataclasses.replace(cfg, epochs=epochs, patience=epochs, lr=lr, seed=seed, split="manifest")
+    return dataclasses.replace(cfg, epochs=epochs, patience=epochs, lr=lr, batch_size=batch_size, seed=seed, split="manifest")
 
 
 def _person_normalisation(base: SNNModel, data_dir: Path, rows: list[dict[str, str]], cfg: TrainConfig,
