@@ -83,6 +83,7 @@ def test_normalisation_kept_or_refitted_on_the_persons_touches(base: Path, data:
     assert got.temperature_hi_c == pytest.approx(expected.temperature_hi_c)
     assert got.pressure_typical_peak_kpa == old.normalisation.pressure_typical_peak_kpa
     assert got != old.normalisation
+    assert np.array_equal(refit.arrays["fc1.weight"], old.arrays["fc1.weight"])  # frozen in this mode too
     assert sorted(refit.card["adaptation"]["normalisation_files"]) == sorted(r["file"] for r in rows_of(data, SUBJECT))
 
 
