@@ -57,10 +57,14 @@ def test_scored_touches_never_include_the_shots(result: dict) -> None:
     assert row["runs"][0]["shot_files"] != row["runs"][1]["shot_files"]  # each draw its own shots
 
 
-def test_a_k_no_person_can_give_is_excluded_and_said(result: dict) -> None:
+def test_a_k_no_person_can_give_is_excluded_and_said(result: dict, capsys) -> None:
+    from etouch_tools.cli._fewshot import print_shots
+
     row = next(r for r in result["shots"] if r["shots"] == 3)
     assert row["runs"] == [] and row["median_balanced_accuracy"] is None
     assert len(row["excluded"]) == 2 and all("3 or fewer touches" in e for e in row["excluded"])
+    print_shots(result)
+    assert "K=3: 2 excluded (a class with 3 or fewer touches): p0, p1" in " ".join(capsys.readouterr().out.split())
 
 
 def test_k0_is_the_base_models_predictions(people: Path, result: dict) -> None:
@@ -82,6 +86,7 @@ def test_cli_prints_the_table_and_writes_json(people: Path, tmp_path: Path) -> N
                              "--json", str(out)])
     assert ok.exit_code == 0, ok.output
     assert "few-shot" in ok.output and "base*" in ok.output
+    assert "K=1: 1 excluded" not in ok.output  # both people have 3 touches per class
     assert [r["shots"] for r in json.loads(out.read_text())["shots"]] == [0, 1]
     two = runner.invoke(app, ["study", str(people), "--shots", "1", "--recipe", "default,paper"])
     assert two.exit_code == 2 and "one recipe" in two.output

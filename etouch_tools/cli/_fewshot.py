@@ -57,6 +57,8 @@ def print_shots(r: dict[str, Any]) -> None:
     console.print(t)
     console.print("  draws: range over draws; base*: the base model (K = 0) on the same touches as the median draw; "
                   "scored: touches scored (never the shots); s: seconds", highlight=False)
-    for row in r["shots"]:
-        for line in row["excluded"]:
-            console.print(f"  K={row['shots']}: excluded {line}", highlight=False)
+    for row in r["shots"]:  # one line per K (the reasons, per person, are in the JSON)
+        if row["excluded"]:
+            who = ", ".join(line.split(":")[0] for line in row["excluded"])
+            console.print(f"  K={row['shots']}: {len(row['excluded'])} excluded (a class with {row['shots']} or fewer "
+                          f"touches): {who}", highlight=False)
