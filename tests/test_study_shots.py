@@ -90,3 +90,32 @@ def test_cli_prints_the_table_and_writes_json(people: Path, tmp_path: Path) -> N
     assert [r["shots"] for r in json.loads(out.read_text())["shots"]] == [0, 1]
     two = runner.invoke(app, ["study", str(people), "--shots", "1", "--recipe", "default,paper"])
     assert two.exit_code == 2 and "one recipe" in two.output
+
+
+@pytest.mark.shared_data("real-dev/shearsense-aug", "real-dev/shearsense-mar")
+def test_shearsense_shots_as_the_docs_show(tmp_path: Path) -> None:
+    """docs/adapt.md's commands on two people of shearsense-aug (one epoch, one draw); and the
+    docs' claim that shearsense-mar has at most two touches of a class per person but P2's."""
+    from conftest import shared_data_path
+
+    imported = tmp_path / "ss-aug"
+    result = runner.invoke(app, ["import", str(shared_data_path("real-dev", "shearsense-aug")), "-o", str(imported)])
+    assert result.exit_code == 0, result.output
+    with (imported / "manifest.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    two = [r for r in rows if r["subject"] in ("P1", "P2")]
+    with (imported / "manifest.csv").open("w", newline="") as f:  # our own copy: two folds keep the test short
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(two)
+    out = tmp_path / "fewshot-aug.json"
+    result = runner.invoke(app, ["study", str(imported), "--shots", "0,1", "--draws", "1", "--recipe", "default",
+                                 "--epochs", "1", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    k1 = json.loads(out.read_text())["shots"][1]
+    assert k1["people"] == ["P1", "P2"] and k1["runs"][0]["pooled"]["n"] == len(two) - 2 * 9
+    with (shared_data_path("real-dev", "shearsense-mar") / "manifest.csv").open() as f:
+        per: dict[tuple[str, str], int] = defaultdict(int)
+        for r in csv.DictReader(f):
+            per[r["subject"], r["label"]] += 1
+    assert max(n for (subject, label), n in per.items() if subject != "P2" and label != "no") == 2
