@@ -30,8 +30,8 @@ _HOMES = {
     "load_model": "etouch_tools.api", "classify_file": "etouch_tools.api", "classify_many": "etouch_tools.api",
     "export_decisions": "etouch_tools.api", "view": "etouch_tools.api", "synth_dataset": "etouch_tools.api",
     "synth_session": "etouch_tools.api",
-    "TrainConfig": "etouch_tools.snn.training", "RECIPES": "etouch_tools.snn.recipes",
-    "recipe_config": "etouch_tools.snn.recipes", "ClassifyOptions": "etouch_tools.classify.core",
+    "TrainConfig": "etouch_tools.learn.training", "RECIPES": "etouch_tools.learn.recipes",
+    "recipe_config": "etouch_tools.learn.recipes", "ClassifyOptions": "etouch_tools.classify.core",
     "BehaviourConfig": "etouch_tools.classify.behaviour", "EtouchError": "etouch_tools.errors",
 }
 __all__ = [  # _HOMES' names (a test checks they agree), written out for linters and type checkers
@@ -48,8 +48,8 @@ if TYPE_CHECKING:
     from etouch_tools.classify.behaviour import BehaviourConfig
     from etouch_tools.classify.core import ClassifyOptions
     from etouch_tools.errors import EtouchError
-    from etouch_tools.snn.recipes import RECIPES, recipe_config
-    from etouch_tools.snn.training import TrainConfig
+    from etouch_tools.learn.recipes import RECIPES, recipe_config
+    from etouch_tools.learn.training import TrainConfig
     from typing import Any
 
 

@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from etouch_tools.session.model import TouchLabel
     from etouch_tools.session.reader import SessionReader
     from etouch_tools.snn.model import SNNModel
-    from etouch_tools.snn.training import TrainConfig
+    from etouch_tools.learn.training import TrainConfig
     from etouch_tools.tables.export import TableWritten
     from etouch_tools.view.export import ViewReport
 
@@ -111,11 +111,11 @@ def make_dataset(sessions: Sequence[Path | str], out_dir: Path | str, *, min_s: 
 def train(data_dir: Path | str, *, out_dir: Path | str, config: TrainConfig | None = None, recipe: str | None = None,
           **options: Any) -> tuple[SNNModel, dict[str, Any]]:
     """Train the SNN on a dataset folder and write the model to OUT_DIR; (model, report)
-    (`snn.training.train`). `config` a TrainConfig, or `recipe` a name of RECIPES (default:
+    (`learn.training.train`). `config` a TrainConfig, or `recipe` a name of RECIPES (default:
     "default", TrainConfig's defaults); `options`: init, overwrite, on_epoch, stop, val_subjects, ..."""
     from etouch_tools.errors import InvalidDataError
-    from etouch_tools.snn.recipes import recipe_config
-    from etouch_tools.snn.training import train as run
+    from etouch_tools.learn.recipes import recipe_config
+    from etouch_tools.learn.training import train as run
 
     if config is not None and recipe is not None:
         raise InvalidDataError("give a TrainConfig or a recipe name, not both")
@@ -133,8 +133,8 @@ def evaluate(data_dir: Path | str, *, model: SNNModel | Path | str | None = None
              seed: int | None = None, by_column: str | None = None,
              progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Per-class scores, balanced accuracy, confusion and a summary-feature baseline of a model on a
-    split of a dataset (`snn.evaluation.evaluate`; split test, val, train or all)."""
-    from etouch_tools.snn.evaluation import evaluate as run
+    split of a dataset (`learn.evaluation.evaluate`; split test, val, train or all)."""
+    from etouch_tools.learn.evaluation import evaluate as run
 
     return run(_model(model), data_dir, split=split, seed=seed, by_column=by_column, progress=progress)
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from etouch_tools import wellknown as wk
-from etouch_tools.snn.metrics import CI_PERCENT
+from etouch_tools.learn.metrics import CI_PERCENT
 
 CHANCE = 1.0 / len(wk.EMOTIONS)
 FULL_SCALE, PER_RECORDING = "full scale", "per recording"  # the two imports' pressure scales
@@ -123,7 +123,7 @@ def _data_paragraphs(results: dict) -> list[str]:
         "`import` writes the captures by default, without a full scale, so that the preprocessor normalises each "
         "recording by its running peak (fewer recipes). Training seeds "
         f"{', '.join(map(str, study['seeds']))}; each row is the run with the median pooled score. The summary-feature "
-        "baseline is the package's (`etouch_tools.snn.metrics`, the one `evaluate` and `train` print): a class-weighted "
+        "baseline is the package's (`etouch_tools.learn.metrics`, the one `evaluate` and `train` print): a class-weighted "
         "logistic regression on 12 numbers per capture. Zero-shot it is fitted on synthetic sessions "
         f"({results['synthetic_per_class']} per class) and, like the model, sees the model's input one "
         f"{f['window_s']:g}-s window at a time; with dates held out it is fitted on the other dates' whole captures.", "",

@@ -16,7 +16,7 @@ Every number on that page comes from this script, measured on the development se
     python scripts/real_touch_report.py --print-only    # measure, print the region
     python scripts/real_touch_report.py --from-json R.json   # re-render a saved run
 
-Metrics, baseline and intervals are the package's (`etouch_tools.snn.metrics`,
+Metrics, baseline and intervals are the package's (`etouch_tools.learn.metrics`,
 `etouch_tools.study`); rendering is in real_touch_page.py. CPU, one torch thread; every random
 choice takes --seed.
 """
@@ -39,7 +39,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from etouch_tools.ingest import ImportOptions, import_dataset  # noqa: E402
-from etouch_tools.snn import metrics  # noqa: E402
+from etouch_tools.learn import metrics  # noqa: E402
 from etouch_tools.study import run_study  # noqa: E402
 from real_touch_zero_shot import (  # noqa: E402
     capture_duration_s, classify_predictions, first_frame_load_share, gap_analysis, generator_check, load_sessions,

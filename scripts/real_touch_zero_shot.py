@@ -13,7 +13,7 @@ from etouch_tools import wellknown as wk
 from etouch_tools.ingest import read_manifest
 from etouch_tools.session.model import FrameBlock, SkinLayout
 from etouch_tools.session.reader import SessionReader
-from etouch_tools.snn import metrics, touch_features
+from etouch_tools.learn import metrics, touch_features
 from etouch_tools.study import score_predictions
 
 SYNTHETIC_DURATION_S = 5.0

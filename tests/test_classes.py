@@ -198,7 +198,7 @@ def test_the_class_set_of_a_dataset(tmp_path):
 
     from etouch_tools.session.model import SkinLayout, TouchLabel
     from etouch_tools.session.writer import SessionWriter
-    from etouch_tools.snn.dataset import load_dataset
+    from etouch_tools.learn.dataset import load_dataset
 
     def session(name: str, label: str, label_map: dict | None) -> dict:
         block = make_block(400, seed=len(name))

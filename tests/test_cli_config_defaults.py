@@ -12,7 +12,7 @@ from etouch_tools.app.live import LiveConfig
 from etouch_tools.classify.behaviour import BehaviourConfig
 from etouch_tools.cli import app
 from etouch_tools.cli._options import from_config
-from etouch_tools.snn.training import TrainConfig
+from etouch_tools.learn.training import TrainConfig
 
 # command -> the dataclass its options come from
 SOURCES = {"train": TrainConfig, "classify": BehaviourConfig, "record": LiveConfig}
@@ -48,7 +48,7 @@ def test_every_documented_field_is_an_option_with_its_default_help_and_bounds(co
 def test_the_cli_config_matches_the_dataclass_defaults() -> None:
     """No option given: the TrainConfig train builds is TrainConfig() (no default restated elsewhere)."""
     from etouch_tools.cli.train import _config
-    from etouch_tools.snn.recipes import recipe_config
+    from etouch_tools.learn.recipes import recipe_config
 
     command = typer.main.get_command(app).commands["train"]
     ctx = command.make_context("train", ["data", "--out", "model"])

@@ -136,7 +136,7 @@ def test_train_evaluate_and_study_refuse_a_session_outside_the_dataset(small_dat
 
 
 def test_a_dataset_without_a_manifest_ignores_sessions_linked_from_outside(small_dataset: Path, tmp_path: Path) -> None:
-    from etouch_tools.snn.dataset import load_dataset
+    from etouch_tools.learn.dataset import load_dataset
 
     root = tmp_path / "plain"
     root.mkdir()
@@ -159,7 +159,7 @@ def test_label_map_keys_are_parsed_strictly(mapping: dict) -> None:
 def test_a_session_whose_label_map_has_a_signed_key_is_skipped_with_one_line(small_dataset: Path, tmp_path: Path) -> None:
     from etouch_tools.session.reader import SessionReader
     from etouch_tools.session.writer import SessionWriter
-    from etouch_tools.snn.dataset import load_dataset
+    from etouch_tools.learn.dataset import load_dataset
 
     root = tmp_path / "ds"
     (root / "sessions").mkdir(parents=True)

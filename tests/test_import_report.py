@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from etouch_tools.snn import metrics
+from etouch_tools.learn import metrics
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
@@ -83,7 +83,7 @@ def test_skips_without_data_and_changes_nothing(report, tmp_path: Path) -> None:
 
 
 def test_summary_features_finite_for_short_and_empty_touch() -> None:
-    from etouch_tools.snn import touch_features
+    from etouch_tools.learn import touch_features
 
     for steps in (np.zeros((1, 192)), np.zeros((40, 192)), np.random.default_rng(2).random((7, 192))):
         x = touch_features.summary_features(steps, step_s=0.125)

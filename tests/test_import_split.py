@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from etouch_tools import wellknown as wk
 from etouch_tools.cli import app
 from etouch_tools.ingest import import_dataset
-from etouch_tools.snn.dataset import assign_splits, load_dataset
+from etouch_tools.learn.dataset import assign_splits, load_dataset
 
 STEP_NS = 125_000_000
 SUB_STEPS = 25

@@ -103,8 +103,8 @@ def test_dataset_of_unlabelled_sessions_fails_cleanly(session, tmp_path):
 
 
 def test_dataset_is_what_train_reads(session, tmp_path):
-    """With emotion labels, the cut dataset loads with train's own reader (snn.dataset)."""
-    from etouch_tools.snn.dataset import load_dataset
+    """With emotion labels, the cut dataset loads with train's own reader (learn.dataset)."""
+    from etouch_tools.learn.dataset import load_dataset
 
     seg = write_csv(tmp_path / "emo.csv", "start_s,end_s,label\n0,1,stress\n1,3,comfort\n3,4,stress\n")
     assert run("label", session, "--segments", seg, "-o", tmp_path / "l.mcap").exit_code == 0

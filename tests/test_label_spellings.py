@@ -83,7 +83,7 @@ def test_import_label_maps_compare_labels_and_targets_ignoring_case_and_spaces()
 
 
 def test_train_reads_spellings_of_a_label_as_one_class(tmp_path: Path) -> None:
-    from etouch_tools.snn.dataset import load_dataset
+    from etouch_tools.learn.dataset import load_dataset
 
     root = tmp_path / "ds"
     (root / "sessions").mkdir(parents=True)
@@ -167,8 +167,8 @@ def test_train_refuses_a_subject_split_without_training_sessions_of_a_class(gest
 
 
 def test_a_split_every_class_trains_in_is_accepted(gestures: Path) -> None:
-    from etouch_tools.snn.dataset import assign_splits, load_dataset
-    from etouch_tools.snn.training import check_every_class_trains
+    from etouch_tools.learn.dataset import assign_splits, load_dataset
+    from etouch_tools.learn.training import check_every_class_trains
 
     ds = load_dataset(gestures, step_ns=125_000_000, sub_steps=25)
     for mode in ("manifest", "stratified", "subject"):

@@ -20,7 +20,7 @@ LAYER_OF = {
     "session": 1, "classes": 1,
     "dataset_dir": 1.5,   # the dataset folder: above the file layer (its atomic writes), below every reader of datasets
     # 2: what reads, makes, recognises or shows one session
-    "ingest": 2, "synth": 2, "snn": 2, "view": 2,
+    "ingest": 2, "synth": 2, "snn": 2, "view": 2, "learn": 2.5,
     # 3: what uses the model or the simulator
     "record": 3, "classify": 3, "export": 3, "study": 3, "bench": 3,
     # 4-5: tables of decisions, fleets of files, live recording

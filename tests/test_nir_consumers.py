@@ -118,7 +118,7 @@ def test_a_unit_gain_file_is_not_for_norse(files, model, windows) -> None:
 
 def test_model_trained_with_other_step_and_window(tmp_path: Path) -> None:
     from etouch_tools.synth.dataset import write_dataset
-    from etouch_tools.snn.training import TrainConfig, train
+    from etouch_tools.learn.training import TrainConfig, train
 
     data = tmp_path / "data"
     write_dataset(data, seed=9, per_class=6, subjects=4)
@@ -134,7 +134,7 @@ def test_model_trained_with_other_step_and_window(tmp_path: Path) -> None:
 def test_model_with_another_class_count(tmp_path: Path) -> None:
     """Three gesture classes: the output layer has three neurons, and every tool chain still agrees."""
     from etouch_tools.synth.dataset import parse_classes, write_dataset
-    from etouch_tools.snn.training import TrainConfig, train
+    from etouch_tools.learn.training import TrainConfig, train
 
     data = tmp_path / "gestures"
     write_dataset(data, seed=4, per_class=6, subjects=4, classes=parse_classes("tap=neutral,stroke=comfort,pat=affection"))

@@ -1,4 +1,4 @@
-"""Few-shot adaptation (`snn.adapt`, `etouch-tools adapt`): K touches per class of one person."""
+"""Few-shot adaptation (`learn.adapt`, `etouch-tools adapt`): K touches per class of one person."""
 
 from __future__ import annotations
 
@@ -12,11 +12,11 @@ from typer.testing import CliRunner
 from etouch_tools.cli import app
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.snn import load_model
-from etouch_tools.snn.adapt import adapt
-from etouch_tools.snn.dataset import load_dataset
+from etouch_tools.learn.adapt import adapt
+from etouch_tools.learn.dataset import load_dataset
 from etouch_tools.snn.features import Normalisation
 from etouch_tools.snn.model import WEIGHTS_FILE, sha256_file
-from etouch_tools.snn.training import TrainConfig, train
+from etouch_tools.learn.training import TrainConfig, train
 
 runner = CliRunner()
 SUBJECT = "d11-s00"

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from etouch_tools.snn.augment import channel_of_taxel, channel_permutation, flip, residual_warmth, shift, spatial, zoom_out
+from etouch_tools.learn.augment import channel_of_taxel, channel_permutation, flip, residual_warmth, shift, spatial, zoom_out
 from etouch_tools.snn.features import ELECTROSTATIC, PRESSURE, TEMPERATURE
 
 

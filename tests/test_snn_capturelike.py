@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from etouch_tools.snn.capturelike import TouchCropper, as_uncalibrated, capture_like, touch_spans
+from etouch_tools.learn.capturelike import TouchCropper, as_uncalibrated, capture_like, touch_spans
 from etouch_tools.snn.features import PRESSURE
-from etouch_tools.snn.training import TrainConfig
+from etouch_tools.learn.training import TrainConfig
 
 
 def _session(touches: list[tuple[int, int]], *, steps: int = 40, kpa: float = 20.0) -> np.ndarray:

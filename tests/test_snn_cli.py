@@ -12,8 +12,8 @@ from typer.testing import CliRunner
 
 from etouch_tools.cli import app
 from etouch_tools.snn import load_model
-from etouch_tools.snn.dataset import Dataset, Item, assign_splits
-from etouch_tools.snn.metrics import LogisticBaseline, scores
+from etouch_tools.learn.dataset import Dataset, Item, assign_splits
+from etouch_tools.learn.metrics import LogisticBaseline, scores
 
 runner = CliRunner()
 

@@ -74,7 +74,7 @@ def test_delta_model_round_trips_and_rejects_mismatched_weights(tmp_path) -> Non
 
 
 def test_train_refuses_an_unknown_encoder_before_reading_data(tmp_path) -> None:
-    from etouch_tools.snn.training import TrainConfig, train
+    from etouch_tools.learn.training import TrainConfig, train
 
     with pytest.raises(ModelError, match="unknown input encoder 'latency'"):
         train(tmp_path / "no-such-data", TrainConfig(encoder="latency"), out_dir=tmp_path / "m")

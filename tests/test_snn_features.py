@@ -139,7 +139,7 @@ def test_uncalibrated_pressure_is_scaled_per_recording_and_calibrated_by_full_sc
 
 
 def test_augmentation_silences_absent_and_dropped_modalities_only() -> None:
-    from etouch_tools.snn.training import TrainConfig, augment
+    from etouch_tools.learn.training import TrainConfig, augment
 
     raw = np.zeros((64, 40, 192), np.float32)
     raw[:, :, PRESSURE] = 20.0

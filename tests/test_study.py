@@ -19,10 +19,10 @@ from typer.testing import CliRunner
 from conftest import SHARED_DATA
 from etouch_tools.cli import app
 from etouch_tools.snn import lif, load_model
-from etouch_tools.snn.dataset import load_dataset
-from etouch_tools.snn.metrics import bootstrap_interval
-from etouch_tools.snn.recipes import RECIPES
-from etouch_tools.snn.training import TrainConfig
+from etouch_tools.learn.dataset import load_dataset
+from etouch_tools.learn.metrics import bootstrap_interval
+from etouch_tools.learn.recipes import RECIPES
+from etouch_tools.learn.training import TrainConfig
 from etouch_tools.study import group_folds, harness
 
 runner = CliRunner()
@@ -272,7 +272,7 @@ def test_study_on_the_development_set_with_dates_held_out(tmp_path: Path) -> Non
 
 
 def test_the_window_fits_short_sessions_and_stays_for_long_ones() -> None:
-    from etouch_tools.snn.training import fitted_window
+    from etouch_tools.learn.training import fitted_window
 
     cfg = TrainConfig(seed=4)  # 40 x 125 ms, fitted in 20 steps
     fitted = fitted_window(cfg, [6, 8, 24])  # median 8 steps = 1.0 s
@@ -284,7 +284,7 @@ def test_the_window_fits_short_sessions_and_stays_for_long_ones() -> None:
 
 def test_recipes_name_only_training_settings() -> None:
     from etouch_tools.errors import InvalidDataError
-    from etouch_tools.snn.recipes import recipe_config
+    from etouch_tools.learn.recipes import recipe_config
 
     assert recipe_config("rate").encoder == "rate" and recipe_config("default").encoder == "rate+delta"
     with pytest.raises(InvalidDataError, match="no training setting"):
@@ -294,7 +294,7 @@ def test_recipes_name_only_training_settings() -> None:
 
 
 def test_shipped_recipe_is_how_the_shipped_model_was_trained() -> None:
-    from etouch_tools.snn.recipes import recipe_config
+    from etouch_tools.learn.recipes import recipe_config
 
     config = load_model().card["training"]["config"]
     recipe = dataclasses.asdict(recipe_config("shipped"))

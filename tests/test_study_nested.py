@@ -15,8 +15,8 @@ import pytest
 from typer.testing import CliRunner
 
 from etouch_tools.cli import app
-from etouch_tools.snn.dataset import load_dataset
-from etouch_tools.snn.training import TrainConfig
+from etouch_tools.learn.dataset import load_dataset
+from etouch_tools.learn.training import TrainConfig
 from etouch_tools.study import group_folds, harness, nested
 
 runner = CliRunner()

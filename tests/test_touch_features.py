@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from etouch_tools.snn import metrics, touch_features as tf
+from etouch_tools.learn import metrics, touch_features as tf
 
 REPO = Path(__file__).resolve().parents[1]
 SCALE_FREE = [n for n in tf.NAMES if not n.startswith(("load_", "peak_taxel", "pressure_at_peak", "dload_", "rise_rate",

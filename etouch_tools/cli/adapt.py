@@ -28,7 +28,7 @@ def adapt(
 ) -> None:
     """Keep the model's hidden layer (frozen) and fine-tune its readout on K touches per class of
     one person; the new card records the base model, shots, files, seed and mode."""
-    from etouch_tools.snn.adapt import adapt as run_adapt
+    from etouch_tools.learn.adapt import adapt as run_adapt
 
     command = "etouch-tools adapt " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if len(sys.argv) > 2 else ""
     new, report = run_adapt(model, data_dir, shots_per_class=shots, seed=seed, mode=mode, subject=subject, out_dir=out,

@@ -33,8 +33,8 @@ def calibrate(
 
     from etouch_tools.cli.train import decision_line
     from etouch_tools.snn import load_model, save_model
-    from etouch_tools.snn.evaluation import calibrate as run
-    from etouch_tools.snn.training import check_model_output
+    from etouch_tools.learn.evaluation import calibrate as run
+    from etouch_tools.learn.training import check_model_output
 
     model = load_model(model_dir)
     check_model_output(out, overwrite=overwrite)

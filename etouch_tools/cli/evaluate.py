@@ -32,7 +32,7 @@ def evaluate(
     from rich.progress import Progress
 
     from etouch_tools.snn import load_model
-    from etouch_tools.snn.evaluation import evaluate as run
+    from etouch_tools.learn.evaluation import evaluate as run
 
     model = load_model(model_dir)
     with Progress(console=err_console, disable=not is_interactive() or as_json, transient=True) as progress:

@@ -14,7 +14,7 @@ import typer
 
 from etouch_tools.cli._app import EXIT_DATA_LOST, EXIT_INTERRUPTED, app, console, err_console, guarded, is_interactive, warn
 from etouch_tools.cli._options import from_config
-from etouch_tools.snn.training import TrainConfig  # its fields are the options: defaults and help live there once
+from etouch_tools.learn.training import TrainConfig  # its fields are the options: defaults and help live there once
 
 
 @app.command()
@@ -66,9 +66,9 @@ def train(
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from etouch_tools.snn.recipes import recipe_config
-    from etouch_tools.snn.training import StopRequest
-    from etouch_tools.snn.training import train as run_training
+    from etouch_tools.learn.recipes import recipe_config
+    from etouch_tools.learn.training import StopRequest
+    from etouch_tools.learn.training import train as run_training
 
     cfg = _config(ctx, preset, recipe_config)
     command = "etouch-tools train " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if len(sys.argv) > 2 else ""

@@ -2,7 +2,7 @@
 
 For each held-out person (a value of the fold column): the base model is trained on the other
 people exactly as `study` trains a recipe (`harness._snn_fold`, the same folds); then for each K
-and each draw, `snn.adapt` fine-tunes its readout on K of that person's touches per class (drawn
+and each draw, `learn.adapt` fine-tunes its readout on K of that person's touches per class (drawn
 with the draw's seed) and the adapted model scores the rest of that person's touches, never the
 shots. K = 0 is the base model on all of the person's touches (the `study` row of the recipe).
 
@@ -27,12 +27,12 @@ from typing import Any
 import numpy as np
 
 from etouch_tools.errors import InvalidDataError
-from etouch_tools.snn import metrics
-from etouch_tools.snn.adapt import DEFAULT_EPOCHS, MODES, adapt
-from etouch_tools.snn.dataset import Dataset, index_map, load_dataset
+from etouch_tools.learn import metrics
+from etouch_tools.learn.adapt import DEFAULT_EPOCHS, MODES, adapt
+from etouch_tools.learn.dataset import Dataset, index_map, load_dataset
 from etouch_tools.snn.model import load_model
-from etouch_tools.snn.recipes import RECIPES, recipe_config
-from etouch_tools.snn.training import TrainConfig, make_windows, session_predictions
+from etouch_tools.learn.recipes import RECIPES, recipe_config
+from etouch_tools.learn.training import TrainConfig, make_windows, session_predictions
 from etouch_tools.study.folds import Fold, group_folds
 from etouch_tools.study.harness import _snn_fold, score_predictions
 

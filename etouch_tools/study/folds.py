@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from etouch_tools.errors import InvalidDataError
-from etouch_tools.snn.dataset import Dataset, group_blocks
+from etouch_tools.learn.dataset import Dataset, group_blocks
 
 VAL_FRACTION = 0.15
 MIN_PER_CLASS = 2  # per class in a fold's training groups: one to fit, one to validate on

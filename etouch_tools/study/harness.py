@@ -13,11 +13,11 @@ import numpy as np
 
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError
-from etouch_tools.snn import metrics, touch_features
+from etouch_tools.learn import metrics, touch_features
 from etouch_tools.dataset_dir import MANIFEST_NAME, write_manifest
-from etouch_tools.snn.dataset import Dataset, index_map, load_dataset
-from etouch_tools.snn.recipes import DESCRIPTIONS, RECIPES, recipe_config
-from etouch_tools.snn.training import TrainConfig, make_windows, session_predictions
+from etouch_tools.learn.dataset import Dataset, index_map, load_dataset
+from etouch_tools.learn.recipes import DESCRIPTIONS, RECIPES, recipe_config
+from etouch_tools.learn.training import TrainConfig, make_windows, session_predictions
 from etouch_tools.study import nested as nested_mod
 from etouch_tools.study import references
 from etouch_tools.study.folds import Fold, group_folds
@@ -180,7 +180,7 @@ def _snn_fold(ds: Dataset, fold: Fold, cfg: TrainConfig,
     the fold's parts, every session in the dataset's order; classes of the test sessions, read at
     the step the model chose (train may fit the window to the fold's training sessions).
     `model_dir`: where the model is written and kept (else a temporary folder)."""
-    from etouch_tools.snn.training import train
+    from etouch_tools.learn.training import train
 
     part = {**{i: "train" for i in fold.train}, **{i: "val" for i in fold.val}, **{i: "test" for i in fold.test}}
     members = sorted(part)  # only the fold's sessions: a nested study's inner fold never lists the outer test part

@@ -15,8 +15,8 @@ from collections.abc import Callable
 import numpy as np
 
 from etouch_tools.errors import InvalidDataError
-from etouch_tools.snn import metrics
-from etouch_tools.snn.dataset import Dataset
+from etouch_tools.learn import metrics
+from etouch_tools.learn.dataset import Dataset
 from etouch_tools.study.folds import Fold, group_folds, group_of
 
 MIN_GROUPS = 3  # an outer fold's training part must hold 2 groups to be split by group

@@ -1,8 +1,8 @@
 """The references a recipe is measured against, each fitted on a fold exactly as the SNN is.
 
-- `summary`: the package's summary-feature baseline (`snn.metrics.baseline_predict`, the one
+- `summary`: the package's summary-feature baseline (`learn.metrics.baseline_predict`, the one
   `evaluate` and `train` print: 12 of the touch features), fitted on the fold's training groups.
-- `forest`: a random forest (scikit-learn) on all the touch features (`snn.touch_features`).
+- `forest`: a random forest (scikit-learn) on all the touch features (`learn.touch_features`).
 - `boost`: gradient-boosted trees (scikit-learn's HistGradientBoostingClassifier) on the same.
 - `cnn`: a non-spiking network (`snn.network.CNN1D`) on the SNN's own input, the normalised
   windows, analog instead of rate-coded; early stopping on the fold's validation part.
@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 
 from etouch_tools.errors import EtouchError
-from etouch_tools.snn import metrics, touch_features
-from etouch_tools.snn.dataset import Dataset
+from etouch_tools.learn import metrics, touch_features
+from etouch_tools.learn.dataset import Dataset
 from etouch_tools.snn.features import Normalisation
-from etouch_tools.snn.training import TrainConfig, make_windows, session_means
+from etouch_tools.learn.training import TrainConfig, make_windows, session_means
 from etouch_tools.study.folds import Fold
 
 FOREST_TREES = 300

@@ -30,10 +30,10 @@ import numpy as np
 from etouch_tools.classes import label_key
 from etouch_tools.dataset_dir import MANIFEST_NAME, write_manifest
 from etouch_tools.errors import InvalidDataError, ModelError
-from etouch_tools.snn.dataset import load_dataset, read_manifest
+from etouch_tools.learn.dataset import load_dataset, read_manifest
 from etouch_tools.snn.features import Normalisation
 from etouch_tools.snn.model import SNNModel, load_model
-from etouch_tools.snn.training import TrainConfig, check_model_output, train
+from etouch_tools.learn.training import TrainConfig, check_model_output, train
 
 MODES = ("readout", "readout+norm")
 DEFAULT_EPOCHS = 60

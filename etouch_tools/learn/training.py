@@ -17,15 +17,16 @@ from etouch_tools import __version__
 from etouch_tools import wellknown as wk
 from etouch_tools.classes import label_map_of
 from etouch_tools.errors import InvalidDataError, ModelError
-from etouch_tools.snn import lif, metrics, touch_features
-from etouch_tools.snn.augment import residual_warmth, spatial
+from etouch_tools.snn import lif
+from etouch_tools.learn import metrics, touch_features
+from etouch_tools.learn.augment import residual_warmth, spatial
 from etouch_tools.errors import EtouchError  # noqa: I001 (own line: keeps this import apart from others' edits)
 from etouch_tools.snn.decision import fit_decision
-from etouch_tools.snn.dataset import SPLIT_NAMES, Dataset, assign_splits, index_map, load_dataset
+from etouch_tools.learn.dataset import SPLIT_NAMES, Dataset, assign_splits, index_map, load_dataset
 from etouch_tools.snn.encode import check_encoder, encode, encoder_card, n_inputs
 from etouch_tools.snn.features import ELECTROSTATIC, N_FEATURES, PRESSURE, TEMPERATURE, Normalisation, windows_from_steps
 from etouch_tools.snn.model import SNNModel, load_model, save_model
-from etouch_tools.snn.capturelike import Splicer, TouchCropper, capture_like
+from etouch_tools.learn.capturelike import Splicer, TouchCropper, capture_like
 
 
 def _setting(default: Any, help_text: str, **bounds: float) -> Any:
@@ -262,7 +263,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     scores are then the calibrated model's. `stop.requested` ends training after the current batch with the
     best model so far (report["interrupted_epoch"] names the epoch cut short).
 
-    Few-shot adaptation (`snn.adapt`): `init_mode="readout"` keeps the init model's classes (the
+    Few-shot adaptation (`learn.adapt`): `init_mode="readout"` keeps the init model's classes (the
     sessions are read in them) and its hidden layer, frozen, and fine-tunes its readout;
     `normalisation` is used as given instead of being fitted on the training part;
     `validate_on_train` lets a split without validation sessions select on the training ones;

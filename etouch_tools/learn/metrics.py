@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from etouch_tools import wellknown as wk
-from etouch_tools.snn import touch_features
+from etouch_tools.learn import touch_features
 
 # The paper's reported figures, shown beside ours (per-class accuracy; F1 range).
 PAPER_ACCURACY = {"stress": 0.92, "neutral": 0.90, "comfort": 0.88, "affection": 0.85}

@@ -15,7 +15,7 @@ from dataclasses import fields
 from typing import Any
 
 from etouch_tools.errors import InvalidDataError
-from etouch_tools.snn.training import TrainConfig
+from etouch_tools.learn.training import TrainConfig
 
 PAPER: dict[str, Any] = {
     "step_ms": 125.0, "sub_steps": 25, "steps_per_window": 40,

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from etouch_tools.snn.dataset import Dataset
+from etouch_tools.learn.dataset import Dataset
 from etouch_tools.snn.features import PRESSURE, Normalisation, running_peak_scaled, windows_from_steps
 
 TOUCH_LOAD_SHARE = 0.1  # a touch is on while the load exceeds this share of the session's peak load

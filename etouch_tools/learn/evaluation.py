@@ -9,10 +9,10 @@ from typing import Any
 import numpy as np
 
 from etouch_tools.errors import InvalidDataError
-from etouch_tools.snn import metrics, touch_features
-from etouch_tools.snn.dataset import Dataset, assign_splits, group_blocks, load_dataset
+from etouch_tools.learn import metrics, touch_features
+from etouch_tools.learn.dataset import Dataset, assign_splits, group_blocks, load_dataset
 from etouch_tools.snn.model import SNNModel
-from etouch_tools.snn.training import make_windows, session_predictions
+from etouch_tools.learn.training import make_windows, session_predictions
 
 EVAL_SPLITS = ("test", "val", "train", "all")
 
@@ -59,8 +59,8 @@ def calibrate(model: SNNModel, data_dir: Path | str, *, split: str = "all", seed
     gives one window as a segmented raw capture of a pressure-only sensor shows it
     (snn/capturelike.capture_windows), so the decision is fitted for both kinds of recording.
     Returns (model, the fit's report)."""
-    from etouch_tools.snn.capturelike import capture_windows
-    from etouch_tools.snn.training import Windows, fitted_decision
+    from etouch_tools.learn.capturelike import capture_windows
+    from etouch_tools.learn.training import Windows, fitted_decision
 
     if split not in EVAL_SPLITS:
         raise InvalidDataError(f"unknown split {split!r} (one of {', '.join(EVAL_SPLITS)})")
