@@ -124,7 +124,7 @@ class Msg:
     data: bytes | memoryview
 
 
-def parse(opcode: int, body: bytes | memoryview) -> Any:
+def parse(opcode: int, body: bytes | bytearray | memoryview) -> Any:
     """A small record (schema, channel, metadata, ...) as an `mcap.records` object."""
     try:
         return _PARSERS[opcode].read(ReadDataStream(io.BytesIO(bytes(body))))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import struct
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,7 +24,7 @@ from etouch_tools.session.mcap_records import (
 _SUMMARY_KINDS = (Op.SCHEMA, Op.CHANNEL, Op.STATISTICS)
 
 
-def summary_start(buf, size: int) -> tuple[int | None, str]:
+def summary_start(buf: FileBytes, size: int) -> tuple[int | None, str]:
     """Where the summary section starts, from the footer before the closing magic: (offset, '');
     (0, '') when the footer says there is none; (None, '') when the file does not close with the
     magic (cut); (None, why) when the footer does not read."""
@@ -38,9 +39,9 @@ def summary_start(buf, size: int) -> tuple[int | None, str]:
     return start, ""
 
 
-def summary_records(buf, start: int, size: int, kinds: tuple[int, ...] = _SUMMARY_KINDS):
+def summary_records(buf: FileBytes, start: int, size: int, kinds: tuple[int, ...] = _SUMMARY_KINDS) -> Iterator[tuple[int, bytes]]:
     """(opcode, body) of the summary's records of `kinds`; McapDamage/ValueError when it does not read."""
-    summary = buf[start : size - len(MAGIC) - _FOOTER_LEN]
+    summary: bytes = buf[start : size - len(MAGIC) - _FOOTER_LEN]
     for op, pos, length in records(summary, 0, len(summary)):
         if op in kinds:
             yield op, summary[pos + FRAME.size : pos + FRAME.size + length]
@@ -88,7 +89,7 @@ def read_summary(path: Path | str, *, chunks: bool = False) -> Summary | None:
     return out
 
 
-def _bounded(op: int, body, cap: int):
+def _bounded(op: int, body: bytes | bytearray, cap: int) -> R.Schema | R.Channel | R.Statistics | None:
     """The record; over the schema limit: a schema's id, name and encoding alone (its text is not
     read, but what kind of definition it is still tells a ROS log), any other record None."""
     if len(body) <= cap:
@@ -120,7 +121,7 @@ def summary_topic_counts(path: Path | str) -> dict[str, int] | None:
     except (McapDamage, OSError):
         return None
     stats = summary.statistics if summary is not None else None
-    if stats is None or not summary.channels or (stats.message_count and not stats.channel_message_counts):
+    if summary is None or stats is None or not summary.channels or (stats.message_count and not stats.channel_message_counts):
         return None
     counts: dict[str, int] = {}
     for cid, n in stats.channel_message_counts.items():
@@ -140,7 +141,7 @@ def first_definitions(path: Path | str, *, max_records: int = 2000) -> tuple[dic
 
     cap = limits.current().schema_bytes
 
-    def take(op: int, body) -> None:
+    def take(op: int, body: bytes | bytearray) -> None:
         rec = _bounded(op, body, cap)
         if rec is not None:
             (schemas if op == Op.SCHEMA else channels).setdefault(rec.id, rec)

@@ -19,7 +19,7 @@ from etouch_tools.outpath import RECOVERED_TAG, derived_output, is_input, output
 from etouch_tools.session.atomic import atomic_path, check_new_output
 from etouch_tools.session.mcap_io import MAGIC, McapFile
 from etouch_tools.session.mcap_out import SESSION_ZSTD_LEVEL
-from etouch_tools.session.rewrite import Rewriter, RewriteRules
+from etouch_tools.session.rewrite import Rewriter, RewriteRules, RewriteStats
 
 # nothing dropped; every chunk re-chunked: frames mostly, so the session files' compression
 RECOVER_RULES = RewriteRules(tool="recover", salvage=True, profile="", zstd_level=SESSION_ZSTD_LEVEL)
@@ -95,7 +95,7 @@ def _walked(mf: McapFile, report: RecoverReport) -> None:
     mf.load_chunk_definitions()  # a damaged chunk is counted by the copy
 
 
-def _counted(rewriter: Rewriter, stats, mf: McapFile, report: RecoverReport) -> None:
+def _counted(rewriter: Rewriter, stats: RewriteStats, mf: McapFile, report: RecoverReport) -> None:
     report.chunks_kept, report.chunks_damaged = stats.chunks_rebuilt + stats.chunks_copied, stats.chunks_damaged
     report.problems.extend(stats.problems)
     for cid, n in sorted(rewriter.kept_counts().items()):

@@ -33,7 +33,7 @@ from etouch_tools import __version__
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import CorruptRecordingError
 from etouch_tools.session import codec
-from etouch_tools.session.mcap_io import ChunkRef, McapDamage, McapFile, Op, OverLimit
+from etouch_tools.session.mcap_io import ChunkRef, McapDamage, McapFile, Msg, Op, OverLimit
 from etouch_tools.session.mcap_out import DERIVED_ZSTD_LEVEL, IndexedWriter
 from etouch_tools.session.model import FrameBlock
 from etouch_tools.session.reader import SessionReader
@@ -97,7 +97,9 @@ class Rewriter:
                  sink: FrameSink | None = None, derived: Iterator[DerivedMessage] | None = None,
                  frames_per_push: int = 1) -> None:
         reader = source if isinstance(source, SessionReader) else None
-        self.reader, self.mcap, self.rules = reader, source.mcap if reader is not None else source, rules
+        self.reader: SessionReader | None = reader
+        self.mcap: McapFile = source.mcap if isinstance(source, SessionReader) else source
+        self.rules = rules
         # trusted: a whole file whose summary reads; damage in it is an error (salvage: never)
         self._trusted = not rules.salvage and self.mcap.complete and self.mcap.summary
         self.stats = RewriteStats(truncated=not self.mcap.complete, stopped_at_byte=self.mcap.stopped_at)
@@ -116,8 +118,8 @@ class Rewriter:
         self._dropped = {c.id for c in channels if c.topic in rules.drop_topics}
         schemas = self.mcap.schemas
         self._kept = {c.id for c in channels if c.id not in self._dropped and (c.schema_id == 0 or c.schema_id in schemas)}
-        self._next_channel = max([c.id for c in channels] + [0]) + 1
-        self._next_schema = max(list(self.mcap.schemas) + [0]) + 1
+        self._next_channel: int = max([c.id for c in channels] + [0]) + 1
+        self._next_schema: int = max(list(self.mcap.schemas) + [0]) + 1
         self._derived_channels: dict[str, int] = {}
         self._derived_schemas: dict[str, int] = {}
         self._sequence: dict[str, int] = defaultdict(int)
@@ -135,7 +137,7 @@ class Rewriter:
         for opcode, pos, length in self.mcap.order:
             self._copy_record(opcode, pos, length)
         if self._sink is not None:
-            self._push_held()
+            self._push_held(self._sink)
             self._write_all(self._sink.finish())
         self._drain(None)
         finish(self._out)
@@ -186,11 +188,13 @@ class Rewriter:
         frames_here = ref.offset in self._frame_entries
         verbatim = bool(channels) and not channels & self._dropped and channels <= self._kept and not self.rules.salvage
         raw = self.mcap.raw(ref.offset, ref.index_end if verbatim else ref.end)
-        data = None
+        data: bytes | bytearray | None = None
+        messages: list[Msg] = []  # verbatim: none opened
         if frames_here or not verbatim:
             try:
                 data = self.mcap.chunk_records(ref, raw)
-                messages = None if verbatim else self.mcap.chunk_messages(ref, data, None)
+                if not verbatim:
+                    messages = self.mcap.chunk_messages(ref, data, None)
             except (McapDamage, ValueError) as exc:
                 if self._trusted and not isinstance(exc, OverLimit):  # over a limit: skipped and counted
                     raise CorruptRecordingError(f"{self.mcap.path}: {exc}; try `etouch-tools recover`") from None
@@ -203,25 +207,26 @@ class Rewriter:
         else:
             self._rebuild(messages)
         if frames_here and self._sink is not None:
+            assert self.reader is not None and data is not None, "frame chunks come from the reader, and were opened above"
             block = self.reader.chunk_frames(data, self._frame_entries[ref.offset], ref)
             self._held += [block] if len(block) else []  # a chunk whose lying index hid no frame at all
             self._held_frames += len(block)
             if self._held_frames >= self._frames_per_push:
-                self._push_held()
+                self._push_held(self._sink)
         self._drain(ref.end_ns)
 
-    def _push_held(self) -> None:
+    def _push_held(self, sink: FrameSink) -> None:
         if self._held:
             block = self._held[0] if len(self._held) == 1 else FrameBlock.concat(self._held)
             self._held, self._held_frames = [], 0
-            self._write_all(self._sink.push(block))
+            self._write_all(sink.push(block))
 
-    def _rebuild(self, messages: list) -> None:
+    def _rebuild(self, messages: list[Msg]) -> None:
         self.stats.chunks_rebuilt += 1
         for m in messages:
             self._add_message(m)
 
-    def _add_message(self, m) -> None:
+    def _add_message(self, m: Msg) -> None:
         if m.channel_id in self._kept:
             self._out.add_message(_message(m))
         elif m.channel_id in self._dropped:
@@ -280,7 +285,7 @@ class Rewriter:
         return {self.mcap.channels[cid].schema_id for cid in self._kept}
 
 
-def _message(m) -> Message:
+def _message(m: Msg) -> Message:
     return Message(channel_id=m.channel_id, sequence=m.sequence, log_time=m.log_time, publish_time=m.publish_time, data=bytes(m.data))
 
 
