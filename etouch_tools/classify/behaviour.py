@@ -181,6 +181,7 @@ class BehaviourGenerator:
         if not np.isfinite(touch_intensity):
             raise InvalidDataError(f"behaviour: touch intensity {touch_intensity!r} is not a finite number")
         self._update_class(probs, switch=not unsure)
+        assert self._smoothed is not None, "set by _update_class"
         confidence = float(self._smoothed[self._current])
         if unsure:  # the low-confidence rule does the holding: weight 0 at min_confidence
             confidence = min(confidence, self.config.min_confidence)

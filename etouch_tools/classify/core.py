@@ -119,7 +119,7 @@ def classify_file(src: Path | str, dst: Path | str, model, options: ClassifyOpti
     report.frames, report.windows = run.frames, len(ids)
     report.duration_s = run.duration_s
     report.class_share = class_share(t, ids, p.hop_ns, model.class_names)
-    report.dominant_class = max(report.class_share, key=report.class_share.get) if len(ids) else None
+    report.dominant_class = max(report.class_share, key=lambda name: report.class_share[name]) if len(ids) else None
     report.truth_agreement, report.truth_time_s = truth_agreement(
         t, ids, hop_ns=p.hop_ns, window_ns=p.window_ns, labels=labels, class_names=model.class_names
     )

@@ -190,9 +190,12 @@ class ForeignSource:
         try:
             self._reader.open()
         except Exception:  # noqa: BLE001 - rosbags needs a whole file: read what is left, like `rosbag reindex`
-            if not self.is_ros1 and db3 is None:
+            if self.is_ros1:
+                self._salvage()
+            elif db3 is not None:
+                self._salvage_db3(db3)
+            else:
                 raise
-            self._salvage() if self.is_ros1 else self._salvage_db3(db3)
             return
         if self.is_ros1:
             from etouch_tools.ingest.bag1 import check_chunk_sizes

@@ -119,7 +119,7 @@ def recording_span(reader: SessionReader) -> Span:
         last = int(block.log_time_ns[-1])
         if len(steps) < 4:
             steps.append(np.diff(block.log_time_ns))
-    if first is None:
+    if first is None or last is None:  # both set by the first block
         raise InvalidDataError(f"{reader.path}: holds no tactile frames to label")
     diffs = np.concatenate(steps) if steps else np.zeros(0)
     period = int(np.median(diffs)) if len(diffs) else 0

@@ -48,7 +48,7 @@ def run_study(data_dir: Path | str, *, column: str = "subject", recipes: list[st
     for name in refs:
         fn, description = REFERENCES[name]
         methods.append(_run_method(name, "reference", description, seeds, folds, y, bootstrap_seed, say,
-                                   lambda fold, seed, fn=fn: fn(ds, fold, seed=seed, cfg=base_cfg), names=ds.class_names))
+                                   _reference_fit(fn, ds, base_cfg), names=ds.class_names))
     loaded: dict[tuple[int, int], tuple[Dataset, np.ndarray]] = {(base_cfg.step_ns, base_cfg.sub_steps): (ds, np.arange(len(ds.items)))}
 
     def at_step(step_ns: int, sub_steps: int) -> tuple[Dataset, np.ndarray]:
@@ -80,6 +80,11 @@ def run_study(data_dir: Path | str, *, column: str = "subject", recipes: list[st
 def _group(ds: Dataset, i: int, column: str) -> str:
     it = ds.items[i]
     return it.subject if column == "subject" else it.columns.get(column, "").strip()
+
+
+def _reference_fit(fn: Callable[..., np.ndarray], ds: Dataset, cfg: TrainConfig) -> Callable[[Fold, int], np.ndarray]:
+    """A reference's fit on one fold and seed, bound to `fn` now (not to the loop's last one)."""
+    return lambda fold, seed: fn(ds, fold, seed=seed, cfg=cfg)
 
 
 def _run_method(name: str, kind: str, description: str, seeds: Any, folds: list[Fold], y: np.ndarray, bootstrap_seed: int,
