@@ -17,6 +17,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from mcap import records as R
 
 from etouch_tools.session import limits
@@ -296,13 +297,13 @@ class McapFile:
         for cid in wanted & set(ref.index):
             offsets = self.index_offsets(ref, cid)
             lengths = None if offsets is None else index_fits(data, offsets, cid)
-            if lengths is None:
+            if offsets is None or lengths is None:
                 self.note_bad_index(ref)
                 return None
             found += zip(offsets.tolist(), lengths.tolist())
         return [parse_message(data, off, length) for off, length in sorted(found)]
 
-    def index_offsets(self, ref: ChunkRef, cid: int) -> Any:
+    def index_offsets(self, ref: ChunkRef, cid: int) -> np.ndarray | None:
         """The chunk offsets one channel's MessageIndex lists (None when the record does not parse)."""
         try:
             return index_entries(self.buf, *ref.index[cid])[:, 1]

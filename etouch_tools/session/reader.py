@@ -150,8 +150,9 @@ class SessionReader:
         for m in f.loose_messages(None):
             counts[m.channel_id] = counts.get(m.channel_id, 0) + 1
         for ref in f.chunks:
-            indexed = {cid: f.index_offsets(ref, cid) for cid in ref.index}
-            if indexed and all(offsets is not None for offsets in indexed.values()):
+            listed = {cid: f.index_offsets(ref, cid) for cid in ref.index}
+            indexed = {cid: offsets for cid, offsets in listed.items() if offsets is not None}
+            if indexed and len(indexed) == len(listed):  # every index of the chunk reads
                 for cid, offsets in indexed.items():
                     counts[cid] = counts.get(cid, 0) + len(offsets)
                 continue
