@@ -61,9 +61,9 @@ def is_foreign_log(path: Path | str) -> bool:
 
     try:
         summary = read_summary(path)
-    except (McapDamage, OSError):  # damaged or not MCAP: the session reader says what is wrong
+        schemas, channels = (summary.schemas, summary.channels) if summary is not None and summary.channels else first_definitions(path)
+    except (McapDamage, OSError, EtouchError):  # damaged, not MCAP, bad limits: the session reader says what is wrong
         return False
-    schemas, channels = (summary.schemas, summary.channels) if summary is not None and summary.channels else first_definitions(path)
     topics = {ch.topic for ch in channels.values()}
     encodings = {s.encoding for s in schemas.values()}
     return bool(topics) and wk.TOPIC_FRAME not in topics and bool(encodings & set(ROS_SCHEMA_ENCODINGS))

@@ -289,7 +289,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
             cfg.delta_threshold = base.delta_threshold
     peak = base.normalisation.pressure_typical_peak_kpa if base is not None else 0.0
     ds = load_dataset(data_dir, step_ns=cfg.step_ns, sub_steps=cfg.sub_steps, uncalibrated_peak_kpa=peak, progress=on_load,
-                      manifest=manifest, class_names=tuple(base.class_names) if readout_only else None)
+                      manifest=manifest, class_names=tuple(base.class_names) if readout_only and base is not None else None)
     # other classes than the model's: transfer (its hidden layer kept, frozen; a new readout trained)
     transfer = base is not None and tuple(base.class_names) != tuple(ds.class_names)
     split = assign_splits(ds, mode=cfg.split, seed=cfg.seed)
@@ -319,7 +319,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     T = cfg.steps_per_window
     tr = make_windows(ds, split["train"], None, T, hop=max(1, T // 2))
     mods = trained_modalities(ds, split["train"], cfg)
-    if readout_only and base.card.get("modalities"):  # the hidden layer's inputs stay the model's
+    if readout_only and base is not None and base.card.get("modalities"):  # the hidden layer's inputs stay the model's
         mods = dict(base.card["modalities"])
     used = (mods.get("temperature", True), mods.get("electrostatic", True))
     va = make_windows(ds, split["val"], norm, T, modalities=used)

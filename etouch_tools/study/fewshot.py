@@ -95,6 +95,7 @@ def run_fewshot(data_dir: Path | str, *, shots: list[int] | tuple[int, ...] = (0
                 seconds[k] += time.monotonic() - started
     names = ds.class_names
     rows = []
+    runs: list[dict[str, Any]]
     for k in ks:
         if k == 0:
             every = list(range(len(y)))

@@ -59,7 +59,7 @@ def run_study(data_dir: Path | str, *, column: str = "subject", recipes: list[st
         fn, description = REFERENCES[name]
         grid = references.GRIDS.get(name, ({},))
         grids[name] = {_label(name, params, first=k == 0): cache.wrap(_label(name, params, first=k == 0),
-                       lambda fold, seed, fn=fn, params=params: fn(ds, fold, seed=seed, cfg=base_cfg, **params))
+                                                                      _reference_fit(fn, ds, base_cfg, params))
                        for k, params in enumerate(grid)}
         methods.append(_run_method(name, "reference", description, seeds, folds, y, bootstrap_seed, say,
                                    grids[name][name], names=ds.class_names))
@@ -129,6 +129,12 @@ def _nested_method(name: str, candidates: dict[str, Callable[[Fold, int], np.nda
 def _group(ds: Dataset, i: int, column: str) -> str:
     it = ds.items[i]
     return it.subject if column == "subject" else it.columns.get(column, "").strip()
+
+
+def _reference_fit(fn: Callable[..., np.ndarray], ds: Dataset, cfg: TrainConfig,
+                   params: dict[str, Any]) -> Callable[[Fold, int], np.ndarray]:
+    """A reference's fit on one fold and seed, bound to `fn` and `params` now (not to the loop's last ones)."""
+    return lambda fold, seed: fn(ds, fold, seed=seed, cfg=cfg, **params)
 
 
 def _run_method(name: str, kind: str, description: str, seeds: Any, folds: list[Fold], y: np.ndarray, bootstrap_seed: int,

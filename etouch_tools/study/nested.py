@@ -78,7 +78,12 @@ def nested_predictions(candidates: dict[str, Callable[[Fold, int], np.ndarray]],
     chosen = []
     for fold, folds_in in zip(outer, inner, strict=True):
         say(f"{name}, seed {seed}, held out {fold.held_out}: choosing on {len(folds_in)} inner folds")
-        label, scored = choose({c: (lambda f, fit=fit: fit(f, seed)) for c, fit in candidates.items()}, folds_in, y, say)
+        label, scored = choose({c: _at_seed(fit, seed) for c, fit in candidates.items()}, folds_in, y, say)
         pred[list(fold.test)] = candidates[label](fold, seed)
         chosen.append({"held_out": fold.held_out, "chosen": label, "inner_balanced_accuracy": scored})
     return pred, chosen
+
+
+def _at_seed(fit: Callable[[Fold, int], np.ndarray], seed: int) -> Callable[[Fold], np.ndarray]:
+    """A candidate's fit at one seed, bound now (not to the loop's last candidate)."""
+    return lambda fold: fit(fold, seed)
