@@ -1,5 +1,10 @@
 """Shared fixtures: small session files made with the real writer, and the shared data.
 
+`tests/` mirrors the package: the tests of `etouch_tools/PKG/` are in `tests/PKG/`; tests of the
+whole (docs, layers, packaging, hostile input across commands) sit here. Helpers several folders
+use (`foreign_bags.py`, `view_sessions.py`, `nir_consumers.py`, `peak_rss.py`) sit beside this file,
+which pytest puts on `sys.path`. The fast lane: `python -m pytest -m "not slow"`.
+
 Tests that read `../shared/data` (real touch, foreign files) say so with
 `@pytest.mark.shared_data("real-dev/mdethmers")` (or call `shared_data_path(...)` in a fixture):
 in a clone without it they skip, naming what is missing; with `ETOUCH_REQUIRE_SHARED_DATA=1`

@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 
 from etouch_tools.cli import app
 from etouch_tools.session.reader import SessionReader
-from tests.test_live_udp import CLI, ENV, finish, free_udp_port, wait_until_bound
+from tests.app.test_live_udp import CLI, ENV, finish, free_udp_port, wait_until_bound
 
 runner = CliRunner()
 

@@ -34,7 +34,7 @@ RATE = {"encoder": "rate", "class_weighted": False, "flip_prob": 0.0, "max_shift
 RECIPES: dict[str, dict[str, Any]] = {
     "default": {},  # TrainConfig's defaults, whatever they are today
     "paper": PAPER,
-    # The shipped model's recipe (its card's training config; tests/test_study.py checks they agree).
+    # The shipped model's recipe (its card's training config; tests/study/test_study.py checks they agree).
     # Trained on 5-s sessions, so the window was never fitted.
     "shipped": {"warmth_prob": 0.3, "epochs": 200, "patience": 40, "class_weighted": False},
     "5s-window": {"fit_window_steps": 0},

@@ -142,7 +142,7 @@ class SNNModel:
 
         rng drives the rate coding (default: a generator seeded with the card's encoder seed).
         backend: "numpy", "torch", "numba" (compiled loop) or "auto" (numba when installed, else
-        numpy); all give the same spikes bit for bit (tests/test_snn_lif.py)."""
+        numpy); all give the same spikes bit for bit (tests/snn/test_snn_lif.py)."""
         spikes = self.encode(windows, rng)
         hidden, out = self.run_spikes(spikes, backend=backend)
         counts = out.sum(axis=1, dtype=np.int32)

@@ -11,7 +11,7 @@ import pytest
 
 from etouch_tools.learn import metrics, touch_features as tf
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SCALE_FREE = [n for n in tf.NAMES if not n.startswith(("load_", "peak_taxel", "pressure_at_peak", "dload_", "rise_rate",
                                                         "fall_rate", "area_"))] + ["load_skew", "load_kurtosis",
                                                                                     "load_peaks_per_s"]

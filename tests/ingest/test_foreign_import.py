@@ -202,7 +202,7 @@ def test_bench_import_runs_small(tmp_path):
     import subprocess
     import sys
 
-    script = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_import.py"
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_import.py"
     result = subprocess.run([sys.executable, str(script), "--minutes", "0.05", "--repeats", "1", "--storage", "sqlite3"],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr

@@ -22,7 +22,7 @@ from nir_consumers import (  # noqa: E402
     TOOL_CHAINS, card_test_windows, compare, compare_rasters, load, read_classified, session_windows, snntorch_leaky,
 )
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 RECORDINGS = sorted((REPO / "recordings").glob("*.mcap"))
 CLI = [sys.executable, "-m", "etouch_tools"]
 FILES = ("default", *TARGETS)

@@ -17,7 +17,7 @@ from etouch_tools.session.reader import SessionReader
 from etouch_tools.snn import load_model
 from etouch_tools.tables.decisions import decision_table
 
-GOLDEN = Path(__file__).parent / "golden"
+GOLDEN = Path(__file__).parents[1] / "golden"
 V1_FILE = GOLDEN / "session-v1.etouch.mcap"  # written by etouch-tools 0.1.0 (main at be87ac0), see the .json's note
 V1_VALUES = json.loads((GOLDEN / "session-v1.expected.json").read_text())
 

@@ -1,6 +1,6 @@
 """`export-model --nir [--for T]`: the graph equals the card for every target, the fields make a
 float32 Euler step this project's decay and threshold, and bad input is one line. (The tool
-chains running the file: tests/test_nir_consumers.py.)"""
+chains running the file: tests/export/test_nir_consumers.py.)"""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from etouch_tools.snn.model import default_model_dir
 
 nir = pytest.importorskip("nir")
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 RECORDINGS = sorted((REPO / "recordings").glob("*.mcap"))
 CLI = [sys.executable, "-m", "etouch_tools"]
 

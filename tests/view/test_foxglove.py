@@ -24,11 +24,11 @@ import pytest
 from etouch_tools import wellknown as wk
 from etouch_tools.session import codec
 from etouch_tools.session.reader import SessionReader
-from tests.test_live_udp import CLI, ENV
+from tests.app.test_live_udp import CLI, ENV
 
 from conftest import write_random_model
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 LAYOUT = REPO / "docs" / "foxglove-layout.json"
 
 

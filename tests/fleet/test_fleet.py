@@ -32,7 +32,7 @@ from conftest import make_block, write_random_model, write_session  # noqa: E402
 
 from etouch_tools.fleet.digest import content_digest  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.slow
 TEMP = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)(?:-[0-9a-f]+\.etouch-tmp|\.tmp)$")  # a writer's temp file
 RAY_LOG_LINE = re.compile(r"^\[\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d+ [A-Z] \d+ \d+\]")  # Ray's C++ log format

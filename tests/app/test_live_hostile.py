@@ -16,7 +16,7 @@ from etouch_tools.record.guard import CONFIRM_FRAMES, FrameGuard, Offered, in_st
 from etouch_tools.record.sources import parse_source
 from etouch_tools.record.wire import WireFrame, encode_packet
 from etouch_tools.errors import DeviceError
-from tests.test_live_udp import CLI, ENV, finish, free_udp_port, read_frames, start_recorder, wait_until_bound
+from tests.app.test_live_udp import CLI, ENV, finish, free_udp_port, read_frames, start_recorder, wait_until_bound
 
 
 def forged(*, sequence: int = 5, device_time_us: int = 25_000, shape=(12, 12, 24, 24), pressure: float = 1.0,

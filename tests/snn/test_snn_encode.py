@@ -11,7 +11,7 @@ from etouch_tools.snn import lif_numba
 from etouch_tools.snn.encode import delta_encode, encode, n_inputs
 from etouch_tools.snn.model import SNNModel, load_model, save_model
 from etouch_tools.snn.network import SpikingNet
-from tests.test_snn_lif import test_card
+from tests.snn.test_snn_lif import test_card
 
 torch.set_num_threads(1)
 DELTA = {"kind": "rate+delta", "seed": 7, "delta_threshold": 0.05}

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from etouch_tools.cli import app
 from etouch_tools.session.reader import SessionReader
-from tests.test_live_udp import CLI, ENV
+from tests.app.test_live_udp import CLI, ENV
 
 runner = CliRunner()
 

@@ -19,7 +19,7 @@ from etouch_tools.cli import app
 from etouch_tools.session.model import TouchLabel
 from etouch_tools.tables import decision_table, session_row
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 DOCS = REPO / "docs" / "fleet.md"
 runner = CliRunner()
 

@@ -112,7 +112,7 @@ def test_golden_frame_bytes() -> None:
         np.array([[[0.5, 1.0], [2.0, -0.0]]], np.float32), np.array([[31.25]], np.float32), np.array([[0.125, 1.0]], np.float32),
     )
     buf, _ = codec.encode_frames(block, frame_id="skin")
-    golden = (Path(__file__).parent / "golden" / "tactile_frame.cdr.hex").read_text().strip()
+    golden = (Path(__file__).parents[1] / "golden" / "tactile_frame.cdr.hex").read_text().strip()
     assert bytes(buf).hex() == golden
 
 

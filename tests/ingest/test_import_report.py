@@ -11,7 +11,7 @@ import pytest
 
 from etouch_tools.learn import metrics
 
-SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
 
 
 def _load(name: str):

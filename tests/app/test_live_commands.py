@@ -19,7 +19,7 @@ from etouch_tools.record.commands import (
 )
 from etouch_tools.record.wire import MalformedPacket
 from etouch_tools.session.reader import SessionReader
-from tests.test_live_udp import CLI, ENV, finish, free_udp_port, start_recorder, wait_until_bound
+from tests.app.test_live_udp import CLI, ENV, finish, free_udp_port, start_recorder, wait_until_bound
 
 from conftest import write_random_model
 

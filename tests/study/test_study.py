@@ -26,7 +26,7 @@ from etouch_tools.learn.training import TrainConfig
 from etouch_tools.study import group_folds, harness
 
 runner = CliRunner()
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

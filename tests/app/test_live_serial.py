@@ -11,7 +11,7 @@ import pytest
 
 from etouch_tools.record.sources import SerialSource
 from etouch_tools.record.wire import WireFrame, encode_line
-from tests.test_live_udp import CLI, ENV, expected_rows, finish, read_frames, start_recorder
+from tests.app.test_live_udp import CLI, ENV, expected_rows, finish, read_frames, start_recorder
 
 
 @pytest.mark.parametrize("line_format,faults", [("text", []), ("base64", ["--malformed", "0.05", "--drop", "0.02"])])

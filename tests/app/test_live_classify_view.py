@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from etouch_tools import wellknown as wk
 from etouch_tools.cli import app
 from etouch_tools.session.reader import SessionReader
-from tests.test_live_udp import finish, free_udp_port, run_emulator, start_recorder, wait_until_bound
+from tests.app.test_live_udp import finish, free_udp_port, run_emulator, start_recorder, wait_until_bound
 
 from conftest import write_random_model
 

@@ -16,7 +16,7 @@ import pytest
 from foreign_bags import T0_NS, write_multiarray_bag, write_taxel_struct_bag
 from peak_rss import CLI, split_peak
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 AS_CAP_BYTES = 3 << 30  # an address-space cap: a bomb fails the test instead of eating the machine
 PEAK_RSS_MIB = 1024
 

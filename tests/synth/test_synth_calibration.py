@@ -19,7 +19,7 @@ from etouch_tools.synth.calibration import (
 from conftest import SHARED_DATA as SHARED
 from etouch_tools.synth.dataset import write_scripted_session
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 REAL_CALIB = SHARED / "real-calib"
 REAL_DEV = SHARED / "real-dev" / "mdethmers"
 

@@ -1,5 +1,5 @@
 """`emulate --temperature-channels N --electrostatic-channels M` stands in for any robot's skin:
-real processes over loopback UDP (as tests/test_live_udp.py), then classify says what is absent."""
+real processes over loopback UDP (as tests/app/test_live_udp.py), then classify says what is absent."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 
 from etouch_tools.record.emulate import device_layout, frame_source
 from etouch_tools.errors import InvalidDataError
-from tests.test_live_udp import CLI, ENV, finish, free_udp_port, read_frames, wait_until_bound
+from tests.app.test_live_udp import CLI, ENV, finish, free_udp_port, read_frames, wait_until_bound
 
 
 def test_a_pressure_only_robot_and_one_with_three_electrodes_over_udp(tmp_path) -> None:
