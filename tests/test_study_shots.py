@@ -110,9 +110,11 @@ def test_shearsense_shots_as_the_docs_show(tmp_path: Path) -> None:
         w.writerows(two)
     out = tmp_path / "fewshot-aug.json"
     result = runner.invoke(app, ["study", str(imported), "--shots", "0,1", "--draws", "1", "--recipe", "default",
-                                 "--epochs", "1", "--json", str(out)])
+                                 "--shots-mode", "readout+norm", "--epochs", "1", "--json", str(out)])
     assert result.exit_code == 0, result.output
-    k1 = json.loads(out.read_text())["shots"][1]
+    r = json.loads(out.read_text())
+    k1 = r["shots"][1]
+    assert r["mode"] == "readout+norm"
     assert k1["people"] == ["P1", "P2"] and k1["runs"][0]["pooled"]["n"] == len(two) - 2 * 9
     with (shared_data_path("real-dev", "shearsense-mar") / "manifest.csv").open() as f:
         per: dict[tuple[str, str], int] = defaultdict(int)
