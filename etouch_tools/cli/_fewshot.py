@@ -28,10 +28,10 @@ def run_shots(data_dir: Path, *, shots: str, draws: int, mode: str, column: str,
     for line in result["skipped"]:
         warn(f"skipped {line}")
     print_shots(result)
-    if json_out:
-        tmp = json_out.with_name(f".{json_out.name}.partial")
-        tmp.write_text(json.dumps(result, indent=1) + "\n")
-        tmp.replace(json_out)
+    if json_out:  # replaced like study's --json, but through the one atomic writer
+        from etouch_tools.session.atomic import write_text
+
+        write_text(json_out, json.dumps(result, indent=1) + "\n", overwrite=True)
         console.print(f"wrote {json_out}")
     if result["skipped"]:
         raise typer.Exit(EXIT_DATA_LOST)
