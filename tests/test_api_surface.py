@@ -51,6 +51,7 @@ def test_options_are_keyword_only() -> None:
 
 
 @pytest.mark.parametrize("first", ["import etouch_tools.view.targets", "import etouch_tools", "from etouch_tools.view import export_rrd"])
+@pytest.mark.slow
 def test_record_study_view_are_subpackages_and_functions_whatever_came_first(first: str) -> None:
     out = _run(f"""{first}
 import etouch_tools, inspect, sys

@@ -66,6 +66,7 @@ def session(tmp_path):
     return path
 
 
+@pytest.mark.slow
 def test_serve_web_listens_on_loopback_only_by_default(session) -> None:
     proc, lines, listening, web_port, grpc_port = _serve(session)
     try:
@@ -77,6 +78,7 @@ def test_serve_web_listens_on_loopback_only_by_default(session) -> None:
     assert "stopped" in out
 
 
+@pytest.mark.slow
 def test_serve_web_bind_opens_both_servers_and_says_so_once(session) -> None:
     proc, lines, listening, web_port, grpc_port = _serve(session, "--bind", "0.0.0.0")
     try:
@@ -111,9 +113,9 @@ def test_spawned_viewer_is_asked_to_bind_loopback(monkeypatch) -> None:
 def test_record_live_rerun_view_bound_elsewhere_is_announced() -> None:
     from etouch_tools.app.live import open_view
 
-    sink, note = open_view("rerun", class_names=(), gestures=(), bind="0.0.0.0")
+    sink, note = open_view("rerun", class_names=(), responses=(), bind="0.0.0.0")
     assert sink.target.bind == "0.0.0.0" and "reachable from the network" in note
-    sink, note = open_view("rerun", class_names=(), gestures=(), bind="127.0.0.1")
+    sink, note = open_view("rerun", class_names=(), responses=(), bind="127.0.0.1")
     assert sink.target.bind == "127.0.0.1" and note == ""
 
 
@@ -126,6 +128,7 @@ def test_exposed_line_names_where_from() -> None:
 
 
 @pytest.mark.parametrize("which", ["--grpc-port", "--web-port"])
+@pytest.mark.slow
 def test_a_taken_port_is_one_line_not_a_false_address(session, which) -> None:
     import socket
 

@@ -219,6 +219,7 @@ def _case_dir(base: Path, name: str) -> Path:
 # -- the checker itself catches an outside read and write -----------------------------------
 
 
+@pytest.mark.slow
 def test_the_audit_sees_reads_and_writes(base: Path, outside: Path, small_dataset: Path) -> None:
     """Control: naming the secret directly is seen as an outside read; the dataset's own files are seen."""
     cwd = _case_dir(base, "control")
@@ -238,6 +239,7 @@ def test_the_audit_sees_reads_and_writes(base: Path, outside: Path, small_datase
 
 @pytest.mark.parametrize("name", ["../outside/secret.npz", "ABSOLUTE", "escape/secret.npz", "../outside/secret.csv",
                                   "linked.npz"])
+@pytest.mark.slow
 def test_import_reads_nothing_outside_the_dataset(base: Path, outside: Path, name: str) -> None:
     cwd = _case_dir(base, f"import-{abs(hash(name))}")
     src = cwd / "src"
@@ -271,6 +273,7 @@ def _hostile_dataset(small_dataset: Path, root: Path, outside: Path, name: str) 
 
 
 @pytest.mark.parametrize("name", ["../outside/secret.mcap", "ABSOLUTE", "escape/secret.mcap", "sessions/linked.mcap"])
+@pytest.mark.slow
 def test_train_evaluate_study_read_nothing_outside_the_dataset(base: Path, small_dataset: Path, outside: Path,
                                                                model: Path, name: str) -> None:
     cwd = _case_dir(base, f"train-{abs(hash(name))}")
@@ -286,6 +289,7 @@ def test_train_evaluate_study_read_nothing_outside_the_dataset(base: Path, small
     assert not (cwd / "m").exists()
 
 
+@pytest.mark.slow
 def test_train_on_a_clean_dataset_reads_only_the_dataset(base: Path, small_dataset: Path, outside: Path) -> None:
     """The valid path under the same audit: it reads the dataset's sessions (seen) and nothing outside."""
     cwd = _case_dir(base, "train-clean")
@@ -301,6 +305,7 @@ def test_train_on_a_clean_dataset_reads_only_the_dataset(base: Path, small_datas
 # -- dataset / label / classify: writes stay in the outputs ----------------------------------
 
 
+@pytest.mark.slow
 def test_dataset_overwrite_never_deletes_through_a_symlink(base: Path, small_dataset: Path, outside: Path) -> None:
     cwd = _case_dir(base, "dataset")
     out = cwd / "out"
@@ -317,6 +322,7 @@ def test_dataset_overwrite_never_deletes_through_a_symlink(base: Path, small_dat
     assert_secret_absent(out)
 
 
+@pytest.mark.slow
 def test_label_writes_only_its_output(base: Path, small_dataset: Path, outside: Path) -> None:
     cwd = _case_dir(base, "label")
     session = sorted((small_dataset / "sessions").iterdir())[0]
@@ -329,6 +335,7 @@ def test_label_writes_only_its_output(base: Path, small_dataset: Path, outside: 
     assert (cwd / "l.mcap").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_classify_writes_only_its_output(base: Path, small_dataset: Path, outside: Path, model: Path) -> None:
     cwd = _case_dir(base, "classify")
     session = sorted((small_dataset / "sessions").iterdir())[0]
@@ -350,6 +357,7 @@ def test_classify_writes_only_its_output(base: Path, small_dataset: Path, outsid
     assert len(list(out.glob("*.mcap"))) == 2 and (dec / "sessions.parquet").is_file()
 
 
+@pytest.mark.slow
 def test_classify_refuses_a_model_whose_files_lead_out(base: Path, small_dataset: Path, outside: Path,
                                                        model: Path) -> None:
     """A model folder from elsewhere whose card is a symlink out: the secret's content never shows."""
@@ -386,6 +394,7 @@ def _file_compressed_bag(root: Path) -> Path:
     return bag
 
 
+@pytest.mark.slow
 def test_a_file_compressed_bag_is_decompressed_beside_the_output(base: Path, outside: Path) -> None:
     cwd = _case_dir(base, "fz")
     bag = _file_compressed_bag(cwd / "in")

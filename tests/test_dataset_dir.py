@@ -119,6 +119,7 @@ def _hostile_copy(small_dataset: Path, tmp_path: Path, outside: Path, name: str)
 
 
 @pytest.mark.parametrize("name", ["../outside/secret.mcap", "ABSOLUTE", "escape/secret.mcap"])
+@pytest.mark.slow
 def test_train_evaluate_and_study_refuse_a_session_outside_the_dataset(small_dataset: Path, tmp_path: Path,
                                                                         outside: Path, name: str) -> None:
     name = str(outside / "secret.mcap") if name == "ABSOLUTE" else name

@@ -261,6 +261,7 @@ def _env() -> dict[str, str]:
 
 
 @pytest.mark.parametrize("page", RUN_PAGES, ids=lambda p: str(p.relative_to(REPO)))
+@pytest.mark.slow
 def test_run_blocks_of_a_page_succeed_in_order(page: Path, tmp_path: Path) -> None:
     work, scripts = tmp_path / "work", tmp_path / "scripts"
     work.mkdir()
@@ -290,6 +291,7 @@ def test_run_blocks_of_a_page_succeed_in_order(page: Path, tmp_path: Path) -> No
         pytest.skip(f"the other blocks passed; {', '.join(skipped)} need {SHARED_DATA}, which is not here")
 
 
+@pytest.mark.slow
 def test_quick_start_is_what_ci_runs(tmp_path: Path) -> None:
     """The README's three quick-start commands: CI sets up and tests exactly so; `demo` runs here."""
     (quick,) = [b for b in COMMAND_BLOCKS if b.page.name == "README.md" and "etouch-tools demo" in b.body]

@@ -36,6 +36,7 @@ def small_dataset(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_shipped_model_recipe_runs(small_dataset: Path, tmp_path: Path) -> None:
     """docs/snn.md: how the shipped model is made (`--per-class 300` there)."""
     again = tmp_path / "again"
@@ -73,6 +74,7 @@ def _record_udp(tmp_path: Path, out: Path, *args: str, seconds: str = "3") -> tu
     return finish(rec)
 
 
+@pytest.mark.slow
 def test_udp_recording_commands(tmp_path: Path) -> None:
     """docs/live-recording.md: `record --source udp://...` with --duration, --split-s, --classify, --view."""
     code, summary, err = _record_udp(tmp_path, tmp_path / "day.mcap", "--duration", "2", "--split-s", "1")
@@ -98,6 +100,7 @@ def _drain(fd: int, into: bytearray) -> None:
         into.extend(chunk)
 
 
+@pytest.mark.slow
 def test_serial_recording_with_a_layout_file(tmp_path: Path) -> None:
     """docs/live-recording.md: `emulate --pty` into `record --source serial://...?baud=N --layout FILE`,
     and `emulate --serial DEV --baud N --line-format base64` onto a port we read."""

@@ -204,6 +204,7 @@ def check_bomb(path: Path, command: str, tmp_path: Path) -> None:
         assert "chunk at byte" in err and ("limit" in err or "expands past" in err), err
 
 
+@pytest.mark.slow
 def test_bomb_file_is_small_and_real(session) -> None:
     path = bomb_file(session, "zstd", honest=True)
     assert path.stat().st_size < session.stat().st_size + 300_000  # ~100 KB more file for 3 GiB of chunk
@@ -213,6 +214,7 @@ def test_bomb_file_is_small_and_real(session) -> None:
 
 @pytest.mark.parametrize("honest", [True, False], ids=["declared", "lying"])
 @pytest.mark.parametrize("compression", ["zstd", "lz4"])
+@pytest.mark.slow
 def test_bomb_info(session, tmp_path, compression, honest) -> None:
     check_bomb(bomb_file(session, compression, honest=honest), "info", tmp_path)
 
@@ -225,6 +227,7 @@ def test_bomb_commands(session, tmp_path, compression, honest, command) -> None:
     check_bomb(bomb_file(session, compression, honest=honest), command, tmp_path)
 
 
+@pytest.mark.slow
 def test_chunk_limit_is_settable(session, tmp_path) -> None:
     """The limit moves: the session's 64 KiB chunks are over a 0.01 MiB limit, set by the variable or
     by the option (every chunk skipped: the layout is lost, so the line says that and why)."""
@@ -353,6 +356,7 @@ def _run_mutations(paths: list[Path], tmp_path: Path, what: str = "summarize,rec
     return results
 
 
+@pytest.mark.slow
 def test_lying_fields_fast(session, tmp_path) -> None:
     paths = mutations(session, tmp_path, every=7)
     results = _run_mutations(paths, tmp_path)
@@ -386,6 +390,7 @@ def lying_index_file(session: Path, tmp_path: Path, lie: str) -> Path:
 
 
 @pytest.mark.parametrize("lie", sorted(LIES))
+@pytest.mark.slow
 def test_lying_index_offsets_are_damage_not_tracebacks(session, tmp_path, lie) -> None:
     """Message index entries past the chunk, negative, misaligned: the chunk's own records are read,
     every frame is there, the note says so, exit 3 (was: struct.error)."""
@@ -429,6 +434,7 @@ def one_chunk_session(session: Path, dst: Path, compression: str) -> Path:
 
 
 @pytest.mark.parametrize("compression", ["", "zstd", "lz4"], ids=["none", "zstd", "lz4"])
+@pytest.mark.slow
 def test_cut_chunk_keeps_its_complete_messages(session, tmp_path, compression) -> None:
     whole = one_chunk_session(session, tmp_path / "one.mcap", compression)
     with McapFile(whole) as f:
@@ -454,6 +460,7 @@ def test_cut_chunk_keeps_its_complete_messages(session, tmp_path, compression) -
             assert len(r.read_frames(check_finite=False)) == frames
 
 
+@pytest.mark.slow
 def test_valid_file_unchanged(session, tmp_path) -> None:
     code, out, err, peak = run_cli("info", "--json", str(session), cwd=tmp_path)
     assert code == 0 and not err.strip()
@@ -537,6 +544,7 @@ def check_capture(tmp_path: Path, case: str, grid: str = "1x2") -> tuple[int, st
 
 
 @pytest.mark.parametrize("case", sorted(HOSTILE_CAPTURES))
+@pytest.mark.slow
 def test_hostile_capture(tmp_path, case) -> None:
     _code, text, _peak = check_capture(tmp_path, case)
     assert "secret-token" not in text  # a cell's content is never echoed
@@ -558,6 +566,7 @@ def test_npz_bomb_3gib(tmp_path) -> None:
     assert "array limit" in out + err
 
 
+@pytest.mark.slow
 def test_rosbags_mcap_cut_in_half_keeps_every_message_before_the_cut(tmp_path) -> None:
     """Issue 21 item 5: a ROS 2 MCAP written by rosbags (one big uncompressed chunk), cut at 50 %:
     the reader counts every complete message before the cut and `recover` writes them (exit 3)."""
@@ -586,6 +595,7 @@ def test_rosbags_mcap_cut_in_half_keeps_every_message_before_the_cut(tmp_path) -
         assert not r.data_lost and r.channels()["/skin/pressure"][1] == before
 
 
+@pytest.mark.slow
 def test_huge_schema_is_linear_or_skipped(session, tmp_path) -> None:
     """A 12 MB schema (under the 16 MiB limit) reads in linear time; a 20 MB one is skipped, named."""
     import time
@@ -607,6 +617,7 @@ def test_huge_schema_is_linear_or_skipped(session, tmp_path) -> None:
     assert code in (1, 3) and "schema" in err and "limit" in err, err
 
 
+@pytest.mark.slow
 def test_deep_json_in_metadata_and_capture_meta(tmp_path) -> None:
     """Metadata values and a capture's meta nested 10^5 deep: text kept / one line, no RecursionError."""
     from etouch_tools.session.reader import SessionReader
@@ -624,6 +635,7 @@ def test_deep_json_in_metadata_and_capture_meta(tmp_path) -> None:
     assert "Traceback" not in err and code != 0 and ("nested" in out + err or "characters of JSON" in out + err), (out, err)
 
 
+@pytest.mark.slow
 def test_attachment_over_its_limit_is_named_and_skipped(tmp_path) -> None:
     """An attachment over its limit is skipped (never read), named, exit 3; the rest is read."""
     from etouch_tools.session.model import SkinLayout

@@ -63,6 +63,7 @@ CARDS = {
 
 
 @pytest.mark.parametrize("case", sorted(CARDS))
+@pytest.mark.slow
 def test_export_csv_of_a_hostile_card_attachment_is_one_line(tmp_path: Path, case: str) -> None:
     card, expected = CARDS[case]
     src = classified_without_decisions(tmp_path / "s.mcap", card)
@@ -74,6 +75,7 @@ def test_export_csv_of_a_hostile_card_attachment_is_one_line(tmp_path: Path, cas
     assert not (tmp_path / "d.csv").exists()
 
 
+@pytest.mark.slow
 def test_export_csv_of_a_valid_card_attachment_takes_its_classes(tmp_path: Path) -> None:
     src = classified_without_decisions(tmp_path / "s.mcap", json.dumps({"class_names": ["tap", "pat"]}).encode())
     proc = cli("export", src, "--csv", tmp_path / "d.csv")
@@ -83,6 +85,7 @@ def test_export_csv_of_a_valid_card_attachment_takes_its_classes(tmp_path: Path)
 
 
 @pytest.mark.parametrize("value", [DEEP, "{" * 50, "x" * (17 << 20)], ids=["deep", "broken", "huge"])
+@pytest.mark.slow
 def test_skip_existing_with_hostile_provenance_reclassifies(tmp_path: Path, value: str) -> None:
     """An output whose provenance values are deep, broken or huge JSON is not up to date: it is
     classified again (one run, exit 0), never a RecursionError."""

@@ -46,6 +46,7 @@ def session(tmp_path: Path) -> Path:
     ("x" * (MAX_NAME_CHARS + 1), "over 64 characters"),
     ("\x1b]0;owned\x07" * 20, "over 64 characters"),  # a long terminal escape: cut and escaped
 ])
+@pytest.mark.slow
 def test_label_segments_with_a_huge_label_is_one_line(session: Path, tmp_path: Path, label: str, expected: str) -> None:
     segments = tmp_path / "seg.csv"
     segments.write_text(f"start_s,end_s,label\n0,0.5,{label}\n")
@@ -56,6 +57,7 @@ def test_label_segments_with_a_huge_label_is_one_line(session: Path, tmp_path: P
     assert not (tmp_path / "out.mcap").exists()
 
 
+@pytest.mark.slow
 def test_label_segments_with_a_64_character_label_is_written(session: Path, tmp_path: Path) -> None:
     segments = tmp_path / "seg.csv"
     segments.write_text(f"start_s,end_s,label\n0,0.5,{'y' * MAX_NAME_CHARS}\n")
@@ -69,6 +71,7 @@ def test_label_segments_with_a_64_character_label_is_written(session: Path, tmp_
     ({"k" * MB: "tap", "stress": "pat"}, "over 4096 characters"),  # a huge key (a source label): shown cut
     ({"stress": ["a"] * 1000}, "maps to a list"),
 ])
+@pytest.mark.slow
 def test_import_with_a_hostile_label_map_is_one_line(tmp_path: Path, mapping: dict, expected: str) -> None:
     src = tmp_path / "src"
     src.mkdir()

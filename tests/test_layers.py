@@ -5,6 +5,7 @@ package must be placed here, which is the point: its place in the stack is a dec
 
 from __future__ import annotations
 
+import pytest
 import ast
 from pathlib import Path
 
@@ -61,7 +62,17 @@ def test_no_import_runs_up_or_sideways() -> None:
     assert offending == []
 
 
+@pytest.mark.slow
 def test_no_relative_imports_hide_from_this_check() -> None:
     relative = [str(p.relative_to(PACKAGE)) for p in PACKAGE.rglob("*.py")
                 if any(isinstance(n, ast.ImportFrom) and n.level > 0 for n in ast.walk(ast.parse(p.read_text(encoding="utf-8"))))]
     assert relative == []
+
+
+def test_the_tests_mirror_the_packages() -> None:
+    """tests/PKG/ holds the tests of etouch_tools/PKG/: every package has its folder, no folder is a stray."""
+    tests = PACKAGE.parent / "tests"
+    packages = {p.parent.name for p in PACKAGE.glob("*/*.py")}
+    folders = {p.name for p in tests.iterdir() if p.is_dir() and p.name not in ("golden", "__pycache__")}
+    assert folders == packages
+    assert all(any((tests / name).glob("test_*.py")) for name in packages)

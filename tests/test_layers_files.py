@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import pytest
 import ast
 import re
 from pathlib import Path
@@ -85,6 +86,7 @@ def test_the_rename_guard_sees_the_spellings_it_forbids() -> None:
 TEMP_SCHEME = re.compile(r"\.(partial|part|tmp|temp)(\.\w+)?$")
 
 
+@pytest.mark.slow
 def test_no_temp_name_scheme_but_the_one() -> None:
     spelt = [f"{p.relative_to(PACKAGE)}:{node.lineno} {node.value!r}" for p in _modules() for node in ast.walk(_tree(p))
              if isinstance(node, ast.Constant) and isinstance(node.value, str) and TEMP_SCHEME.search(node.value)]

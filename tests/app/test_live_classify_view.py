@@ -31,6 +31,7 @@ def raw(path: Path, topic: str) -> list[tuple[int, bytes]]:
         return [(m.log_time_ns, bytes(m.data)) for m in r.iter_raw([topic])]
 
 
+@pytest.mark.slow
 def test_live_classify_equals_offline_classify_bit_for_bit(tmp_path, model_dir) -> None:
     live = tmp_path / "live.mcap"
     res = runner.invoke(app, ["record", "--source", "sim", "--script", "neutral:2,stress:2,comfort:2.3", "--fast",
@@ -56,6 +57,7 @@ def test_live_classify_equals_offline_classify_bit_for_bit(tmp_path, model_dir) 
         assert list(r.attachments()) == ["model.json"] and list(o.attachments()) == ["model.json"]
 
 
+@pytest.mark.slow
 def test_live_view_saves_every_frame_and_udp_classify_writes_channels(tmp_path, model_dir) -> None:
     from tests.view_sessions import rrd_column
 
@@ -77,6 +79,7 @@ def test_live_view_saves_every_frame_and_udp_classify_writes_channels(tmp_path, 
 
 
 @pytest.mark.parametrize("target", ["rerun+http://127.0.0.1:9/proxy", "/nonexistent-dir/sub/live.rrd"])
+@pytest.mark.slow
 def test_a_failing_viewer_never_stops_the_recording(tmp_path, target) -> None:
     port, out = free_udp_port(), tmp_path / "v.mcap"
     rec = start_recorder(out, f"udp://127.0.0.1:{port}", "--duration", "2.5", "--view", target)

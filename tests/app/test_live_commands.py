@@ -79,6 +79,7 @@ unit = st.floats(0.0, 1.0, width=32)  # a command outside the limits is never en
 @given(st.integers(0, 2**64 - 1), st.integers(0, 2**64 - 1), st.lists(unit, min_size=1, max_size=16), names, names, names,
        unit, unit, st.floats(0.0, 1000.0, width=32), st.floats(0.0, 60.0, width=32), unit, st.integers(0, 255),
        st.integers(0, 255))
+@pytest.mark.slow
 def test_every_command_round_trips(decision, seq, probs, a, b, c, conf, rconf, grip, delay, intensity, cid, rid) -> None:
     cmd = Command(decision, seq, seq // 3, seq // 2, cid, a, conf, tuple(probs), rid, b, rconf, c, grip, delay, intensity)
     assert decode_command(encode_command(cmd)) == cmd
@@ -115,6 +116,7 @@ def _check_loop(out: Path, summary: dict, robot: dict) -> None:
     assert all(c["receive_mono_ns"] > 0 for c in robot["commands"])
 
 
+@pytest.mark.slow
 def test_every_decision_arrives_at_the_robot_over_udp(tmp_path, model_dir) -> None:
     port, robot_port, out = free_udp_port(), free_udp_port(), tmp_path / "loop.mcap"
     rec = start_recorder(out, f"udp://127.0.0.1:{port}", "--duration", "3", "--classify", "--model", str(model_dir),
@@ -134,6 +136,7 @@ def test_every_decision_arrives_at_the_robot_over_udp(tmp_path, model_dir) -> No
     assert len(robot["commands"]) - 1 <= summary["command_latency_ms"]["n"] <= len(robot["commands"])
 
 
+@pytest.mark.slow
 def test_every_decision_arrives_at_the_robot_over_a_pty(tmp_path, model_dir) -> None:
     report = tmp_path / "robot.json"
     emulator = subprocess.Popen([*CLI, "emulate", "--pty", "--duration", "3", "--receive", "--report-json", str(report)],
@@ -156,6 +159,7 @@ def test_every_decision_arrives_at_the_robot_over_a_pty(tmp_path, model_dir) -> 
     _check_loop(out, summary, robot)
 
 
+@pytest.mark.slow
 def test_a_robot_that_does_not_listen_costs_no_frame(tmp_path, model_dir) -> None:
     port, nobody, out = free_udp_port(), free_udp_port(), tmp_path / "deaf.mcap"
     rec = start_recorder(out, f"udp://127.0.0.1:{port}", "--duration", "2.5", "--classify", "--model", str(model_dir),

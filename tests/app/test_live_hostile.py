@@ -46,6 +46,7 @@ def start_emulator(port: int, *args: str) -> subprocess.Popen:
                             stderr=subprocess.PIPE, text=True, env=ENV)
 
 
+@pytest.mark.slow
 def test_forged_datagrams_neither_end_nor_enter_the_recording(tmp_path: Path) -> None:
     port, out = free_udp_port(), tmp_path / "live.mcap"
     rec = start_recorder(out, f"udp://127.0.0.1:{port}", "--duration", "3", "--wait-s", "60")
@@ -79,6 +80,7 @@ def test_forged_datagrams_neither_end_nor_enter_the_recording(tmp_path: Path) ->
     assert (layout.rows, layout.cols) == (12, 12)
 
 
+@pytest.mark.slow
 def test_a_lone_datagram_before_the_device_fixes_no_layout(tmp_path: Path) -> None:
     port, out = free_udp_port(), tmp_path / "first.mcap"
     rec = start_recorder(out, f"udp://127.0.0.1:{port}", "--duration", "1", "--wait-s", "60")
@@ -98,6 +100,7 @@ def test_a_lone_datagram_before_the_device_fixes_no_layout(tmp_path: Path) -> No
     assert summary["stats"]["malformed_reasons"] == {"unconfirmed frames": 2}
 
 
+@pytest.mark.slow
 def test_from_names_the_only_sender(tmp_path: Path) -> None:
     port, out = free_udp_port(), tmp_path / "from.mcap"
     rec = start_recorder(out, f"udp://127.0.0.1:{port}?from=127.0.0.1", "--duration", "1", "--wait-s", "60")
@@ -115,6 +118,7 @@ def test_from_names_the_only_sender(tmp_path: Path) -> None:
     assert "only: the first sender" not in err  # named, not guessed
 
 
+@pytest.mark.slow
 def test_from_another_host_reads_nothing(tmp_path: Path) -> None:
     port, out = free_udp_port(), tmp_path / "none.mcap"
     rec = start_recorder(out, f"udp://127.0.0.1:{port}?from=127.0.0.9", "--wait-s", "2")
@@ -125,6 +129,7 @@ def test_from_another_host_reads_nothing(tmp_path: Path) -> None:
     assert code == 1 and "no frames within 2 s" in err and "Traceback" not in err and not out.exists()
 
 
+@pytest.mark.slow
 def test_a_malformed_flood_from_the_device_host_is_counted(tmp_path: Path) -> None:
     port, out = free_udp_port(), tmp_path / "flood.mcap"
     rec = start_recorder(out, f"udp://127.0.0.1:{port}", "--duration", "2", "--wait-s", "60")
@@ -255,6 +260,7 @@ def test_key_files(tmp_path: Path, content, ok: bool) -> None:
         parse_source(f"udp://0.0.0.0:5600?key-file={tmp_path / 'missing'}")
 
 
+@pytest.mark.slow
 def test_with_a_key_only_signed_frames_are_recorded(tmp_path: Path) -> None:
     key_file = tmp_path / "skin.key"
     key_file.write_text(KEY_HEX + "\n")
@@ -287,6 +293,7 @@ GOOD_LAYOUT = {"rows": 12, "cols": 12, "sample_rate_hz": 200, "sensor_model": "x
     ({"taxel_x_mm": [0.0] * 3}, "taxel_x_mm"), ({"sensor_model": 7}, "sensor_model"), ({"bogus": 1}, "bogus"),
     ({"taxel_pitch_mm": -1}, "taxel_pitch_mm"),
 ])
+@pytest.mark.slow
 def test_a_bad_layout_file_is_one_line(tmp_path: Path, change: dict, field: str) -> None:
     import json
 

@@ -15,6 +15,7 @@ from tests.app.test_live_udp import CLI, ENV, expected_rows, finish, read_frames
 
 
 @pytest.mark.parametrize("line_format,faults", [("text", []), ("base64", ["--malformed", "0.05", "--drop", "0.02"])])
+@pytest.mark.slow
 def test_pty_round_trip(tmp_path, line_format, faults) -> None:
     report = tmp_path / "em.json"
     emulator = subprocess.Popen(
@@ -66,6 +67,7 @@ def test_serial_source_skips_comments_garbage_and_a_cut_first_line() -> None:
         os.close(slave)
 
 
+@pytest.mark.slow
 def test_missing_serial_device_is_one_line(tmp_path) -> None:
     res = subprocess.run([*CLI, "record", "--source", "serial:///dev/does-not-exist?baud=9600", "-o", str(tmp_path / "x.mcap")],
                          capture_output=True, text=True, timeout=60, env=ENV)

@@ -71,6 +71,7 @@ def expected_rows(layout, seed: int, n: int) -> np.ndarray:
     return np.stack([next(source)[0] for _ in range(n)])
 
 
+@pytest.mark.slow
 def test_faults_every_arrived_frame_is_in_the_file_and_every_drop_counted(tmp_path) -> None:
     port, out = free_udp_port(), tmp_path / "live.mcap"
     rec = start_recorder(out, f"udp://127.0.0.1:{port}", "--duration", "5", "--wait-s", "60")
@@ -103,6 +104,7 @@ def test_faults_every_arrived_frame_is_in_the_file_and_every_drop_counted(tmp_pa
     assert np.all(np.diff(frames.log_time_ns) > 0)
 
 
+@pytest.mark.slow
 def test_waits_for_a_late_device_then_records_duration_pause_and_drift(tmp_path) -> None:
     port, out = free_udp_port(), tmp_path / "late.mcap"
     rec = start_recorder(out, f"udp://127.0.0.1:{port}", "--duration", "4")
@@ -128,6 +130,7 @@ def test_waits_for_a_late_device_then_records_duration_pause_and_drift(tmp_path)
     assert gaps_ms.max() == pytest.approx(1505 * 1.004, abs=1)
 
 
+@pytest.mark.slow
 def test_sigkill_then_recover_loses_at_most_about_a_second(tmp_path) -> None:
     port, out = free_udp_port(), tmp_path / "killed.mcap"
     rec = start_recorder(out, f"udp://127.0.0.1:{port}")
@@ -156,6 +159,7 @@ def test_sigkill_then_recover_loses_at_most_about_a_second(tmp_path) -> None:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.slow
 def test_signals_finish_a_valid_indexed_file(tmp_path, sig) -> None:
     port, out = free_udp_port(), tmp_path / "stopped.mcap"
     rec = start_recorder(out, f"udp://127.0.0.1:{port}")
@@ -176,6 +180,7 @@ def test_signals_finish_a_valid_indexed_file(tmp_path, sig) -> None:
     assert len(frames) == summary["frames"] > 50 and meta["frames_written"] == len(frames) and summary["interrupted"]
 
 
+@pytest.mark.slow
 def test_split_parts_are_whole_sessions_and_add_up(tmp_path) -> None:
     port, out = free_udp_port(), tmp_path / "split.mcap"
     rec = start_recorder(out, f"udp://127.0.0.1:{port}", "--duration", "3.5", "--split-s", "1")
@@ -192,6 +197,7 @@ def test_split_parts_are_whole_sessions_and_add_up(tmp_path) -> None:
     assert seqs == list(range(em["frames_acquired"]))
 
 
+@pytest.mark.slow
 def test_layout_file_and_mismatched_frames(tmp_path) -> None:
     port, out = free_udp_port(), tmp_path / "lay.mcap"
     layout = {"rows": 12, "cols": 12, "sample_rate_hz": 200.0, "sensor_model": "acme-palm-v2", "taxel_pitch_mm": 3.5,
@@ -208,6 +214,7 @@ def test_layout_file_and_mismatched_frames(tmp_path) -> None:
     assert len(frames) == 200 and summary["stats"]["malformed_reasons"] == {"layout mismatch": 40}
 
 
+@pytest.mark.slow
 def test_no_device_exits_1_and_writes_nothing(tmp_path) -> None:
     port, out = free_udp_port(), tmp_path / "none.mcap"
     rec = start_recorder(out, f"udp://127.0.0.1:{port}", "--wait-s", "1")

@@ -5,6 +5,7 @@ The live Foxglove view forwards the session's own messages and keeps no per-clas
 
 from __future__ import annotations
 
+import pytest
 from types import SimpleNamespace
 
 import numpy as np
@@ -25,6 +26,7 @@ def _decision(k: int, t_ns: int, n_classes: int) -> SimpleNamespace:
     return SimpleNamespace(log_time_ns=t_ns, frame_index=k, estimate=estimate, behaviour=behaviour)
 
 
+@pytest.mark.slow
 def test_live_rerun_lanes_are_capped_like_the_file_view(tmp_path) -> None:
     n_classes, n_decisions = 100, 300
     rrd = tmp_path / "live.rrd"

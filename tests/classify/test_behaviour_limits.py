@@ -28,6 +28,7 @@ def test_a_limit_that_is_no_limit_is_refused(name: str, value: float) -> None:
 
 
 @pytest.mark.parametrize("value", ["inf", "nan", "1e308", "-5", "0"])
+@pytest.mark.slow
 def test_cli_refuses_the_limit_in_one_line_with_exit_2(value: str, tmp_path) -> None:
     proc = subprocess.run([sys.executable, "-m", "etouch_tools", "classify", "--max-grip-force-n", value,
                            str(tmp_path / "none.mcap")], capture_output=True, text=True, timeout=120)
@@ -110,6 +111,7 @@ def test_the_sender_never_sends_a_nan_command_on_a_real_socket() -> None:
 
 
 @pytest.mark.parametrize("limit", ["0.5", "1000"])
+@pytest.mark.slow
 def test_every_written_command_is_within_the_limit(tmp_path, session_file, limit: str) -> None:
     from etouch_tools import wellknown as wk
     from etouch_tools.session.reader import SessionReader

@@ -51,6 +51,7 @@ def trained(tmp_path_factory) -> dict[str, Path]:
     return {"root": root, "data": data, "model": model, "full": full}
 
 
+@pytest.mark.slow
 def test_the_dataset_label_map_is_the_models_class_set(trained):
     with SessionReader(next((trained["data"] / "sessions").glob("*.mcap"))) as r:
         assert r.metadata()[wk.METADATA_LABEL_MAP] == {"0": "tap", "1": "stroke", "2": "pat"}
@@ -78,6 +79,7 @@ def _decisions(path: Path):
     return estimates, commands, provenance
 
 
+@pytest.mark.slow
 def test_classify_names_the_cards_classes_and_unmapped_classes_hold_still(trained):
     plain, report, res = _classify(trained, "plain")
     estimates, commands, _ = _decisions(plain)
@@ -154,6 +156,7 @@ def _input_rates(path: Path) -> np.ndarray:
     return np.array(rows)
 
 
+@pytest.mark.slow
 def test_gesture_walkthrough(tmp_path, monkeypatch):
     """The commands of docs/classes-and-behaviour.md, on a full skin this time."""
     from view_sessions import rrd_static

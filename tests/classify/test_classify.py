@@ -86,6 +86,7 @@ def raw_messages(path: Path) -> dict[str, list[tuple[int, int, bytes]]]:
 # -- the output file ---------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_input_is_byte_identical_and_every_record_is_kept(classified, scripted: Path) -> None:
     out, before, _ = classified
     assert sha256(scripted) == before
@@ -176,6 +177,7 @@ print(json.dumps({"counts": counts, "ok": all(checks), "checked": len(checks),
 '''
 
 
+@pytest.mark.slow
 def test_annotated_channels_decode_with_rosbags_alone(classified, tmp_path: Path) -> None:
     out, _, _ = classified
     script = tmp_path / "independent.py"
@@ -212,6 +214,7 @@ def test_reclassifying_replaces_the_annotations(classified, work: Path, random_m
         assert dst[topic] == src[topic]
 
 
+@pytest.mark.slow
 def test_fsync_writes_the_same_messages(classified, work: Path, scripted: Path, random_model_dir: Path) -> None:
     """--fsync (durable against power loss) changes when the bytes reach the disk, not the bytes."""
     out, _, _ = classified
@@ -231,6 +234,7 @@ def test_report_json(classified) -> None:
     assert 0.0 <= row["truth_agreement"] <= 1.0
 
 
+@pytest.mark.slow
 def test_same_seed_same_output_whatever_the_block_size(scripted: Path, model, work: Path) -> None:
     a = classify_file(scripted, work / "a.etouch.mcap", model, ClassifyOptions(frames_per_block=4096))
     b = classify_file(scripted, work / "b.etouch.mcap", model, ClassifyOptions(frames_per_block=333))
@@ -245,6 +249,7 @@ def test_same_seed_same_output_whatever_the_block_size(scripted: Path, model, wo
 # -- the trained default model ---------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_default_model_agrees_with_the_truth_most_of_the_time(work: Path) -> None:
     """The shipped model on continuous scripted sessions (it was trained on isolated 5-s touches;
     its test accuracy there is about 0.78, comfort/affection the confused pair)."""
@@ -274,6 +279,7 @@ def one_error_line(output: str) -> str:
     return lines[0]
 
 
+@pytest.mark.slow
 def test_many_files_with_jobs_one_failing(work: Path, scripted: Path, random_model_dir: Path) -> None:
     d = work / "many"
     d.mkdir()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import json
 import subprocess
 import sys
@@ -51,6 +52,7 @@ def test_info_on_a_truncated_file_says_so_and_suggests_recover(session_file: Pat
     assert "TRUNCATED" in result.stdout
 
 
+@pytest.mark.slow
 def test_info_on_bad_files_gives_one_line_each_and_no_traceback(tmp_path: Path, session_file: Path) -> None:
     (tmp_path / "empty.mcap").write_bytes(b"")
     (tmp_path / "text.mcap").write_text("hello")
@@ -74,6 +76,7 @@ def _leaf_commands(group, prefix=()):
             yield (*prefix, name), cmd
 
 
+@pytest.mark.slow
 def test_every_command_and_option_has_help() -> None:
     import typer.main
 

@@ -57,6 +57,7 @@ EXACT = [(tool, f) for tool in TOOL_CHAINS for f in ("default", tool)]
 
 
 @pytest.mark.parametrize(("tool", "file"), EXACT)
+@pytest.mark.slow
 def test_spikes_equal_infer_on_recordings_and_test_windows(tool: str, file: str, files, model, windows) -> None:
     runner = load(tool, files[file])
     # Several encodings of each window: the spikes `model.infer` itself draws from the card's seed, then others.
@@ -68,6 +69,7 @@ def test_spikes_equal_infer_on_recordings_and_test_windows(tool: str, file: str,
         assert c.windows_identical == c.decisions_identical == c.windows == len(windows)
 
 
+@pytest.mark.slow
 def test_the_default_file_gives_classifys_rasters_and_classes(files, model, tmp_path: Path) -> None:
     """`classify` on a recording, then its input rasters into each tool chain: the hidden rasters
     `classify` wrote, and its class for every window (and the probabilities, softmax of the counts)."""
@@ -86,6 +88,7 @@ def test_the_default_file_gives_classifys_rasters_and_classes(files, model, tmp_
         np.testing.assert_allclose(probs / probs.sum(1, keepdims=True), written.probabilities, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_the_norse_file_runs_with_norses_default_step(files, model, windows) -> None:
     """`--for norse` is made for `norse.torch.from_nir(graph)` as it is called by default (dt = 1e-3 s)."""
     c = compare(model, load("norse", files["norse"], importer_default=True), model.infer(windows).input_spikes)
@@ -116,6 +119,7 @@ def test_a_unit_gain_file_is_not_for_norse(files, model, windows) -> None:
     assert c.output_differ == c.output_spikes > 0 and c.hidden_differ > c.hidden_spikes // 2
 
 
+@pytest.mark.slow
 def test_model_trained_with_other_step_and_window(tmp_path: Path) -> None:
     from etouch_tools.synth.dataset import write_dataset
     from etouch_tools.learn.training import TrainConfig, train
@@ -131,6 +135,7 @@ def test_model_trained_with_other_step_and_window(tmp_path: Path) -> None:
         assert c.steps == 24 and c.identical and c.hidden_spikes > 0, (tool, c)
 
 
+@pytest.mark.slow
 def test_model_with_another_class_count(tmp_path: Path) -> None:
     """Three gesture classes: the output layer has three neurons, and every tool chain still agrees."""
     from etouch_tools.synth.dataset import parse_classes, write_dataset

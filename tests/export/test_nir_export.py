@@ -31,6 +31,7 @@ def export(model_dir: Path | None, out: Path, *extra: str) -> subprocess.Complet
 
 
 @pytest.mark.parametrize("target", [None, *TARGETS])
+@pytest.mark.slow
 def test_graph_shapes_and_parameters_equal_the_card(tmp_path: Path, target: str | None) -> None:
     out = tmp_path / "model.nir"
     r = export(None, out, *(["--for", target] if target else []))
@@ -79,6 +80,7 @@ def one_error_line(r: subprocess.CompletedProcess) -> str:
     return lines[0]
 
 
+@pytest.mark.slow
 def test_directory_without_card(tmp_path: Path) -> None:
     d = tmp_path / "nocard"
     d.mkdir()
@@ -87,6 +89,7 @@ def test_directory_without_card(tmp_path: Path) -> None:
     assert not (tmp_path / "x.nir").exists()
 
 
+@pytest.mark.slow
 def test_card_whose_sha256_does_not_match(tmp_path: Path) -> None:
     d = tmp_path / "bad"
     shutil.copytree(default_model_dir(), d)
@@ -97,12 +100,14 @@ def test_card_whose_sha256_does_not_match(tmp_path: Path) -> None:
     assert not (tmp_path / "x.nir").exists()
 
 
+@pytest.mark.slow
 def test_unknown_target_and_missing_directory(tmp_path: Path) -> None:
     assert "expected one of generic, snntorch, spikingjelly, norse" in one_error_line(export(None, tmp_path / "x.nir", "--for", "lava"))
     assert "output directory does not exist" in one_error_line(export(None, tmp_path / "no" / "x.nir"))
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_existing_output_is_refused_without_overwrite(tmp_path: Path) -> None:
     out = tmp_path / "x.nir"
     out.write_bytes(b"keep me")
@@ -134,6 +139,7 @@ def nir_to_model_dir(nir_path: Path, card_path: Path, out_dir: Path):
     return save_model(out_dir, arrays, card)
 
 
+@pytest.mark.slow
 def test_a_nir_graph_comes_back_as_a_model(tmp_path: Path) -> None:
     from nir_consumers import session_windows
 
@@ -149,6 +155,7 @@ def test_a_nir_graph_comes_back_as_a_model(tmp_path: Path) -> None:
     assert np.float32(back.beta) == np.float32(model.beta) and back.threshold == model.threshold
 
 
+@pytest.mark.slow
 def test_benchmark_scripts_run(tmp_path: Path) -> None:
     """The two scripts docs/neuromorphic.md quotes, at small sizes (their figures are not asserted)."""
     pytest.importorskip("snntorch")

@@ -36,6 +36,7 @@ def bag_paths(root):
 
 @pytest.mark.parametrize("kind", ["ros1", "ros2-folder", "ros2-mcap", "ros2-db3"])
 @pytest.mark.parametrize("command", ["classify", "view", "label"])
+@pytest.mark.slow
 def test_session_commands_on_a_bag_say_to_import_it(tmp_path, bags, kind, command):
     bag = bag_paths(bags)[kind]
     (tmp_path / "s.csv").write_text("start_s,end_s,label\n0,0.1,stress\n")
@@ -84,6 +85,7 @@ def test_two_bags_of_one_name_are_refused_before_writing(tmp_path, bags):
 
 
 @pytest.mark.parametrize("kind", ["ros1", "ros2-folder", "ros2-db3"])
+@pytest.mark.slow
 def test_info_shows_start_end_duration_and_size(bags, kind):
     bag = bag_paths(bags)[kind] if kind != "ros2-db3" else bags / "r3"
     n = {"ros1": 30, "ros2-folder": 40, "ros2-db3": 50}[kind]

@@ -71,6 +71,7 @@ def compress_messages(bag: Path, *, bomb_at: int, bomb: bytes) -> None:
 
 
 @pytest.mark.parametrize("declared", [True, False], ids=["declared-3GiB", "undeclared"])
+@pytest.mark.slow
 def test_db3_message_bomb_is_skipped_as_damage(tmp_path, declared):
     bag = tmp_path / "bomb"
     forces = write_taxel_struct_bag(bag, storage="sqlite3", n=30, taxels=4)
@@ -90,6 +91,7 @@ def test_db3_message_bomb_is_skipped_as_damage(tmp_path, declared):
     assert code in (0, 3) and "Traceback" not in err and rss < PEAK_RSS_MIB
 
 
+@pytest.mark.slow
 def test_per_message_compression_that_is_fine_reads_exactly(tmp_path):
     bag = tmp_path / "ok"
     forces = write_taxel_struct_bag(bag, storage="sqlite3", n=20, taxels=4)
@@ -104,6 +106,7 @@ def test_per_message_compression_that_is_fine_reads_exactly(tmp_path):
 
 
 @pytest.mark.parametrize("blob", [b"", b"not zstd at all", b"(\xb5/\xfd\x00\x50"], ids=["empty", "garbage", "cut-frame"])
+@pytest.mark.slow
 def test_broken_compressed_message_is_damage(tmp_path, blob):
     from etouch_tools.ingest.bags import ForeignSource
 
@@ -115,6 +118,7 @@ def test_broken_compressed_message_is_damage(tmp_path, blob):
     assert len(kept) == 11 and "message 4 of /xServTopic" in src.damage
 
 
+@pytest.mark.slow
 def test_file_compressed_bag_bomb_is_refused_and_leaves_no_temp(tmp_path):
     bag = tmp_path / "fbomb"
     write_multiarray_bag(bag, n=5, storage="sqlite3")
@@ -136,6 +140,7 @@ def test_file_compressed_bag_bomb_is_refused_and_leaves_no_temp(tmp_path):
     assert not out.exists() or not list(out.iterdir())
 
 
+@pytest.mark.slow
 def test_file_compressed_bag_that_is_fine_reads(tmp_path):
     import zstandard
 
@@ -175,6 +180,7 @@ def write_mcap_with_definition(path: Path, definition: str) -> None:
 
 
 @pytest.mark.parametrize("kind", ["blank-lines", "comments", "dense-fields"])
+@pytest.mark.slow
 def test_huge_message_definition_is_bounded(tmp_path, kind):
     from rosbags.typesys import Stores, get_typestore
 
@@ -195,6 +201,7 @@ def test_huge_message_definition_is_bounded(tmp_path, kind):
         assert code == 0 and "over the 256 KiB limit" in row["problem"], err
 
 
+@pytest.mark.slow
 def test_ros2_mcap_whose_chunk_declares_3_gib_is_refused(tmp_path):
     """A rosbag2 MCAP whose index declares a 3 GiB chunk (rosbags would inflate it whole): one line, no allocation."""
     from mcap.reader import make_reader
@@ -220,6 +227,7 @@ def test_ros2_mcap_whose_chunk_declares_3_gib_is_refused(tmp_path):
         assert "declares 3,072 MiB uncompressed, over the 256 MiB limit" in err
 
 
+@pytest.mark.slow
 def test_ros1_chunk_that_declares_3_gib_is_refused(tmp_path):
     """An indexed ROS 1 bag whose lz4 chunk header declares 3 GiB: one line before rosbags inflates it."""
     from rosbags.rosbag1 import Reader

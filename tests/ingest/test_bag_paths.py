@@ -43,6 +43,7 @@ def pressure(path):
     ("points[:].point.x", "4x16", lambda f: np.tile(np.arange(64.0), (len(f), 1))),
     ("points[5].force", "1x1", lambda f: f[:, 5:6]),
 ])
+@pytest.mark.slow
 def test_struct_paths_import_exactly(tmp_path, kind, field, shape, expect):
     bag, forces = bag_of(tmp_path, kind, n=80)
     result = run("import", bag, "-o", tmp_path / "out", "--topic", "/xServTopic", "--field", field, "--shape", shape)
@@ -53,6 +54,7 @@ def test_struct_paths_import_exactly(tmp_path, kind, field, shape, expect):
 
 
 @pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.slow
 def test_info_lists_leaf_paths_with_ros_type_names_and_a_working_command(tmp_path, kind):
     bag, forces = bag_of(tmp_path, kind, n=40)
     result = run("info", bag)
@@ -81,6 +83,7 @@ def test_info_lists_leaf_paths_with_ros_type_names_and_a_working_command(tmp_pat
     ("header.frame_id", "holds a string, not numbers"),
     ("points[:-1].force", "is not a message path"),
 ])
+@pytest.mark.slow
 def test_bad_paths_say_what_to_write(tmp_path, field, says):
     bag, _ = bag_of(tmp_path, "ros2-mcap", n=10)
     result = run("import", bag, "-o", tmp_path / "out", "--topic", "/xServTopic", "--field", field, "--shape", "8x8")
@@ -130,6 +133,7 @@ def test_same_size_but_other_counts_is_not_gathered(tmp_path):
         assert layout.gather(table) is None
 
 
+@pytest.mark.slow
 def test_taxels_pressure_path_of_another_driver(tmp_path):
     """`taxels[:].pressure`: another driver's layout (a fixed array of structs, no header)."""
     from rosbags.rosbag2 import Writer

@@ -25,6 +25,7 @@ def _paused_times(n: int = 400, *, period_ns: int = 10_000_000, pause_ns: int = 
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+@pytest.mark.slow
 def test_info_on_a_bag_shows_the_median_rate(tmp_path, storage) -> None:
     bag = tmp_path / "b"
     write_multiarray_bag(bag, n=400, rows=2, cols=2, storage=storage, times_ns=_paused_times())

@@ -66,6 +66,7 @@ def cut_points(size: int, index_start: int) -> list[int]:
 
 
 @pytest.mark.parametrize("case", range(10))
+@pytest.mark.slow
 def test_cut_bag_keeps_every_complete_message_before_the_cut(tmp_path, whole, case):
     path, data, forces, ends = whole
     cut = cut_points(len(data), int(ends[-1]))[case]
@@ -125,6 +126,7 @@ def test_lz4_bag_cut_keeps_the_chunks_before_the_cut(tmp_path):
 
 
 @pytest.mark.parametrize("cut", [5, 13, 40, 4200])
+@pytest.mark.slow
 def test_bag_cut_in_its_header_is_one_line(tmp_path, whole, cut):
     _, data, _, _ = whole
     (tmp_path / "h.bag").write_bytes(data[:cut])
@@ -149,6 +151,7 @@ def test_recover_of_a_whole_bag_and_refusal_to_overwrite(tmp_path, whole):
 
 @pytest.mark.shared_data("foreign-files/ros1")
 @pytest.mark.parametrize("fraction", [0.5, 0.75])
+@pytest.mark.slow
 def test_real_ros1_bag_cut(tmp_path, fraction):
     source = SHARED_DATA / "foreign-files/ros1/example.bag"
     data = source.read_bytes()
@@ -182,6 +185,7 @@ def whole_db3(tmp_path_factory):
 
 
 @pytest.mark.parametrize("fraction", CUTS + (0.4,))
+@pytest.mark.slow
 def test_cut_db3_keeps_the_messages_of_its_whole_pages(tmp_path, whole_db3, fraction):
     import shutil
 
@@ -207,6 +211,7 @@ def test_cut_db3_keeps_the_messages_of_its_whole_pages(tmp_path, whole_db3, frac
     assert rec.exit_code == 1 and "reads every complete message left in it" in " ".join(rec.output.split())
 
 
+@pytest.mark.slow
 def test_cut_db3_with_overflow_pages(tmp_path):
     """Messages larger than a page continue on overflow pages: those cut off are dropped, the rest kept."""
     path = tmp_path / "big"

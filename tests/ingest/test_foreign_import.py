@@ -58,6 +58,7 @@ def test_split_and_temperature_topic(tmp_path):
 
 
 @pytest.mark.parametrize("encoding", ["mono8", "mono16", "32FC1"])
+@pytest.mark.slow
 def test_image_bag_with_row_padding(tmp_path, encoding):
     pixels = write_image_bag(tmp_path / "img", encoding=encoding, pad_bytes=4)
     result = run("import", tmp_path / "img", "-o", tmp_path / "out", "--topic", "/skin/image")
@@ -117,6 +118,7 @@ def test_generic_mcap_with_ros1msg_schema(tmp_path, indexed):
 
 @needs_foreign
 @pytest.mark.parametrize("source", [CDR_TEST_MCAP, CDR_TEST_DB3], ids=["mcap", "db3"])
+@pytest.mark.slow
 def test_real_rosbag2_array_topic(tmp_path, source):
     info = run("info", source)
     assert info.exit_code == 0, info.output
@@ -147,6 +149,7 @@ def test_bag_with_unparsable_service_types_still_lists(tmp_path):
     assert "does not parse" in topics["/add_two_ints/_service_event"]["problem"]
 
 
+@pytest.mark.slow
 def test_bad_inputs_one_line_nothing_written(tmp_path):
     write_multiarray_bag(tmp_path / "bag", n=20)
     out = tmp_path / "out"
@@ -197,6 +200,7 @@ def test_unsupported_serialization_and_single_db3_file(tmp_path):
     assert {row["topic"]: row["count"] for row in desc["topics"]}["/parameter_events"] == 7
 
 
+@pytest.mark.slow
 def test_bench_import_runs_small(tmp_path):
     """The benchmark script itself (a few seconds of bag): it prints its table; no timing is asserted."""
     import subprocess

@@ -63,6 +63,7 @@ def reference_read(path: Path) -> dict:
 
 
 @pytest.mark.parametrize("path", CONFORMANCE, ids=_id)
+@pytest.mark.slow
 def test_the_reader_returns_every_record_of_a_valid_file(path: Path) -> None:
     want = expected(path)
     with SessionReader(path) as r:
@@ -76,6 +77,7 @@ def test_the_reader_returns_every_record_of_a_valid_file(path: Path) -> None:
 
 
 @pytest.mark.parametrize("path", CONFORMANCE, ids=_id)
+@pytest.mark.slow
 def test_recover_of_a_valid_file_keeps_every_record(path: Path, tmp_path: Path) -> None:
     out = tmp_path / "out.mcap"
     report = recover(path, out)
@@ -111,6 +113,7 @@ def _cli(args: list[str]):
 
 
 @pytest.mark.parametrize("path", ALL, ids=_id)
+@pytest.mark.slow
 def test_no_command_gives_a_traceback(path: Path, tmp_path: Path) -> None:
     info = _cli(["info", path])
     assert info.exit_code == 0, info.output
@@ -185,6 +188,7 @@ def real_session(tmp_path_factory) -> Path:
 
 
 @pytest.mark.parametrize("variant", sorted(_VARIANTS))
+@pytest.mark.slow
 def test_a_session_rewritten_by_another_writer_reads_classifies_and_recovers(variant: str, real_session: Path, tmp_path: Path) -> None:
     from etouch_tools.session.summary import summarize
 

@@ -315,6 +315,7 @@ def test_synthetic_manifest_columns_kept_in_order(tmp_path: Path) -> None:
 
 
 @pytest.mark.shared_data("real-dev/mdethmers")
+@pytest.mark.slow
 def test_real_dev_set_imports(tmp_path: Path) -> None:
     report = import_dataset(REAL_DEV, tmp_path / "out")
     _, source_rows = read_manifest(REAL_DEV / "manifest.csv")

@@ -79,6 +79,7 @@ def test_tare_alone_on_an_inverted_sensor_still_points_at_invert(tmp_path):
     (["--temperature-topic", "/skin/pressure"], 1, "--temperature-topic /skin/pressure is also given as --topic"),
     (["--temperature-topic", "/t", "--proximity-topic", "/t:x"], 1, "--proximity-topic /t is also given as --temperature-topic"),
 ])
+@pytest.mark.slow
 def test_bad_values_are_refused_before_anything_is_written(tmp_path, extra, code, message):
     write_multiarray_bag(tmp_path / "bag", rows=4, cols=4, n=20)
     result = run("import", tmp_path / "bag", "-o", tmp_path / "out", "--topic", "/skin/pressure", *extra)

@@ -61,6 +61,7 @@ def dataset(imported: Path):
 
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1))
+@pytest.mark.slow
 def test_subject_split_keeps_each_subject_on_one_side(dataset, seed: int) -> None:
     split = assign_splits(dataset, mode="subject", seed=seed)
     assigned = sorted(i for part in split.values() for i in part)
@@ -70,6 +71,7 @@ def test_subject_split_keeps_each_subject_on_one_side(dataset, seed: int) -> Non
     assert not (sides["train"] & sides["val"]) and not (sides["train"] & sides["test"]) and not (sides["val"] & sides["test"])
 
 
+@pytest.mark.slow
 def test_train_split_subject_on_imported_sessions(imported: Path, tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["train", str(imported), "--out", str(tmp_path / "model"), "--split", "subject",
                                       "--epochs", "1", "--seed", "3"])

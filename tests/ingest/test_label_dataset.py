@@ -70,6 +70,7 @@ def test_label_round_trip_and_replaces(session, tmp_path):
     ("start,end,label\n0,1,a\n", "lacks column(s) start_s, end_s"),
     ("start_s,end_s,label\n0,x,a\n", "must be numbers"),
 ])
+@pytest.mark.slow
 def test_bad_segments_one_line_input_untouched(session, tmp_path, text, message):
     before = session.read_bytes()
     seg = write_csv(tmp_path / "bad.csv", text)
@@ -114,6 +115,7 @@ def test_dataset_is_what_train_reads(session, tmp_path):
     assert ds.items[1].raw.shape[0] > ds.items[0].raw.shape[0]
 
 
+@pytest.mark.slow
 def test_dataset_of_same_named_sessions_keeps_both(session, tmp_path):
     seg = write_csv(tmp_path / "seg.csv", "start_s,end_s,label\n0,1,pat\n")
     for folder in ("a", "b"):
@@ -124,6 +126,7 @@ def test_dataset_of_same_named_sessions_keeps_both(session, tmp_path):
     assert len({r["file"] for r in rows}) == 2 and all((tmp_path / "ds" / r["file"]).is_file() for r in rows)
 
 
+@pytest.mark.slow
 def test_dataset_warns_when_pressure_is_uncalibrated(tmp_path):
     """Raw values without a full scale are scaled per recording by train/classify: a cut segment by
     its own peak, a whole recording by its running peak. `dataset` says so, once; kPa is quiet."""

@@ -181,6 +181,7 @@ def test_a_split_every_class_trains_in_is_accepted(gestures: Path) -> None:
                 check_every_class_trains(ds, split, mode=mode)
 
 
+@pytest.mark.slow
 def test_train_init_with_other_classes_keeps_the_hidden_layer_and_trains_a_new_readout(tmp_path: Path) -> None:
     from etouch_tools.snn.model import load_model
 

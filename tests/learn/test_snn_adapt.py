@@ -43,6 +43,7 @@ def rows_of(data: Path, subject: str) -> list[dict[str, str]]:
         return [r for r in csv.DictReader(f) if r["subject"] == subject]
 
 
+@pytest.mark.slow
 def test_deterministic_hidden_layer_frozen_readout_tuned(base: Path, data: Path, tmp_path: Path) -> None:
     a, _ = adapt(base, data, shots_per_class=2, seed=3, subject=SUBJECT, out_dir=tmp_path / "a", epochs=3)
     b, _ = adapt(base, data, shots_per_class=2, seed=3, subject=SUBJECT, out_dir=tmp_path / "b", epochs=3)

@@ -35,6 +35,7 @@ def trained(dataset: Path) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_train_writes_a_complete_model_card(trained: Path, dataset: Path) -> None:
     card = json.loads((trained / "model.json").read_text())
     for key in ("lif_semantics", "normalisation", "label_map", "step_ns", "steps_per_window", "encoder", "metrics",
@@ -49,12 +50,14 @@ def test_train_writes_a_complete_model_card(trained: Path, dataset: Path) -> Non
     assert b"pickle" not in (trained / "model.safetensors").read_bytes()[:200]
 
 
+@pytest.mark.slow
 def test_training_is_reproducible(trained: Path, dataset: Path, tmp_path: Path) -> None:
     again = tmp_path / "again"
     assert runner.invoke(app, ["train", str(dataset), "--out", str(again), "--epochs", "2", "--seed", "3"]).exit_code == 0
     assert load_model(again).weights_sha256 == load_model(trained).weights_sha256
 
 
+@pytest.mark.slow
 def test_evaluate_json_has_the_figures(trained: Path, dataset: Path, tmp_path: Path) -> None:
     png = tmp_path / "cm.png"
     result = runner.invoke(app, ["evaluate", str(dataset), "--model", str(trained), "--json", "--by-column", "gesture",
@@ -69,6 +72,7 @@ def test_evaluate_json_has_the_figures(trained: Path, dataset: Path, tmp_path: P
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_evaluate_all_on_sessions_without_manifest(trained: Path, dataset: Path, tmp_path: Path) -> None:
     bare = tmp_path / "bare"
     bare.mkdir()
@@ -79,6 +83,7 @@ def test_evaluate_all_on_sessions_without_manifest(trained: Path, dataset: Path,
     assert json.loads(result.stdout)["sessions"] == 10
 
 
+@pytest.mark.slow
 def test_fine_tuning_starts_from_the_given_model(trained: Path, dataset: Path, tmp_path: Path) -> None:
     out = tmp_path / "tuned"
     result = runner.invoke(app, ["train", str(dataset), "--out", str(out), "--epochs", "1", "--init", str(trained),
@@ -90,6 +95,7 @@ def test_fine_tuning_starts_from_the_given_model(trained: Path, dataset: Path, t
     assert not set(sides["train"]) & (set(sides["val"]) | set(sides["test"])) and not set(sides["val"]) & set(sides["test"])
 
 
+@pytest.mark.slow
 def test_missing_session_is_named_and_exit_3(trained: Path, dataset: Path, tmp_path: Path) -> None:
     broken = tmp_path / "broken"
     broken.mkdir()
@@ -110,6 +116,7 @@ def test_missing_session_is_named_and_exit_3(trained: Path, dataset: Path, tmp_p
     assert bad.exit_code == 1 and "Traceback" not in bad.output
 
 
+@pytest.mark.slow
 def test_bench_json_has_the_named_keys() -> None:
     result = runner.invoke(app, ["bench", "--json", "--calls", "20", "--rounds", "1"])
     assert result.exit_code == 0, result.output
@@ -151,6 +158,7 @@ def test_scores_and_baseline() -> None:
     assert (LogisticBaseline().fit(x, y).predict(x) == y).mean() > 0.9
 
 
+@pytest.mark.slow
 def test_train_says_when_the_model_has_not_learnt_and_when_there_is_no_test_split(tmp_path: Path) -> None:
     """A toy run (few windows, few optimiser steps) must not look like a result: the split sizes are
     printed, a model whose output neurons never fire is named as such, a missing test split too."""

@@ -14,6 +14,7 @@ from etouch_tools.errors import InvalidDataError
 from tests.app.test_live_udp import CLI, ENV, finish, free_udp_port, read_frames, wait_until_bound
 
 
+@pytest.mark.slow
 def test_a_pressure_only_robot_and_one_with_three_electrodes_over_udp(tmp_path) -> None:
     port, out = free_udp_port(), tmp_path / "robot.mcap"
     rec = subprocess.Popen([*CLI, "record", "--source", f"udp://127.0.0.1:{port}", "-o", str(out), "--duration", "2",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import json
 import signal
 import subprocess
@@ -54,6 +55,7 @@ def test_duration_cuts_the_script(tmp_path) -> None:
         assert [(l.class_name, (l.end_time_ns - l.start_time_ns) / 1e9) for l in r.labels()] == [("stress", 5.0), ("comfort", 1.5)]
 
 
+@pytest.mark.slow
 def test_real_time_pacing_and_ctrl_c_leaves_a_valid_file_with_honest_labels(tmp_path) -> None:
     out = tmp_path / "rt.mcap"
     started = time.monotonic()

@@ -49,6 +49,7 @@ def _same(a: WireFrame, b: WireFrame) -> None:
 
 @given(frames())
 @settings(max_examples=60, deadline=None)
+@pytest.mark.slow
 def test_packet_and_lines_round_trip_bit_for_bit(frame: WireFrame) -> None:
     packet = _packet(frame)
     assert len(packet) == packet_bytes(frame.rows, frame.cols, len(frame.temperature_c), len(frame.electrostatic))

@@ -65,6 +65,7 @@ def run(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=60)
 
 
+@pytest.mark.slow
 def test_whole_file_exit_0_and_identical_content(many_chunks, tmp_path) -> None:
     src, seqs = many_chunks
     res = run("recover", str(src), "-o", str(tmp_path / "out.mcap"))
@@ -77,6 +78,7 @@ def test_whole_file_exit_0_and_identical_content(many_chunks, tmp_path) -> None:
 
 
 @pytest.mark.parametrize("fraction", [0.05, 0.33, 0.5, 0.9, 0.999])
+@pytest.mark.slow
 def test_truncated_keeps_every_complete_chunk(many_chunks, tmp_path, fraction) -> None:
     src, _ = many_chunks
     data = src.read_bytes()
@@ -91,6 +93,7 @@ def test_truncated_keeps_every_complete_chunk(many_chunks, tmp_path, fraction) -
 
 @given(st.floats(0.02, 0.999))
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@pytest.mark.slow
 def test_any_cut_gives_a_valid_prefix(many_chunks, tmp_path, fraction) -> None:
     src, seqs = many_chunks
     data = src.read_bytes()
@@ -130,6 +133,7 @@ def test_damaged_record_framing_resynchronises(many_chunks, tmp_path) -> None:
     assert set(later) <= set(got) and not set(lost) & set(got)
 
 
+@pytest.mark.slow
 def test_never_writes_over_its_input_and_leaves_it_unchanged(many_chunks, tmp_path) -> None:
     src, _ = many_chunks
     data = src.read_bytes()
@@ -149,6 +153,7 @@ def test_never_writes_over_its_input_and_leaves_it_unchanged(many_chunks, tmp_pa
 
 
 @pytest.mark.parametrize("content", [b"", b"not an mcap file at all", b"\x89MCAP0\r\n"])
+@pytest.mark.slow
 def test_bad_input_one_line_exit_1(tmp_path, content) -> None:
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(content)

@@ -60,6 +60,7 @@ def assert_blocks_equal(a: FrameBlock, b: FrameBlock) -> None:
         assert np.array_equal(getattr(a, name).view(np.uint32), getattr(b, name).view(np.uint32)), name
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(block=frame_blocks(), frame_id=st.text(max_size=12).filter(lambda s: "\x00" not in s))
 def test_frames_written_are_frames_read(tmp_path: Path, block: FrameBlock, frame_id: str) -> None:

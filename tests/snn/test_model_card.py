@@ -100,6 +100,7 @@ def _one_line(proc: subprocess.CompletedProcess, code: int, needle: str) -> None
 
 @pytest.mark.parametrize(("field", "value"), [("architecture.beta", math.nan), ("steps_per_window", 10**9),
                                               ("sub_steps", 0), ("modalities", [1])])
+@pytest.mark.slow
 def test_classify_refuses_the_card_in_one_line(tmp_path: Path, session_file: Path, field: str, value) -> None:
     model = _model_with(tmp_path, _set(field, value))
     _one_line(_cli("classify", str(session_file), "--model", str(model), "-o", str(tmp_path / "out.mcap")), 1, field)
@@ -128,6 +129,7 @@ def test_json_within_the_limits_parses_and_huge_json_is_refused(tmp_path: Path, 
         jsonio.load_file(big)
 
 
+@pytest.mark.slow
 def test_a_deep_model_card_is_one_line(tmp_path: Path, session_file: Path) -> None:
     model = tmp_path / "model"
     shutil.copytree(default_model_dir(), model)
@@ -135,12 +137,14 @@ def test_a_deep_model_card_is_one_line(tmp_path: Path, session_file: Path) -> No
     _one_line(_cli("classify", str(session_file), "--model", str(model)), 1, "nested deeper")
 
 
+@pytest.mark.slow
 def test_a_deep_behaviour_map_is_one_line(tmp_path: Path, session_file: Path) -> None:
     bmap = tmp_path / "map.json"
     bmap.write_text('{"stress": ' + _deep(100_000) + "}")
     _one_line(_cli("classify", str(session_file), "--behaviour", str(bmap)), 1, "nested deeper")
 
 
+@pytest.mark.slow
 def test_a_deep_layout_is_one_line(tmp_path: Path) -> None:
     layout = tmp_path / "layout.json"
     layout.write_text('{"rows": ' + _deep(100_000) + "}")

@@ -177,6 +177,7 @@ def datasets(tmp_path_factory) -> tuple[Path, Path]:
     return root / "train", root / "held"
 
 
+@pytest.mark.slow
 def test_train_calibrate_and_the_calibrate_command(datasets: tuple[Path, Path], tmp_path: Path) -> None:
     train, held = datasets
     out = tmp_path / "m"

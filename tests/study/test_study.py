@@ -71,6 +71,7 @@ def test_folds_never_put_a_group_on_both_sides(data: Path) -> None:
     assert sorted(seen) == list(range(len(ds.items)))  # every session scored exactly once
 
 
+@pytest.mark.slow
 def test_every_method_sees_the_same_folds(data: Path, tmp_path: Path, monkeypatch) -> None:
     calls: dict[str, list] = {}
     cfg = TrainConfig()
@@ -100,6 +101,7 @@ def test_every_method_sees_the_same_folds(data: Path, tmp_path: Path, monkeypatc
         assert [f["held_out"] for f in run["folds"]] == [f["held_out"] for f in result["folds"]]
 
 
+@pytest.mark.slow
 def test_study_cli_writes_json_and_plot(data: Path, tmp_path: Path) -> None:
     out, png = tmp_path / "s.json", tmp_path / "s.png"
     result = runner.invoke(app, ["study", str(data), "--cv", "subject", "--recipe", "paper", "--refs", "summary",
@@ -188,6 +190,7 @@ def test_preset_paper_is_the_papers_network(data: Path, tmp_path: Path) -> None:
     assert counts.shape == (2, 4) and hidden.shape == (40, 2, 128)
 
 
+@pytest.mark.slow
 def test_named_subjects_and_plot(data: Path, tmp_path: Path) -> None:
     png = tmp_path / "curves.png"
     result = runner.invoke(app, ["train", str(data), "--out", str(tmp_path / "m"), "--epochs", "2", "--val-subjects", "d11-s01",
@@ -219,6 +222,7 @@ def test_train_fits_the_window_to_short_sessions_unless_one_is_asked_for(data: P
     assert load_model(tmp_path / "kept").card["training"]["config"]["fit_window_steps"] == 0
 
 
+@pytest.mark.slow
 def test_ctrl_c_saves_the_best_model_so_far(data: Path, tmp_path: Path) -> None:
     out = tmp_path / "interrupted"
     env = {**os.environ, "PYTHONPATH": str(REPO)}

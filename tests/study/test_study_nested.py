@@ -62,6 +62,7 @@ def test_inner_folds_split_only_the_outer_training_part(data: Path) -> None:
             assert sorted(covered) == fold.fit  # each training session is scored once by the inner folds
 
 
+@pytest.mark.slow
 def test_nested_choice_never_sees_the_held_out_group(data: Path, tmp_path: Path, monkeypatch) -> None:
     fitted: list[tuple[str, set[int], set[int]]] = []  # every fit: (who, sessions it learnt from, sessions it predicted)
     real_snn = harness._snn_fold
@@ -109,6 +110,7 @@ def test_nested_choice_never_sees_the_held_out_group(data: Path, tmp_path: Path,
     assert "nested: chosen on the training groups" in result.output and "beside the best fixed row" in result.output
 
 
+@pytest.mark.slow
 def test_nested_is_deterministic(data: Path) -> None:
     def once() -> list:
         r = harness.run_study(data, column="subject", recipes=[], refs=["forest"], seeds=[0, 1], nested=True)

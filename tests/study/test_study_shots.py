@@ -42,6 +42,7 @@ def result(people: Path) -> dict:
     return run_fewshot(people, shots=[0, 1, 3], draws=2, epochs=1, adapt_epochs=2)
 
 
+@pytest.mark.slow
 def test_scored_touches_never_include_the_shots(result: dict) -> None:
     files, groups = result["files"], {i: f["held_out"] for f in result["folds"] for i in f["test"]}
     row = next(r for r in result["shots"] if r["shots"] == 1)
@@ -80,6 +81,7 @@ def test_k0_is_the_base_models_predictions(people: Path, result: dict) -> None:
         assert run["base_same_touches"]["confusion"] != [[0] * 4] * 4
 
 
+@pytest.mark.slow
 def test_cli_prints_the_table_and_writes_json(people: Path, tmp_path: Path) -> None:
     out = tmp_path / "shots.json"
     ok = runner.invoke(app, ["study", str(people), "--shots", "0,1", "--draws", "1", "--recipe", "default", "--epochs", "1",
@@ -93,6 +95,7 @@ def test_cli_prints_the_table_and_writes_json(people: Path, tmp_path: Path) -> N
 
 
 @pytest.mark.shared_data("real-dev/shearsense-aug", "real-dev/shearsense-mar")
+@pytest.mark.slow
 def test_shearsense_shots_as_the_docs_show(tmp_path: Path) -> None:
     """docs/adapt.md's commands on two people of shearsense-aug (one epoch, one draw); and the
     docs' claim that shearsense-mar has at most two touches of a class per person but P2's."""

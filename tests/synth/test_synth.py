@@ -87,6 +87,7 @@ def test_subject_changes_the_touch():
 # -- physics per class ---------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_class_force_area_duration_make_sense():
     peak = {c: np.mean([b.pressure_kpa.max() for b in _sessions(c)]) for c in wk.EMOTIONS}
     contact_s = {c: np.mean([_touched(b).any(1).mean() * 5 for b in _sessions(c)]) for c in wk.EMOTIONS}
@@ -217,6 +218,7 @@ def test_crosstalk_reaches_neighbours():
     "rows,cols,pitch,k,m,rate",
     [(5, 7, 6.0, 3, 0, 100.0), (64, 64, 2.0, 24, 24, 1000.0), (1, 16, 5.0, 0, 2, 50.0), (12, 12, 4.0, 200, 1, 200.0)],
 )
+@pytest.mark.slow
 def test_other_layouts(rows, cols, pitch, k, m, rate):
     layout = SkinLayout(rows=rows, cols=cols, sample_rate_hz=rate, sensor_model="test", taxel_pitch_mm=pitch,
                         temperature_names=tuple(f"T{i}" for i in range(k)),

@@ -75,6 +75,7 @@ def test_relative_to_each_person_removes_the_persons_scale() -> None:
 
 
 @pytest.mark.shared_data("real-calib/icub_touch_features.csv")
+@pytest.mark.slow
 def test_real_calib_matches_its_readme() -> None:
     icub = relative_table(calib_trials(REAL_CALIB, "icub"))
     pepper = relative_table(calib_trials(REAL_CALIB, "pepper"))
@@ -84,6 +85,7 @@ def test_real_calib_matches_its_readme() -> None:
     assert pepper["comfort"]["peak_pressure"] == pytest.approx(0.87, abs=0.03)
 
 
+@pytest.mark.slow
 def test_the_calibrated_generator_looks_like_real_touch() -> None:
     """Generator 2.0's targets (docs/calibration.md): small class differences in peak pressure,
     a stress touch smaller, lighter in total load and shorter than a comfort touch."""
@@ -107,6 +109,7 @@ def test_development_captures_say_what_the_issue_says() -> None:
     assert all(s["peak_pressure"] > 200 for s in stress + comfort)  # the sensor saturates (255 raw)
 
 
+@pytest.mark.slow
 def test_compare_command_prints_sources_side_by_side() -> None:
     out = subprocess.run([sys.executable, str(REPO / "benchmarks" / "synth_calibration.py"), "--compare",
                           "--per-class", "3", "--data", str(SHARED)], capture_output=True, text=True, check=True,

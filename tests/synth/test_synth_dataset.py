@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import json
 import os
 import signal
@@ -48,6 +49,7 @@ def test_plan_is_deterministic_and_seeds_give_other_subjects():
     assert {s.hand_scale for s in subjects_for(5, 30)}.isdisjoint({s.hand_scale for s in subjects_for(6, 30)})
 
 
+@pytest.mark.slow
 def test_write_dataset_files_manifest_and_info(tmp_path):
     info = write_dataset(tmp_path / "ds", seed=9, per_class=4, subjects=3, jobs=1)
     rows = read_manifest(tmp_path / "ds" / "manifest.csv")
@@ -78,6 +80,7 @@ def test_write_dataset_files_manifest_and_info(tmp_path):
     assert again.pressure_kpa.tobytes() == frames.pressure_kpa.tobytes()
 
 
+@pytest.mark.slow
 def test_workers_write_the_same_dataset(tmp_path):
     write_dataset(tmp_path / "a", seed=2, per_class=3, subjects=2, jobs=1)
     write_dataset(tmp_path / "b", seed=2, per_class=3, subjects=2, jobs=2)
@@ -91,6 +94,7 @@ def test_workers_write_the_same_dataset(tmp_path):
 # -- CLI -----------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_cli_dataset(tmp_path):
     res = runner.invoke(app, ["synth", "dataset", str(tmp_path / "d"), "--per-class", "2", "--seed", "4", "--subjects", "2"])
     assert res.exit_code == 0, res.output
@@ -129,6 +133,7 @@ def test_cli_session_bad_script_is_one_line(tmp_path):
     assert not (tmp_path / "s.mcap").exists()
 
 
+@pytest.mark.slow
 def test_cli_examples(tmp_path):
     res = runner.invoke(app, ["synth", "examples", str(tmp_path / "rec")])
     assert res.exit_code == 0, res.output
@@ -139,6 +144,7 @@ def test_cli_examples(tmp_path):
         assert [lab.class_name for lab in r.labels()] == ["neutral", "stress", "comfort", "affection"]
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_the_dataset_cleanly(tmp_path):
     """Ctrl-C in a terminal signals the whole process group: one line, exit 130, no traceback."""
     proc = subprocess.Popen(

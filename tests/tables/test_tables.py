@@ -44,6 +44,7 @@ def classified(tmp_path_factory) -> dict[str, Path]:
     return {"in": inputs, "out": out, "dec": dec, "model": model}
 
 
+@pytest.mark.slow
 def test_decision_table_has_one_row_per_decision(classified) -> None:
     from etouch_tools.session.reader import SessionReader
 
@@ -124,6 +125,7 @@ def test_skip_existing_needs_the_inputs_size_and_mtime(classified) -> None:
         assert all(after[k] > before[k] for k in before)
 
 
+@pytest.mark.slow
 def test_missing_extras_say_what_to_install(classified, tmp_path) -> None:
     """`pip install 'etouch-tools[fleet]'` is what a missing ray or pyarrow asks for, in one line."""
     src = str(classified["out"] / "r0.etouch.mcap")

@@ -171,6 +171,7 @@ def _free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_record_serves_the_live_session_over_the_foxglove_websocket_protocol(tmp_path) -> None:
     pytest.importorskip("foxglove", reason="record --view foxglove needs the [foxglove] extra")
     websocket = pytest.importorskip("websocket", reason="the test's client (websocket-client, in [dev])")
@@ -221,6 +222,7 @@ def test_record_serves_the_live_session_over_the_foxglove_websocket_protocol(tmp
     assert json.loads(stdout)["foxglove_messages_sent"] > len(got)
 
 
+@pytest.mark.slow
 def test_bind_elsewhere_says_the_session_is_reachable_from_the_network(tmp_path) -> None:
     pytest.importorskip("foxglove", reason="record --view foxglove needs the [foxglove] extra")
     port = _free_tcp_port()
@@ -231,6 +233,7 @@ def test_bind_elsewhere_says_the_session_is_reachable_from_the_network(tmp_path)
     assert len(lines) == 1 and "bound to 0.0.0.0: the session is reachable from the network" in lines[0]
 
 
+@pytest.mark.slow
 def test_without_the_extra_the_option_says_which_to_install(tmp_path) -> None:
     code = ("import sys; sys.modules['foxglove'] = None\n"  # as if foxglove-sdk were not installed
             "from etouch_tools.cli import main\n"

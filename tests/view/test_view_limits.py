@@ -85,6 +85,7 @@ def test_a_hundred_thousand_truth_labels_and_classes_view_in_bounded_time(tmp_pa
 
 
 @pytest.mark.parametrize(("steps", "neurons"), [(1 << 28, 1), (1, 1 << 24), (1 << 23, 1)])
+@pytest.mark.slow
 def test_an_oversized_raster_is_skipped_with_a_note(tmp_path: Path, steps: int, neurons: int) -> None:
     path = _session(tmp_path / "raster.mcap", rasters=[(steps, neurons), (40, 192)])
     proc, peak_mib = _view(path, tmp_path / "raster.rrd")

@@ -45,6 +45,7 @@ def test_screenshot_writes_the_whole_view_as_png(tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
 
 
+@pytest.mark.slow
 def test_without_a_renderer_one_line_and_exit_1(tmp_path):
     path = tmp_path / "shown.etouch.mcap"
     write_view_session(path, segments=(("comfort", 1.0),), seed=2)
@@ -56,6 +57,7 @@ def test_without_a_renderer_one_line_and_exit_1(tmp_path):
     assert "Traceback" not in res.stderr and not out.exists()
 
 
+@pytest.mark.slow
 def test_screenshot_usage_errors(tmp_path):
     a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
     for p in (a, b):

@@ -114,6 +114,7 @@ def test_serve_web_serves_the_page_and_the_recording(viewer, tmp_path):
         proc.wait(timeout=20)
 
 
+@pytest.mark.slow
 def test_closing_stops_the_viewer_and_its_launcher():
     """`rerun` is a launcher with the viewer binary as its child: both must be gone after close."""
     import os
