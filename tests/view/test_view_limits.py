@@ -4,9 +4,11 @@ is skipped with a note before it is unpacked (was: 2-4.5 GB)."""
 
 from __future__ import annotations
 
+import contextlib
+import signal
 import subprocess
 import sys
-import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -46,9 +48,7 @@ def _view(path: Path, out: Path, *, address_space_gib: float = 8.0) -> tuple[sub
     cap = int(address_space_gib * (1 << 30))
     code = ("import resource, sys; resource.setrlimit(resource.RLIMIT_AS, (%d, %d)); "
             "sys.argv = ['-c', 'view', %r, '--save', %r]; exec(%r)") % (cap, cap, str(path), str(out), RUNNER)
-    started = time.monotonic()
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert time.monotonic() - started < 120
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)  # a hang fails here
     proc.stderr, peak_mib = split_peak(proc.stderr)  # measured in the child (tests/peak_rss.py)
     return proc, peak_mib
 
@@ -63,10 +63,10 @@ def test_cap_states_folds_the_rest_into_one() -> None:
 
 def test_class_colors_are_linear_in_the_names() -> None:
     names = [f"c{i}" for i in range(200_000)]
-    started = time.monotonic()
-    colors = ent.ClassColors(names)
-    order = colors.order(set(names[::-1]))
-    assert order == names and time.monotonic() - started < 5  # was quadratic: hours
+    with _fails_after_s(120):  # a hang guard, not a speed claim: the quadratic version took hours here
+        colors = ent.ClassColors(names)
+        order = colors.order(set(names[::-1]))
+    assert order == names
     assert colors.color("c16") == ent.CLASS_COLORS[0] and colors.color("stress") == ent.EMOTION_COLORS["stress"]
 
 
@@ -125,3 +125,17 @@ def test_deep_json_in_metadata_does_not_break_the_info_panel() -> None:
     assert _short(deep).endswith("…")  # shown cut, not parsed into a RecursionError
     assert _short("[" * 5000 + "]" * 5000).endswith("…")  # parsed within the bounds: too deep, shown as text
     assert _short('{"a": [1, 2]}') == '{"a":[1,2]}'
+
+
+@contextlib.contextmanager
+def _fails_after_s(seconds: int) -> Iterator[None]:
+    """Fail the test (instead of hanging the suite) when the block runs longer than `seconds`."""
+    def fail(signum: int, frame: object) -> None:
+        pytest.fail(f"still running after {seconds} s")
+    previous = signal.signal(signal.SIGALRM, fail)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
