@@ -88,14 +88,9 @@ def label(path: Path | str, segments: Path | str, *, out: Path | str | None = No
           absolute: bool | None = None, overwrite: bool = False, notes: list[str] | None = None) -> list[TouchLabel]:
     """Truth segments (CSV start_s,end_s,label[,gesture,subject]) into a copy OUT of the session, or
     into the file itself with `in_place` (`ingest.segments.label_file`)."""
-    from etouch_tools.errors import InvalidDataError
-    from etouch_tools.ingest.segments import label_file
+    from etouch_tools.ingest.segments import label_file, label_target
 
-    if (out is None) == (not in_place):
-        raise InvalidDataError(f"{path}: label into a copy (out=...) or in_place=True, one of them")
-    if out is not None and Path(out).resolve() == Path(path).resolve():
-        raise InvalidDataError(f"{out}: the output is the input; label it in place instead")
-    target = path if in_place or out is None else out  # out is given unless in_place (checked above)
+    target = label_target(path, out=out, in_place=in_place)
     return label_file(path, segments, out=target, absolute=absolute, overwrite=overwrite or in_place, notes=notes)
 
 

@@ -34,3 +34,9 @@ class ModelError(EtouchError):
 
 class DeviceError(EtouchError):
     """A live source (socket, serial port) cannot be opened or read."""
+
+
+class UsageError(EtouchError):
+    """Options that cannot go together, or one that is missing: the call itself is wrong."""
+
+    exit_code = 2

@@ -13,7 +13,7 @@ import pytest
 
 import etouch_tools
 from etouch_tools import api
-from etouch_tools.errors import InvalidDataError
+from etouch_tools.errors import InvalidDataError, UsageError
 
 REPO = Path(__file__).resolve().parents[1]
 HEAVY = ("torch", "rerun", "ray", "numpy", "mcap", "typer")
@@ -72,9 +72,9 @@ def test_calling_a_subpackage_runs_the_function(tmp_path: Path) -> None:
 
 
 def test_label_wants_a_copy_or_in_place(tmp_path: Path) -> None:
-    with pytest.raises(InvalidDataError, match=r"a copy \(out=...\) or in_place=True"):
+    with pytest.raises(UsageError, match=r"a copy \(-o OUT\) or --in-place"):
         etouch_tools.label(tmp_path / "s.mcap", tmp_path / "s.csv")
-    with pytest.raises(InvalidDataError, match="the output is the input"):
+    with pytest.raises(UsageError, match="the output is the input"):
         etouch_tools.label(tmp_path / "s.mcap", tmp_path / "s.csv", out=tmp_path / "s.mcap")
 
 

@@ -34,7 +34,7 @@ def label(
     Segments may not overlap and must lie within the recording; labels are free text (at most 64 characters, as class names), compared ignoring case and spaces (Rest, REST and rest are one class, with a note). Exit 1 on a bad CSV (one line says which line and why), nothing written.
     An existing -o OUT or --export CSV is refused (exit 1, left as it is) unless --overwrite.
     """
-    from etouch_tools.ingest.segments import export_segments, label_file
+    from etouch_tools.ingest.segments import export_segments, label_file, label_target
 
     if (segments is None) == (export is None):
         fail("give exactly one of --segments CSV (write labels) or --export CSV (read them out)", code=EXIT_USAGE)
@@ -42,11 +42,8 @@ def label(
         count = export_segments(file, export, absolute=absolute, overwrite=overwrite)
         console.print(printable(f"exported {count} segment(s) of {file} -> {export}"), highlight=False, soft_wrap=True)
         return
-    if segments is None or (out is None) == (not in_place):
-        fail("with --segments give -o OUT or --in-place", code=EXIT_USAGE)
-    target = file if in_place or out is None else out
-    if out is not None and out.resolve() == file.resolve():
-        fail(f"{out}: the output is the input; use --in-place to replace it", code=EXIT_USAGE)
+    assert segments is not None  # exactly one of segments and export, checked above
+    target = label_target(file, out=out, in_place=in_place)
     notes: list[str] = []
     labels = label_file(file, segments, out=target, absolute=True if absolute else None, overwrite=overwrite or in_place,
                         notes=notes)

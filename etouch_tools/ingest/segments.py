@@ -22,7 +22,7 @@ from etouch_tools import __version__
 from etouch_tools import wellknown as wk
 from etouch_tools.classes import check_name_length, shown_name, unify_labels
 from etouch_tools.dataset_dir import MAX_CELL_CHARS
-from etouch_tools.errors import InvalidDataError
+from etouch_tools.errors import InvalidDataError, UsageError
 from etouch_tools.session import codec
 from etouch_tools.session.atomic import atomic_open, atomic_path, check_new_output
 from etouch_tools.session.model import TouchLabel
@@ -232,3 +232,13 @@ def _seconds(ns: int) -> str:
     whole, frac = divmod(int(ns), 1_000_000_000)
     return f"{whole}.{frac:09d}".rstrip("0").rstrip(".") if frac else str(whole)
 
+
+
+def label_target(path: Path | str, *, out: Path | str | None, in_place: bool) -> Path:
+    """Where `label` writes: the copy OUT, or the file itself with `in_place`; exactly one of them,
+    and a copy never onto its input (UsageError)."""
+    if (out is None) == (not in_place):
+        raise UsageError(f"{path}: label into a copy (-o OUT) or --in-place, one of them")
+    if out is not None and Path(out).resolve() == Path(path).resolve():
+        raise UsageError(f"{out}: the output is the input; use --in-place to replace it")
+    return Path(path if out is None else out)

@@ -143,3 +143,12 @@ def test_dataset_warns_when_pressure_is_uncalibrated(tmp_path):
             assert len(warnings) == 1 and warnings[0].count(str(imp / "bag.mcap")) == 1 and "--pressure-full-scale" in warnings[0]
         else:
             assert not warnings
+
+
+def test_label_wants_a_copy_or_in_place_and_says_so_as_a_usage_error(session, tmp_path):
+    seg = write_csv(tmp_path / "seg.csv", SEGMENTS)
+    before = session.read_bytes()
+    for args in ((), ("-o", session), ("-o", tmp_path / "l.mcap", "--in-place")):
+        result = run("label", session, "--segments", seg, *args)
+        assert result.exit_code == 2 and result.output.count("\n") == 1, result.output
+    assert session.read_bytes() == before and not (tmp_path / "l.mcap").exists()
