@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from etouch_tools import wellknown as wk
-from etouch_tools.ingest import read_manifest
+from etouch_tools.dataset_dir import MANIFEST_NAME, read_manifest
 from etouch_tools.session.model import FrameBlock, SkinLayout
 from etouch_tools.session.reader import SessionReader
 from etouch_tools.learn import metrics, touch_features
@@ -38,7 +38,7 @@ class Session:
 
 
 def load_sessions(imported: Path) -> list[Session]:
-    _, rows = read_manifest(imported / "manifest.csv")
+    _, rows = read_manifest(imported / MANIFEST_NAME)
     sessions = []
     for row in rows:
         with SessionReader(imported / row["file"]) as reader:

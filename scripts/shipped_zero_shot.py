@@ -31,7 +31,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from etouch_tools import wellknown as wk  # noqa: E402
-from etouch_tools.ingest import read_manifest  # noqa: E402
+from etouch_tools.dataset_dir import MANIFEST_NAME, read_manifest  # noqa: E402
 from etouch_tools.session.reader import SessionReader  # noqa: E402
 from etouch_tools.snn.decision import Decision  # noqa: E402
 from etouch_tools.study import score_predictions  # noqa: E402
@@ -42,7 +42,7 @@ def window_probabilities(model, imported: Path, work: Path, *, seed: int) -> lis
     from etouch_tools.classify.core import ClassifyOptions, classify_file
 
     raw = model.with_decision(Decision())
-    _, rows = read_manifest(imported / "manifest.csv")
+    _, rows = read_manifest(imported / MANIFEST_NAME)
     work.mkdir(parents=True, exist_ok=True)
     out = []
     for row in rows:
