@@ -29,12 +29,12 @@ import numpy as np
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.learn import metrics
 from etouch_tools.learn.adapt import DEFAULT_EPOCHS, MODES, adapt
-from etouch_tools.learn.dataset import Dataset, index_map, load_dataset
+from etouch_tools.learn.dataset import Dataset, load_dataset
 from etouch_tools.snn.model import load_model
 from etouch_tools.learn.recipes import RECIPES, recipe_config
 from etouch_tools.learn.training import TrainConfig, make_windows, session_predictions
 from etouch_tools.study.folds import Fold, group_folds
-from etouch_tools.study.harness import _snn_fold, score_predictions
+from etouch_tools.study.harness import _snn_fold, score_predictions, step_loader
 
 DEFAULT_DRAWS = 5
 
@@ -56,13 +56,7 @@ def run_fewshot(data_dir: Path | str, *, shots: list[int] | tuple[int, ...] = (0
     folds = group_folds(ds, column)
     y = ds.labels()
     cfg = recipe_config(recipe, seed=seed, encoder_seed=seed, **({"epochs": epochs} if epochs else {}))
-    loaded: dict[tuple[int, int], tuple[Dataset, np.ndarray]] = {(base_cfg.step_ns, base_cfg.sub_steps): (ds, np.arange(len(ds.items)))}
-
-    def at_step(step_ns: int, sub_steps: int) -> tuple[Dataset, np.ndarray]:
-        if (step_ns, sub_steps) not in loaded:
-            other = load_dataset(data_dir, step_ns=step_ns, sub_steps=sub_steps)
-            loaded[step_ns, sub_steps] = (other, index_map(ds, other))
-        return loaded[step_ns, sub_steps]
+    at_step = step_loader(data_dir, ds, base_cfg)
 
     base_pred = np.full(len(y), -1)
     adapted: dict[int, list[dict[int, int]]] = {k: [{} for _ in range(draws)] for k in ks if k > 0}

@@ -63,14 +63,7 @@ def run_study(data_dir: Path | str, *, column: str = "subject", recipes: list[st
                        for k, params in enumerate(grid)}
         methods.append(_run_method(name, "reference", description, seeds, folds, y, bootstrap_seed, say,
                                    grids[name][name], names=ds.class_names))
-    loaded: dict[tuple[int, int], tuple[Dataset, np.ndarray]] = {(base_cfg.step_ns, base_cfg.sub_steps): (ds, np.arange(len(ds.items)))}
-
-    def at_step(step_ns: int, sub_steps: int) -> tuple[Dataset, np.ndarray]:
-        """The data at a model's step (loaded once per step) and where each session landed in it."""
-        if (step_ns, sub_steps) not in loaded:
-            other = load_dataset(data_dir, step_ns=step_ns, sub_steps=sub_steps)
-            loaded[step_ns, sub_steps] = (other, index_map(ds, other))
-        return loaded[step_ns, sub_steps]
+    at_step = step_loader(data_dir, ds, base_cfg)
 
     snn_fits = {}
     for name in recipes:
@@ -124,6 +117,19 @@ def _nested_method(name: str, candidates: dict[str, Callable[[Fold, int], np.nda
             "description": f"chosen per held-out group among {', '.join(candidates)} on its training groups only "
                            "(inner folds by group), then scored once", "runs": runs,
             "median_balanced_accuracy": float(np.median(pooled)), "median_run": int(np.argsort(pooled)[len(pooled) // 2])}
+
+
+def step_loader(data_dir: Path | str, ds: Dataset, cfg: TrainConfig) -> Callable[[int, int], tuple[Dataset, np.ndarray]]:
+    """at_step(step_ns, sub_steps): the data at a model's step (loaded once per step; `ds` is the data
+    at `cfg`'s) and where each session of `ds` landed in it."""
+    loaded: dict[tuple[int, int], tuple[Dataset, np.ndarray]] = {(cfg.step_ns, cfg.sub_steps): (ds, np.arange(len(ds.items)))}
+
+    def at_step(step_ns: int, sub_steps: int) -> tuple[Dataset, np.ndarray]:
+        if (step_ns, sub_steps) not in loaded:
+            other = load_dataset(data_dir, step_ns=step_ns, sub_steps=sub_steps)
+            loaded[step_ns, sub_steps] = (other, index_map(ds, other))
+        return loaded[step_ns, sub_steps]
+    return at_step
 
 
 def _group(ds: Dataset, i: int, column: str) -> str:
