@@ -26,7 +26,7 @@ from etouch_tools.session.mcap_records import (  # noqa: F401 - re-exported: the
     FileBytes, McapDamage, Msg, Op, OverLimit, _unpack, chunk_ref, decompress, index_entries, index_fits, parse,
     parse_message, records,
 )
-from etouch_tools.session.mcap_scan import summary_records, summary_start
+from etouch_tools.session.mcap_scan import keep_definition, summary_records, summary_start
 
 _LIMITED = {Op.SCHEMA: "schema", Op.CHANNEL: "schema", Op.METADATA: "schema", Op.HEADER: "schema",
             Op.MESSAGE: "message", Op.ATTACHMENT: "attachment"}  # record -> the limit its length is held to
@@ -230,13 +230,9 @@ class McapFile:
             if note not in self.skipped:
                 self._skip(note)
             return
-        rec = parse(op, body)
-        if op == Op.SCHEMA:
-            self.schemas.setdefault(rec.id, rec)
-        elif op == Op.CHANNEL:
-            self.channels.setdefault(rec.id, rec)
-        else:
-            self.statistics = rec
+        stats = keep_definition(parse(op, body), self.schemas, self.channels)
+        if stats is not None:
+            self.statistics = stats
 
     # -- chunks ----------------------------------------------------------------------------
 

@@ -76,17 +76,25 @@ def read_summary(path: Path | str, *, chunks: bool = False) -> Summary | None:
                     out.chunk_sizes.append(_chunk_size(body))
                     continue
                 rec = _bounded(op, body, cap)
-                if rec is None:
-                    continue
-                if op == Op.SCHEMA:
-                    out.schemas.setdefault(rec.id, rec)
-                elif op == Op.CHANNEL:
-                    out.channels.setdefault(rec.id, rec)
-                else:
-                    out.statistics = rec
+                stats = None if rec is None else keep_definition(rec, out.schemas, out.channels)
+                if stats is not None:
+                    out.statistics = stats
         except (ValueError, struct.error, EOFError) as exc:  # UnicodeDecodeError is a ValueError
             raise McapDamage(f"{path}: summary unreadable: {exc}") from None
     return out
+
+
+def keep_definition(rec: R.Schema | R.Channel | R.Statistics, schemas: dict[int, R.Schema],
+                    channels: dict[int, R.Channel]) -> R.Statistics | None:
+    """A summary record into its table (the first definition of an id wins); a Statistics record
+    is returned instead, for the caller to keep."""
+    if isinstance(rec, R.Schema):
+        schemas.setdefault(rec.id, rec)
+    elif isinstance(rec, R.Channel):
+        channels.setdefault(rec.id, rec)
+    else:
+        return rec
+    return None
 
 
 def _bounded(op: int, body: bytes | bytearray, cap: int) -> R.Schema | R.Channel | R.Statistics | None:
