@@ -20,7 +20,6 @@ from etouch_tools.notes import FILE, Note
 from etouch_tools.session.atomic import sweep_temps
 
 MAX_ATTEMPTS = 3  # per file, when its worker process dies (killed, out of memory, node lost)
-RETRIED = "retried:"  # the note of a file classified after its worker died
 
 
 class WorkerLost(Exception):
@@ -114,7 +113,7 @@ def tables_for(dst: Path, decisions: Path) -> tuple[Any, str | None]:
 
 
 def retried_note(attempts: int, reason: str) -> str:
-    return Note(f"{RETRIED} its worker process died {attempts - 1} time(s) on it ({reason}); classified on attempt {attempts}",
+    return Note(f"retried: its worker process died {attempts - 1} time(s) on it ({reason}); classified on attempt {attempts}",
                 kind=FILE)
 
 
