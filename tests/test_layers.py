@@ -14,6 +14,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "etouch_tools"
 LAYER_OF = {
     # 0: no etouch imports at all
     "errors": 0, "threads": 0, "wellknown": 0, "notes": 0,
+    "config": 0,   # how a config dataclass field documents its option (help, bounds): no etouch imports
     "netbind": 0.5,   # where servers listen: above errors only
     "jsonio": 1,   # above errors only: the one bounded JSON reader
     # 1: the file layer and the vocabulary

@@ -13,6 +13,7 @@ import numpy as np
 
 from etouch_tools import wellknown as wk
 from etouch_tools.classes import check_class_names, label_map_of
+from etouch_tools.config import option
 from etouch_tools.dataset_dir import MANIFEST_NAME, SESSIONS_DIR, output_folder_overwrite, write_manifest
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.session.atomic import atomic_directory, atomic_path, check_new_output, write_text
@@ -24,6 +25,31 @@ from etouch_tools.synth.subject import Subject
 
 SPLITS = (("train", 0.70), ("val", 0.15), ("test", 0.15))
 MANIFEST_COLUMNS = ("file", "label", "subject", "seed", "split", "gesture")
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """A synthetic dataset's size and seed: `write_dataset`'s defaults (and `synth dataset`'s options)."""
+
+    per_class: int = option(300, "Interactions (session files) per class.")
+    seed: int = option(0, "Dataset seed: the subjects, gestures and split follow from it.")
+    subjects: int = option(24, "Number of simulated people in the dataset.")
+    duration_s: float = option(5.0, "Length of each interaction, seconds.")
+    jobs: int = option(1, "Worker processes (capped at the CPU count).")
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """One scripted session's seed (`synth session`)."""
+
+    seed: int = option(0, "Seed: the subject and every gesture follow from it.")
+
+
+@dataclass(frozen=True)
+class ExamplesConfig:
+    """The example sessions' seed (`write_examples`, `synth examples`)."""
+
+    seed: int = option(7, "Seed of the examples.")
 
 
 def write_session(
@@ -157,12 +183,12 @@ def _make_item(args: tuple[str, Item, float, SkinLayout, Classes | None]) -> tup
 def write_dataset(
     out_dir: Path | str,
     *,
-    seed: int,
-    per_class: int = 300,
-    subjects: int = 24,
-    duration_s: float = 5.0,
+    seed: int = DatasetConfig.seed,
+    per_class: int = DatasetConfig.per_class,
+    subjects: int = DatasetConfig.subjects,
+    duration_s: float = DatasetConfig.duration_s,
     layout: SkinLayout | None = None,
-    jobs: int = 1,
+    jobs: int = DatasetConfig.jobs,
     progress: Callable[[int, int], None] | None = None,
     classes: Classes | None = None,
     overwrite: bool = False,
@@ -172,6 +198,8 @@ def write_dataset(
     `classes` (name -> emotion played) makes a dataset of your own classes (default: the emotions).
     The folder is made whole under a temporary name and renamed into place: an existing, non-empty
     OUT_DIR is refused (OutputExistsError) unless `overwrite`, and then replaced."""
+    if not duration_s > 0:
+        raise InvalidDataError("--duration-s must be positive")
     replace_dir = output_folder_overwrite(out_dir, overwrite=overwrite)
     with atomic_directory(out_dir, overwrite=replace_dir) as tmp:
         return _write_dataset(tmp, seed=seed, per_class=per_class, subjects=subjects, duration_s=duration_s,
@@ -241,7 +269,7 @@ def _ignore_sigint() -> None:
 EXAMPLE_SCRIPT = [("neutral", 5.0), ("stress", 5.0), ("comfort", 5.0), ("affection", 5.0)]
 
 
-def write_examples(out_dir: Path | str, *, seed: int = 7, overwrite: bool = False) -> list[Path]:
+def write_examples(out_dir: Path | str, *, seed: int = ExamplesConfig.seed, overwrite: bool = False) -> list[Path]:
     """recordings/: one 5-s session per class (<class>.mcap) and one mixed scripted session (mixed.mcap)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
