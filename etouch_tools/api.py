@@ -182,24 +182,19 @@ def export_decisions(files: Sequence[Path | str], out: Path | str, *, file_forma
 
 
 def view(path: Path | str, *, save: Path | str | None = None, spawn: bool = False, connect: str | None = None,
-         bind: str = "127.0.0.1", frames_per_block: int = 4096) -> ViewReport:
+         **options: Any) -> ViewReport:
     """A session in the Rerun viewer: saved as an .rrd (`save`), in the native viewer (`spawn`) or
-    streamed to a running one (`connect`, a rerun+http:// URL) (`view.export.view_session`). A
-    foreign log is refused (import it first)."""
+    streamed to a running one (`connect`, a rerun+http:// URL) (`app.viewer.FileViews`; options:
+    `app.viewer.ViewConfig`'s fields, bind, frames_per_block). A foreign log is refused (import it first)."""
+    from etouch_tools.app.viewer import FileViews, ViewConfig
     from etouch_tools.errors import InvalidDataError
-    from etouch_tools.ingest.inspect import not_a_session
-    from etouch_tools.view.export import export_rrd, view_session
-    from etouch_tools.view.targets import RerunTarget
 
     if sum((save is not None, spawn, connect is not None)) != 1:
         raise InvalidDataError(f"{path}: view it with one of save=OUT.rrd, spawn=True or connect=URL")
-    refusal = not_a_session(Path(path))
-    if refusal:
-        raise InvalidDataError(refusal)
-    if save is not None:
-        return export_rrd(path, save, frames_per_block=frames_per_block)
-    target = RerunTarget("spawn", bind=bind) if spawn else RerunTarget("connect", url=connect)
-    return view_session(path, target, frames_per_block=frames_per_block)
+    mode = "save" if save is not None else "spawn" if spawn else "connect"
+    views = FileViews([Path(path)], mode, save=None if save is None else Path(save), connect=connect,
+                      config=ViewConfig(**options))
+    return views.show(path)
 
 
 def _model(model: SNNModel | Path | str | None) -> SNNModel:

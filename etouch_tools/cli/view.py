@@ -1,18 +1,18 @@
-"""`etouch-tools view`: session files in the Rerun viewer, or as `.rrd` files with the layout embedded."""
+"""`etouch-tools view`: session files in the Rerun viewer, or as `.rrd` files with the layout embedded.
+The library does the viewing (`etouch_tools.app.viewer`); this module parses and prints."""
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_USAGE, app, bind_address, console, err_console, error, guarded, printable, warn
+from etouch_tools.app.viewer import ViewConfig  # its fields are the options: defaults and help live there once
+from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, app, bind_address, console, err_console, error, guarded, printable, warn
+from etouch_tools.cli._options import from_config
 from etouch_tools.errors import EtouchError
-from etouch_tools.netbind import DEFAULT_BIND, exposed_line, is_loopback, reachable_addresses, url_host
-from etouch_tools.outpath import stem_of
-from etouch_tools.view.targets import DEFAULT_GRPC_URL, VIEWER_PORT, has_display
+from etouch_tools.view.targets import DEFAULT_GRPC_URL
 
 
 @app.command()
@@ -38,14 +38,10 @@ def view(
         float | None,
         typer.Option("--at-s", min=0.0, help="With --screenshot: put the time cursor here (seconds since the session start); default: the end.", show_default=False),
     ] = None,
-    web_port: Annotated[int, typer.Option("--web-port", help="Port of the web viewer page (with --serve-web).")] = 9090,
-    grpc_port: Annotated[int, typer.Option("--grpc-port", help="Port of the gRPC server the web viewer reads (with --serve-web).")] = 9876,
-    bind: Annotated[
-        str, typer.Option("--bind", help="Address the servers of --serve-web and --spawn listen on; anything but 127.0.0.1 makes the session reachable from the network (no authentication).", callback=bind_address)
-    ] = DEFAULT_BIND,
-    frames_per_block: Annotated[
-        int, typer.Option("--frames-per-block", min=1, help="Frames read and logged at a time; bounds memory.")
-    ] = 4096,
+    web_port: int = from_config(ViewConfig, "web_port", "--web-port"),
+    grpc_port: int = from_config(ViewConfig, "grpc_port", "--grpc-port"),
+    bind: str = from_config(ViewConfig, "bind", "--bind", callback=bind_address),
+    frames_per_block: int = from_config(ViewConfig, "frames_per_block", "--frames-per-block"),
 ) -> None:
     """Show sessions in the Rerun viewer, laid out and ready to read.
 
@@ -55,43 +51,23 @@ def view(
 
     Exit code 1 when a file cannot be read (the others are still shown), 2 for conflicting options, 3 when a file is truncated.
     """  # noqa: E501 - typer keeps line breaks: one line per paragraph
-    from etouch_tools.view import export_rrd, view_session
-    from etouch_tools.view.targets import RerunTarget
+    from etouch_tools.app.viewer import FileViews, screenshot_file, view_mode
 
-    modes = [m for m, on in (("--save", save is not None), ("--spawn", spawn), ("--connect", connect), ("--serve-web", serve_web),
-                             ("--screenshot", screenshot is not None)) if on]
-    if len(modes) > 1:
-        error(f"choose one of {', '.join(modes)}")
-        raise typer.Exit(EXIT_USAGE)
-    if screenshot is not None:
-        raise typer.Exit(_screenshot(files, screenshot, at_s=at_s, frames_per_block=frames_per_block))
-    if at_s is not None:
-        error("--at-s goes with --screenshot")
-        raise typer.Exit(EXIT_USAGE)
-    if not modes:
-        if has_display():
-            spawn = True
-        else:
-            warn("no display: saving each file as NAME.rrd beside it (use --save, --connect or --serve-web to choose)")
-    targets = _save_targets(files, save) if (save is not None or not (spawn or connect or serve_web)) else {}
-
+    config = ViewConfig(web_port=web_port, grpc_port=grpc_port, bind=bind, frames_per_block=frames_per_block)
+    mode, notes = view_mode(save=save, spawn=spawn, connect=connect, serve_web=serve_web, screenshot=screenshot, at_s=at_s)
+    for note in notes:
+        warn(note)
+    if mode == "screenshot":
+        report = screenshot_file(files, screenshot, at_s=at_s, config=config)
+        _print_report(report)
+        raise typer.Exit(EXIT_DATA_LOST if report.truncated else 0)
+    views = FileViews(files, mode, save=save, connect=connect, config=config)
+    for note in views.notes():
+        warn(note)
     code = 0
-    kind = "spawn" if spawn else ("connect" if connect else "serve")
-    sink = RerunTarget(kind, url=connect, grpc_port=grpc_port, bind=bind)
-    if spawn and (line := exposed_line(bind, "the native viewer's gRPC server",
-                                       urls=[f"rerun+http://{url_host(h)}:{VIEWER_PORT}/proxy" for h in reachable_addresses(bind)])):
-        warn(line)
-    streams: list[Any] = []  # served recordings stay open while the server runs
-    for path in files:
+    for path in views.files:
         try:
-            _refuse_foreign_log(path)
-            if path in targets:
-                report = _with_progress(path, lambda cb, p=path: export_rrd(p, targets[p], frames_per_block=frames_per_block, on_frames=cb))
-            else:
-                report = _with_progress(
-                    path, lambda cb, p=path: view_session(p, sink, frames_per_block=frames_per_block, on_frames=cb, keep_open=serve_web)
-                )
-                streams.append(report.stream)
+            report = _with_progress(path, lambda cb, p=path: views.show(p, on_frames=cb))
         except EtouchError as exc:
             error(f"{exc}")
             code = EXIT_BAD_INPUT
@@ -99,60 +75,9 @@ def view(
         _print_report(report)
         if report.truncated and code != EXIT_BAD_INPUT:
             code = EXIT_DATA_LOST
-    if serve_web and sink.url:
-        _serve_forever(sink.url, web_port=web_port, grpc_port=grpc_port, bind=bind)
+    if mode == "serve" and views.target is not None and views.target.url:
+        _serve(views.target.url, config)
     raise typer.Exit(code)
-
-
-def _refuse_foreign_log(path: Path) -> None:
-    """A ROS log is not a session: viewing it would show nothing (say to import it)."""
-    from etouch_tools.errors import InvalidDataError
-    from etouch_tools.ingest.inspect import not_a_session
-
-    refusal = not_a_session(path)
-    if refusal:
-        raise InvalidDataError(refusal)
-
-
-def _screenshot(files: list[Path], out: Path, *, at_s: float | None, frames_per_block: int) -> int:
-    """One session rendered by a headless viewer into a PNG; an EtouchError is one line, exit 1."""
-    from etouch_tools.view.screenshot import screenshot_session
-
-    if len(files) != 1:
-        error("--screenshot OUT.png takes one input")
-        return EXIT_USAGE
-    if out.suffix.lower() != ".png":
-        error(f"--screenshot {out}: the output is a .png file")
-        return EXIT_USAGE
-    if out.exists() and files[0].exists() and out.resolve() == files[0].resolve():
-        error(f"{out}: would overwrite the input file")
-        return EXIT_USAGE
-    report = screenshot_session(files[0], out, time_s=at_s, frames_per_block=frames_per_block)
-    _print_report(report)
-    return EXIT_DATA_LOST if report.truncated else 0
-
-
-def _save_targets(files: list[Path], save: Path | None) -> dict[Path, Path]:
-    """Input -> .rrd path. A --save ending in .rrd is one file; anything else is a directory."""
-    if save is not None and save.suffix == ".rrd":
-        if len(files) > 1:
-            error("--save OUT.rrd takes one input; give a directory for several")
-            raise typer.Exit(EXIT_USAGE)
-        targets = {files[0]: save}
-    else:
-        if save is not None:
-            save.mkdir(parents=True, exist_ok=True)
-        targets = {f: (save if save is not None else f.parent) / (stem_of(f) + ".rrd") for f in files}
-    outs = list(targets.values())
-    if len(set(o.resolve() for o in outs)) < len(outs):
-        error("two inputs have the same name; their .rrd files would collide")
-        raise typer.Exit(EXIT_USAGE)
-    inputs = {f.resolve() for f in files if f.exists()}
-    for out in outs:
-        if out.resolve() in inputs:
-            error(f"{out}: would overwrite an input file")
-            raise typer.Exit(EXIT_USAGE)
-    return targets
 
 
 def _with_progress(path: Path, run: Any) -> Any:
@@ -161,14 +86,11 @@ def _with_progress(path: Path, run: Any) -> Any:
         return run(None)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from etouch_tools.session.reader import SessionReader
-    from etouch_tools import wellknown as wk
+    from etouch_tools.app.viewer import frame_count
 
-    with SessionReader(path) as reader:
-        total = reader.channels().get(wk.TOPIC_FRAME, ("", 0))[1] or None
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err_console, transient=True) as progress:
-        task = progress.add_task(path.name, total=total)
+        task = progress.add_task(path.name, total=frame_count(path))
         return run(lambda n: progress.advance(task, n))
 
 
@@ -195,31 +117,15 @@ def _print_report(report: Any) -> None:
         console.print(printable(f"  open it with: rerun {report.out_path}"), highlight=False, soft_wrap=True)
 
 
-def _serve_forever(grpc_url: str, *, web_port: int, grpc_port: int, bind: str) -> None:
-    """The web viewer page beside the gRPC server until Ctrl-C or SIGTERM (both stop the page's process)."""
+def _serve(grpc_url: str, config: ViewConfig) -> None:
+    """Serve the web viewer until Ctrl-C or SIGTERM (both stop the page's process)."""
     import signal
-    import webbrowser
-    from urllib.parse import quote
 
-    from etouch_tools.view.targets import WebViewer
+    from etouch_tools.app.viewer import serve_web
 
-    remote = [] if is_loopback(bind) else reachable_addresses(bind)  # the addresses others open the page at
-    page_grpc = f"rerun+http://{url_host(remote[0])}:{grpc_port}/proxy" if remote else grpc_url
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        with WebViewer(bind=bind, port=web_port, grpc_url=page_grpc) as web:
-            urls = [f"http://{url_host(h)}:{web_port}/?url={quote(f'rerun+http://{url_host(h)}:{grpc_port}/proxy', safe='')}"
-                    for h in remote]
-            if line := exposed_line(bind, "the web viewer and its gRPC server", urls=urls):
-                warn(line)
-            page = f"http://localhost:{web_port}/?url={quote(grpc_url, safe='')}"
-            console.print(f"web viewer: {page}", highlight=False, soft_wrap=True)
-            console.print(f"gRPC: {grpc_url} (rerun --connect {grpc_url}); Ctrl-C to stop", highlight=False, soft_wrap=True)
-            if has_display():
-                webbrowser.open(page)
-            while web.alive():
-                time.sleep(0.5)
-            warn("the web viewer stopped")
+        serve_web(grpc_url, config, say=lambda line: console.print(line, highlight=False, soft_wrap=True), warn=warn)
     except KeyboardInterrupt:
         console.print("stopped")
     finally:

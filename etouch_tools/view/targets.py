@@ -13,8 +13,8 @@ from typing import Any
 from etouch_tools.errors import EtouchError
 from etouch_tools.netbind import DEFAULT_BIND, check_port_free, local_host, url_host
 
-DEFAULT_GRPC_URL = "rerun+http://127.0.0.1:9876/proxy"
 VIEWER_PORT = 9876  # the native viewer's gRPC port (Rerun's default)
+DEFAULT_GRPC_URL = f"rerun+http://127.0.0.1:{VIEWER_PORT}/proxy"
 WEB_START_TIMEOUT_S = 20.0
 
 
@@ -28,7 +28,7 @@ class RerunTarget:
     kind: str
     path: Path | None = None
     url: str | None = None
-    grpc_port: int = 9876
+    grpc_port: int = VIEWER_PORT
     bind: str = DEFAULT_BIND
 
     @classmethod
