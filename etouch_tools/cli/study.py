@@ -10,6 +10,9 @@ import typer
 from rich.table import Table
 
 from etouch_tools.cli._app import EXIT_DATA_LOST, app, console, err_console, guarded, warn
+from etouch_tools.cli._options import from_config
+from etouch_tools.study.fewshot import FewShotConfig  # its fields and StudyConfig's are the options: defaults live there once
+from etouch_tools.study.harness import StudyConfig
 
 
 def _names(text: str) -> list[str]:
@@ -21,21 +24,19 @@ def _names(text: str) -> list[str]:
 def study(
     data_dir: Annotated[Path, typer.Argument(help="Dataset directory (manifest.csv + sessions).", show_default=False)],
     *,
-    cv: Annotated[str, typer.Option("--cv", help="Manifest column whose values are held out one at a time (subject, date, ...).")] = "subject",
-    recipe: Annotated[str, typer.Option(help="Training recipes, comma-separated (default, paper, shipped, ...).")] = "default,paper",
-    refs: Annotated[str, typer.Option(help="References, comma-separated: summary, forest, boost, cnn; 'none' for none.")] = "summary,forest,boost,cnn",
-    seeds: Annotated[str, typer.Option(help="Training seeds, comma-separated; tables show the median over them.")] = "0",
-    epochs: Annotated[int | None, typer.Option(min=1, help="Cap the recipes' epochs (quick looks; default: the recipe's).")] = None,
-    bootstrap_seed: Annotated[int, typer.Option(help="Seed of the bootstrap intervals.")] = 0,
-    nested: Annotated[bool, typer.Option("--nested", help="Also choose the recipe (and the references' hyper-parameters) "
-                                         "inside each outer fold on its training groups only, and score that choice.")] = False,
-    inner_folds: Annotated[int, typer.Option(min=0, help="--nested: inner folds per outer fold; 0 = leave one training "
-                                             "group out, K >= 2 = the training groups merged into K grouped folds.")] = 0,
+    column: str = from_config(StudyConfig, "column", "--cv"),
+    recipes: str = from_config(StudyConfig, "recipes", "--recipe"),
+    refs: str = from_config(StudyConfig, "refs", "--refs"),
+    seeds: str = from_config(StudyConfig, "seeds", "--seeds"),
+    epochs: int | None = from_config(StudyConfig, "epochs", "--epochs"),
+    bootstrap_seed: int = from_config(StudyConfig, "bootstrap_seed", "--bootstrap-seed"),
+    nested: bool = from_config(StudyConfig, "nested", "--nested"),
+    inner_folds: int = from_config(StudyConfig, "inner_folds", "--inner-folds"),
     json_out: Annotated[Path | None, typer.Option("--json", help="Write every prediction and score as JSON here.")] = None,
     plot: Annotated[Path | None, typer.Option(help="Draw the pooled and per-fold scores to this PNG.")] = None,
     shots: Annotated[str | None, typer.Option(help="Few-shot adaptation instead: K[,K...] touches per class of the held-out person fine-tune the readout (0 = the base model); one --recipe, one seed.")] = None,
-    draws: Annotated[int, typer.Option(min=1, help="--shots: draws of the K touches per held-out person.")] = 5,
-    shots_mode: Annotated[str, typer.Option(help="--shots: readout, or readout+norm (normalisation refitted on the person's touches, labels unused).")] = "readout",
+    draws: int = from_config(FewShotConfig, "draws", "--draws"),
+    mode: str = from_config(FewShotConfig, "mode", "--shots-mode"),
 ) -> None:
     """Train each recipe once per held-out group (and seed) and score it on that group, beside a
     summary-feature baseline, a random forest and gradient-boosted trees on touch features and a
@@ -58,11 +59,11 @@ def study(
     if shots is not None:  # few-shot adaptation (study/fewshot.py)
         from etouch_tools.cli._fewshot import run_shots
 
-        return run_shots(data_dir, shots=shots, draws=draws, mode=shots_mode, column=cv, recipes=_names(recipe),
+        return run_shots(data_dir, shots=shots, draws=draws, mode=mode, column=column, recipes=_names(recipes),
                          seeds=seed_list, epochs=epochs, bootstrap_seed=bootstrap_seed, json_out=json_out)
     def say(line: str) -> None:
         err_console.print(line, highlight=False)
-    result = run_study(data_dir, column=cv, recipes=_names(recipe), refs=ref_list, seeds=seed_list, epochs=epochs,
+    result = run_study(data_dir, column=column, recipes=_names(recipes), refs=ref_list, seeds=seed_list, epochs=epochs,
                        bootstrap_seed=bootstrap_seed, progress=say, nested=nested, inner_folds=inner_folds)
     for line in result["skipped"]:
         warn(f"skipped {line}")

@@ -21,11 +21,13 @@ from __future__ import annotations
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from etouch_tools.config import option
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.learn import metrics
 from etouch_tools.learn.adapt import DEFAULT_EPOCHS, MODES, adapt
@@ -34,14 +36,21 @@ from etouch_tools.snn.model import load_model
 from etouch_tools.learn.recipes import RECIPES, recipe_config
 from etouch_tools.learn.training import TrainConfig, make_windows, session_predictions
 from etouch_tools.study.folds import Fold, group_folds
-from etouch_tools.study.harness import _snn_fold, score_predictions, step_loader
-
-DEFAULT_DRAWS = 5
+from etouch_tools.study.harness import StudyConfig, _snn_fold, score_predictions, step_loader
 
 
-def run_fewshot(data_dir: Path | str, *, shots: list[int] | tuple[int, ...] = (0, 1, 3, 5), draws: int = DEFAULT_DRAWS,
-                column: str = "subject", recipe: str = "default", seed: int = 0, epochs: int | None = None,
-                adapt_epochs: int = DEFAULT_EPOCHS, mode: str = "readout", bootstrap_seed: int = 0,
+@dataclass(frozen=True)
+class FewShotConfig:
+    """How the held-out person's shots are drawn and used: `run_fewshot`'s defaults (and `study --shots`' options)."""
+
+    draws: int = option(5, "--shots: draws of the K touches per held-out person.", min=1)
+    mode: str = option(MODES[0], "--shots: readout, or readout+norm (normalisation refitted on the person's touches, labels unused).")
+
+
+def run_fewshot(data_dir: Path | str, *, shots: list[int] | tuple[int, ...] = (0, 1, 3, 5), draws: int = FewShotConfig.draws,
+                column: str = StudyConfig.column, recipe: str = "default", seed: int = 0, epochs: int | None = StudyConfig.epochs,
+                adapt_epochs: int = DEFAULT_EPOCHS, mode: str = FewShotConfig.mode,
+                bootstrap_seed: int = StudyConfig.bootstrap_seed,
                 progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Base model per held-out group, adapted with K shots per class over `draws` draws."""
     ks = sorted(set(shots))

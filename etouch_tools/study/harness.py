@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass
 import tempfile
 import time
 from collections.abc import Callable
@@ -12,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from etouch_tools import wellknown as wk
+from etouch_tools.config import option
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.learn import metrics, touch_features
 from etouch_tools.dataset_dir import MANIFEST_NAME, write_manifest
@@ -32,10 +34,27 @@ REFERENCES: dict[str, tuple[Callable[..., np.ndarray], str]] = {
 }
 
 
-def run_study(data_dir: Path | str, *, column: str = "subject", recipes: list[str] | tuple[str, ...] = ("default", "paper"),
-              refs: list[str] | tuple[str, ...] = tuple(REFERENCES), seeds: list[int] | tuple[int, ...] = (0,),
-              epochs: int | None = None, bootstrap_seed: int = 0,
-              progress: Callable[[str], None] | None = None, nested: bool = False, inner_folds: int = 0) -> dict[str, Any]:
+@dataclass(frozen=True)
+class StudyConfig:
+    """What a study runs: `run_study`'s defaults (and `study`'s options; a tuple is a comma-separated option)."""
+
+    column: str = option("subject", "Manifest column whose values are held out one at a time (subject, date, ...).")
+    recipes: tuple[str, ...] = option(("default", "paper"), "Training recipes, comma-separated (default, paper, shipped, ...).")
+    refs: tuple[str, ...] = option(tuple(REFERENCES), "References, comma-separated: summary, forest, boost, cnn; 'none' for none.")
+    seeds: tuple[int, ...] = option((0,), "Training seeds, comma-separated; tables show the median over them.")
+    epochs: int | None = option(None, "Cap the recipes' epochs (quick looks; default: the recipe's).", min=1)
+    bootstrap_seed: int = option(0, "Seed of the bootstrap intervals.")
+    nested: bool = option(False, "Also choose the recipe (and the references' hyper-parameters) inside each outer fold on "
+                                 "its training groups only, and score that choice.")
+    inner_folds: int = option(0, "--nested: inner folds per outer fold; 0 = leave one training group out, K >= 2 = the "
+                                 "training groups merged into K grouped folds.", min=0)
+
+
+def run_study(data_dir: Path | str, *, column: str = StudyConfig.column,
+              recipes: list[str] | tuple[str, ...] = StudyConfig.recipes, refs: list[str] | tuple[str, ...] = StudyConfig.refs,
+              seeds: list[int] | tuple[int, ...] = StudyConfig.seeds, epochs: int | None = StudyConfig.epochs,
+              bootstrap_seed: int = StudyConfig.bootstrap_seed, progress: Callable[[str], None] | None = None,
+              nested: bool = StudyConfig.nested, inner_folds: int = StudyConfig.inner_folds) -> dict[str, Any]:
     """Every recipe and reference, every seed, on one set of leave-one-`column`-out folds.
     `nested`: besides, the recipe (among `recipes`) and the references' hyper-parameters
     (`references.GRIDS`) chosen inside each outer fold on its training groups alone
