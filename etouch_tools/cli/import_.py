@@ -9,6 +9,11 @@ from typing import Annotated
 import typer
 
 from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_OK, app, bad_value, console, err_console, error, grid_text, guarded, is_interactive, one_of, positive_number, printable, warn
+from etouch_tools.cli._options import from_config
+# their fields' defaults are the options' (the help stays here: those modules are the importers')
+from etouch_tools.ingest.bagimport import TIME_BASES, BagImportOptions
+from etouch_tools.ingest.importer import ImportOptions
+from etouch_tools.ingest.shaping import ShapingOptions
 
 
 def _known_unit(ctx: typer.Context, param: typer.CallbackParam, value: str | None) -> str | None:
@@ -45,33 +50,29 @@ def import_(
             "exclude. Default: DATASET_DIR/label_map.json when it exists, else labels must be the four emotions.",
         ),
     ] = None,
-    rate_hz: Annotated[
-        float | None,
-        typer.Option("--rate-hz", help="Nominal frame rate (Hz) for the layout; times frames of captures without time_s.", callback=positive_number),
-    ] = None,
-    grid: Annotated[
-        str | None, typer.Option("--grid", help="Taxel grid ROWSxCOLS of .csv captures (taxel columns in row-major order).", callback=grid_text)
-    ] = None,
-    pressure_unit: Annotated[
-        str | None,
-        typer.Option("--pressure-unit", help="Unit of the pressure values: kPa, Pa, MPa, bar, mbar, psi (converted to kPa), N, mN, g (force), V, mV, or raw (counts; the default, unless a capture's meta says).", show_default=False, callback=_known_unit),
-    ] = None,
-    pressure_full_scale: Annotated[
-        float | None,
-        typer.Option("--pressure-full-scale", help="Full scale of the pressure values in their unit, > 0 (e.g. 255 for 8-bit counts).", show_default=False, callback=positive_number),
-    ] = None,
-    tare_s: Annotated[
-        float | None,
-        typer.Option("--tare-s", help="Subtract each taxel's rest level: its median over the first S seconds (after --invert).", show_default=False, callback=positive_number),
-    ] = None,
-    invert: Annotated[bool, typer.Option("--invert", help="Negate the values: for sensors whose reading falls when pressed.")] = False,
+    rate_hz: float | None = from_config(
+        ImportOptions, "rate_hz", "--rate-hz", help="Nominal frame rate (Hz) for the layout; times frames of captures without time_s.", callback=positive_number,
+    ),
+    grid: str | None = from_config(
+        ImportOptions, "grid", "--grid", help="Taxel grid ROWSxCOLS of .csv captures (taxel columns in row-major order).", callback=grid_text
+    ),
+    pressure_unit: str | None = from_config(
+        ShapingOptions, "pressure_unit", "--pressure-unit", help="Unit of the pressure values: kPa, Pa, MPa, bar, mbar, psi (converted to kPa), N, mN, g (force), V, mV, or raw (counts; the default, unless a capture's meta says).", show_default=False, callback=_known_unit,
+    ),
+    pressure_full_scale: float | None = from_config(
+        ShapingOptions, "pressure_full_scale", "--pressure-full-scale", help="Full scale of the pressure values in their unit, > 0 (e.g. 255 for 8-bit counts).", show_default=False, callback=positive_number,
+    ),
+    tare_s: float | None = from_config(
+        ShapingOptions, "tare_s", "--tare-s", help="Subtract each taxel's rest level: its median over the first S seconds (after --invert).", show_default=False, callback=positive_number,
+    ),
+    invert: bool = from_config(ShapingOptions, "invert", "--invert", help="Negate the values: for sensors whose reading falls when pressed."),
     topic: Annotated[str | None, typer.Option("--topic", help="Log: the pressure topic (numeric array or image).")] = None,
-    field: Annotated[str | None, typer.Option("--field", help="Log: path of the array in the message (default: its only numeric array).")] = None,
-    shape: Annotated[str | None, typer.Option("--shape", help="Log: taxel grid ROWSxCOLS (default: a MultiArray's dims, an Image's size).", callback=grid_text)] = None,
-    temperature_topic: Annotated[str | None, typer.Option("--temperature-topic", help="Log: temperature topic, TOPIC or TOPIC:FIELD.")] = None,
-    proximity_topic: Annotated[str | None, typer.Option("--proximity-topic", help="Log: proximity (electrostatic) topic, TOPIC or TOPIC:FIELD.")] = None,
-    time_base: Annotated[str | None, typer.Option("--time", help="Log: frame times from the message 'header' stamp or the 'log' time (default: header when there is one).", callback=one_of("header", "log"))] = None,
-    split_s: Annotated[float | None, typer.Option("--split-s", help="Log: one session per this many seconds (default: one per log).", callback=positive_number)] = None,
+    field: str | None = from_config(BagImportOptions, "field", "--field", help="Log: path of the array in the message (default: its only numeric array)."),
+    shape: str | None = from_config(BagImportOptions, "shape", "--shape", help="Log: taxel grid ROWSxCOLS (default: a MultiArray's dims, an Image's size).", callback=grid_text),
+    temperature_topic: str | None = from_config(BagImportOptions, "temperature_topic", "--temperature-topic", help="Log: temperature topic, TOPIC or TOPIC:FIELD."),
+    proximity_topic: str | None = from_config(BagImportOptions, "proximity_topic", "--proximity-topic", help="Log: proximity (electrostatic) topic, TOPIC or TOPIC:FIELD."),
+    time_base: str | None = from_config(BagImportOptions, "time_base", "--time", help="Log: frame times from the message 'header' stamp or the 'log' time (default: header when there is one).", callback=one_of(*TIME_BASES)),
+    split_s: float | None = from_config(BagImportOptions, "split_s", "--split-s", help="Log: one session per this many seconds (default: one per log).", callback=positive_number),
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace existing outputs (a dataset: the whole output directory; a log: its NAME.mcap or NAME-NNN.mcap).")] = False,
 ) -> None:
     """Write one session file per capture (frames, layout, truth label) and a manifest for train/evaluate.
@@ -84,7 +85,7 @@ def import_(
     from rich.progress import Progress
 
     from etouch_tools.cli._foreign import import_logs
-    from etouch_tools.ingest import ImportOptions, import_dataset, parse_grid
+    from etouch_tools.ingest import import_dataset, parse_grid
     from etouch_tools.ingest.logs import log_sources
 
     logs = log_sources(sources)  # None: one capture dataset
