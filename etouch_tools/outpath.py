@@ -7,6 +7,8 @@
   is never created with a directory's name, and `-o DIR` means the same as `--out-dir DIR`.
 - Many inputs: `--out-dir DIR` (or `-o DIR`) puts each under its default name, else beside its input.
 - An output is never its input (a hard link to it neither).
+- A recording split into parts (`record --split-s/--max-size`) writes NAME-001.mcap, NAME-002.mcap, ...
+  in place of NAME.mcap (`part_output`).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from pathlib import Path
 from etouch_tools.errors import InvalidDataError
 
 SESSION_SUFFIX = ".mcap"
+RECORDING_NAME = "session-%Y%m%d-%H%M%S.mcap"  # record -o DIR/: named by the local time it starts (strftime)
 CLASSIFIED_TAG = "etouch"  # classify: NAME.etouch.mcap
 RECOVERED_TAG = "recovered"  # recover: NAME.recovered.mcap (a ROS 1 bag: NAME.recovered.bag)
 
@@ -80,6 +83,24 @@ def output_paths(inputs: list[Path], *, out: Path | str | None, out_dir: Path | 
     return [directory / n for n in names]
 
 
+def recording_output(arg: str | os.PathLike) -> Path:
+    """The file `record -o arg` writes: `arg`, or DIR/session-YYYYMMDD-HHMMSS.mcap (now) when it names a directory."""
+    import time
+
+    return output_file(arg, time.strftime(RECORDING_NAME))
+
+
+def part_output(path: str | os.PathLike, index: int) -> Path:
+    """Part `index` (from 1) of a split recording whose output is `path`: NAME.mcap -> NAME-001.mcap."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}-{index:03d}{path.suffix}")
+
+
+def first_output(path: str | os.PathLike, *, split: bool) -> Path:
+    """The file a recording writes first: `path`, or its first part when it is split."""
+    return part_output(path, 1) if split else Path(path)
+
+
 def is_input(src: Path, dst: Path) -> bool:
     """Would writing `dst` write over `src` (the same path, or a hard link to it)?"""
     src, dst = Path(src), Path(dst)
@@ -87,6 +108,6 @@ def is_input(src: Path, dst: Path) -> bool:
 
 
 __all__ = [
-    "CLASSIFIED_TAG", "RECOVERED_TAG", "SESSION_SUFFIX", "derived_output", "is_input", "names_directory",
-    "output_directory", "output_file", "output_paths", "stem_of",
+    "CLASSIFIED_TAG", "RECOVERED_TAG", "SESSION_SUFFIX", "derived_output", "first_output", "is_input", "names_directory",
+    "RECORDING_NAME", "output_directory", "output_file", "output_paths", "part_output", "recording_output", "stem_of",
 ]

@@ -104,11 +104,10 @@ def record_live(config: LiveConfig, *, stop: threading.Event | None = None,
 
 def check_output(config: LiveConfig) -> None:
     """The recording's first file may be written: an existing one is refused unless `overwrite`."""
-    from etouch_tools.record.parts import part_path
+    from etouch_tools.outpath import first_output
     from etouch_tools.session.atomic import OutputExistsError
 
-    split = config.split_s is not None or config.max_size_bytes is not None
-    target = part_path(Path(config.output), 1) if split else Path(config.output)
+    target = first_output(config.output, split=config.split_s is not None or config.max_size_bytes is not None)
     if (target.exists() or target.is_symlink()) and not config.overwrite:
         raise OutputExistsError(f"{target}: exists; pass --overwrite to replace it")
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import signal
 import threading
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -61,12 +60,12 @@ def record(
     130 when interrupted before the first frame.
     """
     from etouch_tools.app.live import record_live
-    from etouch_tools.outpath import output_file
+    from etouch_tools.outpath import recording_output
     from etouch_tools.record.parts import parse_size_bytes
     from etouch_tools.record.recorder import load_layout
     from etouch_tools.record.sources import parse_source
 
-    path = output_file(output, time.strftime("session-%Y%m%d-%H%M%S.mcap"))
+    path = recording_output(output)
     if parse_source(source).kind != "sim" and (fast or script != LiveConfig.script or seed != LiveConfig.seed):
         warn("--script, --seed and --fast apply to --source sim only; ignored for a live device")
     max_size_bytes = parse_size_bytes(max_size) if max_size else None

@@ -14,6 +14,7 @@ import numpy as np
 
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError
+from etouch_tools.outpath import part_output
 from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
 from etouch_tools.session.writer import SessionWriter, session_metadata
 
@@ -33,10 +34,6 @@ def parse_size_bytes(text: str) -> int:
     if size < 64 * 1024:
         raise InvalidDataError(f"--max-size {text!r} is below the 64 KiB minimum")
     return size
-
-
-def part_path(path: Path, index: int) -> Path:
-    return path.with_name(f"{path.stem}-{index:03d}{path.suffix}")
 
 
 class LiveTap(Protocol):
@@ -174,7 +171,7 @@ class PartWriter:
 
     def _open(self, start_ns: int) -> None:
         index = len(self.paths) + 1
-        path = part_path(self.path, index) if self.splitting else self.path
+        path = part_output(self.path, index) if self.splitting else self.path
         path.parent.mkdir(parents=True, exist_ok=True)
         self._stream = open(path, "wb")  # noqa: SIM115 - closed in _close_part
         self.paths.append(path)
