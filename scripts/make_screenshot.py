@@ -14,7 +14,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from etouch_tools.app.demo import DEMO_SCRIPT, DEMO_SEED, run_demo
+from etouch_tools.app.demo import DemoConfig, run_demo
 from etouch_tools.view.screenshot import HeadlessViewer, painted
 
 
@@ -38,8 +38,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=Path("docs/screenshot.png"), help="PNG to write")
     parser.add_argument("--model", type=Path, default=None, help="model directory (default: the shipped model)")
-    parser.add_argument("--script", default=DEMO_SCRIPT, help="touch script class:seconds,...")
-    parser.add_argument("--seed", type=int, default=DEMO_SEED, help="seed of the synthetic session")
+    parser.add_argument("--script", default=DemoConfig.script, help="touch script class:seconds,...")
+    parser.add_argument("--seed", type=int, default=DemoConfig.seed, help="seed of the synthetic session")
     parser.add_argument("--time-s", type=float, default=None,
                         help="time cursor, seconds since the session start (default: the firmest touch mid last segment)")
     parser.add_argument("--window-size", default="1920x1080", help="viewer size in logical points")

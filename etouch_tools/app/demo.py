@@ -9,10 +9,17 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from etouch_tools.config import option
 from etouch_tools.view import ViewReport, export_rrd
 
-DEMO_SCRIPT = "neutral:10,comfort:10,affection:10,stress:10"  # segments twice the model's 5-s window
-DEMO_SEED = 7
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """The demo's touch: `run_demo`'s defaults (and `demo`'s options)."""
+
+    script: str = option("neutral:10,comfort:10,affection:10,stress:10",  # segments twice the model's 5-s window
+                         "Touch script: class:seconds,... (stress, neutral, comfort, affection).")
+    seed: int = option(7, "Seed of the synthetic session (recorded in its metadata).")
 
 
 @dataclass
@@ -28,8 +35,8 @@ class DemoResult:
 def run_demo(
     out_dir: Path | str,
     *,
-    script: str,
-    seed: int,
+    script: str = DemoConfig.script,
+    seed: int = DemoConfig.seed,
     model_dir: Path | str | None = None,
     progress: Callable[[str], None] = lambda msg: None,
 ) -> DemoResult:

@@ -49,12 +49,17 @@ def from_config(cls: type, name: str, *param_decls: str, **overrides: Any) -> An
     return typer.Option(option_default(field.default), *param_decls, **{**settings, **overrides})
 
 
-def config_options(cls: type, *, into: str) -> Callable[[F], F]:
+def config_options(cls: type, *, into: str, names: dict[str, str] | None = None,
+                   settings: dict[str, dict[str, Any]] | None = None) -> Callable[[F], F]:
     """Decorate a command: its parameter `into` becomes one option per documented field of `cls`
-    (named after the field, in its place), and the command is called with `into=cls(...)`."""
+    (in its place; named --FIELD-NAME, or `names[field]`; more typer settings in `settings[field]`),
+    and the command is called with `into=cls(...)`."""
+
+    def _decls(name: str) -> tuple[str, ...]:
+        return (names[name],) if names and name in names else ()
 
     def decorate(fn: F) -> F:
-        names = [f.name for f in documented_fields(cls)]
+        fields = [f.name for f in documented_fields(cls)]
         types = typing.get_type_hints(cls)
         signature = inspect.signature(fn)
         params = []
@@ -62,17 +67,18 @@ def config_options(cls: type, *, into: str) -> Callable[[F], F]:
             if param.name != into:
                 params.append(param)
                 continue
-            params += [inspect.Parameter(n, inspect.Parameter.KEYWORD_ONLY, default=from_config(cls, n), annotation=types[n])
-                       for n in names]
+            params += [inspect.Parameter(n, inspect.Parameter.KEYWORD_ONLY, annotation=types[n],
+                                         default=from_config(cls, n, *_decls(n), **(settings or {}).get(n, {})))
+                       for n in fields]
 
         @functools.wraps(fn)
         def wrapper(*args: Any, **kwargs: Any) -> Any:
-            config = cls(**{n: kwargs.pop(n) for n in names})
+            config = cls(**{n: kwargs.pop(n) for n in fields})
             return fn(*args, **kwargs, **{into: config})
 
         wrapper.__signature__ = signature.replace(parameters=params)  # type: ignore[attr-defined]
         annotations = {k: v for k, v in fn.__annotations__.items() if k != into}
-        wrapper.__annotations__ = {**annotations, **{n: types[n] for n in names}}
+        wrapper.__annotations__ = {**annotations, **{n: types[n] for n in fields}}
         return wrapper  # type: ignore[return-value]
 
     return decorate

@@ -7,11 +7,9 @@ from typing import Annotated
 
 import typer
 
+from etouch_tools.app.demo import DemoConfig  # its fields are the options: defaults and help live there once
 from etouch_tools.cli._app import EXIT_OK, app, console, guarded, warn
-
-# Plain values (not imported from the library) so `--help` stays fast; tests check they agree.
-DEMO_SCRIPT = "neutral:10,comfort:10,affection:10,stress:10"
-DEMO_SEED = 7
+from etouch_tools.cli._options import from_config
 
 
 @app.command()
@@ -19,8 +17,8 @@ DEMO_SEED = 7
 def demo(
     *,
     out: Annotated[Path, typer.Option("--out", help="Directory for the demo files (created if missing).")] = Path("etouch-demo"),
-    script: Annotated[str, typer.Option("--script", help="Touch script: class:seconds,... (stress, neutral, comfort, affection).")] = DEMO_SCRIPT,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the synthetic session (recorded in its metadata).")] = DEMO_SEED,
+    script: str = from_config(DemoConfig, "script", "--script"),
+    seed: int = from_config(DemoConfig, "seed", "--seed"),
     model: Annotated[
         Path | None,
         typer.Option("--model", help="Model directory (model.json + model.safetensors); default: the shipped model.", show_default=False),

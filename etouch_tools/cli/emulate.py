@@ -11,39 +11,25 @@ from typing import Annotated, Any
 import typer
 
 from etouch_tools.cli._app import app, err_console, guarded
+from etouch_tools.cli._options import config_options
+from etouch_tools.record.emulate import DeviceConfig, Faults  # their fields are the options: defaults and help live there once
 
 
 @app.command()
 @guarded
+@config_options(DeviceConfig, into="device", names={"duration_s": "--duration"})
+@config_options(Faults, into="faults", settings={"pause_at_s": {"show_default": False}})
 def emulate(
     *,
     udp: Annotated[str | None, typer.Option("--udp", help="Send UDP datagrams to HOST:PORT (e.g. 127.0.0.1:5600).", show_default=False)] = None,
     pty: Annotated[bool, typer.Option("--pty", help="Create a pseudo-terminal and stream serial lines into it; its path is printed first.")] = False,
     serial_device: Annotated[str | None, typer.Option("--serial", help="Stream serial lines to this existing port (e.g. one end of a null-modem pair).", show_default=False)] = None,
-    baud: Annotated[int, typer.Option("--baud", help="Baud rate for --serial (ignored by pseudo-terminals and USB CDC).")] = 115200,
-    line_format: Annotated[str, typer.Option("--line-format", help="Serial line format: text ($ETSK) or base64 ($ETSB, a UDP packet).")] = "text",
-    duration_s: Annotated[float, typer.Option("--duration", help="Seconds of frames to stream.", min=0.0)] = 10.0,
-    rate_hz: Annotated[float, typer.Option("--rate-hz", help="Frame rate (Hz).", min=0.1)] = 200.0,
-    grid: Annotated[str, typer.Option("--grid", help="Pressure grid ROWSxCOLS.")] = "12x12",
-    temperature_channels: Annotated[int, typer.Option("--temperature-channels", help="Temperature channels (degC); 0: a skin without temperature.", min=0, max=1024)] = 24,
-    electrostatic_channels: Annotated[int, typer.Option("--electrostatic-channels", help="Electrostatic proximity channels; 0: a skin without them.", min=0, max=1024)] = 24,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the synthetic touch and of the faults.")] = 0,
-    script: Annotated[str, typer.Option("--script", help="Touch classes streamed in a loop, CLASS:SECONDS,...")] = "neutral:5,stress:5,comfort:5,affection:5",
+    device: DeviceConfig,
     loop_s: Annotated[float | None, typer.Option("--loop-s", help="Simulate only this many seconds once and repeat them (for high rates and large grids).", min=0.01, show_default=False)] = None,
-    delay_s: Annotated[float, typer.Option("--delay-s", help="Wait this long before the first frame (s); a --pty first waits until a program opens it.", min=0.0)] = 0.0,
-    first_sequence: Annotated[int, typer.Option("--first-sequence", help="Sequence number of the first frame.", min=0)] = 0,
-    drop: Annotated[float, typer.Option("--drop", help="Fault: probability that a frame is never sent.", min=0.0, max=1.0)] = 0.0,
-    duplicate: Annotated[float, typer.Option("--duplicate", help="Fault: probability that a frame is sent twice.", min=0.0, max=1.0)] = 0.0,
-    reorder: Annotated[float, typer.Option("--reorder", help="Fault: probability that a frame is sent after the next one.", min=0.0, max=1.0)] = 0.0,
-    malformed: Annotated[float, typer.Option("--malformed", help="Fault: probability that a frame is sent damaged (bad CRC, cut, bad magic).", min=0.0, max=1.0)] = 0.0,
-    pause_at_s: Annotated[float | None, typer.Option("--pause-at-s", help="Fault: the device stalls at this time (s) ...", min=0.0, show_default=False)] = None,
-    pause_s: Annotated[float, typer.Option("--pause-s", help="... for this many seconds (sequence numbers continue without a gap).", min=0.0)] = 0.0,
+    faults: Faults,
     key_file: Annotated[Path | None, typer.Option("--key-file", help="Sign every packet with this shared key (32+ hex digits or 16+ bytes): the MAC of the wire format, for record --source ...?key-file=PATH.", show_default=False)] = None,
-    clock_ppm: Annotated[float, typer.Option("--clock-ppm", help="Fault: the device clock runs fast by this many ppm.")] = 0.0,
     report_json: Annotated[Path | None, typer.Option("--report-json", help="Write what was sent (sequences dropped, damaged, ...) and, with --receive, every command received as JSON here.", show_default=False)] = None,
     receive: Annotated[bool, typer.Option("--receive", help="Play the robot: also receive the recorder's commands (record --classify --send), with their receive times, into --report-json; over UDP on --receive-port, over --pty on the same line.")] = False,
-    receive_port: Annotated[int, typer.Option("--receive-port", help="With --receive and --udp: listen for commands on 127.0.0.1:PORT (0: a free port, printed first).", min=0, max=65535)] = 0,
-    receive_linger_s: Annotated[float, typer.Option("--receive-linger-s", help="With --receive: after the last frame, listen until this many seconds pass without a command.", min=0.0)] = 2.0,
 ) -> None:
     """Stream the synthetic skin like a device, at its real rate: over UDP (--udp) or a serial line (--pty, --serial).
 
@@ -51,17 +37,15 @@ def emulate(
     """
     from etouch_tools.errors import InvalidDataError
     from etouch_tools.record.emulate import (
-        CommandReceiver, Emulator, Faults, damage_line, device_layout, fd_sender, line_encoder, open_pty, parse_grid,
+        CommandReceiver, Emulator, damage_line, device_layout, fd_sender, line_encoder, open_pty, parse_grid,
         serial_port_sender, udp_sender, wait_for_reader,
     )
 
     if sum((udp is not None, pty, serial_device is not None)) != 1:
         raise InvalidDataError("choose exactly one link: --udp HOST:PORT, --pty or --serial DEVICE")
-    rows, cols = parse_grid(grid)
-    layout = device_layout(rows, cols, rate_hz=rate_hz, temperature_channels=temperature_channels,
-                           electrostatic_channels=electrostatic_channels)
-    faults = Faults(drop=drop, duplicate=duplicate, reorder=reorder, malformed=malformed,
-                    pause_at_s=pause_at_s, pause_s=pause_s, clock_ppm=clock_ppm)
+    rows, cols = parse_grid(device.grid)
+    layout = device_layout(rows, cols, rate_hz=device.rate_hz, temperature_channels=device.temperature_channels,
+                           electrostatic_channels=device.electrostatic_channels)
     if receive and serial_device is not None:
         raise InvalidDataError("--receive works with --udp or --pty")
     closers: list[Any] = []
@@ -84,13 +68,13 @@ def emulate(
         if not host or not port.isdigit():
             raise InvalidDataError(f"--udp {udp!r}: expected HOST:PORT")
         if receive:
-            receiver = CommandReceiver(udp=("127.0.0.1", receive_port))
+            receiver = CommandReceiver(udp=("127.0.0.1", device.receive_port))
             print(f"commands: {receiver.url}", flush=True)  # first line of stdout, for scripts
         send, close = udp_sender(host, int(port))
         closers.append(close)
         link = f"udp://{host}:{port}"
     else:
-        encode, damage_fn = line_encoder(line_format, key=key), damage_line
+        encode, damage_fn = line_encoder(device.line_format, key=key), damage_line
         if pty:
             import os
 
@@ -106,16 +90,16 @@ def emulate(
                 raise InvalidDataError(f"{path}: nobody opened it within 10 minutes")
             receiver = CommandReceiver(fd=master) if receive else None
         else:
-            send, close = serial_port_sender(serial_device, baud=baud)  # type: ignore[arg-type]
+            send, close = serial_port_sender(serial_device, baud=device.baud)  # type: ignore[arg-type]
             closers.append(close)
             link = str(serial_device)
-    emulator = Emulator(send, layout=layout, duration_s=duration_s, seed=seed, faults=faults, encode=encode,
-                        script=script, loop_s=loop_s, first_sequence=first_sequence, damage_fn=damage_fn,
+    emulator = Emulator(send, layout=layout, duration_s=device.duration_s, seed=device.seed, faults=faults, encode=encode,
+                        script=device.script, loop_s=loop_s, first_sequence=device.first_sequence, damage_fn=damage_fn,
                         keep_send_times=receive)
-    err_console.print(f"streaming {rows}x{cols} with {temperature_channels} temperature and {electrostatic_channels} "
-                      f"electrostatic channels at {rate_hz:g} Hz for {duration_s:g} s to {link}", highlight=False)
-    if delay_s:
-        time.sleep(delay_s)
+    err_console.print(f"streaming {rows}x{cols} with {device.temperature_channels} temperature and {device.electrostatic_channels} "
+                      f"electrostatic channels at {device.rate_hz:g} Hz for {device.duration_s:g} s to {link}", highlight=False)
+    if device.delay_s:
+        time.sleep(device.delay_s)
     try:
         report = emulator.run()
     except KeyboardInterrupt:  # Ctrl-C: report what was sent so far
@@ -123,7 +107,7 @@ def emulate(
     finally:
         if receiver is not None:
             try:
-                receiver.wait_quiet(receive_linger_s)
+                receiver.wait_quiet(device.receive_linger_s)
             except KeyboardInterrupt:
                 pass
             receiver.close()

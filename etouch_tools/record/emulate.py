@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from etouch_tools import wellknown as wk
+from etouch_tools.config import option
 from etouch_tools.errors import DeviceError, InvalidDataError
 from etouch_tools.record.wire import WireFrame, encode_base64_line, encode_line, encode_packet
 from etouch_tools.session.model import SkinLayout
@@ -30,17 +31,42 @@ BOOT_TIME_US = 12_345_678  # the emulated device was switched on this long befor
 MAX_CATCH_UP_FRAMES = 256  # frames sent in one go when the emulator falls behind
 
 
+@dataclass(frozen=True)
+class DeviceConfig:
+    """The emulated device's link and stream: `emulate`'s options (its faults are `Faults`')."""
+
+    baud: int = option(115200, "Baud rate for --serial (ignored by pseudo-terminals and USB CDC).")
+    line_format: str = option("text", "Serial line format: text ($ETSK) or base64 ($ETSB, a UDP packet).")
+    duration_s: float = option(10.0, "Seconds of frames to stream.", min=0.0)
+    rate_hz: float = option(wk.CANONICAL_SAMPLE_RATE_HZ, "Frame rate (Hz).", min=0.1)
+    grid: str = option(f"{wk.CANONICAL_ROWS}x{wk.CANONICAL_COLS}", "Pressure grid ROWSxCOLS.")
+    temperature_channels: int = option(wk.CANONICAL_TEMPERATURE_CHANNELS,
+                                       "Temperature channels (degC); 0: a skin without temperature.", min=0, max=1024)
+    electrostatic_channels: int = option(wk.CANONICAL_ELECTROSTATIC_CHANNELS,
+                                         "Electrostatic proximity channels; 0: a skin without them.", min=0, max=1024)
+    seed: int = option(0, "Seed of the synthetic touch and of the faults.")
+    script: str = option(DEFAULT_SCRIPT, "Touch classes streamed in a loop, CLASS:SECONDS,...")
+    delay_s: float = option(0.0, "Wait this long before the first frame (s); a --pty first waits until a program opens it.",
+                            min=0.0)
+    first_sequence: int = option(0, "Sequence number of the first frame.", min=0)
+    receive_port: int = option(0, "With --receive and --udp: listen for commands on 127.0.0.1:PORT (0: a free port, "
+                                  "printed first).", min=0, max=65535)
+    receive_linger_s: float = option(2.0, "With --receive: after the last frame, listen until this many seconds pass "
+                                          "without a command.", min=0.0)
+
+
 @dataclass
 class Faults:
     """Per-frame fault probabilities (at most one fault per frame), a pause and clock drift."""
 
-    drop: float = 0.0
-    duplicate: float = 0.0
-    reorder: float = 0.0  # the frame is sent after the next one
-    malformed: float = 0.0  # the frame is sent damaged (bad CRC, cut short or bad magic)
-    pause_at_s: float | None = None  # the device stalls (acquires nothing) at this time ...
-    pause_s: float = 0.0  # ... for this long; sequence numbers continue without a gap
-    clock_ppm: float = 0.0  # the device clock runs fast by this much
+    drop: float = option(0.0, "Fault: probability that a frame is never sent.", min=0.0, max=1.0)
+    duplicate: float = option(0.0, "Fault: probability that a frame is sent twice.", min=0.0, max=1.0)
+    reorder: float = option(0.0, "Fault: probability that a frame is sent after the next one.", min=0.0, max=1.0)
+    malformed: float = option(0.0, "Fault: probability that a frame is sent damaged (bad CRC, cut, bad magic).",
+                              min=0.0, max=1.0)
+    pause_at_s: float | None = option(None, "Fault: the device stalls at this time (s) ...", min=0.0)  # acquires nothing
+    pause_s: float = option(0.0, "... for this many seconds (sequence numbers continue without a gap).", min=0.0)
+    clock_ppm: float = option(0.0, "Fault: the device clock runs fast by this many ppm.")
 
     def __post_init__(self) -> None:
         total = self.drop + self.duplicate + self.reorder + self.malformed
@@ -134,12 +160,12 @@ class Emulator:
         *,
         layout: SkinLayout,
         duration_s: float,
-        seed: int = 0,
+        seed: int = DeviceConfig.seed,
         faults: Faults | None = None,
         encode: Callable[[WireFrame], bytes] | None = None,
-        script: str = DEFAULT_SCRIPT,
+        script: str = DeviceConfig.script,
         loop_s: float | None = None,
-        first_sequence: int = 0,
+        first_sequence: int = DeviceConfig.first_sequence,
         stop: threading.Event | None = None,
         damage_fn: Callable[[bytes, np.random.Generator], bytes] | None = None,
         keep_send_times: bool = False,

@@ -8,12 +8,14 @@ import dataclasses
 import pytest
 import typer
 
+from etouch_tools.app.demo import DemoConfig
 from etouch_tools.app.live import LiveConfig
 from etouch_tools.app.viewer import ViewConfig
 from etouch_tools.classify.behaviour import BehaviourConfig
 from etouch_tools.cli import app
 from etouch_tools.cli._options import from_config, option_default
 from etouch_tools.learn.training import TrainConfig
+from etouch_tools.record.emulate import DeviceConfig, Faults
 from etouch_tools.study.fewshot import FewShotConfig
 from etouch_tools.study.harness import StudyConfig
 from etouch_tools.synth.dataset import DatasetConfig, ExamplesConfig, SessionConfig
@@ -23,7 +25,8 @@ from etouch_tools.synth.skin import SkinSpec
 SOURCES = {
     "train": (TrainConfig,), "classify": (BehaviourConfig,), "record": (LiveConfig,), "view": (ViewConfig,),
     "synth dataset": (DatasetConfig, SkinSpec), "synth session": (SessionConfig, SkinSpec),
-    "synth examples": (ExamplesConfig,), "study": (StudyConfig, FewShotConfig),
+    "synth examples": (ExamplesConfig,), "study": (StudyConfig, FewShotConfig), "demo": (DemoConfig,),
+    "emulate": (DeviceConfig, Faults),
 }
 PAIRS = [(command, cls) for command, classes in SOURCES.items() for cls in classes]
 

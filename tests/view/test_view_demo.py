@@ -55,7 +55,12 @@ def test_demo_rejects_a_bad_script_in_one_line(tmp_path):
 
 
 def test_cli_defaults_match_the_library():
-    from etouch_tools.cli import demo as cli_demo
-    from etouch_tools.app import demo as lib_demo
+    import inspect
 
-    assert (cli_demo.DEMO_SCRIPT, cli_demo.DEMO_SEED) == (lib_demo.DEMO_SCRIPT, lib_demo.DEMO_SEED)
+    import typer.main
+
+    from etouch_tools.app.demo import DemoConfig, run_demo
+
+    shown = {p.name: p.default for p in typer.main.get_command(app).commands["demo"].params}
+    taken = {n: p.default for n, p in inspect.signature(run_demo).parameters.items()}
+    assert (shown["script"], shown["seed"]) == (taken["script"], taken["seed"]) == (DemoConfig.script, DemoConfig.seed)
