@@ -17,6 +17,7 @@ from etouch_tools.classify.report import FileReport, class_share, left_out_note,
 from etouch_tools.classify.provenance import write_provenance
 from etouch_tools.classify.rewrite import CLASSIFY_RULES
 from etouch_tools.classify.stream import ClassifierStream, ProgressFn
+from etouch_tools.config import option
 from etouch_tools.errors import EtouchError, InvalidDataError
 from etouch_tools.outpath import CLASSIFIED_TAG, derived_output, is_input, output_file
 from etouch_tools.session.atomic import atomic_path, check_new_output
@@ -26,9 +27,13 @@ from etouch_tools.session.rewrite import DerivedMessage, Rewriter
 
 @dataclass(frozen=True)
 class ClassifyOptions:
-    window_s: float | None = None  # None: the model's window
-    hop_s: float | None = None  # None: a quarter of the window
-    seed: int | None = None  # rate-coding seed; None: the model card's encoder seed
+    """How one file is classified: `classify_file`'s settings (a field with help is a `classify` option)."""
+
+    window_s: float | None = option(None, "Window length in seconds; default: the model's trained window.")
+    hop_s: float | None = option(None, "Seconds between windows (one class estimate and behaviour decision each); default: "
+                                       "a quarter of the window.")
+    seed: int | None = option(None, "Seed of the rate coding; default: the model card's encoder seed. Recorded in the "
+                                    "provenance metadata.")
     behaviour: BehaviourConfig = field(default_factory=BehaviourConfig)
     frames_per_block: int = 4096
     batch_windows: int = 32
@@ -40,8 +45,9 @@ class ClassifyOptions:
     # True: fsync the output before its rename (survives power loss). Off as for `record` without
     # --fsync: the output is derived (the input is never touched) and a cut one reads as damaged;
     # the fsync waits for ~130 MB per 30-min session to reach the disk, most of classify's I/O wait
-    fsync: bool = False
-    overwrite: bool = False  # replace an existing output (`--overwrite`); else it is refused, left as it is
+    fsync: bool = option(False, "fsync each output before its rename, so it survives a power loss (slower).")
+    overwrite: bool = option(False, "Replace existing outputs (and --report). Without it an existing NAME.etouch.mcap is "
+                                    "refused, left as it is; --skip-existing replaces only outdated ones.")
 
 
 @dataclass(frozen=True)

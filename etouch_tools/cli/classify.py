@@ -11,6 +11,8 @@ import typer
 from etouch_tools.cli._app import EXIT_BAD_INPUT, EXIT_DATA_LOST, EXIT_OK, EXIT_USAGE, app, console, err_console, error, fail, guarded, printable, warn
 from etouch_tools.cli._options import from_config
 from etouch_tools.classify.behaviour import BehaviourConfig  # its field is --max-grip-force-n: the default lives there once
+from etouch_tools.classify.core import ClassifyOptions  # these fields are the options: defaults and help live there once
+from etouch_tools.fleet.run import FleetConfig
 
 
 @app.command()
@@ -21,20 +23,20 @@ def classify(
     model: Annotated[Path | None, typer.Option("--model", help="Model directory (model.json + model.safetensors); default: the model shipped with etouch-tools.")] = None,
     output: Annotated[str | None, typer.Option("-o", "--output", help="Output file (one input only), or a directory (existing, or ending in /) to write NAME.etouch.mcap into. Default: NAME.etouch.mcap next to the input.")] = None,
     out_dir: Annotated[Path | None, typer.Option("--out-dir", help="Write NAME.etouch.mcap files into this directory (created if missing).")] = None,
-    window_s: Annotated[float | None, typer.Option("--window-s", help="Window length in seconds; default: the model's trained window.")] = None,
-    hop_s: Annotated[float | None, typer.Option("--hop-s", help="Seconds between windows (one class estimate and behaviour decision each); default: a quarter of the window.")] = None,
-    seed: Annotated[int | None, typer.Option("--seed", help="Seed of the rate coding; default: the model card's encoder seed. Recorded in the provenance metadata.")] = None,
+    window_s: float | None = from_config(ClassifyOptions, "window_s", "--window-s"),
+    hop_s: float | None = from_config(ClassifyOptions, "hop_s", "--hop-s"),
+    seed: int | None = from_config(ClassifyOptions, "seed", "--seed"),
     max_grip_force_n: float = from_config(BehaviourConfig, "max_grip_force_n", "--max-grip-force-n"),
     behaviour: Annotated[Path | None, typer.Option("--behaviour", help="Behaviour map JSON: class name -> response, grip_force_fraction, touch_gain, response_delay_s, interaction_intensity. Default: the built-in map of the four emotions; a class without an entry holds still.", show_default=False)] = None,
-    jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="Worker processes for many files.")] = 1,
-    fsync: Annotated[bool, typer.Option("--fsync", help="fsync each output before its rename, so it survives a power loss (slower).")] = False,
+    jobs: int = from_config(FleetConfig, "jobs", "--jobs", "-j"),
+    fsync: bool = from_config(ClassifyOptions, "fsync", "--fsync"),
     report: Annotated[Path | None, typer.Option("--report", help="Write the per-file summary as JSON to this file.")] = None,
-    engine: Annotated[str, typer.Option("--engine", help="local (a process pool, --jobs) or ray (a Ray cluster; extra [fleet]).")] = "local",
-    address: Annotated[str | None, typer.Option("--address", help="With --engine ray: join this cluster (auto, HOST:PORT or ray://HOST:PORT); default: start a local Ray instance.")] = None,
-    workers: Annotated[int | None, typer.Option("--workers", min=1, help="With --engine ray: actors (one model each); default: the cluster's CPUs.")] = None,
-    skip_existing: Annotated[bool, typer.Option("--skip-existing", help="Skip files whose output is up to date (same input size and mtime, model and options in its provenance).")] = False,
+    engine: str = from_config(FleetConfig, "engine", "--engine"),
+    address: str | None = from_config(FleetConfig, "address", "--address"),
+    workers: int | None = from_config(FleetConfig, "workers", "--workers"),
+    skip_existing: bool = from_config(FleetConfig, "skip_existing", "--skip-existing"),
     decisions: Annotated[Path | None, typer.Option("--decisions", help="Also write every decision as a Parquet dataset (partitioned by date) plus sessions.parquet into this directory.")] = None,
-    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace existing outputs (and --report). Without it an existing NAME.etouch.mcap is refused, left as it is; --skip-existing replaces only outdated ones.")] = False,
+    overwrite: bool = from_config(ClassifyOptions, "overwrite", "--overwrite"),
 ) -> None:
     """Slide the SNN over each session and write NAME.etouch.mcap: every input record unchanged, plus
     input/hidden spike rasters per window, a class estimate per hop, a behaviour command per
@@ -46,7 +48,7 @@ def classify(
     """
     from etouch_tools.classify.behaviour import check_limit
     from etouch_tools.classify.behaviour_map import read_map_json
-    from etouch_tools.classify.core import ClassifyOptions, plan
+    from etouch_tools.classify.core import plan
     from etouch_tools.errors import InvalidDataError
     from etouch_tools.fleet import classify_many
     from etouch_tools.snn import load_model

@@ -57,7 +57,7 @@ def view(
     mode, notes = view_mode(save=save, spawn=spawn, connect=connect, serve_web=serve_web, screenshot=screenshot, at_s=at_s)
     for note in notes:
         warn(note)
-    if mode == "screenshot":
+    if screenshot is not None:  # the mode is then "screenshot"
         report = screenshot_file(files, screenshot, at_s=at_s, config=config)
         _print_report(report)
         raise typer.Exit(EXIT_DATA_LOST if report.truncated else 0)

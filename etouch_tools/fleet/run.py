@@ -27,6 +27,7 @@ from typing import Any
 
 from etouch_tools.classify.core import ClassifyOptions
 from etouch_tools.classify.report import FileReport
+from etouch_tools.config import option
 from etouch_tools.errors import EtouchError, InvalidDataError
 from etouch_tools.fleet.work import (
     MAX_ATTEMPTS, RunKey, WorkerLost, check_engine_options, file_size, output_dirs, retried_note, tables_for,
@@ -34,6 +35,19 @@ from etouch_tools.fleet.work import (
 from etouch_tools.session.atomic import sweep_temps
 
 SKIPPED_NOTE = "output up to date: skipped"
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    """Where and how many files are classified: `classify_many`'s defaults (and `classify`'s options)."""
+
+    jobs: int = option(1, "Worker processes for many files.", min=1)
+    engine: str = option("local", "local (a process pool, --jobs) or ray (a Ray cluster; extra [fleet]).")
+    address: str | None = option(None, "With --engine ray: join this cluster (auto, HOST:PORT or ray://HOST:PORT); "
+                                       "default: start a local Ray instance.")
+    workers: int | None = option(None, "With --engine ray: actors (one model each); default: the cluster's CPUs.", min=1)
+    skip_existing: bool = option(False, "Skip files whose output is up to date (same input size and mtime, model and "
+                                        "options in its provenance).")
 
 
 class InterruptedRun(EtouchError):
@@ -56,8 +70,9 @@ class RunStart:
 
 def classify_many(inputs: Sequence[Path | str], *, model, options: ClassifyOptions | None = None,
                   model_dir: Path | None = None, output: Path | str | None = None, out_dir: Path | None = None,
-                  engine: str = "local", jobs: int = 1, address: str | None = None, workers: int | None = None,
-                  skip_existing: bool = False, decisions: Path | None = None,
+                  engine: str = FleetConfig.engine, jobs: int = FleetConfig.jobs, address: str | None = FleetConfig.address,
+                  workers: int | None = FleetConfig.workers, skip_existing: bool = FleetConfig.skip_existing,
+                  decisions: Path | None = None,
                   on_start: Callable[[RunStart], None] | None = None,
                   on_done: Callable[[FileReport], None] | None = None,
                   on_progress: Callable[[int], None] | None = None) -> list[FileReport]:
