@@ -8,6 +8,8 @@ from typing import Annotated
 import typer
 
 from etouch_tools.cli._app import app, console, guarded, warn
+from etouch_tools.cli._options import from_config
+from etouch_tools.export.nir import NirExportConfig  # its fields are the options: defaults and help live there once
 
 
 @app.command("export-model")
@@ -17,10 +19,8 @@ def export_model(
                                                      show_default=False)] = None,
     *,
     nir_path: Annotated[Path, typer.Option("--nir", help="NIR file to write (HDF5, read with nir.read).")],
-    target: Annotated[str, typer.Option("--for", help="The tool chain the file is for: generic (snnTorch, SpikingJelly and Norse "
-                                                       "all run it), snntorch, spikingjelly or norse (each one's own convention).")] = "generic",
-    dt_s: Annotated[float | None, typer.Option("--dt-s", help="Step the consumer simulates with, in seconds; sets tau = dt/(1 - beta). "
-                                                             "Default: the --for tool chain's (1e-4; norse: 1e-3).")] = None,
+    target: str = from_config(NirExportConfig, "target", "--for"),
+    dt_s: float | None = from_config(NirExportConfig, "dt_s", "--dt-s"),
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing output file.")] = False,
 ) -> None:
     """Write the SNN as a NIR graph (neuromorphic interchange); spikes verified in snnTorch's, SpikingJelly's and Norse's importers.

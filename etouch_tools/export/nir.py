@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from etouch_tools import __version__
+from etouch_tools.config import option
 from etouch_tools.errors import EtouchError, InvalidDataError, ModelError
 from etouch_tools.session.atomic import atomic_path
 from etouch_tools.snn import lif
@@ -76,6 +77,16 @@ TARGETS: dict[str, Target] = {t.name: t for t in (
            load="norse.torch.from_nir(g) (its default dt, 1e-3 s)"),
 )}
 DEFAULT_TARGET = "generic"
+
+
+@dataclass(frozen=True)
+class NirExportConfig:
+    """Which tool chain a NIR file is for: `export_nir`'s defaults (and `export-model`'s options)."""
+
+    target: str = option(DEFAULT_TARGET, "The tool chain the file is for: generic (snnTorch, SpikingJelly and Norse all run it), "
+                                         "snntorch, spikingjelly or norse (each one's own convention).")
+    dt_s: float | None = option(None, "Step the consumer simulates with, in seconds; sets tau = dt/(1 - beta). Default: the "
+                                      "--for tool chain's (1e-4; norse: 1e-3).")
 
 
 @dataclass(frozen=True)
@@ -256,7 +267,8 @@ def read_metadata(graph: Any) -> dict[str, Any]:
     return out
 
 
-def export_nir(model: SNNModel, out_path: Path | str, *, target: str = DEFAULT_TARGET, dt_s: float | None = None,
+def export_nir(model: SNNModel, out_path: Path | str, *, target: str = NirExportConfig.target,
+               dt_s: float | None = NirExportConfig.dt_s,
                overwrite: bool = False) -> ExportSummary:
     """Write the model's NIR graph to out_path (temp file, then rename) and check it reads back."""
     nir = _nir()
