@@ -34,23 +34,22 @@ def open_session(path: Path | str) -> SessionReader:
     return SessionReader(path)
 
 
-def synth_dataset(out_dir: Path | str, *, seed: int = 0, overwrite: bool = False, **options: Any) -> dict[str, Any]:
+def synth_dataset(out_dir: Path | str, *, overwrite: bool = False, **options: Any) -> dict[str, Any]:
     """A labelled synthetic dataset: OUT_DIR/sessions/*.mcap, manifest.csv (stratified split) and
-    dataset.json, whose content is returned (`synth.dataset.write_dataset`; options: per_class,
-    subjects, duration_s, layout, jobs, classes, progress)."""
+    dataset.json, whose content is returned (`synth.dataset.write_dataset`; options: seed, per_class,
+    subjects, duration_s, layout, jobs, classes, progress; defaults: `synth.dataset.DatasetConfig`)."""
     from etouch_tools.synth.dataset import write_dataset
 
-    return write_dataset(out_dir, seed=seed, overwrite=overwrite, **options)
+    return write_dataset(out_dir, overwrite=overwrite, **options)
 
 
-def synth_session(path: Path | str, script: str, *, seed: int = 0, overwrite: bool = False,
-                  **options: Any) -> list[TouchLabel]:
+def synth_session(path: Path | str, script: str, *, overwrite: bool = False, **options: Any) -> list[TouchLabel]:
     """One scripted synthetic session ("neutral:5,stress:5": class:seconds in order); its truth
-    labels (`synth.dataset.write_scripted_session`; options: layout, subject, classes)."""
+    labels (`synth.dataset.write_scripted_session`; options: seed, layout, subject, classes)."""
     from etouch_tools.synth import parse_script
     from etouch_tools.synth.dataset import write_scripted_session
 
-    return write_scripted_session(path, parse_script(script), seed=seed, overwrite=overwrite, **options)[1]
+    return write_scripted_session(path, parse_script(script), overwrite=overwrite, **options)[1]
 
 
 def record(output: Path | str, *, stop: threading.Event | None = None, on_status: Callable[[Any], None] | None = None,

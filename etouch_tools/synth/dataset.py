@@ -94,7 +94,7 @@ def script_text(script: list[tuple[str, float]]) -> str:
 
 
 def write_scripted_session(
-    path: Path | str, script: list[tuple[str, float]], *, seed: int, layout: SkinLayout | None = None,
+    path: Path | str, script: list[tuple[str, float]], *, seed: int = SessionConfig.seed, layout: SkinLayout | None = None,
     subject: Subject | None = None, start_time_ns: int = 0, classes: Classes | None = None, overwrite: bool = False,
 ) -> tuple[FrameBlock, list[TouchLabel]]:
     """Synthesize a scripted session and write it; returns what was written.

@@ -109,7 +109,7 @@ def test_the_library_functions_take_their_defaults_from_the_same_dataclasses() -
 
     from etouch_tools.study.fewshot import run_fewshot
     from etouch_tools.study.harness import run_study
-    from etouch_tools.synth.dataset import write_dataset, write_examples
+    from etouch_tools.synth.dataset import write_dataset, write_examples, write_scripted_session
 
     def defaults(fn) -> dict[str, object]:
         return {n: p.default for n, p in inspect.signature(fn).parameters.items() if p.default is not p.empty}
@@ -121,7 +121,8 @@ def test_the_library_functions_take_their_defaults_from_the_same_dataclasses() -
 
     for fn, cls in ((run_study, StudyConfig), (write_dataset, DatasetConfig), (write_examples, ExamplesConfig),
                     (run_fewshot, FewShotConfig), (classify_many, FleetConfig), (run_demo, DemoConfig),
-                    (run_bench, BenchConfig), (export_nir, NirExportConfig)):
+                    (run_bench, BenchConfig), (export_nir, NirExportConfig),
+                    (write_scripted_session, SessionConfig)):
         got = defaults(fn)
         for f in _documented(cls):
             assert got[f.name] == f.default, (fn.__name__, f.name)
