@@ -8,6 +8,8 @@ from typing import Annotated
 import typer
 
 from etouch_tools.cli._app import EXIT_DATA_LOST, app, console, err_console, guarded, is_interactive, warn
+from etouch_tools.cli._options import from_config
+from etouch_tools.learn.evaluation import CalibrateConfig  # its fields are the options: defaults and help live there once
 
 
 @app.command()
@@ -17,10 +19,10 @@ def calibrate(
     data_dir: Annotated[Path, typer.Argument(help="Labelled sessions the model was not trained on (manifest.csv + sessions).", show_default=False)],
     *,
     out: Annotated[Path, typer.Option("--out", "-o", help="Model directory to write: the same weights, the fitted decision in its card.")],
-    split: Annotated[str, typer.Option(help="Sessions to fit on: all, or test, val, train of the manifest.")] = "all",
-    unsure_wrong_share: Annotated[float, typer.Option(min=0.0, max=0.99, help="Share of the fitting windows' wrong answers that the unsure margin makes unsure (0: never unsure).")] = 0.5,
-    capture_like: Annotated[bool, typer.Option("--capture-like", help="Also fit on one window per session as a segmented raw capture of a pressure-only sensor shows it (one touch from its onset, padded, uncalibrated scaling): for models meant for short captures of other sensors.")] = False,
-    seed: Annotated[int | None, typer.Option(help="Rate-coding seed; default: the model's encoder seed.")] = None,
+    split: str = from_config(CalibrateConfig, "split", "--split"),
+    unsure_wrong_share: float = from_config(CalibrateConfig, "unsure_wrong_share", "--unsure-wrong-share"),
+    capture_like: bool = from_config(CalibrateConfig, "capture_like", "--capture-like"),
+    seed: int | None = from_config(CalibrateConfig, "seed", "--seed"),
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a model already in --out.")] = False,
 ) -> None:
     """Fit the decision (temperature by log-likelihood, class prior shift to balanced predicted

@@ -10,6 +10,8 @@ import typer
 from rich.table import Table
 
 from etouch_tools.cli._app import EXIT_DATA_LOST, app, console, err_console, guarded, is_interactive, warn
+from etouch_tools.cli._options import from_config
+from etouch_tools.learn.evaluation import EvaluateConfig  # its fields are the options: defaults and help live there once
 
 
 @app.command()
@@ -18,9 +20,9 @@ def evaluate(
     data_dir: Annotated[Path, typer.Argument(help="Dataset directory (manifest.csv + sessions, or labelled .mcap files).", show_default=False)],
     *,
     model_dir: Annotated[Path | None, typer.Option("--model", help="Model directory; default: the model shipped in the package.")] = None,
-    split: Annotated[str, typer.Option(help="test, val, train (from the manifest / the model's training split) or all.")] = "test",
-    seed: Annotated[int | None, typer.Option(help="Rate-coding seed; default: the model's encoder seed.")] = None,
-    by_column: Annotated[str | None, typer.Option(help="Break results down by this manifest column (e.g. gesture).")] = None,
+    split: str = from_config(EvaluateConfig, "split", "--split"),
+    seed: int | None = from_config(EvaluateConfig, "seed", "--seed"),
+    by_column: str | None = from_config(EvaluateConfig, "by_column", "--by-column"),
     plot: Annotated[Path | None, typer.Option(help="Draw the confusion matrix to this PNG file.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of tables.")] = False,
 ) -> None:

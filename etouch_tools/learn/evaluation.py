@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from etouch_tools.config import option
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.learn import metrics, touch_features
 from etouch_tools.learn.dataset import Dataset, assign_splits, group_blocks, load_dataset
@@ -15,10 +17,33 @@ from etouch_tools.snn.model import SNNModel
 from etouch_tools.learn.training import make_windows, session_predictions
 
 EVAL_SPLITS = ("test", "val", "train", "all")
+_SEED_HELP = "Rate-coding seed; default: the model's encoder seed."
 
 
-def evaluate(model: SNNModel, data_dir: Path | str, *, split: str = "test", seed: int | None = None,
-             by_column: str | None = None, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+@dataclass(frozen=True)
+class EvaluateConfig:
+    """Which sessions are scored, how: `evaluate`'s defaults (and the command's options)."""
+
+    split: str = option("test", "test, val, train (from the manifest / the model's training split) or all.")
+    seed: int | None = option(None, _SEED_HELP)
+    by_column: str | None = option(None, "Break results down by this manifest column (e.g. gesture).")
+
+
+@dataclass(frozen=True)
+class CalibrateConfig:
+    """What the decision is fitted on: `calibrate`'s defaults (and the command's options)."""
+
+    split: str = option("all", "Sessions to fit on: all, or test, val, train of the manifest.")
+    unsure_wrong_share: float = option(0.5, "Share of the fitting windows' wrong answers that the unsure margin makes "
+                                            "unsure (0: never unsure).", min=0.0, max=0.99)
+    capture_like: bool = option(False, "Also fit on one window per session as a segmented raw capture of a pressure-only "
+                                       "sensor shows it (one touch from its onset, padded, uncalibrated scaling): for "
+                                       "models meant for short captures of other sensors.")
+    seed: int | None = option(None, _SEED_HELP)
+
+
+def evaluate(model: SNNModel, data_dir: Path | str, *, split: str = EvaluateConfig.split,
+             seed: int | None = EvaluateConfig.seed, by_column: str | None = EvaluateConfig.by_column, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Scores of `model` on one split of a dataset (session level: mean window probabilities)."""
     if split not in EVAL_SPLITS:
         raise InvalidDataError(f"unknown split {split!r} (one of {', '.join(EVAL_SPLITS)})")
@@ -51,8 +76,9 @@ def evaluate(model: SNNModel, data_dir: Path | str, *, split: str = "test", seed
     return report
 
 
-def calibrate(model: SNNModel, data_dir: Path | str, *, split: str = "all", seed: int | None = None,
-              unsure_wrong_share: float = 0.5, capture_like: bool = False,
+def calibrate(model: SNNModel, data_dir: Path | str, *, split: str = CalibrateConfig.split,
+              seed: int | None = CalibrateConfig.seed, unsure_wrong_share: float = CalibrateConfig.unsure_wrong_share,
+              capture_like: bool = CalibrateConfig.capture_like,
               progress: Callable[[int, int], None] | None = None) -> tuple[SNNModel, dict[str, Any]]:
     """`model` with its decision (snn/decision.py) fitted on the windows of one split of a dataset
     it was not trained on (its classes; other labels skipped). `capture_like`: each session also

@@ -18,6 +18,7 @@ from etouch_tools.cli import app
 from etouch_tools.cli._options import from_config, option_default
 from etouch_tools.export.nir import NirExportConfig
 from etouch_tools.fleet.run import FleetConfig
+from etouch_tools.learn.evaluation import CalibrateConfig, EvaluateConfig
 from etouch_tools.learn.training import TrainConfig
 from etouch_tools.record.emulate import DeviceConfig, Faults
 from etouch_tools.study.fewshot import FewShotConfig
@@ -31,6 +32,7 @@ SOURCES = {
     "synth dataset": (DatasetConfig, SkinSpec), "synth session": (SessionConfig, SkinSpec),
     "synth examples": (ExamplesConfig,), "study": (StudyConfig, FewShotConfig), "demo": (DemoConfig,),
     "emulate": (DeviceConfig, Faults), "bench": (BenchConfig,), "export-model": (NirExportConfig,),
+    "evaluate": (EvaluateConfig,), "calibrate": (CalibrateConfig,),
 }
 PAIRS = [(command, cls) for command, classes in SOURCES.items() for cls in classes]
 
@@ -118,11 +120,12 @@ def test_the_library_functions_take_their_defaults_from_the_same_dataclasses() -
     from etouch_tools.bench import run as run_bench
     from etouch_tools.export.nir import export_nir
     from etouch_tools.fleet.run import classify_many
+    from etouch_tools.learn.evaluation import calibrate, evaluate
 
     for fn, cls in ((run_study, StudyConfig), (write_dataset, DatasetConfig), (write_examples, ExamplesConfig),
                     (run_fewshot, FewShotConfig), (classify_many, FleetConfig), (run_demo, DemoConfig),
                     (run_bench, BenchConfig), (export_nir, NirExportConfig),
-                    (write_scripted_session, SessionConfig)):
+                    (write_scripted_session, SessionConfig), (evaluate, EvaluateConfig), (calibrate, CalibrateConfig)):
         got = defaults(fn)
         for f in _documented(cls):
             assert got[f.name] == f.default, (fn.__name__, f.name)
