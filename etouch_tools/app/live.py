@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from etouch_tools.app.fanout import FanOut, Sink
+from etouch_tools.config import option
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.record.recorder import RecordOptions, RecordResult, Status
 from etouch_tools.session.model import SkinLayout
@@ -25,34 +26,29 @@ DEFAULT_SCRIPT = "neutral:5,stress:5,comfort:10,affection:10"
 FAST_SIM_WAIT_S = 5.0  # the simulator with --fast waits this long on a full sink queue (no device waits on it)
 
 
-def _option(default: Any, help_text: str) -> Any:
-    """A LiveConfig field that is a `record` option: its default, and the help the CLI shows (cli/_options.py)."""
-    return field(default=default, metadata={"help": help_text})
-
-
 @dataclass
 class LiveConfig:
     """One recording and what runs beside it. Each default lives here once (the CLI shows them)."""
 
     output: Path | str
-    source: str = _option("sim", "sim, udp://HOST:PORT (listen) or serial:///dev/ttyX?baud=N.")
-    script: str = _option(DEFAULT_SCRIPT, "Simulator only: CLASS:SECONDS segments in order, e.g. neutral:5,stress:5.")
-    seed: int = _option(0, "Simulator only: seed of the synthetic touch (recorded in the file).")
-    fast: bool = _option(False, "Simulator only: generate as fast as possible instead of in real time.")
+    source: str = option("sim", "sim, udp://HOST:PORT (listen) or serial:///dev/ttyX?baud=N.")
+    script: str = option(DEFAULT_SCRIPT, "Simulator only: CLASS:SECONDS segments in order, e.g. neutral:5,stress:5.")
+    seed: int = option(0, "Simulator only: seed of the synthetic touch (recorded in the file).")
+    fast: bool = option(False, "Simulator only: generate as fast as possible instead of in real time.")
     duration_s: float | None = None  # stop after this many seconds of frames
     wait_s: float | None = None  # live: give up when no frame arrived within this long
     layout: SkinLayout | None = None  # None: from the device's first frames (or the canonical skin)
     split_s: float | None = None
     max_size_bytes: int | None = None
-    fsync: bool = _option(False, "fsync at every flush (once a second): survives power loss, not only a killed process.")
-    classify: bool = _option(False, "Also run the SNN live and write the spike, class and behaviour channels.")
+    fsync: bool = option(False, "fsync at every flush (once a second): survives power loss, not only a killed process.")
+    classify: bool = option(False, "Also run the SNN live and write the spike, class and behaviour channels.")
     model_dir: str | None = None  # with classify: None is the shipped model
     hop_s: float | None = None  # with classify: a decision every this many seconds (None: a quarter window)
     views: tuple[str, ...] = ()  # live viewers: rerun (spawn), rerun+http://..., OUT.rrd, foxglove[:PORT]
-    bind: str = _option("127.0.0.1", "Address a served view (foxglove, the native viewer of --view rerun) listens on; anything "
+    bind: str = option("127.0.0.1", "Address a served view (foxglove, the native viewer of --view rerun) listens on; anything "
                         "but 127.0.0.1 makes the session reachable from the network.")
     send: str | None = None  # with classify: udp://HOST:PORT or serial:///dev/ttyX?baud=N
-    overwrite: bool = _option(False, "Replace an existing output file.")  # else refused before anything is recorded
+    overwrite: bool = option(False, "Replace an existing output file.")  # else refused before anything is recorded
     session_extra: dict[str, Any] = field(default_factory=dict)
 
 
