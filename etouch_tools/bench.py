@@ -9,26 +9,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from etouch_tools.config import option
 from etouch_tools.snn import lif_numba
 from etouch_tools.threads import one_thread
 from etouch_tools.snn.model import SNNModel
-
-
-
-@dataclass(frozen=True)
-class BenchConfig:
-    """How long the benchmark measures: `run`'s defaults (and `bench`'s options)."""
-
-    calls: int = option(2000, "Timed batch-1 calls of the numpy SNN and the CNN (the torch SNN gets a quarter).", min=10)
-    rounds: int = option(5, "Rounds; the implementations take turns in each.", min=1)
-    seed: int = option(0, "Seed of the sample windows and the rate coding.")
-
 
 MAC_PJ = 4.6  # 32-bit float multiply-accumulate, 45 nm (Horowitz, ISSCC 2014)
 ADD_PJ = 0.9  # 32-bit float add, 45 nm
@@ -63,8 +50,8 @@ def _timed(fn: Callable[[], Any], *, calls: int, warmup: int = 20) -> np.ndarray
     return times / 1e6  # ms
 
 
-def run(model: SNNModel, *, calls: int = BenchConfig.calls, rounds: int = BenchConfig.rounds, batch: int = 256,
-        train_windows: int = 840, seed: int = BenchConfig.seed) -> dict[str, Any]:
+def run(model: SNNModel, *, calls: int = 2000, rounds: int = 5, batch: int = 256, train_windows: int = 840,
+        seed: int = 0) -> dict[str, Any]:
     import torch
 
     from etouch_tools.snn.network import CNN1D, SpikingNet

@@ -9,9 +9,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from etouch_tools.bench import BenchConfig  # its fields are the options: defaults and help live there once
 from etouch_tools.cli._app import app, console, guarded
-from etouch_tools.cli._options import from_config
 
 
 @app.command()
@@ -19,9 +17,9 @@ from etouch_tools.cli._options import from_config
 def bench(
     *,
     model_dir: Annotated[Path | None, typer.Option("--model", help="Model directory; default: the shipped model.")] = None,
-    calls: int = from_config(BenchConfig, "calls", "--calls"),
-    rounds: int = from_config(BenchConfig, "rounds", "--rounds"),
-    seed: int = from_config(BenchConfig, "seed", "--seed"),
+    calls: Annotated[int, typer.Option(min=10, help="Timed batch-1 calls of the numpy SNN and the CNN (the torch SNN gets a quarter).")] = 2000,
+    rounds: Annotated[int, typer.Option(min=1, help="Rounds; the implementations take turns in each.")] = 5,
+    seed: Annotated[int, typer.Option(help="Seed of the sample windows and the rate coding.")] = 0,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of the table.")] = False,
 ) -> None:
     """Side by side in one run, one thread: window latency (batch 1, encoding included) p50/p99 of the

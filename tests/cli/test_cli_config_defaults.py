@@ -11,7 +11,6 @@ import typer
 from etouch_tools.app.demo import DemoConfig
 from etouch_tools.app.live import LiveConfig
 from etouch_tools.app.viewer import ViewConfig
-from etouch_tools.bench import BenchConfig
 from etouch_tools.classify.behaviour import BehaviourConfig
 from etouch_tools.classify.core import ClassifyOptions
 from etouch_tools.cli import app
@@ -31,7 +30,7 @@ SOURCES = {
     "train": (TrainConfig,), "classify": (BehaviourConfig, ClassifyOptions, FleetConfig), "record": (LiveConfig,), "view": (ViewConfig,),
     "synth dataset": (DatasetConfig, SkinSpec), "synth session": (SessionConfig, SkinSpec),
     "synth examples": (ExamplesConfig,), "study": (StudyConfig, FewShotConfig), "demo": (DemoConfig,),
-    "emulate": (DeviceConfig, Faults), "bench": (BenchConfig,), "export-model": (NirExportConfig,),
+    "emulate": (DeviceConfig, Faults), "export-model": (NirExportConfig,),
     "evaluate": (EvaluateConfig,), "calibrate": (CalibrateConfig,),
 }
 PAIRS = [(command, cls) for command, classes in SOURCES.items() for cls in classes]
@@ -117,14 +116,13 @@ def test_the_library_functions_take_their_defaults_from_the_same_dataclasses() -
         return {n: p.default for n, p in inspect.signature(fn).parameters.items() if p.default is not p.empty}
 
     from etouch_tools.app.demo import run_demo
-    from etouch_tools.bench import run as run_bench
     from etouch_tools.export.nir import export_nir
     from etouch_tools.fleet.run import classify_many
     from etouch_tools.learn.evaluation import calibrate, evaluate
 
     for fn, cls in ((run_study, StudyConfig), (write_dataset, DatasetConfig), (write_examples, ExamplesConfig),
                     (run_fewshot, FewShotConfig), (classify_many, FleetConfig), (run_demo, DemoConfig),
-                    (run_bench, BenchConfig), (export_nir, NirExportConfig),
+                    (export_nir, NirExportConfig),
                     (write_scripted_session, SessionConfig), (evaluate, EvaluateConfig), (calibrate, CalibrateConfig)):
         got = defaults(fn)
         for f in _documented(cls):
