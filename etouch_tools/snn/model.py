@@ -23,12 +23,13 @@ from etouch_tools.snn import lif, lif_numba
 from etouch_tools.snn.card import check_card
 from etouch_tools.snn.decision import Decision
 from etouch_tools.snn.encode import check_encoder, encode, n_inputs
-from etouch_tools.snn.features import N_FEATURES, Normalisation, Preprocessor
+from etouch_tools.snn.features import N_FEATURES, N_PRESSURE, Normalisation, Preprocessor
 
 WEIGHTS_FILE = "model.safetensors"
 CARD_FILE = "model.json"
 CARD_FORMAT = "etouch-snn/1"
 HIDDEN = 128
+DECIDED_CACHE = 4096  # distinct output counts remembered per model (batch-1 decisions)
 
 
 def weight_shapes(n_classes: int = 4, n_in: int = N_FEATURES) -> dict[str, tuple[int, ...]]:
@@ -101,6 +102,8 @@ class SNNModel:
         self.window_s = self.step_ns * self.steps_per_window / 1e9
         # Transposed once: (n_in, n_out) for the row-major GEMMs of both paths.
         self._wt = {k: np.ascontiguousarray(v.T) if v.ndim == 2 else v for k, v in self.arrays.items()}
+        self._decided: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}  # counts -> (probabilities, unsure), see _decide
+        self._decided_by: Decision | None = None
 
     def with_decision(self, decision: Decision, *, fit: dict[str, Any] | None = None) -> SNNModel:
         """The same network with another decision (snn/decision.py) in its card; `fit` says how it
@@ -141,28 +144,66 @@ class SNNModel:
         """(B, steps_per_window, 192) features in [0, 1] -> spikes and class probabilities.
 
         rng drives the rate coding (default: a generator seeded with the card's encoder seed).
-        backend: "numpy", "torch", "numba" (compiled loop) or "auto" (numba when installed, else
-        numpy); all give the same spikes bit for bit (tests/snn/test_snn_lif.py)."""
-        spikes = self.encode(windows, rng)
-        hidden, out = self.run_spikes(spikes, backend=backend)
-        counts = out.sum(axis=1, dtype=np.int32)
-        probs = self.decision.probabilities(counts)
-        return InferenceResult(probs, spikes, hidden, out, counts, self.decision.unsure(probs))
+        backend: "numpy", "torch", "numba" (compiled encoder and sparse network, `lif_numba`) or
+        "auto" (numba when installed, else numpy); all give the same spikes and probabilities bit
+        for bit (tests/snn/test_sparse_inference.py)."""
+        windows = self._check(windows)
+        rng = rng if rng is not None else np.random.default_rng(self.encoder_seed)
+        if self._backend(backend) == "numba":
+            w = self._wt
+            done = lif_numba.encode_network(windows, rng, kind=self.encoder_kind, n_delta=N_PRESSURE,
+                                            delta_threshold=self.delta_threshold, w1_t=w["fc1.weight"], b1=w["fc1.bias"],
+                                            w2_t=w["fc2.weight"], b2=w["fc2.bias"], beta=self.beta, threshold=self.threshold)
+            if done is None:  # an encoder the compiled path lacks: numpy encodes, the compiled network runs
+                spikes = self.encode(windows, rng)
+                hidden, out, counts = lif_numba.network(spikes, w["fc1.weight"], w["fc1.bias"], w["fc2.weight"], w["fc2.bias"],
+                                                        beta=self.beta, threshold=self.threshold)
+            else:
+                spikes, hidden, out, counts = done
+        else:
+            spikes = self.encode(windows, rng)
+            hidden, out = self.run_spikes(spikes, backend=backend)
+            counts = out.sum(axis=1, dtype=np.int32)
+        probs, unsure = self._decide(counts)
+        return InferenceResult(probs, spikes, hidden, out, counts, unsure)
+
+    def _decide(self, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(B, classes) counts -> the decision's (probabilities, unsure). One window's answer is
+        looked up by its counts (a window has few distinct ones): the decision's numpy calls were a
+        tenth of the batch-1 latency."""
+        if len(counts) != 1:
+            probs = self.decision.probabilities(counts)
+            return probs, self.decision.unsure(probs)
+        if self._decided_by is not self.decision:
+            self._decided, self._decided_by = {}, self.decision
+        key = counts.tobytes()
+        hit = self._decided.get(key)
+        if hit is None:
+            probs = self.decision.probabilities(counts)
+            hit = (probs, self.decision.unsure(probs))
+            if len(self._decided) >= DECIDED_CACHE:
+                self._decided.clear()
+            self._decided[key] = hit
+        return hit[0].copy(), hit[1].copy()
+
+    def _backend(self, backend: str) -> str:
+        if backend == "auto":
+            return "numba" if lif_numba.available() else "numpy"
+        if backend not in ("numpy", "numba", "torch"):
+            raise ModelError(f"unknown inference backend {backend!r} (auto, numba, numpy or torch)")
+        return backend
 
     def run_spikes(self, spikes: np.ndarray, *, backend: str = "auto") -> tuple[np.ndarray, np.ndarray]:
         """(B, T, n_inputs) bool input spikes -> (hidden (B, T, 128), output (B, T, classes)) bool spikes."""
-        if backend == "auto":
-            backend = "numba" if lif_numba.available() else "numpy"
-        if backend == "numpy":
-            return self._run_numpy(spikes)
+        backend = self._backend(backend)
         if backend == "numba":
             w = self._wt
-            hidden, out = lif_numba.network_numba(spikes.transpose(1, 0, 2), w["fc1.weight"], w["fc1.bias"], w["fc2.weight"],
-                                                  w["fc2.bias"], beta=self.beta, threshold=self.threshold)
-            return hidden.transpose(1, 0, 2), out.transpose(1, 0, 2)
-        if backend == "torch":
-            return self._run_torch(spikes)
-        raise ModelError(f"unknown inference backend {backend!r} (auto, numba, numpy or torch)")
+            hidden, out, _ = lif_numba.network(spikes, w["fc1.weight"], w["fc1.bias"], w["fc2.weight"], w["fc2.bias"],
+                                               beta=self.beta, threshold=self.threshold)
+            return hidden, out
+        if backend == "numpy":
+            return self._run_numpy(spikes)
+        return self._run_torch(spikes)
 
     def _check(self, windows: np.ndarray) -> np.ndarray:
         windows = np.asarray(windows, dtype=np.float32)
