@@ -146,7 +146,7 @@ class SNNModel:
         rng drives the rate coding (default: a generator seeded with the card's encoder seed).
         backend: "numpy", "torch", "numba" (compiled encoder and sparse network, `lif_numba`) or
         "auto" (numba when installed, else numpy); all give the same spikes and probabilities bit
-        for bit (tests/snn/test_sparse_inference.py)."""
+        for bit (tests/snn/test_snn_sparse_inference.py)."""
         windows = self._check(windows)
         rng = rng if rng is not None else np.random.default_rng(self.encoder_seed)
         if self._backend(backend) == "numba":
