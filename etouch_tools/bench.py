@@ -1,4 +1,4 @@
-"""`etouch-tools bench`: the SNN (numpy and torch paths) beside a CNN-1D on the same windows.
+"""`etouch-tools bench`: the SNN (compiled, numpy and torch paths) beside a CNN-1D on the same windows.
 
 Above `snn/` (the model) in the layers: it draws its sample windows from the simulator (`synth`).
 One process, one thread, medians; every figure is measured in the same run as its comparison.
@@ -51,7 +51,9 @@ def _timed(fn: Callable[[], Any], *, calls: int, warmup: int = 20) -> np.ndarray
 
 
 def run(model: SNNModel, *, calls: int = 2000, rounds: int = 5, batch: int = 256, train_windows: int = 840,
-        seed: int = 0) -> dict[str, Any]:
+        seed: int = 0, baselines: dict[str, Callable[[np.ndarray, np.random.Generator], Any]] | None = None) -> dict[str, Any]:
+    """The measurements (module docstring). `baselines`: more batch-1 paths, name -> f(window, rng),
+    timed in the same rounds as the others (e.g. a previous implementation, for a ratio)."""
     import torch
 
     from etouch_tools.snn.network import CNN1D, SpikingNet
@@ -77,6 +79,8 @@ def run(model: SNNModel, *, calls: int = 2000, rounds: int = 5, batch: int = 256
         "snn_torch": lambda: model.infer(one, rng=rng, backend="torch"),
         "cnn": cnn_fn,
     }
+    for name, f in (baselines or {}).items():
+        impls[f"baseline_{name}"] = lambda f=f: f(one, rng)
     # Latency: the implementations take turns in every round, so load on the shared box hits them alike.
     lat: dict[str, list[np.ndarray]] = {k: [] for k in impls}
     per_round = max(1, calls // rounds)
@@ -136,6 +140,8 @@ def run(model: SNNModel, *, calls: int = 2000, rounds: int = 5, batch: int = 256
         "cnn_window_latency_ms_p50": q("cnn", 50),
         "cnn_window_latency_ms_p99": q("cnn", 99),
         "latency_calls": {k: int(len(v)) for k, v in lat_all.items()},
+        "baselines": {name: {"window_latency_ms_p50": q(f"baseline_{name}", 50), "window_latency_ms_p99": q(f"baseline_{name}", 99)}
+                      for name in (baselines or {})},
         "snn_throughput_windows_per_s": float(np.median(thr["snn"])),
         "snn_numpy_throughput_windows_per_s": float(np.median(thr["snn_numpy"])),
         "snn_torch_throughput_windows_per_s": float(np.median(thr["snn_torch"])),
@@ -221,6 +227,9 @@ def table_rows(r: dict[str, Any]) -> list[tuple[str, ...]]:
          f"{r['cnn_energy_uj_per_window_estimate']:.3f}",
          ratio(r["cnn_energy_uj_per_window_estimate"], r["snn_energy_uj_per_window_estimate"])),
         ("parameters", str(r["snn_params"]), "", "", str(r["cnn_params"]), ratio(r["cnn_params"], r["snn_params"])),
+        *((f"window latency p50, batch 1, ms: {name}", f"{b['window_latency_ms_p50']:.3f}", "", "", "",
+           ratio(b["window_latency_ms_p50"], r["snn_window_latency_ms_p50"]) + " (it / SNN)")
+          for name, b in r.get("baselines", {}).items()),
     ]
 
 

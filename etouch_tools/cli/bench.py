@@ -17,13 +17,13 @@ from etouch_tools.cli._app import app, console, guarded
 def bench(
     *,
     model_dir: Annotated[Path | None, typer.Option("--model", help="Model directory; default: the shipped model.")] = None,
-    calls: Annotated[int, typer.Option(min=10, help="Timed batch-1 calls of the numpy SNN and the CNN (the torch SNN gets a quarter).")] = 2000,
+    calls: Annotated[int, typer.Option(min=10, help="Timed batch-1 calls of each SNN path and the CNN (the torch SNN gets a quarter).")] = 2000,
     rounds: Annotated[int, typer.Option(min=1, help="Rounds; the implementations take turns in each.")] = 5,
     seed: Annotated[int, typer.Option(help="Seed of the sample windows and the rate coding.")] = 0,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of the table.")] = False,
 ) -> None:
     """Side by side in one run, one thread: window latency (batch 1, encoding included) p50/p99 of the
-    SNN (numpy and torch paths) and a CNN-1D on the same input, throughput at batch 256, training
+    SNN (compiled, numpy and torch paths) and a CNN-1D on the same input, throughput at batch 256, training
     time per epoch, and synaptic operations vs MACs with a 45 nm energy estimate."""
     from etouch_tools.snn import load_model
     from etouch_tools.bench import run
