@@ -7,8 +7,9 @@ with a branch, and per-call overhead; the arithmetic itself is small. So:
 
 - `network` accumulates, per step, only the weight rows of the inputs that fired. It finds them
   64 input bytes at a time (eight words OR-ed: a silent block costs one test) and walks the set
-  bits (trailing-zero count), then adds four rows per pass. Binary inputs and weights quantised
-  to 2^-12 make every partial sum exact (see `lif`), so this order gives the dense GEMM's currents.
+  bits (trailing-zero count), then adds four rows per pass, in integer weight quanta (int16 rows:
+  half the memory of float32). Binary inputs and weights quantised to 2^-12 make every partial sum
+  exact (see `lif`), so this order and this form give the dense float32 GEMM's currents.
   Per neuron and step it then does the float32 operations of `lif.SEMANTICS` in the same order
   (multiply by beta, add the current, compare, reset to zero); numba does not contract a multiply
   and an add into an FMA unless fastmath is asked for, which it is not here.
@@ -26,6 +27,8 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
+from etouch_tools.snn.lif import QUANT_BITS, is_quantised
 
 _KERNELS: dict[str, Any] = {}
 _ERROR = ""
@@ -95,10 +98,11 @@ def _compile(numba: Any, trailing_zeros: Any) -> dict[str, Any]:  # pragma: no c
         return k
 
     @njit(cache=True, nogil=True)  # type: ignore[untyped-decorator]
-    def network(spikes: np.ndarray, w1_t: np.ndarray, b1: np.ndarray, w2_t: np.ndarray, b2: np.ndarray,
+    def network(spikes: np.ndarray, w1_units: np.ndarray, b1_units: np.ndarray, w2_t: np.ndarray, b2: np.ndarray,
                 beta: float, threshold: float, hidden: np.ndarray, out: np.ndarray, counts: np.ndarray) -> None:
         batch, steps, n_in = spikes.shape
-        n_hid = w1_t.shape[1]
+        n_hid = w1_units.shape[1]
+        quantum = np.float32(2.0 ** -QUANT_BITS)
         n_out = w2_t.shape[1]
         flat = spikes.reshape(-1)
         words = flat[: (flat.shape[0] // 8) * 8].view(np.uint64)
@@ -107,7 +111,7 @@ def _compile(numba: Any, trailing_zeros: Any) -> dict[str, Any]:  # pragma: no c
         zero = np.float32(0.0)
         idx = np.empty(max(n_in, n_hid), np.int64)
         v1 = np.empty(n_hid, np.float32)  # separate arrays and plain loops: numba vectorises these, not slices of one
-        c1 = np.empty(n_hid, np.float32)
+        c1 = np.empty(n_hid, np.int32)  # the input current in weight quanta: int16 rows, half the bytes of float32
         v2 = np.empty(n_out, np.float32)
         c2 = np.empty(n_out, np.float32)
         for b in range(batch):
@@ -118,21 +122,22 @@ def _compile(numba: Any, trailing_zeros: Any) -> dict[str, Any]:  # pragma: no c
             for t in range(steps):
                 k = fired(flat, words, (b * steps + t) * n_in, n_in, idx)
                 for h in range(n_hid):
-                    c1[h] = b1[h]
+                    c1[h] = b1_units[h]
                 j = 0
                 while j + 3 < k:  # four rows per pass over the currents
                     r0, r1, r2, r3 = idx[j], idx[j + 1], idx[j + 2], idx[j + 3]
                     for h in range(n_hid):
-                        c1[h] += (w1_t[r0, h] + w1_t[r1, h]) + (w1_t[r2, h] + w1_t[r3, h])
+                        c1[h] += (np.int32(w1_units[r0, h]) + np.int32(w1_units[r1, h])) + \
+                            (np.int32(w1_units[r2, h]) + np.int32(w1_units[r3, h]))
                     j += 4
                 while j < k:
                     r0 = idx[j]
                     for h in range(n_hid):
-                        c1[h] += w1_t[r0, h]
+                        c1[h] += np.int32(w1_units[r0, h])
                     j += 1
                 row = hidden[b, t]
                 for h in range(n_hid):
-                    x = v1[h] * beta + c1[h]
+                    x = v1[h] * beta + np.float32(c1[h]) * quantum  # = the float32 current, exactly
                     spike = x > threshold
                     row[h] = spike
                     v1[h] = zero if spike else x
@@ -208,10 +213,10 @@ def _compile(numba: Any, trailing_zeros: Any) -> dict[str, Any]:  # pragma: no c
 
     @njit(cache=True, nogil=True)  # type: ignore[untyped-decorator]
     def encode_network(windows: np.ndarray, raw: np.ndarray, draws: np.ndarray, n_delta: int, delta_threshold: float,
-                       w1_t: np.ndarray, b1: np.ndarray, w2_t: np.ndarray, b2: np.ndarray, beta: float, threshold: float,
-                       spikes: np.ndarray, hidden: np.ndarray, out: np.ndarray, counts: np.ndarray) -> None:
+                       w1_units: np.ndarray, b1_units: np.ndarray, w2_t: np.ndarray, b2: np.ndarray, beta: float,
+                       threshold: float, spikes: np.ndarray, hidden: np.ndarray, out: np.ndarray, counts: np.ndarray) -> None:
         encode(windows, raw, draws, n_delta, delta_threshold, spikes)
-        network(spikes, w1_t, b1, w2_t, b2, beta, threshold, hidden, out, counts)
+        network(spikes, w1_units, b1_units, w2_t, b2, beta, threshold, hidden, out, counts)
 
     return {"network": network, "uniforms_from_raw": uniforms_from_raw, "encode_network": encode_network}
 
@@ -219,21 +224,30 @@ def _compile(numba: Any, trailing_zeros: Any) -> dict[str, Any]:  # pragma: no c
 ENCODERS = ("rate", "rate+delta")  # the kinds of snn/encode.py compiled here
 
 
-def network(spikes: np.ndarray, w1_t: np.ndarray, b1: np.ndarray, w2_t: np.ndarray, b2: np.ndarray, *,
+def units(weights: np.ndarray) -> np.ndarray:
+    """Quantised weights (multiples of 2^-12, |w| < 8, `lif.quantise`) in quanta, exactly: int16 for
+    a matrix, int32 for a bias (the first layer's form in `network`); ValueError if not quantised."""
+    if not is_quantised(weights):
+        raise ValueError(f"weights are not quantised to 2^-{QUANT_BITS}")
+    q = np.round(np.asarray(weights, np.float64) * 2**QUANT_BITS)
+    return np.ascontiguousarray(q, np.int16 if q.ndim == 2 else np.int32)
+
+
+def network(spikes: np.ndarray, w1_units: np.ndarray, b1_units: np.ndarray, w2_t: np.ndarray, b2: np.ndarray, *,
             beta: float, threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(B, T, n_in) bool input spikes -> (hidden (B, T, H) bool, output (B, T, O) bool, counts (B, O) int32);
-    w1_t (n_in, H) and w2_t (H, O) float32 quantised weights. RuntimeError without numba."""
+    first layer `units` of w1_t (n_in, H) and b1, second w2_t (H, O) and b2 float32 quantised. RuntimeError without numba."""
     kernels = _kernels()
     if not kernels:
         raise RuntimeError(f"numba is not available ({_ERROR})")
     spikes = np.ascontiguousarray(spikes, dtype=np.bool_)
-    hidden, out, counts = _outputs(spikes.shape[:2], w1_t.shape[1], w2_t.shape[1])
-    kernels["network"](spikes, w1_t, b1, w2_t, b2, np.float32(beta), np.float32(threshold), hidden, out, counts)
+    hidden, out, counts = _outputs(spikes.shape[:2], w1_units.shape[1], w2_t.shape[1])
+    kernels["network"](spikes, w1_units, b1_units, w2_t, b2, np.float32(beta), np.float32(threshold), hidden, out, counts)
     return hidden, out, counts
 
 
 def encode_network(windows: np.ndarray, rng: np.random.Generator, *, kind: str, n_delta: int, delta_threshold: float,
-                   w1_t: np.ndarray, b1: np.ndarray, w2_t: np.ndarray, b2: np.ndarray, beta: float,
+                   w1_units: np.ndarray, b1_units: np.ndarray, w2_t: np.ndarray, b2: np.ndarray, beta: float,
                    threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
     """(B, T, F) float32 features -> (input spikes, hidden, output, counts): `snn/encode.py`'s
     `encode` for the kinds in ENCODERS ("rate+delta": the first `n_delta` features are the
@@ -246,11 +260,11 @@ def encode_network(windows: np.ndarray, rng: np.random.Generator, *, kind: str, 
     batch, steps, n_feat = windows.shape
     n_delta = n_delta if kind == "rate+delta" else 0
     spikes = np.empty((batch, steps, n_feat + 2 * n_delta), np.bool_)
-    hidden, out, counts = _outputs((batch, steps), w1_t.shape[1], w2_t.shape[1])
+    hidden, out, counts = _outputs((batch, steps), w1_units.shape[1], w2_t.shape[1])
     raw = _raw_words(rng, windows.size)
     draws = _NO_DRAWS if raw is not None else rng.random(windows.shape, dtype=np.float32)
     kernels["encode_network"](windows, _NO_WORDS if raw is None else raw, draws, n_delta, np.float32(delta_threshold),
-                              w1_t, b1, w2_t, b2, np.float32(beta), np.float32(threshold), spikes, hidden, out, counts)
+                              w1_units, b1_units, w2_t, b2, np.float32(beta), np.float32(threshold), spikes, hidden, out, counts)
     return spikes, hidden, out, counts
 
 

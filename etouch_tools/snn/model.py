@@ -102,6 +102,7 @@ class SNNModel:
         self.window_s = self.step_ns * self.steps_per_window / 1e9
         # Transposed once: (n_in, n_out) for the row-major GEMMs of both paths.
         self._wt = {k: np.ascontiguousarray(v.T) if v.ndim == 2 else v for k, v in self.arrays.items()}
+        self._units = {k: lif_numba.units(self._wt[k]) for k in ("fc1.weight", "fc1.bias")}  # the compiled path's first layer
         self._decided: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}  # counts -> (probabilities, unsure), see _decide
         self._decided_by: Decision | None = None
 
@@ -150,13 +151,13 @@ class SNNModel:
         windows = self._check(windows)
         rng = rng if rng is not None else np.random.default_rng(self.encoder_seed)
         if self._backend(backend) == "numba":
-            w = self._wt
+            w, u = self._wt, self._units
             done = lif_numba.encode_network(windows, rng, kind=self.encoder_kind, n_delta=N_PRESSURE,
-                                            delta_threshold=self.delta_threshold, w1_t=w["fc1.weight"], b1=w["fc1.bias"],
+                                            delta_threshold=self.delta_threshold, w1_units=u["fc1.weight"], b1_units=u["fc1.bias"],
                                             w2_t=w["fc2.weight"], b2=w["fc2.bias"], beta=self.beta, threshold=self.threshold)
             if done is None:  # an encoder the compiled path lacks: numpy encodes, the compiled network runs
                 spikes = self.encode(windows, rng)
-                hidden, out, counts = lif_numba.network(spikes, w["fc1.weight"], w["fc1.bias"], w["fc2.weight"], w["fc2.bias"],
+                hidden, out, counts = lif_numba.network(spikes, u["fc1.weight"], u["fc1.bias"], w["fc2.weight"], w["fc2.bias"],
                                                         beta=self.beta, threshold=self.threshold)
             else:
                 spikes, hidden, out, counts = done
@@ -197,8 +198,8 @@ class SNNModel:
         """(B, T, n_inputs) bool input spikes -> (hidden (B, T, 128), output (B, T, classes)) bool spikes."""
         backend = self._backend(backend)
         if backend == "numba":
-            w = self._wt
-            hidden, out, _ = lif_numba.network(spikes, w["fc1.weight"], w["fc1.bias"], w["fc2.weight"], w["fc2.bias"],
+            w, u = self._wt, self._units
+            hidden, out, _ = lif_numba.network(spikes, u["fc1.weight"], u["fc1.bias"], w["fc2.weight"], w["fc2.bias"],
                                                beta=self.beta, threshold=self.threshold)
             return hidden, out
         if backend == "numpy":

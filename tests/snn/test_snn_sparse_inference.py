@@ -102,7 +102,8 @@ def test_network_of_any_size_equals_the_numpy_scan(n_in: int, n_hid: int, n_out:
     w2 = lif.quantise(rng.normal(0, 1.0, (n_hid, n_out)))
     b2 = lif.quantise(rng.normal(0.2, 0.3, n_out))
     spikes = rng.random((3, 17, n_in)) < rng.choice([0.02, 0.2, 0.6], (3, 1, n_in))
-    hidden, out, counts = lif_numba.network(spikes, w1, b1, w2, b2, beta=lif.BETA, threshold=lif.THRESHOLD)
+    hidden, out, counts = lif_numba.network(spikes, lif_numba.units(w1), lif_numba.units(b1), w2, b2, beta=lif.BETA,
+                                            threshold=lif.THRESHOLD)
     ref_h, ref_o = lif.network_numpy(spikes.transpose(1, 0, 2), w1, b1, w2, b2)
     assert ref_h.any() and (n_hid < 8 or not ref_h.all())
     np.testing.assert_array_equal(hidden, ref_h.transpose(1, 0, 2))
@@ -142,6 +143,15 @@ def test_any_generator_and_a_buffered_half_word_give_the_same_draws(make) -> Non
         np.testing.assert_array_equal(a.random(5, dtype=np.float32), b.random(5, dtype=np.float32))
 
 
+def test_weight_units_are_exact_and_refuse_unquantised_weights() -> None:
+    w = lif.quantise(np.random.default_rng(14).normal(0, 3, (20, 6)))
+    u = lif_numba.units(w)
+    assert u.dtype == np.int16 and lif_numba.units(w[0]).dtype == np.int32
+    np.testing.assert_array_equal(u.astype(np.float64) / 4096, w.astype(np.float64))
+    with pytest.raises(ValueError, match="not quantised"):
+        lif_numba.units(w + np.float32(1e-4))
+
+
 def test_raw_word_draws_are_checked_and_used() -> None:
     assert lif_numba._raw_draws_ok()
     rng = np.random.default_rng(8)
@@ -174,7 +184,7 @@ def test_an_encoder_the_compiled_path_lacks_is_encoded_by_numpy(monkeypatch) -> 
     ref = model.infer(windows, rng=np.random.default_rng(13), backend="numpy")
     monkeypatch.setattr(lif_numba, "ENCODERS", ("rate",))
     assert lif_numba.encode_network(windows, np.random.default_rng(0), kind="rate+delta", n_delta=144, delta_threshold=0.05,
-                                    w1_t=model._wt["fc1.weight"], b1=model._wt["fc1.bias"], w2_t=model._wt["fc2.weight"],
+                                    w1_units=model._units["fc1.weight"], b1_units=model._units["fc1.bias"], w2_t=model._wt["fc2.weight"],
                                     b2=model._wt["fc2.bias"], beta=0.9, threshold=1.0) is None
     assert_same(ref, model.infer(windows, rng=np.random.default_rng(13), backend="numba"))
 
