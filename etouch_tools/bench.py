@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -80,7 +81,7 @@ def run(model: SNNModel, *, calls: int = 2000, rounds: int = 5, batch: int = 256
         "cnn": cnn_fn,
     }
     for name, f in (baselines or {}).items():
-        impls[f"baseline_{name}"] = lambda f=f: f(one, rng)
+        impls[f"baseline_{name}"] = partial(f, one, rng)
     # Latency: the implementations take turns in every round, so load on the shared box hits them alike.
     lat: dict[str, list[np.ndarray]] = {k: [] for k in impls}
     per_round = max(1, calls // rounds)
