@@ -54,6 +54,7 @@ def fired(flat: np.ndarray, words: np.ndarray, start: int, n: int, idx: np.ndarr
         p += 1
     return k
 
+
 @njit(cache=True, nogil=True)  # type: ignore[untyped-decorator]
 def network(spikes: np.ndarray, w1_units: np.ndarray, b1_units: np.ndarray, w2_t: np.ndarray, b2: np.ndarray,
             beta: float, threshold: float, hidden: np.ndarray, out: np.ndarray, counts: np.ndarray) -> None:
@@ -112,17 +113,20 @@ def network(spikes: np.ndarray, w1_units: np.ndarray, b1_units: np.ndarray, w2_t
                 v2[o] = zero if spike else x
                 counts[b, o] += spike
 
+
 @njit(cache=True, nogil=True, inline="always")  # type: ignore[untyped-decorator]
 def raw_uniform(raw: np.ndarray, j: int) -> np.float32:
     """Draw j of Generator.random(float32) from 64-bit PCG64 outputs: 24 bits of half a word, low half first."""
     bits = (raw[j >> 1] >> np.uint64((j & 1) * 32)) & np.uint64(0xFFFFFFFF)
     return np.float32(bits >> np.uint64(8)) * np.float32(1.0 / 16777216.0)
 
+
 @njit(cache=True, nogil=True)  # type: ignore[untyped-decorator]
 def uniforms_from_raw(raw: np.ndarray, out: np.ndarray) -> None:
     flat = out.reshape(-1)
     for j in range(flat.shape[0]):
         flat[j] = raw_uniform(raw, j)
+
 
 @njit(cache=True, nogil=True)  # type: ignore[untyped-decorator]
 def encode(windows: np.ndarray, raw: np.ndarray, draws: np.ndarray, n_delta: int, delta_threshold: float,
@@ -167,6 +171,7 @@ def encode(windows: np.ndarray, raw: np.ndarray, draws: np.ndarray, n_delta: int
             off = row[n_feat + n_delta:n_feat + 2 * n_delta]
             for i in range(n_delta):
                 off[i] = change[i] < neg
+
 
 @njit(cache=True, nogil=True)  # type: ignore[untyped-decorator]
 def encode_network(windows: np.ndarray, raw: np.ndarray, draws: np.ndarray, n_delta: int, delta_threshold: float,
