@@ -202,3 +202,13 @@ def test_without_numba_the_numpy_path_answers() -> None:
     model = load_model(None)
     want = model.infer(np.full((1, 40, 192), 0.3, np.float32)).output_counts.tolist()
     assert done.stdout.strip() == str(want)
+
+
+def test_empty_batches_and_features_outside_zero_one_read_alike() -> None:
+    model = load_model(None)
+    wild = np.random.default_rng(15).normal(0.5, 1.0, (2, 40, 192)).astype(np.float32)
+    wild[0, 3:9] = np.nan
+    for windows in (np.zeros((0, 40, 192), np.float32), wild):
+        ref = model.infer(windows, rng=np.random.default_rng(16), backend="numpy")
+        got = model.infer(windows, rng=np.random.default_rng(16), backend="numba")
+        assert_same(ref, got)
