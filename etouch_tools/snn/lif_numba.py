@@ -1,9 +1,24 @@
-"""The LIF network as one compiled loop (numba), for batch-1 latency: same spikes as `lif`.
+"""The compiled batch-1 path (numba): the card's encoder and the LIF network, same spikes as `lif`
+and `encode` bit for bit.
 
-Per neuron and step it does the float32 operations of `lif.SEMANTICS` in the same order
-(multiply by beta, add the current, compare, reset to zero); numba does not contract a multiply
-and an add into an FMA unless fastmath is asked for, which it is not here. The currents are
-sums of 2^-12-quantised weights over the inputs that spiked: exact in any order (see `lif`).
+Where the time went (one 5-s window of the shipped model, 40 steps x 480 inputs, ~740 input
+spikes): the rate draws, the numpy calls of the delta encoder, a scan of every input of every step
+with a branch, and per-call overhead; the arithmetic itself is small. So:
+
+- `network` accumulates, per step, only the weight rows of the inputs that fired. It finds them
+  64 input bytes at a time (eight words OR-ed: a silent block costs one test) and walks the set
+  bits (trailing-zero count), then adds four rows per pass, in integer weight quanta (int16 rows:
+  half the memory of float32). Binary inputs and weights quantised to 2^-12 make every partial sum
+  exact (see `lif`), so this order and this form give the dense float32 GEMM's currents.
+  Per neuron and step it then does the float32 operations of `lif.SEMANTICS` in the same order
+  (multiply by beta, add the current, compare, reset to zero); numba does not contract a multiply
+  and an add into an FMA unless fastmath is asked for, which it is not here.
+- `encode_network` applies the `rate` and `rate+delta` rules of `snn/encode.py` in one pass, then
+  runs `network`, in one compiled call. It draws the rate code's uniforms as 64-bit words
+  (`random_raw`) where that is the same stream: numpy's PCG64 makes each float32 draw from 32 bits, the low half of a 64-bit output first, then the high half,
+  as (bits >> 8) * 2^-24. A self-check at first use compares both ways; other generators, a
+  generator holding a buffered half word, or a failed check take `rng.random` itself.
+
 Optional: without numba installed, `available()` is False and callers use the numpy path.
 """
 
@@ -13,70 +28,107 @@ from typing import Any
 
 import numpy as np
 
-_KERNEL: Any = None
+from etouch_tools.snn.lif import QUANT_BITS, is_quantised
+
+_KERNELS: dict[str, Any] = {}
 _ERROR = ""
+_RAW_DRAWS: bool | None = None  # whether random_raw reproduces Generator.random(float32) here (checked once)
 
 
 def available() -> bool:
-    return _kernel() is not None
+    return bool(_kernels())
 
 
-def _kernel() -> Any:
-    global _KERNEL, _ERROR
-    if _KERNEL is None and not _ERROR:
+def _kernels() -> dict[str, Any]:
+    global _ERROR
+    if not _KERNELS and not _ERROR:
         try:
-            import numba
+            from etouch_tools.snn import lif_numba_kernels as k  # imports numba: only here, when first needed
         except ImportError as exc:  # optional dependency
             _ERROR = str(exc)
-            return None
-
-        @numba.njit(cache=True, nogil=True)  # type: ignore[untyped-decorator]  # numba is not analysed
-        def network(spikes: np.ndarray, w1_t: np.ndarray, b1: np.ndarray, w2_t: np.ndarray, b2: np.ndarray,
-                    beta: float, threshold: float, hidden: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
-            steps, batch, n_in = spikes.shape
-            n_hid = w1_t.shape[1]
-            n_out = w2_t.shape[1]
-            zero = np.float32(0.0)
-            v1 = np.empty(n_hid, np.float32)
-            v2 = np.empty(n_out, np.float32)
-            c1 = np.empty(n_hid, np.float32)
-            c2 = np.empty(n_out, np.float32)
-            for b in range(batch):
-                v1[:] = zero
-                v2[:] = zero
-                for t in range(steps):
-                    c1[:] = b1
-                    for i in range(n_in):
-                        if spikes[t, b, i]:
-                            for h in range(n_hid):
-                                c1[h] += w1_t[i, h]
-                    c2[:] = b2
-                    for h in range(n_hid):
-                        x = v1[h] * beta + c1[h]
-                        fired = x > threshold
-                        hidden[t, b, h] = fired
-                        v1[h] = zero if fired else x
-                        if fired:
-                            for o in range(n_out):
-                                c2[o] += w2_t[h, o]
-                    for o in range(n_out):
-                        x = v2[o] * beta + c2[o]
-                        fired = x > threshold
-                        out[t, b, o] = fired
-                        v2[o] = zero if fired else x
-
-        _KERNEL = network
-    return _KERNEL
+            return _KERNELS
+        _KERNELS.update(network=k.network, uniforms_from_raw=k.uniforms_from_raw, encode_network=k.encode_network)
+    return _KERNELS
 
 
-def network_numba(spikes_tbn: np.ndarray, w1_t: np.ndarray, b1: np.ndarray, w2_t: np.ndarray, b2: np.ndarray, *,
-                  beta: float, threshold: float) -> tuple[np.ndarray, np.ndarray]:
-    """(T, B, n_in) bool -> (hidden (T, B, H), output (T, B, O)) bool; RuntimeError without numba."""
-    kernel = _kernel()
-    if kernel is None:
+ENCODERS = ("rate", "rate+delta")  # the kinds of snn/encode.py compiled here
+
+
+def units(weights: np.ndarray) -> np.ndarray:
+    """Quantised weights (multiples of 2^-12, |w| < 8, `lif.quantise`) in quanta, exactly: int16 for
+    a matrix, int32 for a bias (the first layer's form in `network`); ValueError if not quantised."""
+    if not is_quantised(weights):
+        raise ValueError(f"weights are not quantised to 2^-{QUANT_BITS}")
+    q = np.round(np.asarray(weights, np.float64) * 2**QUANT_BITS)
+    return np.ascontiguousarray(q, np.int16 if q.ndim == 2 else np.int32)
+
+
+def network(spikes: np.ndarray, w1_units: np.ndarray, b1_units: np.ndarray, w2_t: np.ndarray, b2: np.ndarray, *,
+            beta: float, threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(B, T, n_in) bool input spikes -> (hidden (B, T, H) bool, output (B, T, O) bool, counts (B, O) int32);
+    first layer `units` of w1_t (n_in, H) and b1, second w2_t (H, O) and b2 float32 quantised. RuntimeError without numba."""
+    kernels = _kernels()
+    if not kernels:
         raise RuntimeError(f"numba is not available ({_ERROR})")
-    steps, batch, _ = spikes_tbn.shape
-    hidden = np.empty((steps, batch, w1_t.shape[1]), np.bool_)
-    out = np.empty((steps, batch, w2_t.shape[1]), np.bool_)
-    kernel(np.ascontiguousarray(spikes_tbn), w1_t, b1, w2_t, b2, np.float32(beta), np.float32(threshold), hidden, out)
-    return hidden, out
+    spikes = np.ascontiguousarray(spikes, dtype=np.bool_)
+    hidden, out, counts = _outputs(spikes.shape[:2], w1_units.shape[1], w2_t.shape[1])
+    kernels["network"](spikes, w1_units, b1_units, w2_t, b2, np.float32(beta), np.float32(threshold), hidden, out, counts)
+    return hidden, out, counts
+
+
+def encode_network(windows: np.ndarray, rng: np.random.Generator, *, kind: str, n_delta: int, delta_threshold: float,
+                   w1_units: np.ndarray, b1_units: np.ndarray, w2_t: np.ndarray, b2: np.ndarray, beta: float,
+                   threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """(B, T, F) float32 features -> (input spikes, hidden, output, counts): `snn/encode.py`'s
+    `encode` for the kinds in ENCODERS ("rate+delta": the first `n_delta` features are the
+    pressure), the same spikes and the same generator state afterwards, then `network`, in one
+    compiled call. None for another kind (the caller encodes with numpy and calls `network`)."""
+    if kind not in ENCODERS:
+        return None
+    kernels = _kernels()
+    windows = np.ascontiguousarray(windows, dtype=np.float32)
+    batch, steps, n_feat = windows.shape
+    n_delta = n_delta if kind == "rate+delta" else 0
+    spikes = np.empty((batch, steps, n_feat + 2 * n_delta), np.bool_)
+    hidden, out, counts = _outputs((batch, steps), w1_units.shape[1], w2_t.shape[1])
+    raw = _raw_words(rng, windows.size)
+    draws = _NO_DRAWS if raw is not None else rng.random(windows.shape, dtype=np.float32)
+    kernels["encode_network"](windows, _NO_WORDS if raw is None else raw, draws, n_delta, np.float32(delta_threshold),
+                              w1_units, b1_units, w2_t, b2, np.float32(beta), np.float32(threshold), spikes, hidden, out, counts)
+    return spikes, hidden, out, counts
+
+
+def _outputs(batch_steps: tuple[int, ...], n_hid: int, n_out: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    batch, steps = batch_steps
+    return (np.empty((batch, steps, n_hid), np.bool_), np.empty((batch, steps, n_out), np.bool_),
+            np.empty((batch, n_out), np.int32))
+
+
+def _raw_words(rng: np.random.Generator, size: int) -> np.ndarray | None:
+    """The size / 2 64-bit words that make rng.random(size, dtype=float32), drawn; None where
+    they would not be the same stream (then nothing is drawn)."""
+    bitgen = rng.bit_generator
+    if size % 2 or type(bitgen) is not np.random.PCG64 or not _raw_draws_ok() or bitgen.state["has_uint32"]:
+        return None
+    return bitgen.random_raw(size // 2)
+
+
+def _raw_draws_ok() -> bool:
+    """Whether 64-bit words give Generator.random's float32 draws on this numpy (checked once)."""
+    global _RAW_DRAWS
+    if _RAW_DRAWS is None:
+        a, b = np.random.default_rng(20261222), np.random.default_rng(20261222)
+        a.random(3, dtype=np.float32)  # the same odd start for both...
+        b.random(3, dtype=np.float32)
+        a.random(1, dtype=np.float32)  # ...then back to a whole word
+        b.random(1, dtype=np.float32)
+        want = a.random((3, 34), dtype=np.float32)
+        got = np.empty((3, 34), np.float32)
+        _kernels()["uniforms_from_raw"](b.bit_generator.random_raw(51), got)
+        sa, sb = a.bit_generator.state, b.bit_generator.state
+        _RAW_DRAWS = bool(np.array_equal(want, got) and sa["state"] == sb["state"] and sa["has_uint32"] == sb["has_uint32"] == 0)
+    return _RAW_DRAWS
+
+
+_NO_WORDS = np.empty(0, np.uint64)
+_NO_DRAWS = np.empty((0, 0, 0), np.float32)
