@@ -65,3 +65,4 @@ METADATA_SESSION = "session"
 METADATA_LABEL_MAP = "label_map"
 METADATA_PROVENANCE = "provenance"
 METADATA_RECORDER = "recorder"
+METADATA_PRESSURE_SCALE = "pressure_scale"  # an uncalibrated recording's peak, set at import (SkinLayout.pressure_peak)

@@ -34,9 +34,10 @@ def dataset(
     if report.uncalibrated:
         files = list(dict.fromkeys(report.uncalibrated))
         named = ", ".join(files[:3]) + (f" and {len(files) - 3} more" if len(files) > 3 else "")
-        warn(f"{named}: pressure is uncalibrated (no kPa, no full scale): `train` scales each "
-             "segment by its own peak, `classify` a whole recording by its running peak, so a model trained on these "
-             "segments meets another scale; import with --pressure-unit kPa or --pressure-full-scale N")
+        warn(f"{named}: pressure is uncalibrated (no kPa, no full scale) and no peak was recorded at import: "
+             "`train` scales each segment by its own running peak, `classify` a whole recording by its running peak, "
+             "so a model trained on these segments meets another scale; re-import the source (import records the "
+             "recording's peak), or import with --pressure-unit kPa or --pressure-full-scale N")
     classes = ", ".join(f"{name} {count}" for name, count in sorted(report.classes.items()))
     console.print(printable(f"{report.segments} segment(s) ({classes}) -> {out_dir}"), highlight=False, soft_wrap=True)
     if report.too_short:

@@ -22,7 +22,7 @@ from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.ingest.arrays import FieldPlan, get_path, make_plan
 from etouch_tools.ingest.bags import ForeignSource
-from etouch_tools.ingest.shaping import PressureShaper, ShapingOptions, pressure_unit, uncalibrated_note
+from etouch_tools.ingest.shaping import PeakTracker, PressureShaper, ShapingOptions, pressure_unit, uncalibrated_note
 from etouch_tools.session.atomic import check_new_output, publish, temp_path
 from etouch_tools.session.model import FrameBlock, SkinLayout
 from etouch_tools.session.timing import median_rate_hz
@@ -263,6 +263,7 @@ class _Sessions:
         self.session_frames = 0
         self.session_start_ns = 0
         self.sequence = 0
+        self.peaks = PeakTracker()
 
     def write(self, block: tuple[np.ndarray, np.ndarray]) -> None:
         times, values = block
@@ -307,6 +308,7 @@ class _Sessions:
         )
         assert self.writer is not None, "a session is open while frames arrive"
         self.writer.write_frames(block)
+        self.peaks.feed(block.pressure_kpa)
         self.sequence += n
         self.session_frames += n
 
@@ -341,6 +343,7 @@ class _Sessions:
         self.writer = SessionWriter(tmp)
         self.writer.write_layout(self._layout(), log_time_ns=start_ns)
         self.session_frames, self.session_start_ns = 0, start_ns
+        self.peaks = PeakTracker()  # each session file (split part) is a recording with its own scale
 
     def _close(self) -> None:
         if self.writer is None:
@@ -352,6 +355,8 @@ class _Sessions:
         if self.options.invert:
             aux["inverted"] = "true"
         assert self.writer.layout is not None, "written when the session was opened"
+        if self.writer.layout.pressure_uncalibrated and (peak := self.peaks.peak(rate_hz=self.rate_hz)) > 0:
+            self.writer.write_pressure_peak(peak)  # known only now: the whole recording's, once
         self.writer.write_metadata(wk.METADATA_SESSION, session_metadata(
             session_id=final.stem, source="import", layout=self.writer.layout,
             generator=f"etouch-tools import {__version__}",

@@ -37,7 +37,7 @@ class DatasetReport:
     classes: Counter = field(default_factory=Counter)
     too_short: int = 0  # segments under min_s
     unlabelled: list[str] = field(default_factory=list)  # sessions without truth labels
-    uncalibrated: list[str] = field(default_factory=list)  # cut sessions whose pressure has no scale
+    uncalibrated: list[str] = field(default_factory=list)  # cut sessions whose pressure has no scale, none recorded
     notes: list[str] = field(default_factory=list)  # labels spelt several ways, made one class
 
 
@@ -89,7 +89,9 @@ def _cut_session(path: Path, out_dir: Path, *, min_s: float, report: DatasetRepo
             report.unlabelled.append(str(path))
             return []
         layout = reader.layout()
-        if layout.pressure_uncalibrated:  # a cut segment is then scaled by its own running peak
+        # a segment carries its parent's layout, recorded peak included (one gain for both); without
+        # one (a live recording, an older import) each segment is scaled by its own running peak
+        if layout.pressure_uncalibrated and not layout.pressure_peak > 0:
             report.uncalibrated.append(str(path))
         session = reader.metadata_json(wk.METADATA_SESSION)
         subjects = reader.metadata_json(METADATA_SEGMENTS).get("subjects", [])

@@ -22,7 +22,9 @@ from etouch_tools.dataset_dir import (
     LABEL_MAP_NAME, MANIFEST_NAME, SESSIONS_DIR, member_path, ordered_columns, output_folder_overwrite, read_manifest,
     write_manifest,
 )
-from etouch_tools.ingest.shaping import PRESSURE_UNITS, PressureShaper, ShapingOptions, pressure_unit, uncalibrated_note
+from etouch_tools.ingest.shaping import (
+    PRESSURE_UNITS, PressureShaper, ShapingOptions, pressure_unit, uncalibrated_note, with_recorded_peak,
+)
 from etouch_tools.session.atomic import atomic_directory, atomic_path, write_text
 from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
 from etouch_tools.session.timing import median_rate_hz
@@ -163,6 +165,7 @@ def _import_rows(dataset_dir: Path, out_dir: Path, rows: list[dict[str, str]], l
             session_name = _unique_name(Path(name), used_names)
             layout = capture_layout(capture, dataset_name=dataset_dir.resolve().name, options=options)
             odd += _shape_pressure(capture, options, unit=layout.pressure_unit)
+            layout = with_recorded_peak(layout, capture.pressure)  # uncalibrated: the whole capture's peak, once
             if (note := uncalibrated_note(layout.pressure_unit, layout.pressure_full_scale)):
                 uncalibrated[note] += 1
             write_session(

@@ -15,11 +15,12 @@ becomes a note naming `--tare-s` and `--invert`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from etouch_tools.errors import InvalidDataError
+from etouch_tools.session.model import SkinLayout, recording_peak
 
 # --pressure-unit (any case) -> (unit written into the layout, factor to it)
 PRESSURE_UNITS: dict[str, tuple[str, float]] = {
@@ -190,8 +191,36 @@ class PressureShaper:
 
 
 def uncalibrated_note(unit: str, full_scale: float) -> str | None:
-    """The note for pressure the model will normalise per recording (no kPa, no full scale)."""
+    """The note for pressure the model will scale per recording (no kPa, no full scale)."""
     if unit.strip().lower() in ("kpa", "") or full_scale > 0:
         return None
-    return (f"pressure in {unit!r} without a full scale: classify, train and evaluate normalise it per recording "
-            "(its running peak maps to a typical touch's); --pressure-full-scale keeps its scale")
+    return (f"pressure in {unit!r} without a full scale: classify, train and evaluate normalise it per recording, "
+            "by its peak recorded in the session (the highest pressure held for 50 ms: one gain for the whole file "
+            "and every segment cut from it); --pressure-full-scale keeps its scale")
+
+
+class PeakTracker:
+    """The per-frame peaks of one recording as it is written, for its recorded scale
+    (`session.model.recording_peak`, computed once over the whole recording)."""
+
+    def __init__(self) -> None:
+        self._peaks: list[np.ndarray] = []
+
+    def feed(self, pressure: np.ndarray) -> None:
+        """(n, rows, cols) shaped pressure (its final unit, sign and tare)."""
+        if len(pressure):
+            self._peaks.append(np.asarray(pressure, np.float64).reshape(len(pressure), -1).max(axis=1))
+
+    def peak(self, *, rate_hz: float) -> float:
+        """The recording's peak so far (0: no frames, or nothing above 0)."""
+        return recording_peak(np.concatenate(self._peaks) if self._peaks else np.zeros(0), rate_hz=rate_hz)
+
+
+def with_recorded_peak(layout: SkinLayout, pressure: np.ndarray) -> SkinLayout:
+    """An uncalibrated layout with the peak of the whole recording's pressure (n, rows, cols);
+    calibrated layouts (kPa, or a full scale) need none and are returned as they are."""
+    if not layout.pressure_uncalibrated:
+        return layout
+    tracker = PeakTracker()
+    tracker.feed(pressure)
+    return replace(layout, pressure_peak=tracker.peak(rate_hz=layout.sample_rate_hz))

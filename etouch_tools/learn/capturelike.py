@@ -7,9 +7,11 @@ as that touch followed by "no touch" padding (`windows_from_steps`). Windows of 
 5-s training sessions never look like that: they hold several touches. A `TouchCropper` makes
 such windows from the training sessions themselves, so the network sees both kinds.
 
-Uncalibrated pressure: a raw-unit recording reaches the model scaled so that its running peak
-is a typical training peak (`Preprocessor._calibrate`); `as_uncalibrated` gives a kPa training
-window that same scaling, so the network learns touch as such recordings present it.
+Uncalibrated pressure: an imported raw-unit recording reaches the model scaled by one gain, so
+that its peak (recorded at import, `session.model.recording_peak`) is a typical training peak
+(`snn.features.scale_uncalibrated`); `as_uncalibrated` gives a kPa training window that same
+scaling, its own peak standing for the capture's, so the network learns touch as such
+recordings present it.
 
 Touch already under way: a `Splicer` cuts a window across two same-class sessions, as a sliding
 window over a long session sees it.
@@ -22,7 +24,8 @@ from typing import Any
 import numpy as np
 
 from etouch_tools.learn.dataset import Dataset
-from etouch_tools.snn.features import PRESSURE, Normalisation, running_peak_scaled, windows_from_steps
+from etouch_tools.session.model import recording_peak
+from etouch_tools.snn.features import PRESSURE, Normalisation, scale_uncalibrated, windows_from_steps
 
 TOUCH_LOAD_SHARE = 0.1  # a touch is on while the load exceeds this share of the session's peak load
 MAX_LEAD_STEPS = 2  # a crop starts up to this many steps before the onset (segmentation is not exact)
@@ -65,10 +68,12 @@ class TouchCropper:
 
 
 def as_uncalibrated(raw_window: np.ndarray, reference_kpa: float) -> np.ndarray:
-    """(steps, 192) raw window with its pressure scaled as the preprocessor scales a recording
-    in uncalibrated units: each step by reference / the running peak step pressure."""
+    """(steps, 192) raw window with its pressure scaled as the preprocessor scales an imported
+    recording in uncalibrated units: one gain, reference / the window's peak (the window stands
+    for a capture; its per-step peaks held for two steps, as `import` holds a frame peak)."""
     out = raw_window.copy()
-    running_peak_scaled(out, reference_kpa)
+    peak = recording_peak(out[:, PRESSURE].max(axis=1), rate_hz=0.0)  # rate 0: held for 2 steps
+    scale_uncalibrated(out, reference_kpa, recorded_peak=peak)  # no touch (peak 0): the running-peak rule
     return out
 
 

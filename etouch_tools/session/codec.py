@@ -9,6 +9,7 @@ Tests check both paths give identical bytes.
 from __future__ import annotations
 
 import functools
+from dataclasses import replace
 from importlib import resources
 from pathlib import Path
 from types import SimpleNamespace
@@ -299,6 +300,34 @@ def _fast_layout(raw: bytes) -> SimpleNamespace:
     m.pressure_full_scale, m.temperature_names, m.temperature_unit = r.one("f"), r.strings(), r.string()
     m.electrostatic_names, m.electrostatic_unit, m.sample_rate_hz = r.strings(), r.string(), r.one("d")
     return m
+
+
+# The recorded pressure scale (`SkinLayout.pressure_peak`) is a metadata record beside the layout
+# message, not a field of it: a streamed import learns it only after the last frame, when the
+# layout was written long ago (a metadata record may come anywhere), and the message type stays
+# the one every reader of format 2 knows. Files without the record read as "no peak recorded".
+PRESSURE_SCALE_RULE = "recording_peak"  # session.model.recording_peak: the peak held for 50 ms
+
+
+def encode_pressure_scale(peak: float) -> dict[str, str]:
+    """The `pressure_scale` metadata record of an uncalibrated recording's peak (pressure_unit)."""
+    if not (np.isfinite(peak) and peak > 0):
+        raise InvalidDataError(f"a recorded pressure peak must be a positive number; got {peak}")
+    return {"peak": repr(float(peak)), "rule": PRESSURE_SCALE_RULE}
+
+
+def with_pressure_scale(layout: SkinLayout, record: dict[str, str] | None, *, where: str) -> SkinLayout:
+    """The layout with the peak of its file's `pressure_scale` record (unchanged without one)."""
+    if record is None:
+        return layout
+    try:
+        peak = float(record.get("peak", ""))
+    except ValueError:
+        peak = float("nan")
+    if not (np.isfinite(peak) and peak > 0):
+        raise InvalidDataError(f"{where}: metadata {wk.METADATA_PRESSURE_SCALE}: peak {record.get('peak')!r} "
+                               "is not a positive number")
+    return replace(layout, pressure_peak=peak)
 
 
 def _fast_label(raw: bytes) -> SimpleNamespace:

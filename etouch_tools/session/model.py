@@ -27,6 +27,9 @@ class SkinLayout:
     electrostatic_unit: str = "1"
     taxel_x_mm: tuple[float, ...] = ()
     taxel_y_mm: tuple[float, ...] = ()
+    # uncalibrated pressure: the recording's peak in pressure_unit, measured once at import
+    # (`recording_peak`); 0 = none recorded (live recordings, older files)
+    pressure_peak: float = 0.0
 
     @classmethod
     def canonical(cls, *, sensor_model: str = "etouch-sim-12x12") -> SkinLayout:
@@ -49,7 +52,8 @@ class SkinLayout:
     @property
     def pressure_uncalibrated(self) -> bool:
         """Pressure in a unit other than kPa with no full scale to convert it: the SNN's preprocessing
-        then scales each recording by its running peak (`snn.features.running_peak_scaled`)."""
+        then scales each recording by its recorded `pressure_peak`, or without one by its running
+        peak (`snn.features.scale_uncalibrated`)."""
         return self.pressure_unit.strip().lower() not in ("kpa", "") and not self.pressure_full_scale > 0
 
     @property
@@ -133,6 +137,23 @@ class FrameBlock:
         bad |= ~np.isfinite(self.temperature_c).all(axis=1)
         bad |= ~np.isfinite(self.electrostatic).all(axis=1)
         return np.flatnonzero(bad)
+
+
+PEAK_HOLD_S = 0.05  # `recording_peak`: a peak counts when the pressure holds it this long
+
+
+def recording_peak(frame_peaks: np.ndarray, *, rate_hz: float, hold_s: float = PEAK_HOLD_S) -> float:
+    """The scale of an uncalibrated recording: the highest pressure its per-frame (or per-step) peak
+    holds for `hold_s` (at least 2 frames), 0 for no frames. Why not the maximum: one glitching frame
+    would set it. Why not a high quantile: it depends on how much of the recording is touch (a long
+    log with a few touches has its 99th percentile in the noise). A held peak is neither: it needs
+    only one real touch, and a spike shorter than `hold_s` cannot set it."""
+    peaks = np.asarray(frame_peaks, np.float64)
+    if not len(peaks):
+        return 0.0
+    width = min(len(peaks), max(2, int(round(hold_s * rate_hz)) if rate_hz > 0 else 2))
+    held = np.lib.stride_tricks.sliding_window_view(peaks, width).min(axis=1)
+    return float(max(held.max(), 0.0))
 
 
 _BLOCK_FIELDS = ("log_time_ns", "sequence", "pressure_kpa", "temperature_c", "electrostatic")

@@ -225,7 +225,8 @@ class SessionReader:
     def layout(self) -> SkinLayout:
         for msg in self.iter_raw([wk.TOPIC_LAYOUT]):
             layout: SkinLayout = self._decoded(codec.decode_layout, msg)
-            return layout
+            scale = self.metadata().get(wk.METADATA_PRESSURE_SCALE)  # the peak recorded at import, if any
+            return codec.with_pressure_scale(layout, scale, where=str(self.path))
         if self.data_lost and self.problems():  # it may have been in what could not be read
             raise CorruptRecordingError(f"{self.path}: no skin layout ({wk.TOPIC_LAYOUT}) could be read: {self.problems()[0]}")
         profile = getattr(self._mcap.header, "profile", "") or ""

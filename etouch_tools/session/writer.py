@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -59,6 +60,7 @@ class SessionWriter:
         self._schemas: dict[str, int] = {}
         self._sequence: dict[str, int] = {}
         self.layout: SkinLayout | None = None
+        self._pressure_peak_written = False
         self.frames_written = 0
         self.closed = False
 
@@ -107,6 +109,18 @@ class SessionWriter:
         self.layout = layout
         data = codec.encode_layout(layout, stamp_ns=log_time_ns, frame_id=self.frame_id)
         self.write_raw(wk.TOPIC_LAYOUT, data, log_time_ns=log_time_ns)
+        if layout.pressure_peak > 0:  # e.g. a segment cut from an imported recording: its parent's peak
+            self.write_pressure_peak(layout.pressure_peak)
+
+    def write_pressure_peak(self, peak: float) -> None:
+        """Record an uncalibrated recording's peak (`session.model.recording_peak`), once; may come
+        after the frames (an import knows it only then). Readers see it as `layout().pressure_peak`."""
+        if self._pressure_peak_written:
+            raise InvalidDataError("the pressure peak of this session is already recorded")
+        self._writer.add_metadata(wk.METADATA_PRESSURE_SCALE, codec.encode_pressure_scale(peak))
+        self._pressure_peak_written = True
+        if self.layout is not None:
+            self.layout = replace(self.layout, pressure_peak=float(peak))
 
     def write_frames(self, block: FrameBlock) -> None:
         """Write a block of frames (checked: finite values, the layout's shape)."""

@@ -136,6 +136,7 @@ class Preprocessor:
         self.has_electrostatic = lay.electrostatic_count > 0 and self.model_modalities[1]
         self._pressure_gain = 1.0
         self._adaptive_pressure = False
+        self._recorded_peak = lay.pressure_peak if lay.pressure_uncalibrated else 0.0  # 0: the running peak
         self._running_max = 0.0
         norm_peak = self.normalisation.pressure_typical_peak_kpa if self.normalisation else 0.0
         self._reference_kpa = self.uncalibrated_peak_kpa or norm_peak or DEFAULT_UNCALIBRATED_PEAK_KPA
@@ -160,11 +161,16 @@ class Preprocessor:
                 self._pressure_gain = CANONICAL_FULL_SCALE_KPA / lay.pressure_full_scale
                 notes.append(Note(f"pressure in {lay.pressure_unit!r}: scaled by the layout's full scale "
                                   f"({lay.pressure_full_scale:g} -> {CANONICAL_FULL_SCALE_KPA:g} kPa)", kind=RESULT))
+            elif self._recorded_peak > 0:
+                self._adaptive_pressure = True
+                notes.append(Note(f"pressure in {lay.pressure_unit!r} without calibration: normalised per recording by "
+                                  f"its peak recorded at import ({self._recorded_peak:g} -> {self._reference_kpa:.0f} kPa, "
+                                  "a typical touch's peak; one gain for the whole file)", kind=RESULT))
             else:
                 self._adaptive_pressure = True
-                notes.append(Note(f"pressure in {lay.pressure_unit!r} without calibration: normalised per recording "
-                                  f"(its running peak step pressure maps to {self._reference_kpa:.0f} kPa, a typical touch's peak)",
-                                  kind=RESULT))
+                notes.append(Note(f"pressure in {lay.pressure_unit!r} without calibration and no peak recorded at import: "
+                                  f"normalised per recording (its running peak step pressure maps to "
+                                  f"{self._reference_kpa:.0f} kPa, a typical touch's peak)", kind=RESULT))
         rate = lay.sample_rate_hz
         if rate and abs(rate - wk.CANONICAL_SAMPLE_RATE_HZ) > 1e-6:
             notes.append(f"frames at {rate:g} Hz interpolated onto the {self.step_ns // self.sub_steps / 1e6:g} ms sub-step grid")
@@ -227,7 +233,8 @@ class Preprocessor:
         """Pressure to kPa (layout full scale, or per recording when uncalibrated); warming. In place."""
         steps[:, PRESSURE] *= self._pressure_gain
         if self._adaptive_pressure and len(steps):
-            self._running_max = running_peak_scaled(steps, self._reference_kpa, running_max=self._running_max)
+            self._running_max = scale_uncalibrated(steps, self._reference_kpa, recorded_peak=self._recorded_peak,
+                                                   running_max=self._running_max)
         self._warming(steps)
 
     def _warming(self, steps: np.ndarray) -> None:
@@ -288,11 +295,19 @@ def padded_window(features: np.ndarray, steps_per_window: int) -> np.ndarray:
     return np.concatenate([features, pad])
 
 
-def running_peak_scaled(steps: np.ndarray, reference_kpa: float, *, running_max: float = 0.0) -> float:
-    """Uncalibrated pressure, in place: each step's pressure times reference / the recording's running
-    peak step pressure so far (starting from `running_max`); returns the new running peak. The peak
-    maps to a typical training touch's peak, not to the top of the scale (that would make every
-    touch a grab). Causal, so a stream and a file are scaled alike."""
+def scale_uncalibrated(steps: np.ndarray, reference_kpa: float, *, recorded_peak: float = 0.0,
+                       running_max: float = 0.0) -> float:
+    """Uncalibrated pressure to kPa, in place: the one scaling rule (classify, train, evaluate and the
+    capture-like augmentation all call it). With the recording's peak recorded at import
+    (`SkinLayout.pressure_peak`, `session.model.recording_peak`), one gain, reference / that peak, for
+    every step: a whole file and each segment cut from it (which carries its parent's layout) scale
+    alike. Without one (live recordings, older files), each step times reference / the running peak
+    step pressure so far (starting from `running_max`): causal, so a stream and a file are scaled
+    alike. Returns the new running peak (the recorded peak when given). The peak maps to a typical
+    training touch's peak, not to the top of the scale (that would make every touch a grab)."""
+    if recorded_peak > 0:
+        steps[:, PRESSURE] *= reference_kpa / recorded_peak
+        return float(recorded_peak)
     peaks = np.maximum.accumulate(np.maximum(steps[:, PRESSURE].max(axis=1), running_max))
     steps[:, PRESSURE] *= (reference_kpa / np.maximum(peaks, 1e-9))[:, None].astype(steps.dtype)
     return float(peaks[-1])

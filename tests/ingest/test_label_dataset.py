@@ -127,9 +127,10 @@ def test_dataset_of_same_named_sessions_keeps_both(session, tmp_path):
 
 
 @pytest.mark.slow
-def test_dataset_warns_when_pressure_is_uncalibrated(tmp_path):
-    """Raw values without a full scale are scaled per recording by train/classify: a cut segment by
-    its own peak, a whole recording by its running peak. `dataset` says so, once; kPa is quiet."""
+def test_dataset_is_quiet_about_imports_whose_scale_is_recorded(tmp_path):
+    """Raw values without a full scale: `import` records the recording's peak, so a cut segment and
+    the whole recording scale alike and `dataset` has nothing to warn about (kPa and a full scale
+    neither). Files without a recorded peak: tests/ingest/test_import_pressure_scale.py."""
     write_multiarray_bag(tmp_path / "bag", n=400)
     seg = write_csv(tmp_path / "seg.csv", SEGMENTS)
     for unit, *scale in (("raw",), ("kPa",), ("raw", "--pressure-full-scale", "4095")):
@@ -138,11 +139,9 @@ def test_dataset_warns_when_pressure_is_uncalibrated(tmp_path):
         assert run("label", imp / "bag.mcap", "--segments", seg, "--in-place").exit_code == 0
         result = run("dataset", imp / "bag.mcap", imp / "bag.mcap", "-o", imp / "data")
         assert result.exit_code == 0, result.output
-        warnings = [line for line in result.stderr.splitlines() if "uncalibrated" in line]
-        if unit == "raw" and not scale:
-            assert len(warnings) == 1 and warnings[0].count(str(imp / "bag.mcap")) == 1 and "--pressure-full-scale" in warnings[0]
-        else:
-            assert not warnings
+        assert not [line for line in result.stderr.splitlines() if "uncalibrated" in line]
+        with SessionReader(imp / "data" / "sessions" / next(iter(sorted(p.name for p in (imp / "data" / "sessions").iterdir())))) as r:
+            assert (r.layout().pressure_peak > 0) == (unit == "raw" and not scale)
 
 
 def test_label_wants_a_copy_or_in_place_and_says_so_as_a_usage_error(session, tmp_path):

@@ -36,12 +36,12 @@ def test_a_crop_is_one_touch_from_its_onset_then_no_touch() -> None:
     assert cropper.window(1, rng) is None
 
 
-def test_uncalibrated_scaling_maps_the_running_peak_to_the_reference() -> None:
+def test_uncalibrated_scaling_maps_the_window_peak_to_the_reference_with_one_gain() -> None:
     raw = _session([(5, 10)], kpa=80.0)
     raw[12:15, 20] = 160.0
     out = as_uncalibrated(raw, 30.0)
-    assert np.allclose(out[5:10, 10:14], 30.0)  # the first touch is the running peak
-    assert np.allclose(out[12:15, 20], 30.0)  # a stronger one becomes the new peak
+    assert np.allclose(out[12:15, 20], 30.0)  # the window's peak maps to the reference
+    assert np.allclose(out[5:10, 10:14], 15.0)  # an earlier, weaker touch by the same gain (as import scales a capture)
     assert np.allclose(out[:, 150], 1.5)  # only pressure is scaled
 
 
