@@ -121,13 +121,20 @@ def _data_paragraphs(results: dict) -> list[str]:
         "training dates, the feature models are fitted on all of them. They run on both imports: with the counts' "
         "full scale given (255 counts = 200 kPa: every capture's pressure on one scale, the same for all) and as "
         "`import` writes the captures by default, without a full scale, so that the preprocessor normalises each "
-        "recording by its running peak (fewer recipes). Training seeds "
-        f"{', '.join(map(str, study['seeds']))}; each row is the run with the median pooled score. The summary-feature "
+        "recording by one gain, from the peak `import` recorded in it (fewer recipes). Training seeds "
+        f"{', '.join(map(str, study['seeds']))}{_epoch_cap(results)}; each row is the run with the median pooled score. "
+        "The feature references are the study's (`etouch_tools.study.references`: a random forest and gradient-boosted "
+        "trees on the 61 touch features of `etouch_tools.learn.touch_features`, a non-spiking CNN). The summary-feature "
         "baseline is the package's (`etouch_tools.learn.metrics`, the one `evaluate` and `train` print): a class-weighted "
         "logistic regression on 12 numbers per capture. Zero-shot it is fitted on synthetic sessions "
         f"({results['synthetic_per_class']} per class) and, like the model, sees the model's input one "
         f"{f['window_s']:g}-s window at a time; with dates held out it is fitted on the other dates' whole captures.", "",
     ]
+
+
+def _epoch_cap(results: dict) -> str:
+    """', the networks capped at N epochs' when the run capped them (runs before the cap was kept: none)."""
+    return f", the networks capped at {results['epochs']} epochs" if results.get("epochs") else ""
 
 
 def render(results: dict) -> str:

@@ -133,6 +133,7 @@ def measure(args: argparse.Namespace, work: Path) -> dict:
                                  progress=lambda line: print(line, file=sys.stderr))
         if results[key]["files"] != [s.file for s in sessions]:
             raise SystemExit("the study read the captures in another order than the import wrote them")
+    results["epochs"] = args.epochs
     results["elapsed_s"] = time.monotonic() - started
     return results
 

@@ -57,7 +57,7 @@ class TrainConfig:
     touch_crop_prob: float = _setting(0.0, "Chance a training window is one touch of its session, onset-aligned and padded like a "
                                       "short capture.", min=0.0, max=1.0)
     uncalibrated_prob: float = _setting(0.0, "Chance a training window's pressure is scaled as a recording in uncalibrated units is "
-                                        "(running peak -> a typical peak).", min=0.0, max=1.0)
+                                        "(one gain: its peak, as import records it, -> a typical peak).", min=0.0, max=1.0)
     encoder_seed: int = _setting(0, "Rate-coding seed stored in the model (used at inference and for validation).")
     split: str = _setting("manifest", "manifest (its split column, else stratified), stratified (70/15/15 per class) or subject "
                           "(whole subjects held out).")
