@@ -10,8 +10,8 @@ such windows from the training sessions themselves, so the network sees both kin
 Uncalibrated pressure: an imported raw-unit recording reaches the model scaled by one gain, so
 that its peak (recorded at import, `session.model.recording_peak`) is a typical training peak
 (`snn.features.scale_uncalibrated`); `as_uncalibrated` gives a kPa training window that same
-scaling, its own peak standing for the capture's, so the network learns touch as such
-recordings present it.
+scaling (the gain from its session's peak, or from its own when the window is a touch cropped
+like a capture), so the network learns touch as such recordings present it.
 
 Touch already under way: a `Splicer` cuts a window across two same-class sessions, as a sliding
 window over a long session sees it.
@@ -44,17 +44,25 @@ def touch_spans(raw_steps: np.ndarray, floor_kpa: float) -> list[tuple[int, int]
 class TouchCropper:
     """One touch of a training session, onset-aligned and padded to the window length."""
 
-    def __init__(self, raw_by_session: list[np.ndarray], steps: int, *, floor_kpa: float) -> None:
+    def __init__(self, raw_by_session: list[np.ndarray], steps: int, *, floor_kpa: float, step_s: float = 0.0) -> None:
         self.steps = steps
+        self.step_s = step_s  # the model step (s): a recorded peak is held 50 ms (0: 2 steps)
         self.raw = raw_by_session
         self.floor_kpa = floor_kpa
         self._spans: list[list[tuple[int, int]]] | None = None  # found on first use: nothing to do when off
+        self._peaks: dict[int, float] = {}
 
     @property
     def spans(self) -> list[list[tuple[int, int]]]:
         if self._spans is None:
             self._spans = [touch_spans(r, self.floor_kpa) for r in self.raw]
         return self._spans
+
+    def peak(self, session: int) -> float:
+        """The session's peak as `import` would record it (found on first use, then kept)."""
+        if session not in self._peaks:
+            self._peaks[session] = session_peak(self.raw[session], step_s=self.step_s)
+        return self._peaks[session]
 
     def window(self, session: int, rng: np.random.Generator) -> np.ndarray | None:
         """(steps, 192) raw features, or None when the session has no touch."""
@@ -67,13 +75,20 @@ class TouchCropper:
         return windows_from_steps(self.raw[session][start:end].astype(np.float32), self.steps)[0]
 
 
-def as_uncalibrated(raw_window: np.ndarray, reference_kpa: float) -> np.ndarray:
+def session_peak(raw_steps: np.ndarray, *, step_s: float = 0.0) -> float:
+    """A session's (or a capture's) peak as `import` records it (`recording_peak`, its per-step
+    peaks held for 50 ms and at least 2 steps; `step_s` 0: 2 steps)."""
+    return recording_peak(raw_steps[:, PRESSURE].max(axis=1), rate_hz=1.0 / step_s if step_s > 0 else 0.0)
+
+
+def as_uncalibrated(raw_window: np.ndarray, reference_kpa: float, *, peak: float | None = None,
+                    step_s: float = 0.0) -> np.ndarray:
     """(steps, 192) raw window with its pressure scaled as the preprocessor scales an imported
-    recording in uncalibrated units: one gain, reference / the window's peak (the window stands
-    for a capture; its per-step peaks held for two steps, as `import` holds a frame peak)."""
+    recording in uncalibrated units: one gain, reference / the recording's peak: `peak` (that of
+    the session the window was cut from), else the window's own (a window that is a whole capture)."""
     out = raw_window.copy()
-    peak = recording_peak(out[:, PRESSURE].max(axis=1), rate_hz=0.0)  # rate 0: held for 2 steps
-    scale_uncalibrated(out, reference_kpa, recorded_peak=peak)  # no touch (peak 0): the running-peak rule
+    recorded = session_peak(out, step_s=step_s) if peak is None else peak
+    scale_uncalibrated(out, reference_kpa, recorded_peak=recorded)  # no touch (peak 0): the running-peak rule
     return out
 
 
@@ -83,29 +98,32 @@ def capture_like(raw: np.ndarray, sessions: np.ndarray, rng: np.random.Generator
     `crop_prob` a window becomes one touch of its session, with `uncalibrated_prob` its pressure
     is scaled as an uncalibrated recording's. No random draw for an option that is off, so
     older seeds give the same models."""
+    cropped = np.zeros(len(raw), bool)
     if crop_prob > 0:
         for k in np.flatnonzero(rng.random(len(raw)) < crop_prob):
             crop = cropper.window(int(sessions[k]), rng)
             if crop is not None:
-                raw[k] = crop
+                raw[k], cropped[k] = crop, True
     if uncalibrated_prob > 0:
         for k in np.flatnonzero(rng.random(len(raw)) < uncalibrated_prob):
-            raw[k] = as_uncalibrated(raw[k], reference_kpa)
+            # a crop is a capture of its own (its peak); a window of a session, a part of that recording
+            peak = None if cropped[k] else cropper.peak(int(sessions[k]))
+            raw[k] = as_uncalibrated(raw[k], reference_kpa, peak=peak, step_s=cropper.step_s)
 
 
 def capture_windows(raw_by_session: list[np.ndarray], steps: int, *, norm: Normalisation, reference_kpa: float,
-                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+                    rng: np.random.Generator, step_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Normalised (W, steps, 192) windows as a segmented capture of a pressure-only sensor in raw
     units reaches the model: one touch of each session from its onset, padded, scaled as an
     uncalibrated recording, temperature and electrostatic absent; and the sessions they came from
     (W,). Sessions without a touch give none. For fitting a decision (snn/decision.py) on such
     captures without real labels."""
-    cropper = TouchCropper(raw_by_session, steps, floor_kpa=norm.pressure_floor_kpa)
+    cropper = TouchCropper(raw_by_session, steps, floor_kpa=norm.pressure_floor_kpa, step_s=step_s)
     xs, kept = [], []
     for k in range(len(raw_by_session)):
         crop = cropper.window(k, rng)
         if crop is not None:
-            raw = as_uncalibrated(crop, reference_kpa)[None]
+            raw = as_uncalibrated(crop, reference_kpa, step_s=step_s)[None]
             xs.append(norm.apply(raw, temperature=False, electrostatic=False)[0])
             kept.append(k)
     if not xs:

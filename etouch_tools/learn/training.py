@@ -326,7 +326,8 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     te = make_windows(ds, split["test"], norm, T, modalities=used)
 
     splicer = Splicer(ds, split["train"], T)
-    cropper = TouchCropper([ds.items[i].raw for i in split["train"]], T, floor_kpa=norm.pressure_floor_kpa)
+    cropper = TouchCropper([ds.items[i].raw for i in split["train"]], T, floor_kpa=norm.pressure_floor_kpa,
+                           step_s=cfg.step_ns / 1e9)
     w_po = cfg.val_pressure_only_weight
     va_po = pressure_only(va)
     torch.manual_seed(cfg.seed)

@@ -9,7 +9,6 @@ import numpy as np
 from typer.testing import CliRunner
 from conftest import make_block, write_session
 from foreign_bags import write_multiarray_bag
-from test_import import save_manifest, save_npz
 
 from etouch_tools.cli import app
 from etouch_tools.ingest import ImportOptions, import_dataset
@@ -30,8 +29,11 @@ def _frame_peaks(pressure: np.ndarray) -> np.ndarray:
 
 def test_capture_import_records_the_whole_captures_peak_and_reads_it_back(tmp_path) -> None:
     src = tmp_path / "src"
-    a = save_npz(src / "a.npz", frames=40, rate_hz=10.0)
-    save_manifest(src, [{"file": "a.npz", "label": "comfort", "subject": "s1"}])
+    src.mkdir()
+    a = {"pressure": np.random.default_rng(0).integers(0, 256, size=(40, 5, 7)).astype(np.float32),
+         "time_s": np.arange(40) / 10.0}
+    np.savez(src / "a.npz", **a)
+    (src / "manifest.csv").write_text("file,label,subject\na.npz,comfort,s1\n")
     assert not import_dataset(src, tmp_path / "raw").problems
     layout = _layout(tmp_path / "raw" / "sessions" / "a.mcap")
     assert layout.pressure_uncalibrated
