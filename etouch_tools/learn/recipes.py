@@ -25,7 +25,7 @@ PAPER: dict[str, Any] = {
     "val_encodings": 3, "pressure_knee_kpa": 0.0, "flip_prob": 0.0, "max_shift_taxels": 0, "zoom_prob": 0.0,
     "val_pressure_only_weight": 0.0, "warmth_prob": 0.0, "warmth_max_c": 3.0, "warmth_cool_tau_s": 1 / 0.06,
     "touch_crop_prob": 0.0, "uncalibrated_prob": 0.0, "encoder": "rate", "delta_threshold": 0.05, "class_weighted": False,
-    "fit_window_steps": 0,
+    "fit_window_steps": 0, "label_smoothing": 0.0, "weight_decay": 0.0,
 }
 
 # train's defaults before the ON/OFF events: the rate code alone, 5-s windows, no class weights, flips or shifts.

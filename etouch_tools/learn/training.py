@@ -83,6 +83,9 @@ class TrainConfig:
     fit_window_steps: int = _setting(20, "When the median training session is shorter than the window, the window spans it in this "
                                      "many steps (short captures are not padded with seconds of rest); 0 keeps --step-ms x "
                                      "--steps-per-window. Giving either of those implies 0.", min=0)
+    label_smoothing: float = _setting(0.0, "Cross-entropy label smoothing (a regulariser: no window is pushed to an ever larger "
+                                      "spike-count margin).", min=0.0, max=0.5)
+    weight_decay: float = _setting(0.0, "Decoupled weight decay (AdamW) per optimiser step; 0 is plain Adam.", min=0.0, max=1.0)
 
     @property
     def step_ns(self) -> int:
@@ -339,7 +342,9 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
         net.load_arrays(base.arrays)
         if readout_only:
             net.fc1.requires_grad_(False)
-    opt = torch.optim.Adam([p for p in net.parameters() if p.requires_grad], lr=cfg.lr)
+    trainable = [p for p in net.parameters() if p.requires_grad]
+    opt = (torch.optim.AdamW(trainable, lr=cfg.lr, weight_decay=cfg.weight_decay) if cfg.weight_decay > 0
+           else torch.optim.Adam(trainable, lr=cfg.lr))
     card_base = make_card(cfg, norm, class_names=ds.class_names, modalities=mods)
     best: dict[str, Any] = {"score": (-1.0, -np.inf), "arrays": net.arrays(), "epoch": 0, "val_acc": None}
     history: list[dict[str, Any]] = []
@@ -370,7 +375,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
             spikes = encode(xb, rng, kind=cfg.encoder, delta_threshold=cfg.delta_threshold)
             counts, _ = net(torch.from_numpy(np.ascontiguousarray(spikes.transpose(1, 0, 2), dtype=np.float32)))
             target = torch.from_numpy(tr.y[idx])
-            loss = F.cross_entropy(counts, target, weight=class_weight)
+            loss = F.cross_entropy(counts, target, weight=class_weight, label_smoothing=cfg.label_smoothing)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -420,7 +425,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     if calibrate:
         card["decision"] = model.card["decision"]
     card["training"] = {
-        "config": asdict(cfg), "optimizer": "Adam", "loss": "cross-entropy on output spike counts"
+        "config": asdict(cfg), "optimizer": "AdamW" if cfg.weight_decay > 0 else "Adam", "loss": "cross-entropy on output spike counts"
         + (", classes weighted alike over the training windows" if cfg.class_weighted else ""),
         "epochs_run": len(history), "best_epoch": best["epoch"], "best_val_acc": best["val_acc"], "history": history,
         "interrupted_epoch": interrupted, "window_fitted_to_median_s": fitted_to_s,
