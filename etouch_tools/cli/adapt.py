@@ -18,10 +18,13 @@ def adapt(
     model: Annotated[Path, typer.Argument(help="Model directory to adapt (model.safetensors + model.json).", show_default=False)],
     data_dir: Annotated[Path, typer.Argument(help="Dataset directory (manifest.csv + sessions) of the person.", show_default=False)],
     *,
-    shots: Annotated[int, typer.Option("--shots", min=1, help="Labelled touches per class used (drawn with --seed).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Model directory to write.")],
+    shots: Annotated[int, typer.Option("--shots", min=0, help="Labelled touches per class used (drawn with --seed); "
+                                       "0 (or left out) with --mode norm.")] = 0,
     subject: Annotated[str | None, typer.Option(help="Use only this subject's rows of the manifest.")] = None,
-    mode: Annotated[str, typer.Option(help="readout (the model's normalisation kept) or readout+norm (refitted on every touch of the person, labels unused).")] = "readout",
+    mode: Annotated[str, typer.Option(help="readout (the model's normalisation kept), readout+norm (refitted on every touch "
+                                      "of the person, labels unused) or norm (that refit alone: no shots, no labels, the "
+                                      "weights kept).")] = "readout",
     seed: Annotated[int, typer.Option(help="Seed of the draw of the shots and of training.")] = 0,
     epochs: Annotated[int, typer.Option(min=1, help="Epochs of readout training (the shots choose the best).")] = 60,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a model already in --out (else refused before training).")] = False,
@@ -34,6 +37,10 @@ def adapt(
     new, report = run_adapt(model, data_dir, shots_per_class=shots, seed=seed, mode=mode, subject=subject, out_dir=out,
                             epochs=epochs, overwrite=overwrite, command=command)
     a = report["adaptation"]
+    if mode == "norm":
+        console.print(f"wrote {out} ({new.model_id}) from {a['base_model']}: weights kept, normalisation {a['normalisation']}",
+                      highlight=False)
+        return
     for name in a["classes_without_shots"]:
         warn(f"class {name!r} has no touch in {data_dir}{f' (subject {subject})' if subject else ''}: its readout learns no example")
     tr = new.card["training"]

@@ -12,7 +12,10 @@ scores the shots themselves (there is no labelled touch to spare for validation)
 - `readout+norm`: the normalisation is refitted on every touch of that person the manifest lists
   (the shots and all the others; their labels are not read: unlabelled touch, like the first
   minute a robot spends with someone), keeping the model's pressure knee, present floor and the
-  typical peak that uncalibrated recordings are scaled to.
+  typical peak that uncalibrated recordings are scaled to;
+- `norm`: that refit alone, no labels and no shots (`shots_per_class` 0): the weights are the
+  model's, the card's normalisation the person's (what a model trained with `norm_per` expects
+  for a new person; `person_normalisation`).
 
 The new card's `adaptation` field records the base model, shots per class, seed, mode, subject
 and the files used (the shots, and the touches the normalisation was fitted on).
@@ -21,6 +24,8 @@ and the files used (the shots, and the touches the normalisation was fitted on).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -31,11 +36,12 @@ from etouch_tools.classes import label_key
 from etouch_tools.dataset_dir import MANIFEST_NAME, write_manifest
 from etouch_tools.errors import InvalidDataError, ModelError
 from etouch_tools.learn.dataset import load_dataset, read_manifest
+from etouch_tools.learn.person_norm import refit_like
 from etouch_tools.snn.features import Normalisation
-from etouch_tools.snn.model import SNNModel, load_model
+from etouch_tools.snn.model import SNNModel, load_model, save_model
 from etouch_tools.learn.training import TrainConfig, check_model_output, train
 
-MODES = ("readout", "readout+norm")
+MODES = ("readout", "readout+norm", "norm")
 DEFAULT_EPOCHS = 60
 DEFAULT_LR = 1e-2  # a readout on few touches: few optimiser steps, so above train's 1e-3
 DEFAULT_BATCH = 8  # windows per step: several steps an epoch even for K = 1 (train's 32 would make one)
@@ -47,7 +53,8 @@ def draw_shots(rows: list[dict[str, str]], class_names: tuple[str, ...], *, shot
     """class -> the files of its K shots, drawn with the seed from `rows` (manifest rows). A class
     with no row gets none; one with fewer than K rows is refused (InvalidDataError)."""
     if shots_per_class < 1:
-        raise InvalidDataError(f"{where}: --shots must be at least 1 (K = 0 is the model as it is)")
+        raise InvalidDataError(f"{where}: --shots must be at least 1 (K = 0 is the model as it is; "
+                               "--mode norm refits its normalisation alone)")
     by_key = {label_key(name): name for name in class_names}
     files: dict[str, list[str]] = {name: [] for name in class_names}
     for row in rows:
@@ -80,21 +87,26 @@ def person_rows(data_dir: Path, *, subject: str | None, column: str = "subject")
     return mine
 
 
-def adapt(model: SNNModel | Path | str, data_dir: Path | str, *, shots_per_class: int, seed: int = 0,
+def adapt(model: SNNModel | Path | str, data_dir: Path | str, *, shots_per_class: int = 0, seed: int = 0,
           mode: str = "readout", subject: str | None = None, column: str = "subject", out_dir: Path | str,
           epochs: int = DEFAULT_EPOCHS, lr: float = DEFAULT_LR, batch_size: int = DEFAULT_BATCH, overwrite: bool = False,
           command: str = "") -> tuple[SNNModel, dict[str, Any]]:
     """Fine-tune the model's readout on K touches per class of DATA_DIR (the rows whose `column`
     is `subject`, when given) and write the new model to OUT_DIR; returns (new model, report).
-    Deterministic for a seed. OUT_DIR holding a model is refused unless `overwrite`."""
+    Deterministic for a seed. OUT_DIR holding a model is refused unless `overwrite`. Mode `norm`:
+    no shots (`shots_per_class` 0), the normalisation refitted on the person's touch, labels unread."""
     data_dir = Path(data_dir)
     if mode not in MODES:
         raise InvalidDataError(f"unknown adaptation mode {mode!r} ({' or '.join(MODES)})")
+    if mode == "norm" and shots_per_class:
+        raise InvalidDataError(f"--mode norm reads no labels: --shots {shots_per_class} has no use (leave it out)")
     base = model if isinstance(model, SNNModel) else load_model(model)
     if base.path is None:
         raise ModelError("adapt needs a model read from a folder (load_model), not one built in memory")
     check_model_output(out_dir, overwrite=overwrite)
     rows = person_rows(data_dir, subject=subject, column=column)
+    if mode == "norm":
+        return _refit_normalisation(base, data_dir, rows, subject=subject, column=column, out_dir=out_dir, command=command)
     where = f"{data_dir}" + (f" ({column} {subject})" if subject is not None else "")
     shots = draw_shots(rows, tuple(base.class_names), shots_per_class=shots_per_class, seed=seed, where=where)
     used = [f for name in base.class_names for f in shots[name]]
@@ -126,7 +138,30 @@ def _base_config(base: SNNModel, *, epochs: int, lr: float, batch_size: int, see
     known = {f.name for f in dataclasses.fields(TrainConfig)}
     given = ((base.card.get("training") or {}).get("config")) or {}
     cfg = TrainConfig(**{k: v for k, v in given.items() if k in known})
-    return dataclasses.replace(cfg, epochs=epochs, patience=epochs, lr=lr, batch_size=batch_size, seed=seed, split="manifest")
+    # the normalisation is given (the model's or the person's): no per-group refit of the shots
+    return dataclasses.replace(cfg, epochs=epochs, patience=epochs, lr=lr, batch_size=batch_size, seed=seed, split="manifest",
+                               norm_per="")
+
+
+def _refit_normalisation(base: SNNModel, data_dir: Path, rows: list[dict[str, str]], *, subject: str | None, column: str,
+                         out_dir: Path | str, command: str) -> tuple[SNNModel, dict[str, Any]]:
+    """Mode `norm`: the model's weights, its normalisation refitted on the person's touch (labels unread)."""
+    cfg = _base_config(base, epochs=1, lr=DEFAULT_LR, batch_size=DEFAULT_BATCH, seed=0)
+    with tempfile.TemporaryDirectory(prefix="etouch-adapt-") as tmp:
+        norm, files = _person_normalisation(base, data_dir, rows, cfg, Path(tmp))
+    rule = json.dumps(norm.to_json(), sort_keys=True).encode()
+    # other inputs from the same weights: another id (the weights' id, any decision kept, then the normalisation's)
+    parts = [p for p in str(base.model_id).split("+") if not p.startswith("n")] or ["etouch-snn"]
+    adaptation = {
+        "base_model": base.model_id, "shots_per_class": 0, "seed": None, "mode": "norm", "subject": subject,
+        "subject_column": column, "data_dir": data_dir.name, "files": {}, "classes_without_shots": [],
+        "normalisation": f"refitted on {len(files)} touches of the person (labels unused)",
+        "normalisation_files": files, "base_normalisation": base.normalisation.to_json(), "command": command,
+    }
+    card = dict(base.card, model_id="+".join([*parts, f"n{hashlib.sha256(rule).hexdigest()[:6]}"]),
+                normalisation=norm.to_json(), adaptation=adaptation)
+    new = save_model(out_dir, base.arrays, card)
+    return new, {"adaptation": adaptation, "files": [], "normalisation_files": files}
 
 
 def _person_normalisation(base: SNNModel, data_dir: Path, rows: list[dict[str, str]], cfg: TrainConfig,
@@ -139,8 +174,6 @@ def _person_normalisation(base: SNNModel, data_dir: Path, rows: list[dict[str, s
     peak = base.normalisation.pressure_typical_peak_kpa
     ds = load_dataset(data_dir, step_ns=base.step_ns, sub_steps=base.sub_steps, uncalibrated_peak_kpa=peak,
                       manifest=manifest, class_names=tuple(base.class_names))
-    old = base.normalisation
-    fitted = Normalisation.fit([it.raw for it in ds.items], present_floor=old.present_floor, knee_kpa=old.pressure_knee_kpa,
-                               scale_quantile=cfg.pressure_scale_quantile)
-    # uncalibrated recordings were scaled to the model's typical peak; classify keeps scaling them so
-    return dataclasses.replace(fitted, pressure_typical_peak_kpa=old.pressure_typical_peak_kpa), [it.file for it in ds.items]
+    # uncalibrated recordings were scaled to the model's typical peak; classify keeps scaling them so (refit_like)
+    fitted = refit_like(base.normalisation, [it.raw for it in ds.items], scale_quantile=cfg.pressure_scale_quantile)
+    return fitted, [it.file for it in ds.items]

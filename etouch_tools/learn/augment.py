@@ -11,6 +11,9 @@ would after resampling onto 12x12 (smaller, blurred footprints: a 19x27 skin, sa
 Residual warmth (`residual_warmth`) adds what an earlier touch leaves on the temperature pads
 in a long session: a patch of pads still warm, cooling off, whatever the touch now is (the
 dataset's sessions all start from a skin at rest).
+
+Across people (`across_people`): a touch played faster or slower (`time_rate`), a hand bigger,
+smaller or turned (`warp`), a sensor whose gain varies smoothly over the patch (`gain_field`).
 """
 
 from __future__ import annotations
@@ -135,4 +138,79 @@ def residual_warmth(raw: np.ndarray, rng: np.random.Generator, *, prob: float, m
         pads = np.unique(owner[top:top + h, left:left + w])
         decay = np.exp(-(rng.uniform(0, max_lag_s) + t_s) / cool_tau_s)
         out[k][:, TEMPERATURE.start + pads] += (rng.uniform(0, max_c) * decay)[:, None]
+    return out
+
+
+# Across people and sensors: how fast a touch is played, how big and turned the hand is, how the
+# sensor's gain varies over the patch. Each draws nothing when off (older seeds give the same models).
+
+def time_rate(window: np.ndarray, rate: float, *, offset: float, fill_kpa: float) -> np.ndarray:
+    """One (T, 192) raw window played `rate` times as fast (rate < 1: slower), reading from step
+    `offset` on (linear interpolation between steps). Read past the window's end, pressure rests
+    (`fill_kpa`) and the other modalities hold their last value, as a short recording is padded."""
+    n = len(window)
+    pos = offset + np.arange(n) * rate
+    i0 = np.clip(np.floor(pos).astype(int), 0, n - 1)
+    i1 = np.minimum(i0 + 1, n - 1)
+    frac = np.clip(pos - i0, 0.0, 1.0)[:, None]
+    out = window[i0] * (1 - frac) + window[i1] * frac
+    past = pos > n - 1
+    out[past] = window[-1]
+    out[np.ix_(past, np.arange(PRESSURE.start, PRESSURE.stop))] = fill_kpa
+    return out.astype(window.dtype)
+
+
+def warp(window: np.ndarray, *, scale_rows: float, scale_cols: float, angle_rad: float, fill_kpa: float) -> np.ndarray:
+    """(T, 192) raw window with the pressure image scaled per axis and turned about the patch's
+    centre (bilinear sampling; what comes from outside the patch rests at `fill_kpa`): a bigger or
+    smaller hand, touching at another angle. The pads are left as they are."""
+    out = window.copy()
+    c_r, c_c = (ROWS - 1) / 2, (COLS - 1) / 2
+    rr, cc = np.meshgrid(np.arange(ROWS) - c_r, np.arange(COLS) - c_c, indexing="ij")
+    cos, sin = np.cos(angle_rad), np.sin(angle_rad)
+    src_r = (cos * rr + sin * cc) / scale_rows + c_r  # inverse map: where each output taxel reads from
+    src_c = (-sin * rr + cos * cc) / scale_cols + c_c
+    grid = np.pad(window[:, PRESSURE].reshape(-1, ROWS, COLS), ((0, 0), (1, 1), (1, 1)), constant_values=fill_kpa)
+    r = np.clip(src_r + 1, 0, ROWS + 1 - 1e-9)
+    c = np.clip(src_c + 1, 0, COLS + 1 - 1e-9)
+    r0, c0 = np.floor(r).astype(int), np.floor(c).astype(int)
+    fr, fc = r - r0, c - c0
+    r1, c1 = np.minimum(r0 + 1, ROWS + 1), np.minimum(c0 + 1, COLS + 1)
+    image = (grid[:, r0, c0] * (1 - fr) * (1 - fc) + grid[:, r1, c0] * fr * (1 - fc)
+             + grid[:, r0, c1] * (1 - fr) * fc + grid[:, r1, c1] * fr * fc)
+    outside = (src_r < -1) | (src_r > ROWS) | (src_c < -1) | (src_c > COLS)
+    image[:, outside] = fill_kpa
+    out[:, PRESSURE] = image.reshape(len(window), ROWS * COLS)
+    return out
+
+
+def gain_field(rng: np.random.Generator, jitter: float, *, knots: int = 3) -> np.ndarray:
+    """(ROWS, COLS) smooth gain over the patch: `knots` x `knots` gains uniform in [1 - jitter,
+    1 + jitter], interpolated bilinearly (a sensor more sensitive in one corner than in another)."""
+    k = rng.uniform(1 - jitter, 1 + jitter, (knots, knots))
+    at_r, at_c = np.linspace(0, knots - 1, ROWS), np.linspace(0, knots - 1, COLS)
+    rows = np.stack([np.interp(at_r, np.arange(knots), k[:, j]) for j in range(knots)], axis=1)  # (ROWS, knots)
+    return np.stack([np.interp(at_c, np.arange(knots), rows[i]) for i in range(ROWS)])
+
+
+def across_people(raw: np.ndarray, rng: np.random.Generator, *, rate_jitter: float, warp_scale: float,
+                  warp_rotate_deg: float, taxel_gain_jitter: float, fill_kpa: float) -> np.ndarray:
+    """Per window of a (B, T, 192) raw batch: a playing rate log-uniform in [1 / (1 + rate_jitter),
+    1 + rate_jitter] from a random start (`time_rate`); a warp with per-axis scales log-uniform
+    within exp(+-warp_scale) and a turn uniform within +-warp_rotate_deg (`warp`); a smooth gain
+    over the taxels within 1 +- taxel_gain_jitter (`gain_field`), around the resting `fill_kpa`."""
+    out = raw.copy()
+    n = raw.shape[1]
+    for k in range(len(raw)):
+        if rate_jitter > 0:
+            rate = float(np.exp(rng.uniform(-1, 1) * np.log1p(rate_jitter)))
+            offset = float(rng.uniform(0, max(0.0, (n - 1) * (1 - rate))))
+            out[k] = time_rate(out[k], rate, offset=offset, fill_kpa=fill_kpa)
+        if warp_scale > 0 or warp_rotate_deg > 0:
+            s_r, s_c = np.exp(rng.uniform(-warp_scale, warp_scale, 2))
+            angle = np.deg2rad(rng.uniform(-warp_rotate_deg, warp_rotate_deg))
+            out[k] = warp(out[k], scale_rows=float(s_r), scale_cols=float(s_c), angle_rad=float(angle), fill_kpa=fill_kpa)
+        if taxel_gain_jitter > 0:
+            g = gain_field(rng, taxel_gain_jitter).reshape(-1)
+            out[k][:, PRESSURE] = (out[k][:, PRESSURE] - fill_kpa) * g + fill_kpa
     return out

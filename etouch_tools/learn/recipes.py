@@ -26,10 +26,14 @@ PAPER: dict[str, Any] = {
     "val_pressure_only_weight": 0.0, "warmth_prob": 0.0, "warmth_max_c": 3.0, "warmth_cool_tau_s": 1 / 0.06,
     "touch_crop_prob": 0.0, "uncalibrated_prob": 0.0, "encoder": "rate", "delta_threshold": 0.05, "class_weighted": False,
     "fit_window_steps": 0,
+    "norm_per": "", "rate_jitter": 0.0, "warp_scale": 0.0, "warp_rotate_deg": 0.0, "taxel_gain_jitter": 0.0,
 }
 
 # train's defaults before the ON/OFF events: the rate code alone, 5-s windows, no class weights, flips or shifts.
 RATE = {"encoder": "rate", "class_weighted": False, "flip_prob": 0.0, "max_shift_taxels": 0, "fit_window_steps": 0}
+
+PEOPLE_AUG = {"rate_jitter": 0.3, "warp_scale": 0.15, "warp_rotate_deg": 15.0, "taxel_gain_jitter": 0.2,
+              "pressure_gain_jitter": 0.3}
 
 RECIPES: dict[str, dict[str, Any]] = {
     "default": {},  # TrainConfig's defaults, whatever they are today
@@ -42,6 +46,11 @@ RECIPES: dict[str, dict[str, Any]] = {
     "rate-fitted": {**RATE, "fit_window_steps": 40},
     # Windows like segmented raw captures (docs/calibration.md): one touch from its onset, uncalibrated scaling.
     "capture-like": {"touch_crop_prob": 0.5, "uncalibrated_prob": 1.0},
+    # Across people (issue 23): each person's touch normalised with their own fit (learn/person_norm.py);
+    # augmentation across people: rate, hand size and angle, a sensor's uneven gain, a wider gain range.
+    "person-norm": {"norm_per": "subject"},
+    "people-aug": PEOPLE_AUG,
+    "person-norm+aug": {**PEOPLE_AUG, "norm_per": "subject"},
 }
 
 DESCRIPTIONS = {
@@ -52,6 +61,11 @@ DESCRIPTIONS = {
     "rate": "the rate code alone, 5-s windows, no class weights, flips or shifts (train's defaults before the ON/OFF events)",
     "rate-fitted": "rate with the window fitted to short sessions in 40 steps",
     "capture-like": "train's defaults with --touch-crop-prob 0.5 --uncalibrated-prob 1.0 (windows like segmented raw captures)",
+    "person-norm": "train's defaults with each subject's touch normalised by its own fit, labels unused (held-out people: "
+                   "fitted on their own touch, transductive)",
+    "people-aug": "train's defaults with augmentation across people: rate up to 1.3x either way, hand scaled up to 16 % per "
+                  "axis and turned up to 15 degrees, a smooth taxel gain within 20 %, pressure gain within 30 %",
+    "person-norm+aug": "person-norm and people-aug together",
 }
 
 

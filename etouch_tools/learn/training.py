@@ -20,6 +20,8 @@ from etouch_tools.errors import InvalidDataError, ModelError
 from etouch_tools.snn import lif
 from etouch_tools.learn import metrics, touch_features
 from etouch_tools.learn.augment import residual_warmth, spatial
+from etouch_tools.learn import person_norm  # noqa: I001 (own line: keeps this import apart from others' edits)
+from etouch_tools.learn.augment import across_people  # noqa: I001
 from etouch_tools.errors import EtouchError  # noqa: I001 (own line: keeps this import apart from others' edits)
 from etouch_tools.snn.decision import fit_decision
 from etouch_tools.learn.dataset import SPLIT_NAMES, Dataset, assign_splits, index_map, load_dataset
@@ -83,6 +85,12 @@ class TrainConfig:
     fit_window_steps: int = _setting(20, "When the median training session is shorter than the window, the window spans it in this "
                                      "many steps (short captures are not padded with seconds of rest); 0 keeps --step-ms x "
                                      "--steps-per-window. Giving either of those implies 0.", min=0)
+    # Across people (learn/person_norm.py, learn/augment.py across_people); recipes set them (train --preset).
+    norm_per: str = ""  # a manifest column (subject): each value's sessions normalised with their own fit, labels unused
+    rate_jitter: float = 0.0  # training windows played at a rate log-uniform in [1 / (1 + j), 1 + j]
+    warp_scale: float = 0.0  # pressure image scaled per axis by exp(U(-w, w)) per training window
+    warp_rotate_deg: float = 0.0  # and turned by U(-d, d) degrees
+    taxel_gain_jitter: float = 0.0  # a smooth gain over the taxels within 1 +- j per training window
 
     @property
     def step_ns(self) -> int:
@@ -316,6 +324,11 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
         on_split(subjects, {s: len(split[s]) for s in SPLIT_NAMES})
     norm = normalisation or Normalisation.fit([ds.items[i].raw for i in split["train"]], knee_kpa=cfg.pressure_knee_kpa,
                                               scale_quantile=cfg.pressure_scale_quantile)
+    raw_ds = ds  # the sessions as read (the summary baseline's)
+    person_fits: dict[str, Normalisation] = {}  # each group's own fit (norm_per)
+    if cfg.norm_per and normalisation is None:  # each group (person) normalised with its own fit, labels unused
+        ds, person_fits = person_norm.per_group(ds, range(len(ds.items)), cfg.norm_per, norm,
+                                                scale_quantile=cfg.pressure_scale_quantile)
     T = cfg.steps_per_window
     tr = make_windows(ds, split["train"], None, T, hop=max(1, T // 2))
     mods = trained_modalities(ds, split["train"], cfg)
@@ -366,6 +379,10 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
             if cfg.flip_prob > 0 or cfg.max_shift_taxels > 0 or cfg.zoom_prob > 0:
                 raw = spatial(raw, rng, flip_prob=cfg.flip_prob, max_shift=cfg.max_shift_taxels,
                               fill_kpa=norm.pressure_floor_kpa, zoom_prob=cfg.zoom_prob)
+            if cfg.rate_jitter > 0 or cfg.warp_scale > 0 or cfg.warp_rotate_deg > 0 or cfg.taxel_gain_jitter > 0:
+                raw = across_people(raw, rng, rate_jitter=cfg.rate_jitter, warp_scale=cfg.warp_scale,
+                                    warp_rotate_deg=cfg.warp_rotate_deg, taxel_gain_jitter=cfg.taxel_gain_jitter,
+                                    fill_kpa=norm.pressure_floor_kpa)
             xb = augment(raw, present, cfg, rng, norm)
             spikes = encode(xb, rng, kind=cfg.encoder, delta_threshold=cfg.delta_threshold)
             counts, _ = net(torch.from_numpy(np.ascontiguousarray(spikes.transpose(1, 0, 2), dtype=np.float32)))
@@ -415,7 +432,8 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
         if len(split[part]):
             probs = session_predictions(model, w, len(split[part]), seed=cfg.encoder_seed)
             evaluation[name] = metrics.scores(ds.labels()[split[part]], probs.argmax(1), ds.class_names)
-    evaluation["baseline_test"] = baseline_scores(ds, split["train"], split["test"], cfg.step_ns / 1e9) if split["test"] else None
+    evaluation["baseline_test"] = (baseline_scores(raw_ds, split["train"], split["test"], cfg.step_ns / 1e9)
+                                   if split["test"] else None)
     card = dict(card_base)
     if calibrate:
         card["decision"] = model.card["decision"]
@@ -440,6 +458,12 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
         "train_windows": int(len(tr.x)),
     }
     card["data"]["dataset"] = _dataset_info(Path(data_dir))
+    if person_fits:
+        card["person_normalisation"] = {
+            "column": cfg.norm_per, "fits": {g: n.to_json() for g, n in person_fits.items()},
+            "note": "trained with each group's sessions normalised by its own fit (labels unused; held-out groups "
+                    "fitted on their own touch); `normalisation` is the training part's pooled fit, used as it is "
+                    "unless refitted for a new person (adapt MODEL DATA --mode norm)"}
     card["metrics"] = {k: _brief(v) for k, v in evaluation.items() if v}
     card.update(card_extra or {})
     saved = save_model(out_dir, best["arrays"], card)

@@ -13,7 +13,7 @@ import numpy as np
 
 from etouch_tools import wellknown as wk
 from etouch_tools.errors import InvalidDataError
-from etouch_tools.learn import metrics, touch_features
+from etouch_tools.learn import metrics, person_norm, touch_features
 from etouch_tools.dataset_dir import MANIFEST_NAME, write_manifest
 from etouch_tools.learn.dataset import Dataset, index_map, load_dataset
 from etouch_tools.learn.recipes import DESCRIPTIONS, RECIPES, recipe_config
@@ -198,9 +198,10 @@ def _snn_fold(ds: Dataset, fold: Fold, cfg: TrainConfig,
     members = sorted(part)  # only the fold's sessions: a nested study's inner fold never lists the outer test part
     with tempfile.TemporaryDirectory(prefix="etouch-study-") as tmp:
         root = Path(tmp)
-        rows = [{"file": ds.items[i].file, "label": ds.items[i].label, "subject": ds.items[i].subject, "split": part[i]}
-                for i in members]
-        write_manifest(root / MANIFEST_NAME, rows, ("file", "label", "subject", "split"))
+        extra = (cfg.norm_per,) if cfg.norm_per not in ("", "file", "label", "subject", "split") else ()  # its groups
+        rows = [{"file": ds.items[i].file, "label": ds.items[i].label, "subject": ds.items[i].subject, "split": part[i],
+                 **{c: ds.items[i].columns.get(c, "") for c in extra}} for i in members]
+        write_manifest(root / MANIFEST_NAME, rows, ("file", "label", "subject", "split", *extra))
         # The fold decides the parts, whatever split the recipe names; its files stay inside the dataset.
         model, report = train(ds.root, dataclasses.replace(cfg, split="manifest"), out_dir=model_dir or root / "model",
                               manifest=root / MANIFEST_NAME, every_class_trains=False)
@@ -209,5 +210,8 @@ def _snn_fold(ds: Dataset, fold: Fold, cfg: TrainConfig,
     if read != {k: sorted(v) for k, v in fold.splits().items()} or tuple(model.class_names) != tuple(ds.class_names):
         raise InvalidDataError(f"{ds.root}: train read the fold's manifest differently (a session unusable at this step?)")
     fold = _mapped(fold, remap)
+    if cfg.norm_per:  # the held-out group's own fit, on its own touch alone (labels unused: transductive)
+        mds, _ = person_norm.per_group(mds, fold.test, cfg.norm_per, model.normalisation,
+                                       scale_quantile=cfg.pressure_scale_quantile)
     w = make_windows(mds, list(fold.test), model.normalisation, model.steps_per_window, modalities=model.modalities)
     return session_predictions(model, w, len(fold.test), seed=cfg.encoder_seed).argmax(1)
