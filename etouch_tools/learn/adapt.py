@@ -175,5 +175,6 @@ def _person_normalisation(base: SNNModel, data_dir: Path, rows: list[dict[str, s
     ds = load_dataset(data_dir, step_ns=base.step_ns, sub_steps=base.sub_steps, uncalibrated_peak_kpa=peak,
                       manifest=manifest, class_names=tuple(base.class_names))
     # uncalibrated recordings were scaled to the model's typical peak; classify keeps scaling them so (refit_like)
-    fitted = refit_like(base.normalisation, [it.raw for it in ds.items], scale_quantile=cfg.pressure_scale_quantile)
+    fitted = refit_like(base.normalisation, [it.raw for it in ds.items], scale_quantile=cfg.pressure_scale_quantile,
+                        typical=cfg.norm_per_typical)
     return fitted, [it.file for it in ds.items]

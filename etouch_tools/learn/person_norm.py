@@ -25,11 +25,19 @@ from etouch_tools.learn.dataset import Dataset, Item
 from etouch_tools.snn.features import ELECTROSTATIC, PRESSURE, TEMPERATURE, Normalisation
 
 
-def refit_like(base: Normalisation, raw_steps: list[np.ndarray], *, scale_quantile: float = 0.99) -> Normalisation:
+def refit_like(base: Normalisation, raw_steps: list[np.ndarray], *, scale_quantile: float = 0.99,
+               typical: bool = False) -> Normalisation:
     """`base` refitted on `raw_steps` (one (n, 192) array per session; labels play no part), keeping
-    its pressure knee, present floor and the typical peak uncalibrated recordings are scaled to."""
+    its pressure knee, present floor and the typical peak uncalibrated recordings are scaled to.
+    `typical`: the pressure scale is `base`'s times the group's median session peak over `base`'s
+    (each above its floor), not the quantile of the steps' peaks: on a sensor that saturates, the
+    quantile is the full scale for everyone and only a typical touch tells people apart."""
     fitted = Normalisation.fit(raw_steps, present_floor=base.present_floor, knee_kpa=base.pressure_knee_kpa,
                                scale_quantile=scale_quantile)
+    if typical and base.pressure_typical_peak_kpa > base.pressure_floor_kpa:
+        ratio = (fitted.pressure_typical_peak_kpa - fitted.pressure_floor_kpa) / (base.pressure_typical_peak_kpa
+                                                                                 - base.pressure_floor_kpa)
+        fitted = dataclasses.replace(fitted, pressure_scale_kpa=max(base.pressure_scale_kpa * ratio, 1e-3))
     return dataclasses.replace(fitted, pressure_typical_peak_kpa=base.pressure_typical_peak_kpa)
 
 
@@ -59,7 +67,7 @@ def group_value(item: Item, column: str) -> str:
 
 
 def group_fits(ds: Dataset, indices: Iterable[int], column: str, base: Normalisation, *,
-               scale_quantile: float = 0.99) -> dict[str, Normalisation]:
+               scale_quantile: float = 0.99, typical: bool = False) -> dict[str, Normalisation]:
     """group value -> `base` refitted on that group's sessions among `indices` (labels unread)."""
     if column != "subject" and column not in ds.columns:
         raise InvalidDataError(f"{ds.root}: normalisation per {column!r}: the manifest has no such column "
@@ -67,17 +75,17 @@ def group_fits(ds: Dataset, indices: Iterable[int], column: str, base: Normalisa
     members: dict[str, list[int]] = {}
     for i in indices:
         members.setdefault(group_value(ds.items[i], column), []).append(int(i))
-    return {g: refit_like(base, [ds.items[i].raw for i in idx], scale_quantile=scale_quantile)
+    return {g: refit_like(base, [ds.items[i].raw for i in idx], scale_quantile=scale_quantile, typical=typical)
             for g, idx in sorted(members.items())}
 
 
 def per_group(ds: Dataset, indices: Iterable[int], column: str, target: Normalisation, *,
-              scale_quantile: float = 0.99) -> tuple[Dataset, dict[str, Normalisation]]:
+              scale_quantile: float = 0.99, typical: bool = False) -> tuple[Dataset, dict[str, Normalisation]]:
     """(a copy of `ds` whose sessions at `indices` are each normalised with their group's own fit,
     expressed in `target`'s units (`map_into`), the fits). The other sessions and `ds` are unchanged;
     each group's fit reads only that group's sessions among `indices`."""
     idx = sorted(set(int(i) for i in indices))
-    fits = group_fits(ds, idx, column, target, scale_quantile=scale_quantile)
+    fits = group_fits(ds, idx, column, target, scale_quantile=scale_quantile, typical=typical)
     items = list(ds.items)
     for i in idx:
         it = items[i]

@@ -27,6 +27,7 @@ PAPER: dict[str, Any] = {
     "touch_crop_prob": 0.0, "uncalibrated_prob": 0.0, "encoder": "rate", "delta_threshold": 0.05, "class_weighted": False,
     "fit_window_steps": 0,
     "norm_per": "", "rate_jitter": 0.0, "warp_scale": 0.0, "warp_rotate_deg": 0.0, "taxel_gain_jitter": 0.0,
+    "norm_per_typical": False,
 }
 
 # train's defaults before the ON/OFF events: the rate code alone, 5-s windows, no class weights, flips or shifts.
@@ -49,6 +50,7 @@ RECIPES: dict[str, dict[str, Any]] = {
     # Across people (issue 23): each person's touch normalised with their own fit (learn/person_norm.py);
     # augmentation across people: rate, hand size and angle, a sensor's uneven gain, a wider gain range.
     "person-norm": {"norm_per": "subject"},
+    "person-norm-peak": {"norm_per": "subject", "norm_per_typical": True},  # a saturating pad: scale by a typical touch
     "people-aug": PEOPLE_AUG,
     "person-norm+aug": {**PEOPLE_AUG, "norm_per": "subject"},
 }
@@ -65,6 +67,8 @@ DESCRIPTIONS = {
                    "fitted on their own touch, transductive)",
     "people-aug": "train's defaults with augmentation across people: rate up to 1.3x either way, hand scaled up to 16 % per "
                   "axis and turned up to 15 degrees, a smooth taxel gain within 20 %, pressure gain within 30 %",
+    "person-norm-peak": "person-norm with each person's pressure scale set by their median touch peak (relative to the "
+                        "training part's), not the 99 % quantile of steps' peaks",
     "person-norm+aug": "person-norm and people-aug together",
 }
 

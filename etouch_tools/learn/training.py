@@ -91,6 +91,7 @@ class TrainConfig:
     warp_scale: float = 0.0  # pressure image scaled per axis by exp(U(-w, w)) per training window
     warp_rotate_deg: float = 0.0  # and turned by U(-d, d) degrees
     taxel_gain_jitter: float = 0.0  # a smooth gain over the taxels within 1 +- j per training window
+    norm_per_typical: bool = False  # norm_per: each group's pressure scale from its median session peak (person_norm.refit_like)
 
     @property
     def step_ns(self) -> int:
@@ -328,7 +329,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     person_fits: dict[str, Normalisation] = {}  # each group's own fit (norm_per)
     if cfg.norm_per and normalisation is None:  # each group (person) normalised with its own fit, labels unused
         ds, person_fits = person_norm.per_group(ds, range(len(ds.items)), cfg.norm_per, norm,
-                                                scale_quantile=cfg.pressure_scale_quantile)
+                                                scale_quantile=cfg.pressure_scale_quantile, typical=cfg.norm_per_typical)
     T = cfg.steps_per_window
     tr = make_windows(ds, split["train"], None, T, hop=max(1, T // 2))
     mods = trained_modalities(ds, split["train"], cfg)

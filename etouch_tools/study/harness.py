@@ -212,6 +212,6 @@ def _snn_fold(ds: Dataset, fold: Fold, cfg: TrainConfig,
     fold = _mapped(fold, remap)
     if cfg.norm_per:  # the held-out group's own fit, on its own touch alone (labels unused: transductive)
         mds, _ = person_norm.per_group(mds, fold.test, cfg.norm_per, model.normalisation,
-                                       scale_quantile=cfg.pressure_scale_quantile)
+                                       scale_quantile=cfg.pressure_scale_quantile, typical=cfg.norm_per_typical)
     w = make_windows(mds, list(fold.test), model.normalisation, model.steps_per_window, modalities=model.modalities)
     return session_predictions(model, w, len(fold.test), seed=cfg.encoder_seed).argmax(1)

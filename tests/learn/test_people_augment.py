@@ -74,9 +74,9 @@ def test_off_draws_nothing_and_on_changes_every_window() -> None:
         assert y.shape == x.shape and np.isfinite(y).all()
 
 
-@pytest.mark.parametrize("name", ["norm_per", *OFF])
+@pytest.mark.parametrize("name", ["norm_per", "norm_per_typical", *OFF])
 def test_new_settings_are_off_by_default_and_in_the_paper(name: str) -> None:
-    assert getattr(TrainConfig(), name) in ("", 0.0)
+    assert getattr(TrainConfig(), name) in ("", 0.0, False)
     assert PAPER[name] == getattr(TrainConfig(), name)
     assert recipe_config("default") == TrainConfig()
 

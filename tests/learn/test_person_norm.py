@@ -201,3 +201,22 @@ def test_adapt_norm_refuses_shots_and_an_existing_model(model: Path, data: Path,
                                  "--overwrite"])
     assert forced.exit_code == 0, forced.output
     assert sha256_file(out / "model.json") != before and (out / WEIGHTS_FILE).is_file()
+
+
+def test_the_typical_rule_scales_by_a_persons_median_peak_where_the_quantile_saturates() -> None:
+    def sessions(peaks: list[float]) -> list[np.ndarray]:
+        out = []
+        for peak in peaks:
+            raw = np.zeros((40, 192))
+            raw[10:20, PRESSURE.start:PRESSURE.start + 6] = min(peak, 20.0)  # a pad saturating at 20
+            out.append(raw)
+        return out
+
+    base = Normalisation.fit(sessions([4, 5, 6, 7, 8, 9]))
+    soft = sessions([2, 2.5, 3, 3.5, 4, 4.5])
+    by_quantile, by_peak = refit_like(base, soft), refit_like(base, soft, typical=True)
+    assert by_quantile.pressure_scale_kpa == pytest.approx(base.pressure_scale_kpa * 0.5, rel=0.05)
+    assert by_peak.pressure_scale_kpa == pytest.approx(base.pressure_scale_kpa * 0.5, rel=1e-6)
+    one_hard = sessions([2, 2.5, 3, 3.5, 4, 40])  # one press at full scale: the quantile follows it, a typical touch does not
+    assert refit_like(base, one_hard).pressure_scale_kpa > 2 * base.pressure_scale_kpa
+    assert refit_like(base, one_hard, typical=True).pressure_scale_kpa == pytest.approx(base.pressure_scale_kpa * 0.5, rel=1e-6)
