@@ -220,3 +220,25 @@ def test_the_typical_rule_scales_by_a_persons_median_peak_where_the_quantile_sat
     one_hard = sessions([2, 2.5, 3, 3.5, 4, 40])  # one press at full scale: the quantile follows it, a typical touch does not
     assert refit_like(base, one_hard).pressure_scale_kpa > 2 * base.pressure_scale_kpa
     assert refit_like(base, one_hard, typical=True).pressure_scale_kpa == pytest.approx(base.pressure_scale_kpa * 0.5, rel=1e-6)
+
+
+@pytest.mark.slow
+@pytest.mark.shared_data("real-dev/shearsense-mar")
+def test_person_norm_on_shearsense_as_the_docs_show(tmp_path: Path) -> None:
+    """docs/study.md's commands with one epoch, one recipe and the cheap reference: each held-out
+    person is scored after their own fit, and the study says so."""
+    import json
+
+    from conftest import shared_data_path
+
+    imported = tmp_path / "ss-mar"
+    result = runner.invoke(app, ["import", str(shared_data_path("real-dev", "shearsense-mar")), "-o", str(imported),
+                                 "--pressure-full-scale", "256"])
+    assert result.exit_code == 0, result.output
+    out = tmp_path / "study.json"
+    result = runner.invoke(app, ["study", str(imported), "--cv", "subject", "--recipe", "person-norm", "--refs", "summary",
+                                 "--epochs", "1", "--seeds", "0", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    r = json.loads(out.read_text())
+    assert len(r["folds"]) == 12 and "SNN person-norm" in result.output
+    assert "transductive" in next(m["description"] for m in r["methods"] if m["name"] == "SNN person-norm")
