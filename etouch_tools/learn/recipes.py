@@ -42,6 +42,8 @@ RECIPES: dict[str, dict[str, Any]] = {
     "rate-fitted": {**RATE, "fit_window_steps": 40},
     # Windows like segmented raw captures (docs/calibration.md): one touch from its onset, uncalibrated scaling.
     "capture-like": {"touch_crop_prob": 0.5, "uncalibrated_prob": 1.0},
+    # issue 23: the numbers the feature references see (load, area, centroid, speed) as spike inputs too
+    "global": {"encoder": "rate+delta+global"},
 }
 
 DESCRIPTIONS = {
@@ -52,6 +54,8 @@ DESCRIPTIONS = {
     "rate": "the rate code alone, 5-s windows, no class weights, flips or shifts (train's defaults before the ON/OFF events)",
     "rate-fitted": "rate with the window fitted to short sessions in 40 steps",
     "capture-like": "train's defaults with --touch-crop-prob 0.5 --uncalibrated-prob 1.0 (windows like segmented raw captures)",
+    "global": "train's defaults with --encoder rate+delta+global (plus 120 population-coded global channels: total load, "
+              "contact area, centroid row and column, centroid speed and their rises and falls; 600 inputs)",
 }
 
 

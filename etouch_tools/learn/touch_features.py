@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from etouch_tools import wellknown as wk
+from etouch_tools.snn.series import PressureSeries, pressure_series
 
 CONTACT_KPA = 5.0  # a taxel is touched above this (kPa, the raw step features)
 RELATIVE_CONTACT = 0.2  # `rel_area_*`: taxels above this share of the capture's peak taxel (scale-free)
@@ -110,16 +111,17 @@ def touch_features(steps: np.ndarray, *, step_s: float, contact: float = CONTACT
     if n == 0:
         return np.zeros(len(NAMES))
     grid = p.reshape(n, wk.CANONICAL_ROWS, wk.CANONICAL_COLS)
-    load = p.sum(axis=1)
+    series = pressure_series(p, contact=contact)
+    load = series.load
     peak_load = float(load.max())
     touching = load > 0.1 * max(peak_load, 1e-9)
     f: dict[str, float] = {"duration_s": n * step_s}
     f.update(_stats("load", load, step_s))
-    f.update(_areas(p, load, contact))
+    f.update(_areas(p, series, contact))
     f.update(_temporal(load, step_s))
     f.update(_spectrum(load, step_s))
-    f.update(_centroid(grid, load, touching, step_s))
-    f.update(_spread(grid, load, touching))
+    f.update(_centroid(series, touching, step_s))
+    f.update(_spread(grid, series, touching))
     f.update(_rhythm(load, step_s))
     f["time_in_contact"] = float(touching.mean())
     return np.array([f[name] for name in NAMES], np.float64)
@@ -156,8 +158,8 @@ def _stats(prefix: str, load: np.ndarray, step_s: float) -> dict[str, float]:
             "rise_rate_max": float(max(d.max(), 0.0)), "fall_rate_max": float(max(-d.min(), 0.0))}
 
 
-def _areas(p: np.ndarray, load: np.ndarray, contact: float) -> dict[str, float]:
-    area = (p > contact).mean(axis=1)
+def _areas(p: np.ndarray, series: PressureSeries, contact: float) -> dict[str, float]:
+    load, area = series.load, series.area
     peak_taxel = float(p.max())
     rel = (p > RELATIVE_CONTACT * peak_taxel).mean(axis=1) if peak_taxel > 0 else np.zeros(len(p))
     at = int(np.argmax(load))
@@ -205,10 +207,9 @@ def _spectrum(load: np.ndarray, step_s: float) -> dict[str, float]:
             "spectral_entropy": entropy, **bands}
 
 
-def _centroid(grid: np.ndarray, load: np.ndarray, touching: np.ndarray, step_s: float) -> dict[str, float]:
-    rr, cc = np.meshgrid(np.arange(grid.shape[1]), np.arange(grid.shape[2]), indexing="ij")
-    w = np.maximum(load, 1e-9)
-    centroid = np.stack([(grid * rr).sum(axis=(1, 2)) / w, (grid * cc).sum(axis=(1, 2)) / w], axis=1)
+def _centroid(series: PressureSeries, touching: np.ndarray, step_s: float) -> dict[str, float]:
+    load = series.load
+    centroid = np.stack([series.row, series.col], axis=1)
     moves = np.linalg.norm(np.diff(centroid, axis=0), axis=1)
     both = touching[1:] & touching[:-1]
     seen = centroid[touching]
@@ -220,12 +221,11 @@ def _centroid(grid: np.ndarray, load: np.ndarray, touching: np.ndarray, step_s: 
             "centroid_row": float((weight * centroid[:, 0]).sum()), "centroid_col": float((weight * centroid[:, 1]).sum())}
 
 
-def _spread(grid: np.ndarray, load: np.ndarray, touching: np.ndarray) -> dict[str, float]:
+def _spread(grid: np.ndarray, series: PressureSeries, touching: np.ndarray) -> dict[str, float]:
     """Second central moments of each step's pressure image -> spread and elongation."""
     rr, cc = np.meshgrid(np.arange(grid.shape[1]), np.arange(grid.shape[2]), indexing="ij")
+    load, mr, mc = series.load, series.row, series.col
     w = np.maximum(load, 1e-9)
-    mr = (grid * rr).sum(axis=(1, 2)) / w
-    mc = (grid * cc).sum(axis=(1, 2)) / w
     dr, dc = rr[None] - mr[:, None, None], cc[None] - mc[:, None, None]
     srr = (grid * dr * dr).sum(axis=(1, 2)) / w
     scc = (grid * dc * dc).sum(axis=(1, 2)) / w

@@ -23,7 +23,7 @@ from etouch_tools.learn.augment import residual_warmth, spatial
 from etouch_tools.errors import EtouchError  # noqa: I001 (own line: keeps this import apart from others' edits)
 from etouch_tools.snn.decision import fit_decision
 from etouch_tools.learn.dataset import SPLIT_NAMES, Dataset, assign_splits, index_map, load_dataset
-from etouch_tools.snn.encode import check_encoder, encode, encoder_card, n_inputs
+from etouch_tools.snn.encode import check_encoder, encode, encoder_card, encoder_inputs, has_delta, n_inputs
 from etouch_tools.snn.features import ELECTROSTATIC, N_FEATURES, PRESSURE, TEMPERATURE, Normalisation, windows_from_steps
 from etouch_tools.snn.model import SNNModel, load_model, save_model
 from etouch_tools.learn.capturelike import Splicer, TouchCropper, capture_like
@@ -75,9 +75,11 @@ class TrainConfig:
                                   min=0.0, max=1.0)
     warmth_max_c: float = 3.0  # up to this warm (a hug leaves about 3 degC on the synthetic skin)
     warmth_cool_tau_s: float = 1 / 0.06  # cooling time constant of a pad (the synthetic skin's)
-    encoder: str = _setting("rate+delta", "Input encoding: rate (192 inputs, the paper's) or rate+delta (plus ON/OFF events of "
-                            "pressure changes, 480 inputs).")
-    delta_threshold: float = _setting(0.05, "rate+delta: a change of normalised pressure per step that fires an ON or OFF event.",
+    encoder: str = _setting("rate+delta", "Input encoding: rate (192 inputs, the paper's), rate+delta (plus ON/OFF events of "
+                            "pressure changes, 480 inputs) or rate+delta+global (plus population-coded total load, contact "
+                            "area, centroid and speed and their changes, 600 inputs).")
+    delta_threshold: float = _setting(0.05, "rate+delta(+global): a change of normalised pressure per step that fires an ON or "
+                                      "OFF event.",
                                       min=0.0, max=1.0)
     class_weighted: bool = _setting(True, "Weight the loss so that every class counts alike (balanced accuracy, for unbalanced classes).")
     fit_window_steps: int = _setting(20, "When the median training session is shorter than the window, the window spans it in this "
@@ -227,8 +229,7 @@ def make_card(cfg: TrainConfig, norm: Normalisation, *, class_names: tuple[str, 
                    "144-167": "temperature 24 pads: warming dT over the resting temperature, "
                               "floor + (1 - floor) * clip((dT - lo) / (hi - lo), 0, 1); 0 = absent",
                    "168-191": "electrostatic 24 electrodes: floor + (1 - floor) * clip((e - lo) / (hi - lo), 0, 1); 0 = absent",
-                   **({"192-479": "pressure ON (192-335) and OFF (336-479) events of the 144 taxels (the encoder's rule)"}
-                      if cfg.encoder == "rate+delta" else {})},
+                   **encoder_inputs(cfg.encoder)},
         "step_ns": cfg.step_ns,
         "sub_steps": cfg.sub_steps,
         "steps_per_window": cfg.steps_per_window,
@@ -285,7 +286,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
         cfg.step_ms, cfg.sub_steps, cfg.steps_per_window = base.step_ns / 1e6, base.sub_steps, base.steps_per_window
     if base is not None:  # fine-tuning keeps the model's inputs
         cfg.encoder = base.encoder_kind
-        if base.encoder_kind == "rate+delta":
+        if has_delta(base.encoder_kind):
             cfg.delta_threshold = base.delta_threshold
     peak = base.normalisation.pressure_typical_peak_kpa if base is not None else 0.0
     ds = load_dataset(data_dir, step_ns=cfg.step_ns, sub_steps=cfg.sub_steps, uncalibrated_peak_kpa=peak, progress=on_load,

@@ -76,6 +76,7 @@ SCHEMA: dict[str, tuple[bool, Callable[[Any], str | None]]] = {
     "encoder.seed": (True, _integer(0, 2**63 - 1)),
     "encoder.kind": (False, _STRING),
     "encoder.delta_threshold": (False, _number(0.0, 1.0)),
+    "encoder.global": (False, _OBJECT),  # the global channels' code (snn/encode.py checks it is this tool's)
     "architecture": (True, _OBJECT),
     "architecture.beta": (True, _number(0.0, 1.0)),
     "architecture.threshold": (True, _number(0.0, MAX_THRESHOLD, open_lo=True)),

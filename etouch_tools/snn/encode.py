@@ -8,6 +8,11 @@
   from no touch (pressure 0 before its first step). 192 + 144 ON + 144 OFF = 480 inputs.
   Deterministic: a touch's onset, release and movement reach the network in the step they happen,
   where rate coding only tells levels, and noisily.
+- `rate+delta+global`: the 480 inputs of rate+delta, then 120 population-coded global channels
+  (`global_encode`): per step, the pressure image's total load, contact area, centroid row and
+  column (`snn.series`, the touch features' series) and centroid speed, each as 8 inputs, then
+  the rises (ON) and falls (OFF) of those five since the step before, 8 inputs each. The numbers
+  the feature references classify on, seen by the network step by step. Deterministic too.
 
 numpy's generator, not torch.bernoulli: it is several times faster at these sizes, and one
 generator makes the spikes identical for the numpy and torch inference paths.
@@ -21,14 +26,36 @@ import numpy as np
 
 from etouch_tools.errors import ModelError
 from etouch_tools.snn.features import N_FEATURES, N_PRESSURE, PRESSURE
+from etouch_tools.snn.series import ROWS, pressure_series
 
-ENCODERS = ("rate", "rate+delta")
+ENCODERS = ("rate", "rate+delta", "rate+delta+global")
+
+# The global channels' population code (a model's card records it; another one is refused at load).
+GLOBAL_CONTACT = 0.05  # a taxel is in contact above this normalised pressure (5 sigma of train's noise)
+GLOBAL_LEVELS = 8  # inputs per channel
+# thermometer ladders, level k fires iff the value >= LADDER[k] (doubling: 8 inputs span 2^7)
+AMOUNT_LADDER = tuple(float(2**k) for k in range(GLOBAL_LEVELS))  # load (taxels at full scale), area (taxels)
+MOTION_LADDER = tuple(float(2**k) / 16 for k in range(GLOBAL_LEVELS))  # centroid moves and speed (taxels / step)
+GLOBAL_SCALARS = ("load", "area", "row", "col", "speed")
+N_GLOBAL = 3 * len(GLOBAL_SCALARS) * GLOBAL_LEVELS  # levels, ON, OFF
+GLOBAL_RULE = (
+    f"per step, from x (normalised pressure, 144 taxels): load = sum(x), area = taxels with x > {GLOBAL_CONTACT:g}, "
+    "row, col = load-weighted centroid (taxels), speed = centroid distance moved since the step before "
+    "(0 unless in contact, area >= 1, at both); before the window, no touch (all 0). "
+    f"Levels: load and area thermometer, input k spikes iff value >= 2^k (k = 0..{GLOBAL_LEVELS - 1}); "
+    f"speed thermometer, iff speed >= 2^k / 16; row, col place code: input k spikes iff in contact and "
+    f"floor(centroid * {GLOBAL_LEVELS} / {ROWS}) = k. ON / OFF of each of the five: input k spikes iff its "
+    "rise / fall since the step before >= the same ladder (load, area: 2^k; row, col, speed: 2^k / 16; "
+    "row, col only in contact at both steps). Order: levels of load, area, row, col, speed, then their ON, then their OFF"
+)
 RULES = {
     "rate": "spike iff U[0,1) < feature, per input per step",
     "rate+delta": "inputs 0-191: spike iff U[0,1) < feature, per input per step; 192-335: pressure taxel ON, "
                   "spike iff x[t] - x[t-1] > delta_threshold; 336-479: OFF, spike iff x[t-1] - x[t] > delta_threshold "
                   "(x: normalised pressure, x[-1] = 0 at each window's start)",
 }
+RULES["rate+delta+global"] = (RULES["rate+delta"] + f"; {N_FEATURES + 2 * N_PRESSURE}-{N_FEATURES + 2 * N_PRESSURE + N_GLOBAL - 1}: "
+                              "global channels: " + GLOBAL_RULE)
 
 
 def check_encoder(kind: str, *, where: str = "") -> str:
@@ -39,9 +66,25 @@ def check_encoder(kind: str, *, where: str = "") -> str:
     return kind
 
 
+def has_delta(kind: str) -> bool:
+    """Whether an encoder emits the taxels' ON/OFF events (and so reads a delta threshold)."""
+    return kind in ("rate+delta", "rate+delta+global")
+
+
 def n_inputs(kind: str) -> int:
     """The network's input count under an encoder."""
-    return N_FEATURES + 2 * N_PRESSURE if kind == "rate+delta" else N_FEATURES
+    return N_FEATURES + (2 * N_PRESSURE if has_delta(kind) else 0) + (N_GLOBAL if kind == "rate+delta+global" else 0)
+
+
+def encoder_inputs(kind: str) -> dict[str, str]:
+    """The card's `inputs` entries of what an encoder appends to the 192 rate-coded features."""
+    out = {}
+    if has_delta(kind):
+        out["192-479"] = "pressure ON (192-335) and OFF (336-479) events of the 144 taxels (the encoder's rule)"
+    if kind == "rate+delta+global":
+        out[f"480-{479 + N_GLOBAL}"] = (f"global channels, {GLOBAL_LEVELS} inputs each: levels (480-519), ON (520-559), "
+                                        f"OFF (560-599) of {', '.join(GLOBAL_SCALARS)} (the encoder's rule)")
+    return out
 
 
 def rate_encode(features: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -60,17 +103,76 @@ def delta_encode(pressure: np.ndarray, threshold: float) -> np.ndarray:
     return np.concatenate([change > th, change < -th], axis=2)
 
 
+def _ladder(x: np.ndarray, ladder: tuple[float, ...]) -> np.ndarray:
+    """(...,) values -> (..., len(ladder)) bool thermometer: level k iff value >= ladder[k]."""
+    return x[..., None] >= np.asarray(ladder, x.dtype)
+
+
+def _rise_fall(x: np.ndarray, ladder: tuple[float, ...], valid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(B, T) series -> ON and OFF thermometers of its change since the step before (x[-1] = 0)."""
+    change = np.diff(x, axis=1, prepend=np.zeros_like(x[:, :1]))
+    if valid is not None:
+        change = np.where(valid, change, 0.0)
+    return _ladder(change, ladder), _ladder(-change, ladder)
+
+
+def global_encode(pressure: np.ndarray) -> np.ndarray:
+    """(B, T, 144) normalised pressure -> (B, T, N_GLOBAL) bool global channels (GLOBAL_RULE)."""
+    x = np.clip(np.asarray(pressure, np.float64), 0.0, None)
+    s = pressure_series(x, contact=GLOBAL_CONTACT)
+    area = np.rint(s.area * N_PRESSURE)  # taxels in contact
+    touching = area >= 1
+    row, col = np.where(touching, s.row, 0.0), np.where(touching, s.col, 0.0)
+    both = touching & np.pad(touching, ((0, 0), (1, 0)))[:, :-1]  # in contact now and at the step before
+    d_row = np.diff(row, axis=1, prepend=np.zeros_like(row[:, :1]))
+    d_col = np.diff(col, axis=1, prepend=np.zeros_like(col[:, :1]))
+    speed = np.where(both, np.hypot(d_row, d_col), 0.0)
+    places = np.arange(GLOBAL_LEVELS)
+
+    def place(c: np.ndarray) -> np.ndarray:
+        bins = np.clip(np.floor(c * GLOBAL_LEVELS / ROWS), 0, GLOBAL_LEVELS - 1)
+        return touching[..., None] & (bins[..., None] == places)
+
+    levels = [_ladder(s.load, AMOUNT_LADDER), _ladder(area, AMOUNT_LADDER), place(row), place(col),
+              _ladder(speed, MOTION_LADDER)]
+    changes = [_rise_fall(s.load, AMOUNT_LADDER), _rise_fall(area, AMOUNT_LADDER), _rise_fall(row, MOTION_LADDER, both),
+               _rise_fall(col, MOTION_LADDER, both), _rise_fall(speed, MOTION_LADDER)]
+    return np.concatenate(levels + [on for on, _ in changes] + [off for _, off in changes], axis=2)
+
+
 def encode(windows: np.ndarray, rng: np.random.Generator, *, kind: str = "rate", delta_threshold: float = 0.0) -> np.ndarray:
     """(B, T, 192) features -> (B, T, n_inputs(kind)) bool input spikes (one rate draw per feature)."""
     spikes = rate_encode(windows, rng)
     if check_encoder(kind) == "rate":
         return spikes
-    return np.concatenate([spikes, delta_encode(np.asarray(windows)[..., PRESSURE], delta_threshold)], axis=2)
+    pressure = np.asarray(windows)[..., PRESSURE]
+    parts = [spikes, delta_encode(pressure, delta_threshold)]
+    if kind == "rate+delta+global":
+        parts.append(global_encode(pressure))
+    return np.concatenate(parts, axis=2)
+
+
+def _global_card() -> dict[str, Any]:
+    return {"contact": GLOBAL_CONTACT, "levels": GLOBAL_LEVELS, "amount_ladder": list(AMOUNT_LADDER),
+            "motion_ladder": list(MOTION_LADDER), "scalars": list(GLOBAL_SCALARS)}
 
 
 def encoder_card(kind: str, *, seed: int, delta_threshold: float) -> dict[str, Any]:
     """The card's `encoder` section."""
     card: dict[str, Any] = {"kind": kind, "rule": RULES[kind], "generator": "numpy PCG64 (np.random.default_rng)", "seed": seed}
-    if kind == "rate+delta":
+    if has_delta(kind):
         card["delta_threshold"] = delta_threshold
+    if kind == "rate+delta+global":
+        card["global"] = _global_card()
     return card
+
+
+def encoder_options(card: dict[str, Any], *, where: str = "") -> dict[str, Any]:
+    """A card's `encoder` section -> the keyword options of `encode` (besides kind). A global code
+    other than this tool's (another contact floor or ladder) is refused: it cannot be reproduced."""
+    kind = check_encoder(str(card.get("kind", "rate")), where=where)
+    if kind == "rate+delta+global" and card.get("global") != _global_card():
+        prefix = f"{where}: " if where else ""
+        raise ModelError(f"{prefix}the card's global channels {card.get('global')!r} differ from this tool's "
+                         f"{_global_card()!r}: a newer or foreign encoder")
+    return {"delta_threshold": float(card.get("delta_threshold", 0.0))}

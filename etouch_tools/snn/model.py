@@ -22,7 +22,7 @@ from etouch_tools.session.model import SkinLayout
 from etouch_tools.snn import lif, lif_numba
 from etouch_tools.snn.card import check_card
 from etouch_tools.snn.decision import Decision
-from etouch_tools.snn.encode import check_encoder, encode, n_inputs
+from etouch_tools.snn.encode import check_encoder, encode, encoder_options, n_inputs
 from etouch_tools.snn.features import N_FEATURES, Normalisation, Preprocessor
 
 WEIGHTS_FILE = "model.safetensors"
@@ -47,7 +47,7 @@ def default_model_dir() -> Path:
 @dataclass
 class InferenceResult:
     probabilities: np.ndarray  # (B, classes) float32: the card's decision applied to the output spike counts
-    input_spikes: np.ndarray  # (B, T, n_inputs) bool (192, or 480 with delta events)
+    input_spikes: np.ndarray  # (B, T, n_inputs) bool (192; 480 with delta events; 600 with global channels)
     hidden_spikes: np.ndarray  # (B, T, 128) bool
     output_spikes: np.ndarray  # (B, T, classes) bool
     output_counts: np.ndarray  # (B, classes) int32
@@ -69,7 +69,8 @@ class SNNModel:
             raise ModelError(str(exc)) from None
         encoder: dict[str, Any] = card["encoder"] if isinstance(card.get("encoder"), dict) else {}
         self.encoder_kind = check_encoder(str(encoder.get("kind", "rate")), where=str(path or "model"))
-        self.delta_threshold = float(encoder.get("delta_threshold", 0.0))
+        self.encoder_options = encoder_options(encoder, where=str(path or "model"))  # encode's keywords
+        self.delta_threshold = float(self.encoder_options["delta_threshold"])
         self.n_inputs = n_inputs(self.encoder_kind)
         shapes = weight_shapes(len(names), self.n_inputs)
         for name, shape in shapes.items():
@@ -80,6 +81,11 @@ class SNNModel:
                 raise ModelError(f"{path or 'model'}: weight {name} holds values that are not finite (NaN or infinity)")
             if not lif.is_quantised(arrays[name]):
                 raise ModelError(f"{path or 'model'}: weight {name} is not quantised to 2^-{lif.QUANT_BITS}")
+        for layer in ("fc1", "fc2"):  # every partial current sum below 2^12: exact in float32 (snn/lif.py), any input count
+            reach = np.abs(arrays[f"{layer}.weight"]).astype(np.float64).sum(axis=1) + np.abs(arrays[f"{layer}.bias"])
+            if reach.max() >= 2.0**(24 - lif.QUANT_BITS):
+                raise ModelError(f"{path or 'model'}: {layer}'s weights sum to {reach.max():.0f} over a neuron's inputs; "
+                                 f"currents must stay under {2**(24 - lif.QUANT_BITS)} to be exact in float32")
         self.arrays = {k: np.ascontiguousarray(arrays[k], np.float32) for k in shapes}
         self.card = card
         self.card_bytes = card_bytes or json.dumps(card, indent=2, sort_keys=True).encode()
@@ -135,7 +141,7 @@ class SNNModel:
     def encode(self, windows: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
         """(B, T, 192) features -> (B, T, n_inputs) bool input spikes (the card's encoder)."""
         rng = rng if rng is not None else np.random.default_rng(self.encoder_seed)
-        return encode(self._check(windows), rng, kind=self.encoder_kind, delta_threshold=self.delta_threshold)
+        return encode(self._check(windows), rng, kind=self.encoder_kind, **self.encoder_options)
 
     def infer(self, windows: np.ndarray, rng: np.random.Generator | None = None, *, backend: str = "auto") -> InferenceResult:
         """(B, steps_per_window, 192) features in [0, 1] -> spikes and class probabilities.
