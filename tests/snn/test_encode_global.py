@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
@@ -173,3 +174,25 @@ def test_a_model_trained_with_it_loads_and_classifies_a_file(tmp_path: Path) -> 
     session = sorted((data / "sessions").glob("*.mcap"))[0]
     report = classify_file(session, tmp_path / "out.etouch.mcap", model=loaded)
     assert report.ok and report.windows > 0 and report.dominant_class in loaded.class_names
+
+
+
+@pytest.mark.slow
+def test_calibrate_and_adapt_keep_the_global_encoder(tmp_path: Path) -> None:
+    from etouch_tools.learn.adapt import adapt
+    from etouch_tools.learn.evaluation import calibrate
+    from etouch_tools.learn.recipes import recipe_config
+    from etouch_tools.learn.training import train
+    from etouch_tools.synth.dataset import write_dataset
+
+    data = tmp_path / "data"
+    write_dataset(data, seed=6, per_class=4, subjects=3, duration_s=3.0)
+    train(data, recipe_config("global", epochs=1, seed=0), out_dir=tmp_path / "model")
+    base = load_model(tmp_path / "model")
+    calibrated, _ = calibrate(base, data, split="val", seed=0)
+    assert calibrated.encoder_kind == KIND and calibrated.card["encoder"] == base.card["encoder"]
+    with (data / "manifest.csv").open(newline="") as fh:
+        subject = sorted({row["subject"] for row in csv.DictReader(fh)})[0]
+    new, _ = adapt(base, data, shots_per_class=1, seed=0, subject=subject, out_dir=tmp_path / "adapted", epochs=1)
+    assert new.encoder_kind == KIND and new.n_inputs == 600
+    np.testing.assert_array_equal(new.arrays["fc1.weight"], base.arrays["fc1.weight"])  # the hidden layer kept
