@@ -103,17 +103,9 @@ def delta_encode(pressure: np.ndarray, threshold: float) -> np.ndarray:
     return np.concatenate([change > th, change < -th], axis=2)
 
 
-def _ladder(x: np.ndarray, ladder: tuple[float, ...]) -> np.ndarray:
-    """(...,) values -> (..., len(ladder)) bool thermometer: level k iff value >= ladder[k]."""
-    return x[..., None] >= np.asarray(ladder, x.dtype)
-
-
-def _rise_fall(x: np.ndarray, ladder: tuple[float, ...], valid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(B, T) series -> ON and OFF thermometers of its change since the step before (x[-1] = 0)."""
-    change = np.diff(x, axis=1, prepend=np.zeros_like(x[:, :1]))
-    if valid is not None:
-        change = np.where(valid, change, 0.0)
-    return _ladder(change, ladder), _ladder(-change, ladder)
+# each scalar's ladder, in GLOBAL_SCALARS order (row and column levels are a place code instead)
+_LADDERS = np.array([AMOUNT_LADDER, AMOUNT_LADDER, MOTION_LADDER, MOTION_LADDER, MOTION_LADDER])
+_PLACES = np.arange(GLOBAL_LEVELS)
 
 
 def global_encode(pressure: np.ndarray) -> np.ndarray:
@@ -122,22 +114,18 @@ def global_encode(pressure: np.ndarray) -> np.ndarray:
     s = pressure_series(x, contact=GLOBAL_CONTACT)
     area = np.rint(s.area * N_PRESSURE)  # taxels in contact
     touching = area >= 1
-    row, col = np.where(touching, s.row, 0.0), np.where(touching, s.col, 0.0)
     both = touching & np.pad(touching, ((0, 0), (1, 0)))[:, :-1]  # in contact now and at the step before
-    d_row = np.diff(row, axis=1, prepend=np.zeros_like(row[:, :1]))
-    d_col = np.diff(col, axis=1, prepend=np.zeros_like(col[:, :1]))
-    speed = np.where(both, np.hypot(d_row, d_col), 0.0)
-    places = np.arange(GLOBAL_LEVELS)
-
-    def place(c: np.ndarray) -> np.ndarray:
-        bins = np.clip(np.floor(c * GLOBAL_LEVELS / ROWS), 0, GLOBAL_LEVELS - 1)
-        return touching[..., None] & (bins[..., None] == places)
-
-    levels = [_ladder(s.load, AMOUNT_LADDER), _ladder(area, AMOUNT_LADDER), place(row), place(col),
-              _ladder(speed, MOTION_LADDER)]
-    changes = [_rise_fall(s.load, AMOUNT_LADDER), _rise_fall(area, AMOUNT_LADDER), _rise_fall(row, MOTION_LADDER, both),
-               _rise_fall(col, MOTION_LADDER, both), _rise_fall(speed, MOTION_LADDER)]
-    return np.concatenate(levels + [on for on, _ in changes] + [off for _, off in changes], axis=2)
+    place = np.where(touching[..., None], np.stack([s.row, s.col], axis=-1), 0.0)  # (B, T, 2)
+    moved = np.diff(place, axis=1, prepend=np.zeros_like(place[:, :1]))
+    speed = np.where(both, np.hypot(moved[..., 0], moved[..., 1]), 0.0)
+    series = np.stack([s.load, area, place[..., 0], place[..., 1], speed], axis=-1)  # (B, T, 5)
+    change = np.diff(series, axis=1, prepend=np.zeros_like(series[:, :1]))
+    change[..., 2:4] = np.where(both[..., None], change[..., 2:4], 0.0)  # arriving or leaving is not moving
+    levels = series[..., None] >= _LADDERS  # (B, T, 5, levels) thermometers
+    bins = np.clip(np.floor(place * GLOBAL_LEVELS / ROWS), 0, GLOBAL_LEVELS - 1)
+    levels[..., 2:4, :] = touching[..., None, None] & (bins[..., None] == _PLACES)
+    out = np.concatenate([levels, change[..., None] >= _LADDERS, -change[..., None] >= _LADDERS], axis=2)
+    return out.reshape(*out.shape[:2], N_GLOBAL)
 
 
 def encode(windows: np.ndarray, rng: np.random.Generator, *, kind: str = "rate", delta_threshold: float = 0.0) -> np.ndarray:
