@@ -114,7 +114,9 @@ def global_encode(pressure: np.ndarray) -> np.ndarray:
     s = pressure_series(x, contact=GLOBAL_CONTACT)
     area = np.rint(s.area * N_PRESSURE)  # taxels in contact
     touching = area >= 1
-    both = touching & np.pad(touching, ((0, 0), (1, 0)))[:, :-1]  # in contact now and at the step before
+    both = touching.copy()  # in contact now and at the step before
+    both[:, 0] = False
+    both[:, 1:] &= touching[:, :-1]
     place = np.where(touching[..., None], np.stack([s.row, s.col], axis=-1), 0.0)  # (B, T, 2)
     moved = np.diff(place, axis=1, prepend=np.zeros_like(place[:, :1]))
     speed = np.where(both, np.hypot(moved[..., 0], moved[..., 1]), 0.0)

@@ -13,6 +13,7 @@ import numpy as np
 from etouch_tools import wellknown as wk
 
 ROWS, COLS = wk.CANONICAL_ROWS, wk.CANONICAL_COLS
+_RR, _CC = np.meshgrid(np.arange(ROWS), np.arange(COLS), indexing="ij")
 
 
 @dataclass(frozen=True)
@@ -29,8 +30,7 @@ def pressure_series(pressure: np.ndarray, *, contact: float) -> PressureSeries:
     """(..., n, ROWS * COLS) non-negative pressure (row-major 12 x 12) -> its PressureSeries."""
     p = np.asarray(pressure)
     grid = p.reshape(*p.shape[:-1], ROWS, COLS)
-    rr, cc = np.meshgrid(np.arange(ROWS), np.arange(COLS), indexing="ij")
     load = p.sum(axis=-1)
     w = np.maximum(load, 1e-9)
     return PressureSeries(load=load, area=(p > contact).mean(axis=-1),
-                          row=(grid * rr).sum(axis=(-2, -1)) / w, col=(grid * cc).sum(axis=(-2, -1)) / w)
+                          row=(grid * _RR).sum(axis=(-2, -1)) / w, col=(grid * _CC).sum(axis=(-2, -1)) / w)
