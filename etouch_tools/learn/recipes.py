@@ -53,6 +53,8 @@ RECIPES: dict[str, dict[str, Any]] = {
     "person-norm-peak": {"norm_per": "subject", "norm_per_typical": True},  # a saturating pad: scale by a typical touch
     "people-aug": PEOPLE_AUG,
     "person-norm+aug": {**PEOPLE_AUG, "norm_per": "subject"},
+    # issue 23: the numbers the feature references see (load, area, centroid, speed) as spike inputs too
+    "global": {"encoder": "rate+delta+global"},
 }
 
 DESCRIPTIONS = {
@@ -70,6 +72,8 @@ DESCRIPTIONS = {
     "person-norm-peak": "person-norm with each person's pressure scale set by their median touch peak (relative to the "
                         "training part's), not the 99 % quantile of steps' peaks",
     "person-norm+aug": "person-norm and people-aug together",
+    "global": "train's defaults with --encoder rate+delta+global (plus 120 population-coded global channels: total load, "
+              "contact area, centroid row and column, centroid speed and their rises and falls; 600 inputs)",
 }
 
 
