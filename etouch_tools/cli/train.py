@@ -60,7 +60,7 @@ def train(
     weight_decay: float = from_config(TrainConfig, "weight_decay"),
     calibrate: Annotated[bool, typer.Option("--calibrate", help="Fit the model's decision (temperature, class prior shift, unsure margin) on the validation sessions and store it in the card (docs/snn.md, 'The decision').")] = False,
 ) -> None:
-    """Train the LIF network (192 inputs, or 480 with --encoder rate+delta; 128 hidden; N outputs) (surrogate-gradient BPTT, cross-entropy, Adam) and write the model.
+    """Train the LIF network (192 inputs, 480 with --encoder rate+delta, 600 with rate+delta+global; 128 hidden; N outputs) (surrogate-gradient BPTT, cross-entropy, Adam) and write the model.
 
     N is the number of classes: the sessions' label map (2-16 names; the four emotions by default).
     Works on any labelled sessions with a manifest (synthetic or imported). Prints validation and

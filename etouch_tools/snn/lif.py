@@ -14,8 +14,9 @@ with the reset detached (no gradient through the reset mask).
 
 Bit-exact numpy/torch agreement: the weights and biases are quantised to multiples of 2^-12
 with |w| < 8 (`quantise`). The inputs are binary, so every partial sum of a current is a multiple
-of 2^-12 below (inputs + 1) * 8 in magnitude, under 2^12 for up to 511 inputs (the encoders give
-192 or 480): at most 24 significant bits, exactly representable in float32.
+of 2^-12 whose magnitude is at most the neuron's sum of |weights| + |bias|: under 2^12 always for up
+to 511 inputs (192 or 480 with the rate and ON/OFF encoders), and checked when a model loads for
+more (the 600 of `rate+delta+global`): at most 24 significant bits, exactly representable in float32.
 So the float32 GEMM is exact whatever the BLAS's summation order or FMA use, and numpy and torch
 give the same currents; the scan is the same sequence of float32 operations in both paths.
 """
