@@ -90,8 +90,32 @@ def test_a_killed_worker_process_is_retried_and_reported(folder, model_dir, refe
 
 
 def test_ctrl_c_says_what_was_finished_and_what_was_in_progress(folder, model_dir, tmp_path) -> None:
-    out = tmp_path / "out"
-    out.mkdir()
+    # A file takes a fraction of a second, so on a loaded machine the work can outrun the signal
+    # (everything finished, or nothing left in progress); then the race, not the code, decided, and
+    # the run is repeated (each attempt's message and files are still checked).
+    for attempt in range(5):
+        out = tmp_path / f"out{attempt}"
+        out.mkdir()
+        returncode, stderr = _interrupt_when_writing(folder, model_dir, out)
+        if returncode == 0:  # all four finished before the signal arrived
+            continue
+        assert returncode == 130, stderr
+        lines = error_lines(stderr)
+        assert len(lines) == 1 and "Traceback" not in stderr, stderr
+        m = re.search(r"interrupted: (\d+) of 4 file\(s\) finished, their outputs kept; (\d+) in progress, not written; "
+                      r"(\d+) not started", lines[0])
+        assert m, lines[0]
+        finished, in_progress, left = map(int, m.groups())
+        assert finished + in_progress + left == 4
+        assert len(list(out.glob("*.etouch.mcap"))) == finished
+        assert [p.name for p in out.iterdir() if not p.name.endswith(".etouch.mcap")] == []  # no temp file left
+        if in_progress >= 1:
+            return
+    pytest.fail("in 5 attempts the signal never met a file in progress")
+
+
+def _interrupt_when_writing(folder: Path, model_dir: Path, out: Path) -> tuple[int, str]:
+    """Run classify --jobs 2 and send SIGINT once a worker has a temp file open; (exit code, stderr)."""
     proc = subprocess.Popen([*CLI, str(folder), "--out-dir", str(out), "--model", str(model_dir), "--jobs", "2"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 300
@@ -99,16 +123,7 @@ def test_ctrl_c_says_what_was_finished_and_what_was_in_progress(folder, model_di
         time.sleep(0.01)
     proc.send_signal(signal.SIGINT)  # as Ctrl-C in a terminal, to the command (its workers ignore it)
     _, stderr = proc.communicate(timeout=120)
-    assert proc.returncode == 130, stderr
-    lines = error_lines(stderr)
-    assert len(lines) == 1 and "Traceback" not in stderr, stderr
-    m = re.search(r"interrupted: (\d+) of 4 file\(s\) finished, their outputs kept; (\d+) in progress, not written; (\d+) not started",
-                  lines[0])
-    assert m, lines[0]
-    finished, in_progress, left = map(int, m.groups())
-    assert finished + in_progress + left == 4 and in_progress >= 1
-    assert len(list(out.glob("*.etouch.mcap"))) == finished
-    assert [p.name for p in out.iterdir() if not p.name.endswith(".etouch.mcap")] == []  # no temp file left
+    return proc.returncode, stderr
 
 
 def test_skip_existing_with_decisions_keeps_the_rows_without_reading_the_outputs(folder, model_dir, tmp_path) -> None:
