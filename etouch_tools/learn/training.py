@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -16,80 +16,73 @@ import numpy as np
 from etouch_tools import __version__
 from etouch_tools import wellknown as wk
 from etouch_tools.classes import label_map_of
-from etouch_tools.errors import InvalidDataError, ModelError
-from etouch_tools.snn import lif
-from etouch_tools.learn import metrics, touch_features
-from etouch_tools.learn.augment import residual_warmth, spatial
-from etouch_tools.learn import person_norm  # noqa: I001 (own line: keeps this import apart from others' edits)
-from etouch_tools.learn.augment import across_people  # noqa: I001
-from etouch_tools.errors import EtouchError  # noqa: I001 (own line: keeps this import apart from others' edits)
-from etouch_tools.snn.decision import fit_decision
+from etouch_tools.config import option
+from etouch_tools.errors import EtouchError, InvalidDataError, ModelError
+from etouch_tools.learn import metrics, person_norm, touch_features
+from etouch_tools.learn.augment import across_people, residual_warmth, spatial
+from etouch_tools.learn.capturelike import Splicer, TouchCropper, capture_like
 from etouch_tools.learn.dataset import SPLIT_NAMES, Dataset, assign_splits, index_map, load_dataset
+from etouch_tools.snn import lif
+from etouch_tools.snn.decision import fit_decision
 from etouch_tools.snn.encode import check_encoder, encode, encoder_card, encoder_inputs, has_delta, n_inputs
 from etouch_tools.snn.features import ELECTROSTATIC, N_FEATURES, PRESSURE, TEMPERATURE, Normalisation, windows_from_steps
 from etouch_tools.snn.model import SNNModel, load_model, save_model
-from etouch_tools.learn.capturelike import Splicer, TouchCropper, capture_like
-
-
-def _setting(default: Any, help_text: str, **bounds: float) -> Any:
-    """A TrainConfig field: its default, and the help and bounds `train`'s option shows (cli/_options.py)."""
-    return field(default=default, metadata={"help": help_text, **bounds})
 
 
 @dataclass
 class TrainConfig:
     """Every training setting; the defaults are `train`'s. A field with help is a `train` option."""
 
-    step_ms: float = _setting(125.0, "Model step (ms); features are averaged over it.")
+    step_ms: float = option(125.0, "Model step (ms); features are averaged over it.")
     sub_steps: int = 25  # interpolation points per step (5 ms at 125 ms)
-    steps_per_window: int = _setting(40, "Steps per classified window (window_s = step_ms * steps / 1000).", min=1)  # one 5-s window
-    epochs: int = _setting(120, "Maximum number of epochs.", min=1)
-    batch_size: int = _setting(32, "Windows per optimiser step.", min=1)
-    lr: float = _setting(1e-3, "Adam learning rate.")
-    patience: int = _setting(20, "Stop after this many epochs without a better validation accuracy.", min=1)
-    seed: int = _setting(0, "Seed of the split, initial weights, augmentation and encoding during training.")
-    noise_std: float = _setting(0.01, "Std of Gaussian noise added to normalised features in training.", min=0.0)
-    pressure_gain_jitter: float = _setting(0.1, "Pressure scaled by U(1-j, 1+j) per training window.", min=0.0, max=0.9)
-    modality_dropout: float = _setting(0.25, "Chance per window to silence temperature (and, independently, electrostatic) in training.",
+    steps_per_window: int = option(40, "Steps per classified window (window_s = step_ms * steps / 1000).", min=1)  # one 5-s window
+    epochs: int = option(120, "Maximum number of epochs.", min=1)
+    batch_size: int = option(32, "Windows per optimiser step.", min=1)
+    lr: float = option(1e-3, "Adam learning rate.")
+    patience: int = option(20, "Stop after this many epochs without a better validation accuracy.", min=1)
+    seed: int = option(0, "Seed of the split, initial weights, augmentation and encoding during training.")
+    noise_std: float = option(0.01, "Std of Gaussian noise added to normalised features in training.", min=0.0)
+    pressure_gain_jitter: float = option(0.1, "Pressure scaled by U(1-j, 1+j) per training window.", min=0.0, max=0.9)
+    modality_dropout: float = option(0.25, "Chance per window to silence temperature (and, independently, electrostatic) in training.",
                                        min=0.0, max=1.0)
-    pressure_only_prob: float = _setting(0.0, "Chance per training window to silence both temperature and electrostatic "
+    pressure_only_prob: float = option(0.0, "Chance per training window to silence both temperature and electrostatic "
                                          "(a pressure-only skin).", min=0.0, max=1.0)
-    splice_prob: float = _setting(0.0, "Chance a training window is cut across two same-class sessions (touch already under way).",
+    splice_prob: float = option(0.0, "Chance a training window is cut across two same-class sessions (touch already under way).",
                                   min=0.0, max=1.0)
-    touch_crop_prob: float = _setting(0.0, "Chance a training window is one touch of its session, onset-aligned and padded like a "
+    touch_crop_prob: float = option(0.0, "Chance a training window is one touch of its session, onset-aligned and padded like a "
                                       "short capture.", min=0.0, max=1.0)
-    uncalibrated_prob: float = _setting(0.0, "Chance a training window's pressure is scaled as a recording in uncalibrated units is "
+    uncalibrated_prob: float = option(0.0, "Chance a training window's pressure is scaled as a recording in uncalibrated units is "
                                         "(one gain: its peak, as import records it, -> a typical peak).", min=0.0, max=1.0)
-    encoder_seed: int = _setting(0, "Rate-coding seed stored in the model (used at inference and for validation).")
-    split: str = _setting("manifest", "manifest (its split column, else stratified), stratified (70/15/15 per class) or subject "
+    encoder_seed: int = option(0, "Rate-coding seed stored in the model (used at inference and for validation).")
+    split: str = option("manifest", "manifest (its split column, else stratified), stratified (70/15/15 per class) or subject "
                           "(whole subjects held out).")
     pressure_scale_quantile: float = 0.99  # pressure 1.0 = this quantile of the steps' peak taxel pressure
     val_encodings: int = 3  # validation scores average this many rate-coding draws (less selection noise)
-    pressure_knee_kpa: float = _setting(0.0, "0: linear pressure normalisation; > 0: log1p(p / knee) compression.", min=0.0)  # was worse on synth data
-    flip_prob: float = _setting(0.5, "Chance per training window and axis to mirror the skin (pads permuted with the grid).",
+    pressure_knee_kpa: float = option(0.0, "0: linear pressure normalisation; > 0: log1p(p / knee) compression.", min=0.0)  # was worse on synth data
+    flip_prob: float = option(0.5, "Chance per training window and axis to mirror the skin (pads permuted with the grid).",
                                 min=0.0, max=1.0)
-    max_shift_taxels: int = _setting(1, "Training windows' pressure image moved by up to this many taxels per axis.", min=0, max=6)
-    zoom_prob: float = _setting(0.0, "Chance per training window to show it as a bigger skin of the same pitch resampled onto 12x12 "
+    max_shift_taxels: int = option(1, "Training windows' pressure image moved by up to this many taxels per axis.", min=0, max=6)
+    zoom_prob: float = option(0.0, "Chance per training window to show it as a bigger skin of the same pitch resampled onto 12x12 "
                                 "(smaller footprints).", min=0.0, max=1.0)
-    val_pressure_only_weight: float = _setting(0.0, "Share of the validation score (model selection) measured with temperature and "
+    val_pressure_only_weight: float = option(0.0, "Share of the validation score (model selection) measured with temperature and "
                                                "electrostatic silenced.", min=0.0, max=1.0)
-    warmth_prob: float = _setting(0.0, "Chance per training window that a patch of pads is still warm (cooling) from an earlier touch.",
+    warmth_prob: float = option(0.0, "Chance per training window that a patch of pads is still warm (cooling) from an earlier touch.",
                                   min=0.0, max=1.0)
     warmth_max_c: float = 3.0  # up to this warm (a hug leaves about 3 degC on the synthetic skin)
     warmth_cool_tau_s: float = 1 / 0.06  # cooling time constant of a pad (the synthetic skin's)
-    encoder: str = _setting("rate+delta", "Input encoding: rate (192 inputs, the paper's), rate+delta (plus ON/OFF events of "
+    encoder: str = option("rate+delta", "Input encoding: rate (192 inputs, the paper's), rate+delta (plus ON/OFF events of "
                             "pressure changes, 480 inputs) or rate+delta+global (plus population-coded total load, contact "
                             "area, centroid and speed and their changes, 600 inputs).")
-    delta_threshold: float = _setting(0.05, "rate+delta(+global): a change of normalised pressure per step that fires an ON or "
+    delta_threshold: float = option(0.05, "rate+delta(+global): a change of normalised pressure per step that fires an ON or "
                                       "OFF event.",
                                       min=0.0, max=1.0)
-    class_weighted: bool = _setting(True, "Weight the loss so that every class counts alike (balanced accuracy, for unbalanced classes).")
-    fit_window_steps: int = _setting(20, "When the median training session is shorter than the window, the window spans it in this "
+    class_weighted: bool = option(True, "Weight the loss so that every class counts alike (balanced accuracy, for unbalanced classes).")
+    fit_window_steps: int = option(20, "When the median training session is shorter than the window, the window spans it in this "
                                      "many steps (short captures are not padded with seconds of rest); 0 keeps --step-ms x "
                                      "--steps-per-window. Giving either of those implies 0.", min=0)
-    label_smoothing: float = _setting(0.0, "Cross-entropy label smoothing (a regulariser: no window is pushed to an ever larger "
+    label_smoothing: float = option(0.0, "Cross-entropy label smoothing (a regulariser: no window is pushed to an ever larger "
                                       "spike-count margin).", min=0.0, max=0.5)
-    weight_decay: float = _setting(0.0, "Decoupled weight decay (AdamW) per optimiser step; 0 is plain Adam.", min=0.0, max=1.0)
+    weight_decay: float = option(0.0, "Decoupled weight decay (AdamW) per optimiser step; 0 is plain Adam.", min=0.0, max=1.0)
     # Across people (learn/person_norm.py, learn/augment.py across_people); recipes set them (train --preset).
     norm_per: str = ""  # a manifest column (subject): each value's sessions normalised with their own fit, labels unused
     rate_jitter: float = 0.0  # training windows played at a rate log-uniform in [1 / (1 + j), 1 + j]
