@@ -139,3 +139,12 @@ def write_random_model(path: Path, *, steps_per_window: int = 40) -> Path:
     }
     save_model(path, arrays, card)
     return path
+
+
+def without_summary(data: bytes) -> bytes:
+    """The same file as a writer that writes no summary section would leave it: everything up to
+    DataEnd, then a footer pointing at no summary, then the magic."""
+    footer = len(data) - 8 - 29
+    summary_start = int.from_bytes(data[footer + 9 : footer + 17], "little")
+    empty_footer = bytes([0x02]) + (20).to_bytes(8, "little") + bytes(20)
+    return data[:summary_start] + empty_footer + data[-8:]

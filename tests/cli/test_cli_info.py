@@ -15,7 +15,7 @@ from etouch_tools import wellknown as wk
 from etouch_tools.cli import app
 from etouch_tools.session.model import FrameBlock
 
-from conftest import make_block, write_session
+from conftest import make_block, without_summary, write_session
 
 runner = CliRunner()
 
@@ -93,11 +93,10 @@ def test_every_command_and_option_has_help() -> None:
 
 
 def test_info_and_classify_take_a_whole_unindexed_file_as_complete(tmp_path: Path) -> None:
-    from test_session_io import _without_summary
 
     data = write_session(tmp_path / "s.mcap", make_block(1200)).read_bytes()
     path = tmp_path / "unindexed.mcap"
-    path.write_bytes(_without_summary(data))
+    path.write_bytes(without_summary(data))
     result = runner.invoke(app, ["info", str(path)])
     assert result.exit_code == 0, result.output
     assert "TRUNCATED" not in result.output and "truncated" not in result.output

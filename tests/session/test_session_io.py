@@ -20,7 +20,7 @@ from etouch_tools.session.model import FrameBlock, SkinLayout, TouchLabel
 from etouch_tools.session.reader import SessionReader
 from etouch_tools.session.writer import SessionWriter
 
-from conftest import START_NS, make_block, write_session
+from conftest import START_NS, make_block, without_summary, write_session
 
 finite_f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
 
@@ -321,20 +321,11 @@ def test_a_damaged_footer_is_read_like_a_truncated_file(tmp_path: Path) -> None:
         assert_blocks_equal(r.read_frames(), block)
 
 
-def _without_summary(data: bytes) -> bytes:
-    """The same file as a writer that writes no summary section would leave it: everything up to
-    DataEnd, then a footer pointing at no summary, then the magic."""
-    footer = len(data) - 8 - 29
-    summary_start = int.from_bytes(data[footer + 9 : footer + 17], "little")
-    empty_footer = bytes([0x02]) + (20).to_bytes(8, "little") + bytes(20)
-    return data[:summary_start] + empty_footer + data[-8:]
-
-
 def test_a_whole_file_without_a_summary_is_complete_not_truncated(tmp_path: Path) -> None:
     block = make_block(3000)
     data = write_session(tmp_path / "s.mcap", block, chunk_size_bytes=32 * 1024).read_bytes()
     path = tmp_path / "unindexed.mcap"
-    path.write_bytes(_without_summary(data))
+    path.write_bytes(without_summary(data))
     with SessionReader(path) as r:
         assert not r.truncated
         assert_blocks_equal(r.read_frames(), block)
@@ -346,7 +337,7 @@ def test_a_damaged_chunk_in_an_unindexed_file_is_reported(tmp_path: Path) -> Non
     from etouch_tools.session.summary import summarize
 
     block = make_block(3000)
-    data = bytearray(_without_summary(write_session(tmp_path / "s.mcap", block, chunk_size_bytes=32 * 1024).read_bytes()))
+    data = bytearray(without_summary(write_session(tmp_path / "s.mcap", block, chunk_size_bytes=32 * 1024).read_bytes()))
     data[len(data) // 2] ^= 0xFF  # inside a compressed chunk
     path = tmp_path / "damaged.mcap"
     path.write_bytes(bytes(data))

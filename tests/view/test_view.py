@@ -275,10 +275,9 @@ def test_cli_unreachable_viewer_is_one_line_not_a_traceback(tmp_path):
 
 
 def test_damage_in_a_whole_unindexed_file_is_reported(tmp_path):
-    from conftest import make_block, write_session
-    from test_session_io import _without_summary
+    from conftest import make_block, without_summary, write_session
 
-    data = bytearray(_without_summary(write_session(tmp_path / "s.mcap", make_block(3000), chunk_size_bytes=32 * 1024).read_bytes()))
+    data = bytearray(without_summary(write_session(tmp_path / "s.mcap", make_block(3000), chunk_size_bytes=32 * 1024).read_bytes()))
     (tmp_path / "whole.mcap").write_bytes(bytes(data))
     data[len(data) // 2] ^= 0xFF  # inside a compressed chunk
     (tmp_path / "damaged.mcap").write_bytes(bytes(data))
