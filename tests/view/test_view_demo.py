@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -19,14 +18,9 @@ def model_args(tmp_path_factory):
     """The shipped model when it is in the package; else a random (untrained) one of the same shape."""
     if (default_model_dir() / "model.json").exists():
         return []
-    from etouch_tools.snn import lif
-    from etouch_tools.snn.model import WEIGHT_SHAPES, save_model
-    from test_snn_lif import test_card
+    from conftest import write_random_model
 
-    rng = np.random.default_rng(0)
-    arrays = {k: lif.quantise(rng.normal(0, 0.3, shape).astype(np.float32)) for k, shape in WEIGHT_SHAPES.items()}
-    path = tmp_path_factory.mktemp("model") / "m"
-    save_model(path, arrays, test_card(model_id=""))
+    path = write_random_model(tmp_path_factory.mktemp("model") / "m")
     return ["--model", str(path)]
 
 
