@@ -156,18 +156,16 @@ class SNNModel:
         for bit (tests/snn/test_snn_sparse_inference.py)."""
         windows = self._check(windows)
         rng = rng if rng is not None else np.random.default_rng(self.encoder_seed)
-        if self._backend(backend) == "numba":
+        backend = self._backend(backend)
+        done = None
+        if backend == "numba":
             w, u = self._wt, self._units
             done = lif_numba.encode_network(windows, rng, kind=self.encoder_kind, n_delta=N_PRESSURE,
                                             delta_threshold=self.delta_threshold, w1_units=u["fc1.weight"], b1_units=u["fc1.bias"],
                                             w2_t=w["fc2.weight"], b2=w["fc2.bias"], beta=self.beta, threshold=self.threshold)
-            if done is None:  # an encoder the compiled path lacks: numpy encodes, the compiled network runs
-                spikes = self.encode(windows, rng)
-                hidden, out, counts = lif_numba.network(spikes, u["fc1.weight"], u["fc1.bias"], w["fc2.weight"], w["fc2.bias"],
-                                                        beta=self.beta, threshold=self.threshold)
-            else:
-                spikes, hidden, out, counts = done
-        else:
+        if done is not None:
+            spikes, hidden, out, counts = done
+        else:  # numpy or torch; or an encoder the compiled path lacks: numpy encodes, the chosen network runs
             spikes = self.encode(windows, rng)
             hidden, out = self.run_spikes(spikes, backend=backend)
             counts = out.sum(axis=1, dtype=np.int32)
