@@ -14,6 +14,7 @@ in a clone without it they skip, naming what is missing; with `ETOUCH_REQUIRE_SH
 from __future__ import annotations
 
 import os
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -148,3 +149,9 @@ def without_summary(data: bytes) -> bytes:
     summary_start = int.from_bytes(data[footer + 9 : footer + 17], "little")
     empty_footer = bytes([0x02]) + (20).to_bytes(8, "little") + bytes(20)
     return data[:summary_start] + empty_footer + data[-8:]
+
+
+def interruptible() -> None:
+    """`preexec_fn` for a child a test will Ctrl-C: a runner started in the background passes SIGINT on
+    ignored, and Python keeps an ignored SIGINT ignored (nohup's rule), so restore the terminal's default."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

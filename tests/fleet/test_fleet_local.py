@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import make_block, write_random_model, write_session
+from conftest import interruptible, make_block, write_random_model, write_session
 
 from etouch_tools.fleet.digest import content_digest
 
@@ -90,13 +90,15 @@ def test_a_killed_worker_process_is_retried_and_reported(folder, model_dir, refe
 
 
 def test_ctrl_c_says_what_was_finished_and_what_was_in_progress(folder, model_dir, tmp_path) -> None:
-    # A file takes a fraction of a second, so on a loaded machine the work can outrun the signal
-    # (everything finished, or nothing left in progress); then the race, not the code, decided, and
-    # the run is repeated (each attempt's message and files are still checked).
+    # On a loaded machine the work can outrun the signal (everything finished, or nothing left in
+    # progress); then the race, not the code, decided, and the run is repeated (each attempt's
+    # message and files are still checked).
+    outcomes = []
     for attempt in range(5):
         out = tmp_path / f"out{attempt}"
         out.mkdir()
         returncode, stderr = _interrupt_when_writing(folder, model_dir, out)
+        outcomes.append((returncode, error_lines(stderr)))
         if returncode == 0:  # all four finished before the signal arrived
             continue
         assert returncode == 130, stderr
@@ -111,13 +113,13 @@ def test_ctrl_c_says_what_was_finished_and_what_was_in_progress(folder, model_di
         assert [p.name for p in out.iterdir() if not p.name.endswith(".etouch.mcap")] == []  # no temp file left
         if in_progress >= 1:
             return
-    pytest.fail("in 5 attempts the signal never met a file in progress")
+    pytest.fail(f"in 5 attempts the signal never met a file in progress: {outcomes}")
 
 
 def _interrupt_when_writing(folder: Path, model_dir: Path, out: Path) -> tuple[int, str]:
     """Run classify --jobs 2 and send SIGINT once a worker has a temp file open; (exit code, stderr)."""
     proc = subprocess.Popen([*CLI, str(folder), "--out-dir", str(out), "--model", str(model_dir), "--jobs", "2"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=interruptible)
     deadline = time.time() + 300
     while proc.poll() is None and time.time() < deadline and not [p for p in out.iterdir() if writer_pid(p)]:
         time.sleep(0.01)

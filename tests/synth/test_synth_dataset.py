@@ -14,6 +14,8 @@ from collections import Counter
 import numpy as np
 from typer.testing import CliRunner
 
+from conftest import interruptible
+
 from etouch_tools import wellknown as wk
 from etouch_tools.cli import app
 from etouch_tools.session.reader import SessionReader
@@ -149,10 +151,7 @@ def test_ctrl_c_stops_the_dataset_cleanly(tmp_path):
     """Ctrl-C in a terminal signals the whole process group: one line, exit 130, no traceback."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "etouch_tools", "synth", "dataset", str(tmp_path / "d"), "--per-class", "300", "--jobs", "2"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-        # Ctrl-C reaches a terminal's foreground job; a runner started in the background passes
-        # SIGINT on ignored, and Python would keep it ignored: restore the default.
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True, preexec_fn=interruptible,
     )
     deadline = time.monotonic() + 60
     # the folder is built under a temporary name beside d and renamed when whole
