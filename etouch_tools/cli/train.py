@@ -6,19 +6,19 @@ import shlex
 import signal
 import sys
 from collections.abc import Callable
-from dataclasses import fields
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from etouch_tools.cli._app import EXIT_DATA_LOST, EXIT_INTERRUPTED, app, console, err_console, guarded, is_interactive, warn
-from etouch_tools.cli._options import from_config
-from etouch_tools.learn.training import TrainConfig  # its fields are the options: defaults and help live there once
+from etouch_tools.cli._options import config_options, documented_fields
+from etouch_tools.learn.training import TrainConfig  # its documented fields are the options: defaults and help live there once
 
 
 @app.command()
 @guarded
+@config_options(TrainConfig, into="config", names={"pressure_gain_jitter": "--gain-jitter"})
 def train(
     ctx: typer.Context,
     data_dir: Annotated[Path, typer.Argument(help="Dataset directory: manifest.csv (file,label,subject[,split]) + sessions.", show_default=False)],
@@ -30,34 +30,7 @@ def train(
     plot: Annotated[Path | None, typer.Option(help="Draw the training curves beside the confusion matrix (test, else validation) to this PNG.")] = None,
     init: Annotated[Path | None, typer.Option(help="Fine-tune from this model directory instead of a fresh network; with other classes, keep its hidden layer and train a new readout (transfer).")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a model already in --out (else refused before training).")] = False,
-    split: str = from_config(TrainConfig, "split"),
-    seed: int = from_config(TrainConfig, "seed"),
-    epochs: int = from_config(TrainConfig, "epochs"),
-    patience: int = from_config(TrainConfig, "patience"),
-    batch_size: int = from_config(TrainConfig, "batch_size"),
-    lr: float = from_config(TrainConfig, "lr"),
-    step_ms: float = from_config(TrainConfig, "step_ms"),
-    steps_per_window: int = from_config(TrainConfig, "steps_per_window"),
-    modality_dropout: float = from_config(TrainConfig, "modality_dropout"),
-    pressure_only_prob: float = from_config(TrainConfig, "pressure_only_prob"),
-    noise_std: float = from_config(TrainConfig, "noise_std"),
-    pressure_gain_jitter: float = from_config(TrainConfig, "pressure_gain_jitter", "--gain-jitter"),
-    encoder_seed: int = from_config(TrainConfig, "encoder_seed"),
-    splice_prob: float = from_config(TrainConfig, "splice_prob"),
-    pressure_knee_kpa: float = from_config(TrainConfig, "pressure_knee_kpa"),
-    flip_prob: float = from_config(TrainConfig, "flip_prob"),
-    max_shift_taxels: int = from_config(TrainConfig, "max_shift_taxels"),
-    zoom_prob: float = from_config(TrainConfig, "zoom_prob"),
-    val_pressure_only_weight: float = from_config(TrainConfig, "val_pressure_only_weight"),
-    warmth_prob: float = from_config(TrainConfig, "warmth_prob"),
-    touch_crop_prob: float = from_config(TrainConfig, "touch_crop_prob"),
-    uncalibrated_prob: float = from_config(TrainConfig, "uncalibrated_prob"),
-    encoder: str = from_config(TrainConfig, "encoder"),
-    delta_threshold: float = from_config(TrainConfig, "delta_threshold"),
-    class_weighted: bool = from_config(TrainConfig, "class_weighted"),
-    fit_window_steps: int = from_config(TrainConfig, "fit_window_steps"),
-    label_smoothing: float = from_config(TrainConfig, "label_smoothing"),
-    weight_decay: float = from_config(TrainConfig, "weight_decay"),
+    config: TrainConfig,  # one option per documented field (config_options)
     calibrate: Annotated[bool, typer.Option("--calibrate", help="Fit the model's decision (temperature, class prior shift, unsure margin) on the validation sessions and store it in the card (docs/snn.md, 'The decision').")] = False,
 ) -> None:
     """Train the LIF network (192 inputs, 480 with --encoder rate+delta, 600 with rate+delta+global; 128 hidden; N outputs) (surrogate-gradient BPTT, cross-entropy, Adam) and write the model.
@@ -72,7 +45,7 @@ def train(
     from etouch_tools.learn.training import StopRequest
     from etouch_tools.learn.training import train as run_training
 
-    cfg = _config(ctx, preset, recipe_config)
+    cfg = _config(ctx, preset, config, recipe_config)
     command = "etouch-tools train " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if len(sys.argv) > 2 else ""
     interactive = is_interactive()
     progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
@@ -162,11 +135,11 @@ def _epoch_line(row: dict) -> str:
             f"(best {row['best_val_acc']:.3f} @ {row['best_epoch']})")
 
 
-def _config(ctx: typer.Context, preset: str | None, recipe_config: Callable[..., TrainConfig]) -> TrainConfig:
+def _config(ctx: typer.Context, preset: str | None, config: TrainConfig,
+            recipe_config: Callable[..., TrainConfig]) -> TrainConfig:
     """TrainConfig from the command line; with --preset, the recipe's values where no option was given."""
-    known = {f.name for f in fields(TrainConfig)}
-    given = {name: value for name, value in ctx.params.items()
-             if name in known and (preset is None or _typed(ctx, name))}
+    given = {f.name: getattr(config, f.name) for f in documented_fields(TrainConfig)
+             if preset is None or _typed(ctx, f.name)}
     if (_typed(ctx, "step_ms") or _typed(ctx, "steps_per_window")) and not _typed(ctx, "fit_window_steps"):
         given["fit_window_steps"] = 0  # a window asked for is the window used
     return recipe_config(preset or "default", **given)

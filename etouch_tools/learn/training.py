@@ -84,12 +84,19 @@ class TrainConfig:
                                       "spike-count margin).", min=0.0, max=0.5)
     weight_decay: float = option(0.0, "Decoupled weight decay (AdamW) per optimiser step; 0 is plain Adam.", min=0.0, max=1.0)
     # Across people (learn/person_norm.py, learn/augment.py across_people); recipes set them (train --preset).
-    norm_per: str = ""  # a manifest column (subject): each value's sessions normalised with their own fit, labels unused
-    rate_jitter: float = 0.0  # training windows played at a rate log-uniform in [1 / (1 + j), 1 + j]
-    warp_scale: float = 0.0  # pressure image scaled per axis by exp(U(-w, w)) per training window
-    warp_rotate_deg: float = 0.0  # and turned by U(-d, d) degrees
-    taxel_gain_jitter: float = 0.0  # a smooth gain over the taxels within 1 +- j per training window
-    norm_per_typical: bool = False  # norm_per: each group's pressure scale from its median session peak (person_norm.refit_like)
+    norm_per: str = option("", "A manifest column (subject): each value's sessions normalised with their own fit, labels unused; "
+                           "empty: one fit for all (docs/study.md, per-person normalisation).")
+    rate_jitter: float = option(0.0, "Training windows played at a rate log-uniform in [1 / (1 + j), 1 + j] (people touch at "
+                                "other speeds).", min=0.0)
+    warp_scale: float = option(0.0, "Training windows' pressure image scaled per axis by exp(U(-w, w)) (other hand sizes).",
+                               min=0.0)
+    warp_rotate_deg: float = option(0.0, "Training windows' pressure image turned by U(-d, d) degrees.", min=0.0, max=180.0)
+    taxel_gain_jitter: float = option(0.0, "A smooth gain over the taxels within 1 +- j per training window (a sensor's uneven "
+                                      "gain).", min=0.0, max=0.9)
+    norm_per_typical: bool = option(False, "With --norm-per: each group's pressure scale from its median session peak, not the "
+                                    "quantile of its steps' peaks (a saturating pad).")
+    # The fields without help above (sub_steps, pressure_scale_quantile, val_encodings, warmth_max_c,
+    # warmth_cool_tau_s) are the model's constants: recipes may set them, no option shows them.
 
     @property
     def step_ns(self) -> int:

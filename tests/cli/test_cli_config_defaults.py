@@ -66,16 +66,33 @@ def test_every_documented_field_is_an_option_with_its_default_help_and_bounds(co
     assert wrong == []
 
 
-def test_the_cli_config_matches_the_dataclass_defaults() -> None:
-    """No option given: the TrainConfig train builds is TrainConfig() (no default restated elsewhere)."""
+def _train_config(args: list[str], preset: str | None = None) -> TrainConfig:
     from etouch_tools.cli.train import _config
     from etouch_tools.learn.recipes import recipe_config
 
     command = typer.main.get_command(app).commands["train"]
-    ctx = command.make_context("train", ["data", "--out", "model"])
-    assert _config(ctx, None, recipe_config) == TrainConfig()
-    ctx = command.make_context("train", ["data", "--out", "model", "--gain-jitter", "0.3", "--epochs", "7"])
-    assert _config(ctx, None, recipe_config) == dataclasses.replace(TrainConfig(), pressure_gain_jitter=0.3, epochs=7)
+    ctx = command.make_context("train", ["data", "--out", "model", *args, *(["--preset", preset] if preset else [])])
+    config = TrainConfig(**{f.name: ctx.params[f.name] for f in _documented(TrainConfig)})
+    return _config(ctx, preset, config, recipe_config)
+
+
+def test_the_cli_config_matches_the_dataclass_defaults() -> None:
+    """No option given: the TrainConfig train builds is TrainConfig() (no default restated elsewhere)."""
+    assert _train_config([]) == TrainConfig()
+    assert _train_config(["--gain-jitter", "0.3", "--epochs", "7"]) == dataclasses.replace(
+        TrainConfig(), pressure_gain_jitter=0.3, epochs=7)
+
+
+def test_train_shows_every_training_field_recipes_set_and_a_preset_keeps_what_was_typed() -> None:
+    from etouch_tools.learn.recipes import RECIPES, recipe_config
+
+    options = _options("train")
+    set_by_recipes = {name for recipe in RECIPES.values() if recipe is not RECIPES["paper"] for name in recipe}
+    assert set_by_recipes <= set(options), set_by_recipes - set(options)  # a recipe's setting can be typed too
+    assert _train_config([], preset="person-norm") == recipe_config("person-norm")
+    assert _train_config(["--norm-per", "site", "--rate-jitter", "0.2"], preset="people-aug") == recipe_config(
+        "people-aug", norm_per="site", rate_jitter=0.2)
+    assert _train_config(["--norm-per-typical", "--norm-per", "subject"]).norm_per_typical is True
 
 
 def test_a_field_without_help_is_no_option() -> None:
