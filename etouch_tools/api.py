@@ -93,13 +93,13 @@ def label(path: Path | str, segments: Path | str, *, out: Path | str | None = No
     return label_file(path, segments, out=target, absolute=absolute, overwrite=overwrite or in_place, notes=notes)
 
 
-def make_dataset(sessions: Sequence[Path | str], out_dir: Path | str, *, min_s: float = 0.0,
-                 overwrite: bool = False) -> DatasetReport:
+def make_dataset(sessions: Sequence[Path | str], out_dir: Path | str, *, overwrite: bool = False,
+                 **options: Any) -> DatasetReport:
     """Every labelled segment of long sessions as its own session, with a manifest
-    (`ingest.cutting.cut_dataset`)."""
+    (`ingest.cutting.cut_dataset`; options: min_s; defaults: `ingest.cutting.CutConfig`)."""
     from etouch_tools.ingest.cutting import cut_dataset
 
-    return cut_dataset([Path(s) for s in sessions], out_dir, min_s=min_s, overwrite=overwrite)
+    return cut_dataset([Path(s) for s in sessions], out_dir, overwrite=overwrite, **options)
 
 
 def train(data_dir: Path | str, *, out_dir: Path | str, config: TrainConfig | None = None, recipe: str | None = None,
@@ -123,14 +123,14 @@ def load_model(path: Path | str | None = None) -> SNNModel:
     return load(path)
 
 
-def evaluate(data_dir: Path | str, *, model: SNNModel | Path | str | None = None, split: str = "test",
-             seed: int | None = None, by_column: str | None = None,
-             progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+def evaluate(data_dir: Path | str, *, model: SNNModel | Path | str | None = None,
+             progress: Callable[[int, int], None] | None = None, **options: Any) -> dict[str, Any]:
     """Per-class scores, balanced accuracy, confusion and a summary-feature baseline of a model on a
-    split of a dataset (`learn.evaluation.evaluate`; split test, val, train or all)."""
+    split of a dataset (`learn.evaluation.evaluate`; options: split (test, val, train or all), seed,
+    by_column; defaults: `learn.evaluation.EvaluateConfig`)."""
     from etouch_tools.learn.evaluation import evaluate as run
 
-    return run(_model(model), data_dir, split=split, seed=seed, by_column=by_column, progress=progress)
+    return run(_model(model), data_dir, progress=progress, **options)
 
 
 def study(data_dir: Path | str, **options: Any) -> dict[str, Any]:
@@ -156,18 +156,19 @@ def classify_file(path: Path | str, out: Path | str | None = None, *, model: SNN
     return run(path, default_output(Path(path)) if out is None else out, _model(model), options, progress=progress)
 
 
-def classify_many(inputs: Sequence[Path | str], *, model: SNNModel | Path | str | None = None, engine: str = "local",
+def classify_many(inputs: Sequence[Path | str], *, model: SNNModel | Path | str | None = None,
                   options: ClassifyOptions | None = None, out_dir: Path | str | None = None,
                   decisions: Path | str | None = None, **run_options: Any) -> list[FileReport]:
-    """Classify many files or folders on an engine: "local" (`jobs` processes) or "ray" (`workers`
-    actors at `address`; extra [fleet]) (`fleet.run.classify_many`; run_options: output, jobs,
-    address, workers, skip_existing, on_done, ...). `decisions`: also a Parquet dataset of every
-    decision there. Reports in input order."""
+    """Classify many files or folders on an engine chosen by `engine`: "local" (`jobs` processes) or
+    "ray" (`workers` actors at `address`; extra [fleet]) (`fleet.run.classify_many`; run_options:
+    engine, output, jobs, address, workers, skip_existing, on_done, ...; defaults:
+    `fleet.run.FleetConfig`). `decisions`: also a Parquet dataset of every decision there. Reports
+    in input order."""
     from etouch_tools.fleet.run import classify_many as run
 
     loaded = _model(model)
     return run(inputs, model=loaded, model_dir=loaded.path if model is not None else None, options=options,
-               engine=engine, out_dir=None if out_dir is None else Path(out_dir),
+               out_dir=None if out_dir is None else Path(out_dir),
                decisions=None if decisions is None else Path(decisions), **run_options)
 
 

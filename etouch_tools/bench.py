@@ -9,17 +9,28 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from functools import partial
 from typing import Any
 
 import numpy as np
 
+from etouch_tools.config import option
 from etouch_tools.snn import lif_numba
 from etouch_tools.threads import one_thread
 from etouch_tools.snn.model import SNNModel
 
 MAC_PJ = 4.6  # 32-bit float multiply-accumulate, 45 nm (Horowitz, ISSCC 2014)
 ADD_PJ = 0.9  # 32-bit float add, 45 nm
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """How long and with what the implementations are timed: `run`'s defaults (and `bench`'s options)."""
+
+    calls: int = option(2000, "Timed batch-1 calls of each SNN path and the CNN (the torch SNN gets a quarter).", min=10)
+    rounds: int = option(5, "Rounds; the implementations take turns in each.", min=1)
+    seed: int = option(0, "Seed of the sample windows and the rate coding.")
 
 
 def sample_windows(model: SNNModel, *, seed: int = 0) -> np.ndarray:
@@ -51,8 +62,8 @@ def _timed(fn: Callable[[], Any], *, calls: int, warmup: int = 20) -> np.ndarray
     return times / 1e6  # ms
 
 
-def run(model: SNNModel, *, calls: int = 2000, rounds: int = 5, batch: int = 256, train_windows: int = 840,
-        seed: int = 0, baselines: dict[str, Callable[[np.ndarray, np.random.Generator], Any]] | None = None) -> dict[str, Any]:
+def run(model: SNNModel, *, calls: int = BenchConfig.calls, rounds: int = BenchConfig.rounds, batch: int = 256,
+        train_windows: int = 840, seed: int = BenchConfig.seed, baselines: dict[str, Callable[[np.ndarray, np.random.Generator], Any]] | None = None) -> dict[str, Any]:
     """The measurements (module docstring). `baselines`: more batch-1 paths, name -> f(window, rng),
     timed in the same rounds as the others (e.g. a previous implementation, for a ratio)."""
     import torch

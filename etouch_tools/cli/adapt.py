@@ -10,23 +10,19 @@ from typing import Annotated
 import typer
 
 from etouch_tools.cli._app import app, console, guarded, warn
+from etouch_tools.cli._options import config_options
+from etouch_tools.learn.adapt import AdaptConfig  # its documented fields are the options: defaults and help live there once
 
 
 @app.command()
 @guarded
+@config_options(AdaptConfig, into="config", names={"shots_per_class": "--shots"})
 def adapt(
     model: Annotated[Path, typer.Argument(help="Model directory to adapt (model.safetensors + model.json).", show_default=False)],
     data_dir: Annotated[Path, typer.Argument(help="Dataset directory (manifest.csv + sessions) of the person.", show_default=False)],
     *,
     out: Annotated[Path, typer.Option("--out", "-o", help="Model directory to write.")],
-    shots: Annotated[int, typer.Option("--shots", min=0, help="Labelled touches per class used (drawn with --seed); "
-                                       "0 (or left out) with --mode norm.")] = 0,
-    subject: Annotated[str | None, typer.Option(help="Use only this subject's rows of the manifest.")] = None,
-    mode: Annotated[str, typer.Option(help="readout (the model's normalisation kept), readout+norm (refitted on every touch "
-                                      "of the person, labels unused) or norm (that refit alone: no shots, no labels, the "
-                                      "weights kept).")] = "readout",
-    seed: Annotated[int, typer.Option(help="Seed of the draw of the shots and of training.")] = 0,
-    epochs: Annotated[int, typer.Option(min=1, help="Epochs of readout training (the shots choose the best).")] = 60,
+    config: AdaptConfig,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a model already in --out (else refused before training).")] = False,
 ) -> None:
     """Keep the model's hidden layer (frozen) and fine-tune its readout on K touches per class of
@@ -34,8 +30,9 @@ def adapt(
     from etouch_tools.learn.adapt import adapt as run_adapt
 
     command = "etouch-tools adapt " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if len(sys.argv) > 2 else ""
-    new, report = run_adapt(model, data_dir, shots_per_class=shots, seed=seed, mode=mode, subject=subject, out_dir=out,
-                            epochs=epochs, overwrite=overwrite, command=command)
+    shots, subject, mode = config.shots_per_class, config.subject, config.mode
+    new, report = run_adapt(model, data_dir, shots_per_class=shots, seed=config.seed, mode=mode, subject=subject,
+                            out_dir=out, epochs=config.epochs, overwrite=overwrite, command=command)
     a = report["adaptation"]
     if mode == "norm":
         console.print(f"wrote {out} ({new.model_id}) from {a['base_model']}: weights kept, normalisation {a['normalisation']}",

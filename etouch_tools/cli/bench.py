@@ -9,17 +9,18 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
+from etouch_tools.bench import BenchConfig  # its fields are the options: defaults and help live there once
 from etouch_tools.cli._app import app, console, guarded
+from etouch_tools.cli._options import config_options
 
 
 @app.command()
 @guarded
+@config_options(BenchConfig, into="config")
 def bench(
     *,
     model_dir: Annotated[Path | None, typer.Option("--model", help="Model directory; default: the shipped model.")] = None,
-    calls: Annotated[int, typer.Option(min=10, help="Timed batch-1 calls of each SNN path and the CNN (the torch SNN gets a quarter).")] = 2000,
-    rounds: Annotated[int, typer.Option(min=1, help="Rounds; the implementations take turns in each.")] = 5,
-    seed: Annotated[int, typer.Option(help="Seed of the sample windows and the rate coding.")] = 0,
+    config: BenchConfig,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of the table.")] = False,
 ) -> None:
     """Side by side in one run, one thread: window latency (batch 1, encoding included) p50/p99 of the
@@ -29,7 +30,7 @@ def bench(
     from etouch_tools.bench import run
 
     model = load_model(model_dir)
-    result = run(model, calls=calls, rounds=rounds, seed=seed)
+    result = run(model, calls=config.calls, rounds=config.rounds, seed=config.seed)
     result["model_id"] = model.model_id
     if as_json:
         print(json.dumps(result, indent=2))

@@ -8,6 +8,8 @@ from typing import Annotated
 import typer
 
 from etouch_tools.cli._app import app, console, guarded, printable, warn
+from etouch_tools.cli._options import from_config
+from etouch_tools.ingest.cutting import CutConfig  # its fields are the options: defaults and help live there once
 
 
 @app.command()
@@ -16,7 +18,7 @@ def dataset(
     sessions: Annotated[list[Path], typer.Argument(help="Labelled session files (see `etouch-tools label`).", show_default=False)],
     *,
     out_dir: Annotated[Path, typer.Option("--out", "-o", help="Dataset directory: sessions/*.mcap, manifest.csv, label_map.json.", show_default=False)],
-    min_s: Annotated[float, typer.Option("--min-s", help="Leave out segments shorter than this (seconds).")] = 0.0,
+    min_s: float = from_config(CutConfig, "min_s", "--min-s"),
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing output directory (it then holds exactly the new dataset).")] = False,
 ) -> None:
     """Cut every labelled segment into its own session file, with a manifest that `train` and `evaluate` read.

@@ -19,6 +19,7 @@ import numpy as np
 from etouch_tools import __version__
 from etouch_tools import wellknown as wk
 from etouch_tools.classes import unify_labels
+from etouch_tools.config import option
 from etouch_tools.errors import EtouchError, InvalidDataError
 from etouch_tools.dataset_dir import LABEL_MAP_NAME, MANIFEST_NAME, SESSIONS_DIR, output_folder_overwrite, write_manifest
 from etouch_tools.ingest.segments import METADATA_SEGMENTS, label_map_for
@@ -28,6 +29,13 @@ from etouch_tools.session.model import FrameBlock, TouchLabel
 from etouch_tools.session.reader import SessionReader
 from etouch_tools.session.writer import SessionWriter, session_metadata
 COLUMNS = ["file", "label", "subject", "gesture", "source_file", "start_s", "end_s"]
+
+
+@dataclass(frozen=True)
+class CutConfig:
+    """Which segments become sessions: `cut_dataset`'s defaults (and `dataset`'s options)."""
+
+    min_s: float = option(0.0, "Leave out segments shorter than this (seconds).")
 
 
 @dataclass
@@ -41,7 +49,7 @@ class DatasetReport:
     notes: list[str] = field(default_factory=list)  # labels spelt several ways, made one class
 
 
-def cut_dataset(sessions: list[Path], out_dir: Path | str, *, min_s: float = 0.0, overwrite: bool = False) -> DatasetReport:
+def cut_dataset(sessions: list[Path], out_dir: Path | str, *, min_s: float = CutConfig.min_s, overwrite: bool = False) -> DatasetReport:
     """Cut every labelled segment of SESSIONS into OUT_DIR (sessions/*.mcap, manifest.csv, label_map.json).
 
     The dataset is made whole in a temporary folder and renamed into place: a bad input leaves no

@@ -27,12 +27,14 @@ import dataclasses
 import hashlib
 import json
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from etouch_tools.classes import label_key
+from etouch_tools.config import option
 from etouch_tools.dataset_dir import MANIFEST_NAME, write_manifest
 from etouch_tools.errors import InvalidDataError, ModelError
 from etouch_tools.learn.dataset import load_dataset, read_manifest
@@ -42,9 +44,21 @@ from etouch_tools.snn.model import SNNModel, load_model, save_model
 from etouch_tools.learn.training import TrainConfig, check_model_output, train
 
 MODES = ("readout", "readout+norm", "norm")
-DEFAULT_EPOCHS = 60
-DEFAULT_LR = 1e-2  # a readout on few touches: few optimiser steps, so above train's 1e-3
-DEFAULT_BATCH = 8  # windows per step: several steps an epoch even for K = 1 (train's 32 would make one)
+
+
+@dataclass(frozen=True)
+class AdaptConfig:
+    """How a model is adapted to one person: `adapt`'s defaults (and the command's options)."""
+
+    shots_per_class: int = option(0, "Labelled touches per class used (drawn with --seed); 0 (or left out) with --mode norm.",
+                                  min=0)
+    subject: str | None = option(None, "Use only this subject's rows of the manifest.")
+    mode: str = option(MODES[0], "readout (the model's normalisation kept), readout+norm (refitted on every touch of the "
+                       "person, labels unused) or norm (that refit alone: no shots, no labels, the weights kept).")
+    seed: int = option(0, "Seed of the draw of the shots and of training.")
+    epochs: int = option(60, "Epochs of readout training (the shots choose the best).", min=1)
+    lr: float = 1e-2  # a readout on few touches: few optimiser steps, so above train's 1e-3
+    batch_size: int = 8  # windows per step: several steps an epoch even for K = 1 (train's 32 would make one)
 _DRAW_TAG = 0xADA7  # the shots' draw: its own stream of the seed
 
 
@@ -87,10 +101,10 @@ def person_rows(data_dir: Path, *, subject: str | None, column: str = "subject")
     return mine
 
 
-def adapt(model: SNNModel | Path | str, data_dir: Path | str, *, shots_per_class: int = 0, seed: int = 0,
-          mode: str = "readout", subject: str | None = None, column: str = "subject", out_dir: Path | str,
-          epochs: int = DEFAULT_EPOCHS, lr: float = DEFAULT_LR, batch_size: int = DEFAULT_BATCH, overwrite: bool = False,
-          command: str = "") -> tuple[SNNModel, dict[str, Any]]:
+def adapt(model: SNNModel | Path | str, data_dir: Path | str, *, shots_per_class: int = AdaptConfig.shots_per_class,
+          seed: int = AdaptConfig.seed, mode: str = AdaptConfig.mode, subject: str | None = AdaptConfig.subject,
+          column: str = "subject", out_dir: Path | str, epochs: int = AdaptConfig.epochs, lr: float = AdaptConfig.lr,
+          batch_size: int = AdaptConfig.batch_size, overwrite: bool = False, command: str = "") -> tuple[SNNModel, dict[str, Any]]:
     """Fine-tune the model's readout on K touches per class of DATA_DIR (the rows whose `column`
     is `subject`, when given) and write the new model to OUT_DIR; returns (new model, report).
     Deterministic for a seed. OUT_DIR holding a model is refused unless `overwrite`. Mode `norm`:
@@ -146,7 +160,7 @@ def _base_config(base: SNNModel, *, epochs: int, lr: float, batch_size: int, see
 def _refit_normalisation(base: SNNModel, data_dir: Path, rows: list[dict[str, str]], *, subject: str | None, column: str,
                          out_dir: Path | str, command: str) -> tuple[SNNModel, dict[str, Any]]:
     """Mode `norm`: the model's weights, its normalisation refitted on the person's touch (labels unread)."""
-    cfg = _base_config(base, epochs=1, lr=DEFAULT_LR, batch_size=DEFAULT_BATCH, seed=0)
+    cfg = _base_config(base, epochs=1, lr=AdaptConfig.lr, batch_size=AdaptConfig.batch_size, seed=0)
     with tempfile.TemporaryDirectory(prefix="etouch-adapt-") as tmp:
         norm, files = _person_normalisation(base, data_dir, rows, cfg, Path(tmp))
     rule = json.dumps(norm.to_json(), sort_keys=True).encode()

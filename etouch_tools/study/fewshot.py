@@ -30,7 +30,7 @@ import numpy as np
 from etouch_tools.config import option
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.learn import metrics
-from etouch_tools.learn.adapt import DEFAULT_EPOCHS, MODES, adapt
+from etouch_tools.learn.adapt import MODES, AdaptConfig, adapt
 from etouch_tools.learn.dataset import Dataset, load_dataset
 from etouch_tools.snn.model import load_model
 from etouch_tools.learn.recipes import RECIPES, recipe_config
@@ -49,7 +49,7 @@ class FewShotConfig:
 
 def run_fewshot(data_dir: Path | str, *, shots: list[int] | tuple[int, ...] = (0, 1, 3, 5), draws: int = FewShotConfig.draws,
                 column: str = StudyConfig.column, recipe: str = "default", seed: int = 0, epochs: int | None = StudyConfig.epochs,
-                adapt_epochs: int = DEFAULT_EPOCHS, mode: str = FewShotConfig.mode,
+                adapt_epochs: int = AdaptConfig.epochs, mode: str = FewShotConfig.mode,
                 bootstrap_seed: int = StudyConfig.bootstrap_seed,
                 progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Base model per held-out group, adapted with K shots per class over `draws` draws."""

@@ -11,12 +11,15 @@ import typer
 from etouch_tools.app.demo import DemoConfig
 from etouch_tools.app.live import LiveConfig
 from etouch_tools.app.viewer import ViewConfig
+from etouch_tools.bench import BenchConfig
 from etouch_tools.classify.behaviour import BehaviourConfig
 from etouch_tools.classify.core import ClassifyOptions
 from etouch_tools.cli import app
 from etouch_tools.cli._options import from_config, option_default
 from etouch_tools.export.nir import NirExportConfig
 from etouch_tools.fleet.run import FleetConfig
+from etouch_tools.ingest.cutting import CutConfig
+from etouch_tools.learn.adapt import AdaptConfig
 from etouch_tools.learn.evaluation import CalibrateConfig, EvaluateConfig
 from etouch_tools.learn.training import TrainConfig
 from etouch_tools.record.emulate import DeviceConfig, Faults
@@ -32,8 +35,15 @@ SOURCES = {
     "synth examples": (ExamplesConfig,), "study": (StudyConfig, FewShotConfig), "demo": (DemoConfig,),
     "emulate": (DeviceConfig, Faults), "export-model": (NirExportConfig,),
     "evaluate": (EvaluateConfig,), "calibrate": (CalibrateConfig,),
+    "dataset": (CutConfig,), "adapt": (AdaptConfig,), "bench": (BenchConfig,),
 }
 PAIRS = [(command, cls) for command, classes in SOURCES.items() for cls in classes]
+
+
+# a field whose option has another name than --FIELD-NAME
+RENAMED = {("train", "pressure_gain_jitter"): "--gain-jitter", ("adapt", "shots_per_class"): "--shots",
+           ("emulate", "duration_s"): "--duration", ("study", "column"): "--cv", ("study", "recipes"): "--recipe",
+           ("study", "mode"): "--shots-mode", ("export-model", "target"): "--for"}
 
 
 def _options(command: str) -> dict[str, object]:
@@ -63,6 +73,9 @@ def test_every_documented_field_is_an_option_with_its_default_help_and_bounds(co
         wanted = {"default": option_default(f.default), "help": f.metadata["help"], "min": f.metadata.get("min"), "max": f.metadata.get("max")}
         if shown != wanted:
             wrong.append(f"{f.name}: option {shown} != field {wanted}")
+        flag = RENAMED.get((command, f.name), "--" + f.name.replace("_", "-"))
+        if flag not in option.opts:  # type: ignore[attr-defined]
+            wrong.append(f"{f.name}: option {option.opts} is not {flag}")  # type: ignore[attr-defined]
     assert wrong == []
 
 
@@ -133,18 +146,24 @@ def test_the_library_functions_take_their_defaults_from_the_same_dataclasses() -
         return {n: p.default for n, p in inspect.signature(fn).parameters.items() if p.default is not p.empty}
 
     from etouch_tools.app.demo import run_demo
+    from etouch_tools.bench import run as run_bench
     from etouch_tools.export.nir import export_nir
     from etouch_tools.fleet.run import classify_many
+    from etouch_tools.ingest.cutting import cut_dataset
+    from etouch_tools.learn.adapt import adapt
     from etouch_tools.learn.evaluation import calibrate, evaluate
 
     for fn, cls in ((run_study, StudyConfig), (write_dataset, DatasetConfig), (write_examples, ExamplesConfig),
                     (run_fewshot, FewShotConfig), (classify_many, FleetConfig), (run_demo, DemoConfig),
                     (export_nir, NirExportConfig),
-                    (write_scripted_session, SessionConfig), (evaluate, EvaluateConfig), (calibrate, CalibrateConfig)):
+                    (write_scripted_session, SessionConfig), (evaluate, EvaluateConfig), (calibrate, CalibrateConfig),
+                    (cut_dataset, CutConfig), (adapt, AdaptConfig), (run_bench, BenchConfig)):
         got = defaults(fn)
         for f in _documented(cls):
             assert got[f.name] == f.default, (fn.__name__, f.name)
     assert defaults(run_fewshot)["column"] == StudyConfig.column  # the few-shot study holds out what study does
+    assert defaults(run_fewshot)["adapt_epochs"] == AdaptConfig.epochs  # and adapts as adapt does
+    assert (defaults(adapt)["lr"], defaults(adapt)["batch_size"]) == (AdaptConfig.lr, AdaptConfig.batch_size)
 
 
 def test_one_skin_spec_serves_both_synth_commands() -> None:
