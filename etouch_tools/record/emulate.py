@@ -12,6 +12,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -451,3 +452,122 @@ def line_encoder(line_format: str, *, key: bytes | None = None) -> Callable[[Wir
     if line_format == "base64":
         return lambda frame: encode_base64_line(udp_packet(frame, key=key))
     raise InvalidDataError(f"unknown line format {line_format!r}: use text or base64")
+
+
+# -- the device: a link opened, the stream run, everything closed (the `emulate` command) --------
+
+
+@dataclass
+class Link:
+    """An open link the emulator streams to: where, how frames are encoded and damaged, the robot's
+    receiver (--receive), and what closes it, in order."""
+
+    send: Callable[[bytes], bool]
+    name: str  # udp://HOST:PORT, the pty's path or the serial device
+    encode: Callable[[WireFrame], bytes] | None = None  # None: UDP packets
+    damage_fn: Callable[[bytes, np.random.Generator], bytes] | None = None
+    receiver: CommandReceiver | None = None
+    closers: list[Callable[[], None]] = field(default_factory=list)
+
+    def close(self, linger_s: float) -> None:
+        """Stop receiving (after `linger_s` quiet seconds) and close the link."""
+        try:
+            if self.receiver is not None:
+                try:
+                    self.receiver.wait_quiet(linger_s)
+                except KeyboardInterrupt:
+                    pass
+                self.receiver.close()
+        finally:
+            for close in self.closers:
+                close()
+
+
+def read_key(key_file: Path | str) -> bytes:
+    """The shared key packets are signed with (--key-file), or one line naming the file."""
+    from etouch_tools.record.wire import read_key_file
+
+    try:
+        return read_key_file(str(key_file))
+    except (OSError, ValueError) as exc:
+        raise InvalidDataError(f"--key-file {key_file}: {getattr(exc, 'strerror', None) or exc}") from None
+
+
+def open_link(device: DeviceConfig, *, udp: str | None = None, pty: bool = False, serial_device: str | None = None,
+              key: bytes | None = None, receive: bool = False, on_line: Callable[[str], None] = lambda line: None,
+              say: Callable[[str], None] = lambda line: None) -> Link:
+    """Exactly one of `udp` (HOST:PORT), `pty` (a pseudo-terminal; waits until a program opens it)
+    or `serial_device`. `on_line` gets what a script needs first (the commands' URL, the pty's
+    path), `say` the status for a person."""
+    if sum((udp is not None, pty, serial_device is not None)) != 1:
+        raise InvalidDataError("choose exactly one link: --udp HOST:PORT, --pty or --serial DEVICE")
+    if receive and serial_device is not None:
+        raise InvalidDataError("--receive works with --udp or --pty")
+    if udp is not None:
+        return _udp_link(udp, device, key=key, receive=receive, on_line=on_line)
+    encode = line_encoder(device.line_format, key=key)
+    if not pty:
+        send, close = serial_port_sender(str(serial_device), baud=device.baud)
+        return Link(send, str(serial_device), encode, damage_line, closers=[close])
+    master, slave, path = open_pty()
+    os.close(slave)  # the reader's end: its opening is what the emulator waits for
+    # let the reader drain the last lines: closing a pty master discards what is unread
+    link = Link(fd_sender(master), path, encode, damage_line, closers=[lambda: time.sleep(1.0), lambda: os.close(master)])
+    on_line(f"serial device: {path}")
+    say(f"waiting for a program to open {path} ...")
+    if not wait_for_reader(master):
+        link.close(0.0)
+        raise InvalidDataError(f"{path}: nobody opened it within 10 minutes")
+    link.receiver = CommandReceiver(fd=master) if receive else None
+    return link
+
+
+def _udp_link(udp: str, device: DeviceConfig, *, key: bytes | None, receive: bool,
+              on_line: Callable[[str], None]) -> Link:
+    from functools import partial
+
+    host, _, port = udp.rpartition(":")
+    if not host or not port.isdigit():
+        raise InvalidDataError(f"--udp {udp!r}: expected HOST:PORT")
+    receiver = None
+    if receive:
+        receiver = CommandReceiver(udp=("127.0.0.1", device.receive_port))
+        on_line(f"commands: {receiver.url}")
+    send, close = udp_sender(host, int(port))
+    encode = partial(udp_packet, key=key) if key is not None else None
+    return Link(send, f"udp://{host}:{port}", encode, receiver=receiver, closers=[close])
+
+
+def emulate_device(device: DeviceConfig, faults: Faults | None = None, *, udp: str | None = None, pty: bool = False,
+                   serial_device: str | None = None, loop_s: float | None = None, key_file: Path | str | None = None,
+                   receive: bool = False, on_line: Callable[[str], None] = lambda line: None,
+                   say: Callable[[str], None] = lambda line: None, stop: threading.Event | None = None) -> EmulatorReport:
+    """Stream the synthetic skin like a device over one link (`open_link`), at its real rate, and
+    report what was sent (and, with `receive`, every command received). Ctrl-C ends the stream
+    early: the report then tells what was sent so far."""
+    rows, cols = parse_grid(device.grid)
+    layout = device_layout(rows, cols, rate_hz=device.rate_hz, temperature_channels=device.temperature_channels,
+                           electrostatic_channels=device.electrostatic_channels)
+    key = None if key_file is None else read_key(key_file)
+    link = open_link(device, udp=udp, pty=pty, serial_device=serial_device, key=key, receive=receive,
+                     on_line=on_line, say=say)
+    try:
+        emulator = Emulator(link.send, layout=layout, duration_s=device.duration_s, seed=device.seed, faults=faults,
+                            encode=link.encode, script=device.script, loop_s=loop_s, first_sequence=device.first_sequence,
+                            damage_fn=link.damage_fn, keep_send_times=receive, stop=stop)
+        say(f"streaming {rows}x{cols} with {device.temperature_channels} temperature and {device.electrostatic_channels} "
+            f"electrostatic channels at {device.rate_hz:g} Hz for {device.duration_s:g} s to {link.name}")
+        if device.delay_s:
+            time.sleep(device.delay_s)
+    except BaseException:  # nothing streamed (a Ctrl-C in the delay is an interruption, as before the first frame)
+        link.close(0.0)
+        raise
+    try:
+        report = emulator.run()
+    except KeyboardInterrupt:  # Ctrl-C: report what was sent so far
+        report = emulator.report
+    finally:
+        link.close(device.receive_linger_s)
+    if link.receiver is not None:
+        link.receiver.fill(report)
+    return report
