@@ -7,8 +7,8 @@
   is never created with a directory's name, and `-o DIR` means the same as `--out-dir DIR`.
 - Many inputs: `--out-dir DIR` (or `-o DIR`) puts each under its default name, else beside its input.
 - An output is never its input (a hard link to it neither).
-- A recording split into parts (`record --split-s/--max-size`) writes NAME-001.mcap, NAME-002.mcap, ...
-  in place of NAME.mcap (`part_output`).
+- An output split into parts (`record --split-s/--max-size`, `import LOG --split-s`) writes
+  NAME-001.mcap, NAME-002.mcap, ... in place of NAME.mcap (`part_output`; `existing_parts` finds them).
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ SESSION_SUFFIX = ".mcap"
 RECORDING_NAME = "session-%Y%m%d-%H%M%S.mcap"  # record -o DIR/: named by the local time it starts (strftime)
 CLASSIFIED_TAG = "etouch"  # classify: NAME.etouch.mcap
 RECOVERED_TAG = "recovered"  # recover: NAME.recovered.mcap (a ROS 1 bag: NAME.recovered.bag)
+PART_DIGITS = 3  # NAME-001.mcap
 
 
 def stem_of(path: str | os.PathLike) -> str:
@@ -91,9 +92,23 @@ def recording_output(arg: str | os.PathLike) -> Path:
 
 
 def part_output(path: str | os.PathLike, index: int) -> Path:
-    """Part `index` (from 1) of a split recording whose output is `path`: NAME.mcap -> NAME-001.mcap."""
+    """Part `index` (from 1) of a split output whose unsplit name is `path`: NAME.mcap -> NAME-001.mcap."""
+    if index < 1:
+        raise ValueError(f"parts are numbered from 1, not {index}")
     path = Path(path)
-    return path.with_name(f"{path.stem}-{index:03d}{path.suffix}")
+    return path.with_name(f"{path.stem}-{index:0{PART_DIGITS}d}{path.suffix}")
+
+
+def existing_parts(path: str | os.PathLike) -> list[Path]:
+    """The parts of a split output `path` already on disk (`part_output`'s names beside it), in order."""
+    path = Path(path)
+    pattern = f"{glob_escape(path.stem)}-{'[0-9]' * PART_DIGITS}{path.suffix}"
+    return sorted(p for p in path.parent.glob(pattern) if p.is_file())
+
+
+def glob_escape(name: str) -> str:
+    """`name` as a glob pattern that matches only itself."""
+    return "".join(f"[{c}]" if c in "*?[" else c for c in name)
 
 
 def first_output(path: str | os.PathLike, *, split: bool) -> Path:
@@ -108,6 +123,7 @@ def is_input(src: Path, dst: Path) -> bool:
 
 
 __all__ = [
-    "CLASSIFIED_TAG", "RECOVERED_TAG", "SESSION_SUFFIX", "derived_output", "first_output", "is_input", "names_directory",
-    "RECORDING_NAME", "output_directory", "output_file", "output_paths", "part_output", "recording_output", "stem_of",
+    "CLASSIFIED_TAG", "PART_DIGITS", "RECOVERED_TAG", "SESSION_SUFFIX", "derived_output", "existing_parts", "first_output",
+    "glob_escape", "is_input", "names_directory", "RECORDING_NAME", "output_directory", "output_file", "output_paths",
+    "part_output", "recording_output", "stem_of",
 ]

@@ -79,14 +79,14 @@ def test_split_import_refuses_earlier_parts_and_overwrite_removes_stale_ones(tmp
     out = tmp_path / "s"
     assert run("import", bag, "-o", out, "--topic", "/skin/pressure", "--split-s", "1").exit_code == 0
     parts = sorted(p.name for p in out.iterdir())
-    assert parts == [f"bag-{i:03d}.mcap" for i in range(4)]
+    assert parts == [f"bag-{i:03d}.mcap" for i in range(1, 5)]  # numbered from 1, as record's parts
     before = tree(out)
     result = run("import", bag, "-o", out, "--topic", "/skin/pressure", "--split-s", "1")
-    assert_refused(result, out / "bag-000.mcap")
+    assert_refused(result, out / "bag-001.mcap")
     assert tree(out) == before
     again = run("import", bag, "-o", out, "--topic", "/skin/pressure", "--split-s", "2", "--overwrite")
     assert again.exit_code == 0, again.output
-    assert sorted(p.name for p in out.iterdir()) == ["bag-000.mcap", "bag-001.mcap"]
+    assert sorted(p.name for p in out.iterdir()) == ["bag-001.mcap", "bag-002.mcap"]
 
 
 def _dataset_source(root: Path) -> Path:

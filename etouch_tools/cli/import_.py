@@ -40,7 +40,7 @@ def import_(
     ],
     *,
     out_dir: Annotated[
-        Path, typer.Option("--out", "-o", help="Output directory: sessions/*.mcap, manifest.csv, import.json; for a log NAME.mcap (NAME-000.mcap, ... with --split-s).", show_default=False)
+        Path, typer.Option("--out", "-o", help="Output directory: sessions/*.mcap, manifest.csv, import.json; for a log NAME.mcap (NAME-001.mcap, ... with --split-s).", show_default=False)
     ],
     label_map: Annotated[
         Path | None,

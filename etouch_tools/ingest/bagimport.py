@@ -23,6 +23,7 @@ from etouch_tools.errors import InvalidDataError
 from etouch_tools.ingest.arrays import FieldPlan, get_path, make_plan
 from etouch_tools.ingest.bags import ForeignSource
 from etouch_tools.ingest.shaping import PeakTracker, PressureShaper, ShapingOptions, pressure_unit, uncalibrated_note
+from etouch_tools.outpath import SESSION_SUFFIX, existing_parts, part_output
 from etouch_tools.session.atomic import check_new_output, publish, temp_path
 from etouch_tools.session.model import FrameBlock, SkinLayout
 from etouch_tools.session.timing import median_rate_hz
@@ -114,11 +115,7 @@ def _check_distinct_topics(options: BagImportOptions) -> None:
 
 
 def _split_parts(out_dir: Path, stem: str) -> list[Path]:
-    return sorted(p for p in out_dir.glob(f"{_glob_escape(stem)}-[0-9][0-9][0-9].mcap") if p.is_file())
-
-
-def _glob_escape(name: str) -> str:
-    return "".join(f"[{c}]" if c in "*?[" else c for c in name)
+    return existing_parts(out_dir / f"{stem}{SESSION_SUFFIX}")
 
 
 def _check_outputs(out_dir: Path, stem: str, *, split: bool, overwrite: bool) -> None:
@@ -258,6 +255,7 @@ class _Sessions:
         self.last_ns: int | None = None
         self.rate_hz = 0.0
         self.index = -1
+        self.part_number = 0
         self.writer: SessionWriter | None = None
         self.parts: list[tuple[Path, Path]] = []  # (temporary, final)
         self.session_frames = 0
@@ -335,9 +333,10 @@ class _Sessions:
 
     def _open(self, index: int, start_ns: int) -> None:
         self._close()
-        self.index = index
-        name = f"{self.stem}-{index:03d}.mcap" if self.split_ns else f"{self.stem}.mcap"
-        final = self.out_dir / name
+        self.index = index  # of the --split-s window, from 0
+        self.part_number = index + 1  # its file's: parts are numbered from 1 (outpath.part_output)
+        whole = self.out_dir / f"{self.stem}{SESSION_SUFFIX}"
+        final = part_output(whole, self.part_number) if self.split_ns else whole  # part k: the k-th --split-s window
         tmp = temp_path(final)
         self.parts.append((tmp, final))
         self.writer = SessionWriter(tmp)
@@ -363,7 +362,7 @@ class _Sessions:
             source_file=str(self.source.resolve()), source_size_bytes=str(_size(self.source)),
             topic=self.options.topic, message_type=self.msgtype, field=self.plan.field,
             shape=f"{self.plan.shape[0]}x{self.plan.shape[1]}", time_base=self.time_base,
-            split_index=str(self.index), split_s=str(self.options.split_s or ""),
+            split_index=str(self.part_number), split_s=str(self.options.split_s or ""),
             frames=str(self.session_frames), start_time_ns=str(self.session_start_ns), **aux,
         ))
         self.writer.close()

@@ -60,7 +60,7 @@ def log_sources(sources: Sequence[Path | str]) -> list[Path] | None:
 
 def import_log(source: Path | str, out_dir: Path | str, *, topic: str | None = None, field: str | None = None,
                shape: str | tuple[int, int] | None = None, overwrite: bool = False, **options: Any) -> BagImportReport:
-    """One log -> OUT_DIR/NAME.mcap (NAME-000.mcap, ... with `split_s`), unlabelled. `options` are
+    """One log -> OUT_DIR/NAME.mcap (NAME-001.mcap, ... with `split_s`), unlabelled. `options` are
     BagImportOptions' fields (temperature_topic, proximity_topic, time_base, split_s, pressure_unit,
     pressure_full_scale, tare_s, invert). Without `topic`, InvalidDataError says which to try."""
     from etouch_tools.ingest.captures import parse_grid

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from etouch_tools.errors import InvalidDataError
+from etouch_tools.outpath import glob_escape
 
 TEMP_SUFFIX = ".etouch-tmp"
 
@@ -167,7 +168,7 @@ def sweep_temps(target: Path | str, *, inside: bool = False, recursive: bool = F
     are all done. Returns how many were removed."""
     target = Path(target)
     if not inside:
-        return _remove(target.parent.glob(f".{_glob_escape(target.name)}.*{TEMP_SUFFIX}"))
+        return _remove(target.parent.glob(f".{glob_escape(target.name)}.*{TEMP_SUFFIX}"))
     pattern = f".*{TEMP_SUFFIX}"
     return _remove(target.rglob(pattern) if recursive else target.glob(pattern))
 
@@ -184,10 +185,6 @@ def _remove(paths: Iterator[Path]) -> int:
                 path.unlink()
             removed += 1
     return removed
-
-
-def _glob_escape(name: str) -> str:
-    return "".join(f"[{c}]" if c in "*?[" else c for c in name)
 
 
 def _fsync_path(path: Path) -> None:
