@@ -52,7 +52,7 @@ def test_split_and_temperature_topic(tmp_path):
     assert result.exit_code == 0, result.output
     parts = sorted((tmp_path / "out").glob("*.mcap"))
     assert [p.name for p in parts] == ["bag-001.mcap", "bag-002.mcap", "bag-003.mcap"]  # numbered from 1, as record's parts
-    assert [frames_of(p)[2]["split_index"] for p in parts] == ["1", "2", "3"]  # the part number, as in its name
+    assert [str(frames_of(p)[2]["split_index"]) for p in parts] == ["1", "2", "3"]  # the part number, as in its name
     layout, block, meta, _ = frames_of(parts[1])
     assert len(block) == 100 and layout.temperature_count == 1 and meta["temperature_topic"] == "/skin/temperature"
     assert block.temperature_c[0, 0] == pytest.approx(31.0)  # held from the reading at frame 100
