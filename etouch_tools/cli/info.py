@@ -87,6 +87,9 @@ def _print_summary(s) -> None:
             f"skin {_shown(lay['sensor_model'])}: {lay['grid']} taxels ({_shown(lay['pressure_unit'])}), "
             f"{lay['temperature_channels']} temperature, {lay['electrostatic_channels']} electrostatic channels"
         )
+        scale = _pressure_scale(lay)
+        if scale:
+            console.print(scale, highlight=False)
     drops = f"{s.sequence_gaps} sequence gaps ({s.dropped_frames} frames dropped), {s.duplicate_frames} duplicates"
     console.print(drops if (s.sequence_gaps or s.duplicate_frames) else "no dropped or duplicate frames")
     table = Table(*(Column(h, overflow="fold") for h in ("topic", "type", "messages")), box=None, pad_edge=False)
@@ -102,6 +105,19 @@ def _print_summary(s) -> None:
         console.print(f"metadata [bold]{_shown(name)}[/]: {shown}", highlight=False, soft_wrap=True)
     if s.attachments:
         console.print("attachments: " + ", ".join(_shown(a) for a in s.attachments), highlight=False)
+
+
+def _pressure_scale(lay: dict) -> str:
+    """How an uncalibrated recording's pressure is scaled: by the peak recorded at import, or
+    (none recorded) by its running peak; '' for calibrated pressure."""
+    unit, peak = _shown(lay["pressure_unit"]), lay.get("pressure_peak")
+    if peak and lay.get("pressure_uncalibrated"):
+        return f"pressure peak {peak:g} {unit}, recorded at import: one gain for the whole recording"
+    if peak:
+        return f"pressure peak {peak:g} {unit} recorded (unused: the pressure is calibrated)"
+    if lay.get("pressure_uncalibrated"):
+        return f"pressure in {unit} without calibration and no peak recorded: scaled by its running peak"
+    return ""
 
 
 def _print_other(s) -> None:

@@ -64,6 +64,9 @@ def summarize(path: Path | str) -> SessionSummary:
                 "electrostatic_channels": layout.electrostatic_count,
                 "sample_rate_hz": layout.sample_rate_hz,
                 "pressure_unit": layout.pressure_unit,
+                "pressure_uncalibrated": layout.pressure_uncalibrated,
+                # the recording's peak recorded at import (pressure_scale), in pressure_unit; None: none recorded
+                "pressure_peak": layout.pressure_peak if layout.pressure_peak > 0 else None,
             }
         _add_frame_stats(summary, reader)
         for label in reader.labels():
