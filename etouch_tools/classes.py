@@ -61,6 +61,15 @@ def shown_name(name: object) -> str:
     return f"{text[:MAX_NAME_CHARS]!r}... ({len(text):,} characters)"
 
 
+def class_set(labels: Iterable[str]) -> tuple[str, ...]:
+    """The class set of `labels`, in the order given (a repeat kept at its first place): the four
+    emotions in their ids' order when every label is one of them (a dataset without one emotion
+    keeps all four, so a model's outputs mean the same), else the labels themselves. The one rule;
+    each caller chooses the order (sorted, a map's order)."""
+    names = tuple(dict.fromkeys(labels))
+    return wk.EMOTIONS if set(names) <= set(wk.EMOTIONS) else names
+
+
 def label_map_of(names: Iterable[str]) -> dict[str, str]:
     """('tap', 'pat') -> {'0': 'tap', '1': 'pat'}."""
     return {str(i): name for i, name in enumerate(names)}

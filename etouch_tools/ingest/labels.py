@@ -10,7 +10,7 @@ from pathlib import Path
 
 from etouch_tools import wellknown as wk
 from etouch_tools import jsonio
-from etouch_tools.classes import check_class_name, check_class_names, label_key, shown_name, unify_labels
+from etouch_tools.classes import check_class_name, check_class_names, class_set, label_key, shown_name, unify_labels
 from etouch_tools.dataset_dir import MAX_CELL_CHARS
 from etouch_tools.errors import InvalidDataError
 
@@ -57,8 +57,7 @@ class LabelMap:
     def class_names(self) -> tuple[str, ...]:
         """The class set: the map's targets in order of first appearance; the four emotions without
         a map or when every target is an emotion (a dataset without one emotion keeps all four)."""
-        targets = tuple(dict.fromkeys(t for t in self.entries.values() if t is not None))
-        return wk.EMOTIONS if set(targets) <= set(wk.EMOTIONS) else targets
+        return class_set(t for t in self.entries.values() if t is not None)
 
     def resolve(self, label: str) -> tuple[str | None, str]:
         """(class name or None when excluded, '' or why the label is unusable)."""

@@ -20,7 +20,7 @@ import numpy as np
 
 from etouch_tools import __version__
 from etouch_tools import wellknown as wk
-from etouch_tools.classes import check_name_length, shown_name, unify_labels
+from etouch_tools.classes import check_name_length, class_set, label_map_of, shown_name, unify_labels
 from etouch_tools.dataset_dir import MAX_CELL_CHARS
 from etouch_tools.errors import InvalidDataError, UsageError
 from etouch_tools.session import codec
@@ -156,10 +156,7 @@ def to_labels(segments: list[Segment], span: Span, *, absolute: bool | None, whe
 
 def label_map_for(labels: list[str]) -> dict[str, str]:
     """id -> name: the four emotions keep their ids; other label sets are numbered in sorted order."""
-    found = set(labels)
-    if found <= set(wk.EMOTIONS):
-        return dict(wk.LABEL_MAP)
-    return {str(i): name for i, name in enumerate(sorted(found))}
+    return label_map_of(class_set(sorted(set(labels))))
 
 
 def _when(seg: Segment) -> str:

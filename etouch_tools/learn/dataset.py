@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from etouch_tools import wellknown as wk
-from etouch_tools.classes import check_class_names, label_key, names_of_label_map, union_of_label_maps, unify_labels
+from etouch_tools.classes import check_class_names, class_set, label_key, names_of_label_map, union_of_label_maps, unify_labels
 from etouch_tools.dataset_dir import MANIFEST_NAME, has_manifest, member_path
 from etouch_tools.dataset_dir import read_manifest as _read_manifest
 from etouch_tools.errors import EtouchError, InvalidDataError
@@ -149,8 +149,7 @@ def _class_set(root: Path, items: list[Item], given: tuple[str, ...] | None) -> 
         source = "the sessions' label_map" + (" and the manifest's labels" if rest else "")
         names = names + tuple(rest)
     else:
-        labels = set(rest)
-        names = wk.EMOTIONS if labels <= set(wk.EMOTIONS) else tuple(rest)
+        names = class_set(rest)
         source = "the manifest's labels"
     return check_class_names(names, where=f"{root}: {source}"), source
 
