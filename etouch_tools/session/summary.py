@@ -82,29 +82,51 @@ def summarize(path: Path | str) -> SessionSummary:
     return summary
 
 
-def _add_frame_stats(summary: SessionSummary, reader: SessionReader) -> None:
-    first_t = last_t = prev_seq = None
-    intervals = IntervalSample()
+@dataclass
+class FrameStats:
+    """The frames of a file counted once (`info`, the sessions table): how many, the device
+    counter's jumps and repeats, the first and last log times, the median frame rate."""
+
+    frames: int = 0
+    sequence_gaps: int = 0  # places where the device counter jumps forward
+    dropped_frames: int = 0  # frames missing in those jumps
+    duplicate_frames: int = 0
+    nonfinite_frames: int = 0
+    first_ns: int | None = None
+    last_ns: int | None = None
+    rate_hz: float = 0.0  # the median of the frame intervals (session/timing.py)
+
+
+def frame_stats(reader: SessionReader) -> FrameStats:
+    """Every frame block of `reader` read once (NaN frames counted, not refused)."""
+    stats, prev_seq, intervals = FrameStats(), None, IntervalSample()
     for block in reader.iter_frame_blocks(check_finite=False):
         intervals.add(block.log_time_ns)
-        summary.frames += len(block)
-        summary.nonfinite_frames += len(block.nonfinite_rows())
+        stats.frames += len(block)
+        stats.nonfinite_frames += len(block.nonfinite_rows())
         seq = block.sequence.astype(np.int64)
-        if prev_seq is not None:
-            seq = np.concatenate([[prev_seq], seq])
-        steps = np.diff(seq)
-        summary.sequence_gaps += int((steps > 1).sum())
-        summary.dropped_frames += int((steps[steps > 1] - 1).sum())
-        summary.duplicate_frames += int((steps == 0).sum())
+        steps = np.diff(seq if prev_seq is None else np.concatenate([[prev_seq], seq]))
+        stats.sequence_gaps += int((steps > 1).sum())
+        stats.dropped_frames += int((steps[steps > 1] - 1).sum())
+        stats.duplicate_frames += int((steps == 0).sum())
         prev_seq = int(seq[-1])
-        first_t = int(block.log_time_ns[0]) if first_t is None else first_t
-        last_t = int(block.log_time_ns[-1])
-    if first_t is None or last_t is None:
+        stats.first_ns = int(block.log_time_ns[0]) if stats.first_ns is None else stats.first_ns
+        stats.last_ns = int(block.log_time_ns[-1])
+    stats.rate_hz = intervals.rate_hz() if stats.frames > 1 else 0.0
+    return stats
+
+
+def _add_frame_stats(summary: SessionSummary, reader: SessionReader) -> None:
+    stats = frame_stats(reader)
+    summary.frames, summary.nonfinite_frames = stats.frames, stats.nonfinite_frames
+    summary.sequence_gaps, summary.dropped_frames = stats.sequence_gaps, stats.dropped_frames
+    summary.duplicate_frames = stats.duplicate_frames
+    if stats.first_ns is None or stats.last_ns is None:
         return
-    summary.start_time_ns, summary.end_time_ns = first_t, last_t
+    summary.start_time_ns, summary.end_time_ns = stats.first_ns, stats.last_ns
     if summary.frames > 1:
-        span_s = (last_t - first_t) / 1e9
-        summary.frame_rate_hz = intervals.rate_hz()
+        span_s = (stats.last_ns - stats.first_ns) / 1e9
+        summary.frame_rate_hz = stats.rate_hz
         summary.duration_s = span_s + (1.0 / summary.frame_rate_hz if summary.frame_rate_hz else 0.0)
 
 

@@ -20,6 +20,7 @@ from etouch_tools.classes import check_class_names
 from etouch_tools.errors import InvalidDataError
 from etouch_tools.session.model import TouchLabel
 from etouch_tools.session.reader import SessionReader
+from etouch_tools.session.summary import FrameStats, frame_stats
 from etouch_tools.tables.columns import Columns
 
 # Session-metadata keys that name the robot or device, most specific first; `source` is the fallback.
@@ -146,7 +147,7 @@ def session_tables(path: Path | str) -> tuple[Columns, Columns]:
     path = Path(path)
     with SessionReader(path) as reader:
         c = _read(path, reader)
-        frames = _frame_stats(reader)
+        frames = frame_stats(reader)
         truncated = reader.data_lost
     return _decisions(c), _session(c, frames, truncated=truncated)
 
@@ -156,30 +157,16 @@ def session_row(path: Path | str) -> Columns:
     return session_tables(path)[1]
 
 
-def _frame_stats(reader: SessionReader) -> dict[str, int]:
-    frames = gaps = dropped = 0
-    first = last = prev = None
-    for block in reader.iter_frame_blocks(check_finite=False):
-        seq = block.sequence.astype(np.int64)
-        steps = np.diff(seq if prev is None else np.concatenate([[prev], seq]))
-        gaps += int((steps > 1).sum())
-        dropped += int((steps[steps > 1] - 1).sum())
-        frames += len(block)
-        prev = int(seq[-1])
-        first = int(block.log_time_ns[0]) if first is None else first
-        last = int(block.log_time_ns[-1])
-    return {"frames": frames, "sequence_gaps": gaps, "dropped_frames": dropped, "first_ns": first or 0, "last_ns": last or 0}
-
-
-def _session(c: _Classified, frames: dict[str, int], *, truncated: bool) -> Columns:
+def _session(c: _Classified, frames: FrameStats, *, truncated: bool) -> Columns:
     from etouch_tools.classify.report import truth_agreement
 
     ids = np.array([int(m.class_id) for m in c.estimates], np.int64)
     decided = np.array([int(m.window_end_ns) for m in c.estimates], np.int64)
     counts = np.bincount(ids, minlength=len(c.class_names)) if len(ids) else np.zeros(len(c.class_names), np.int64)
     shares = counts / max(1, len(ids))
-    period_ns = (frames["last_ns"] - frames["first_ns"]) / max(1, frames["frames"] - 1)
-    duration_s = (frames["last_ns"] - frames["first_ns"] + period_ns) / 1e9 if frames["frames"] > 1 else 0.0
+    first_ns, last_ns = frames.first_ns or 0, frames.last_ns or 0
+    period_ns = (last_ns - first_ns) / max(1, frames.frames - 1)
+    duration_s = (last_ns - first_ns + period_ns) / 1e9 if frames.frames > 1 else 0.0
     hop_ns = round(float(c.provenance.get("hop_s", 0)) * 1e9)
     window_ns = round(float(c.provenance.get("window_s", 0)) * 1e9)
     agreement, _ = truth_agreement(decided, ids, hop_ns=hop_ns, window_ns=window_ns, labels=c.labels,
@@ -191,9 +178,9 @@ def _session(c: _Classified, frames: dict[str, int], *, truncated: bool) -> Colu
     t.add("source_file", "string", [c.path.name])
     t.add("started_at", "timestamp[ns, UTC]", [c.start_ns])
     t.add("duration_s", "float64", [duration_s])
-    t.add("frames", "int64", [frames["frames"]])
-    t.add("dropped_frames", "int64", [frames["dropped_frames"]])
-    t.add("sequence_gaps", "int64", [frames["sequence_gaps"]])
+    t.add("frames", "int64", [frames.frames])
+    t.add("dropped_frames", "int64", [frames.dropped_frames])
+    t.add("sequence_gaps", "int64", [frames.sequence_gaps])
     t.add("decisions", "int64", [len(ids)])
     t.add("labelled_s", "float64", [sum(lab.end_time_ns - lab.start_time_ns for lab in c.labels) / 1e9])
     t.add("labels", "string", [",".join(sorted({lab.class_name for lab in c.labels}))])
