@@ -158,16 +158,15 @@ def session_row(path: Path | str) -> Columns:
 
 
 def _session(c: _Classified, frames: FrameStats, *, truncated: bool) -> Columns:
-    from etouch_tools.classify.report import truth_agreement
+    from etouch_tools.classify.report import class_share, truth_agreement
 
     ids = np.array([int(m.class_id) for m in c.estimates], np.int64)
     decided = np.array([int(m.window_end_ns) for m in c.estimates], np.int64)
-    counts = np.bincount(ids, minlength=len(c.class_names)) if len(ids) else np.zeros(len(c.class_names), np.int64)
-    shares = counts / max(1, len(ids))
+    hop_ns = round(float(c.provenance.get("hop_s", 0)) * 1e9)
+    shares = class_share(decided, ids, hop_ns, c.class_names)  # as classify's report gives it
     first_ns, last_ns = frames.first_ns or 0, frames.last_ns or 0
     period_ns = (last_ns - first_ns) / max(1, frames.frames - 1)
     duration_s = (last_ns - first_ns + period_ns) / 1e9 if frames.frames > 1 else 0.0
-    hop_ns = round(float(c.provenance.get("hop_s", 0)) * 1e9)
     window_ns = round(float(c.provenance.get("window_s", 0)) * 1e9)
     agreement, _ = truth_agreement(decided, ids, hop_ns=hop_ns, window_ns=window_ns, labels=c.labels,
                                    class_names=c.class_names) if hop_ns and window_ns else (None, 0.0)
@@ -188,9 +187,9 @@ def _session(c: _Classified, frames: FrameStats, *, truncated: bool) -> Columns:
     t.add("model_sha256", "string", [str(c.provenance.get("model_sha256", ""))])
     t.add("window_s", "float64", [float(c.provenance.get("window_s", 0.0))])
     t.add("hop_s", "float64", [float(c.provenance.get("hop_s", 0.0))])
-    for k, name in enumerate(c.class_names):
-        t.add(f"share_{name}", "float64", [float(shares[k])])
-    t.add("dominant", "string", [c.class_names[int(counts.argmax())] if len(ids) else None])
+    for name in c.class_names:
+        t.add(f"share_{name}", "float64", [shares[name]])
+    t.add("dominant", "string", [max(shares, key=lambda name: shares[name]) if len(ids) else None])
     t.add("truth_agreement", "float64", [agreement])
     t.add("truncated", "bool", [bool(truncated)])
     return t
