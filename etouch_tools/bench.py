@@ -17,6 +17,7 @@ import numpy as np
 
 from etouch_tools.config import option
 from etouch_tools.snn import lif_numba
+from etouch_tools.snn.features import N_FEATURES
 from etouch_tools.threads import one_thread
 from etouch_tools.snn.model import SNNModel
 
@@ -140,7 +141,7 @@ def run(model: SNNModel, *, calls: int = BenchConfig.calls, rounds: int = BenchC
 
     return {
         "threads": {"torch": torch.get_num_threads(), "blas": blas},
-        "window": {"steps": T, "step_ms": model.step_ns / 1e6, "window_s": model.window_s, "features": 192,
+        "window": {"steps": T, "step_ms": model.step_ns / 1e6, "window_s": model.window_s, "features": N_FEATURES,
                    "inputs": n_in, "encoder": model.encoder_kind},
         "snn_backend": fast,
         "snn_window_latency_ms_p50": q("snn", 50),

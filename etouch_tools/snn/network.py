@@ -8,13 +8,14 @@ import numpy as np
 import torch
 from torch import nn
 
+from etouch_tools import wellknown as wk
 from etouch_tools.snn import lif
 
 
 class SpikingNet(nn.Module):
     """Feed-forward SNN: one GEMM per layer over all steps, then the LIF scan (see `lif`)."""
 
-    def __init__(self, n_in: int = 192, n_hidden: int = 128, n_out: int = 4, *, beta: float = lif.BETA,
+    def __init__(self, n_in: int = wk.CANONICAL_FEATURES, n_hidden: int = 128, n_out: int = 4, *, beta: float = lif.BETA,
                  threshold: float = lif.THRESHOLD, alpha: float = lif.SURROGATE_ALPHA) -> None:
         super().__init__()
         self.fc1 = nn.Linear(n_in, n_hidden)
@@ -46,7 +47,7 @@ class SpikingNet(nn.Module):
 class CNN1D(nn.Module):
     """Temporal CNN baseline on the same (B, T, 192) analog features, about the SNN's size."""
 
-    def __init__(self, n_in: int = 192, n_out: int = 4, channels: int = 32) -> None:
+    def __init__(self, n_in: int = wk.CANONICAL_FEATURES, n_out: int = 4, channels: int = 32) -> None:
         super().__init__()
         self.conv1 = nn.Conv1d(n_in, channels, 3, padding=1)
         self.conv2 = nn.Conv1d(channels, channels, 3, padding=2, dilation=2)
