@@ -13,6 +13,15 @@ that its peak (recorded at import, `session.model.recording_peak`) is a typical 
 scaling (the gain from its session's peak, or from its own when the window is a touch cropped
 like a capture), so the network learns touch as such recordings present it.
 
+Spread like real touch: synthetic touch of one class is far more alike than real touch is. In
+real-calib (people conveying an emotion to iCub and Pepper) one person's trials of one class
+vary in touch duration by 3.7x between quartiles, in contact area and mean pressure by 2.0x (the
+narrower of the two robots); synthetic sessions by 1.4x, 1.5x and 1.2x
+(`synth.calibration.within_class_spread`). With `spread`, each cropped window is played faster
+or slower, its footprint scaled and its pressure scaled, each log-uniformly within the missing
+spread (`synth.calibration.missing_log_spread`, `CAPTURE_LOG_SPREAD`), so that a network trained
+on crops cannot read the class from a touch's absolute size or length alone.
+
 Touch already under way: a `Splicer` cuts a window across two same-class sessions, as a sliding
 window over a long session sees it.
 """
@@ -23,10 +32,15 @@ from typing import Any
 
 import numpy as np
 
+from etouch_tools.learn.augment import time_rate, warp
 from etouch_tools.learn.dataset import Dataset
 from etouch_tools.session.model import recording_peak
 from etouch_tools.snn.features import PRESSURE, Normalisation, scale_uncalibrated, windows_from_steps
 
+# Half-ranges of the log-uniform jitters that give synthetic crops real-calib's within-class spread
+# (missing_log_spread of the narrower real robot against generator 2.0; tests/learn/test_learn_capture_spread.py
+# recomputes them from ../shared/data/real-calib): touch duration, contact area, pressure.
+CAPTURE_LOG_SPREAD = {"duration": 1.27, "area": 0.60, "pressure": 0.68}
 TOUCH_LOAD_SHARE = 0.1  # a touch is on while the load exceeds this share of the session's peak load
 MAX_LEAD_STEPS = 2  # a crop starts up to this many steps before the onset (segmentation is not exact)
 
@@ -93,22 +107,53 @@ def as_uncalibrated(raw_window: np.ndarray, reference_kpa: float, *, peak: float
 
 
 def capture_like(raw: np.ndarray, sessions: np.ndarray, rng: np.random.Generator, *, cropper: TouchCropper,
-                 crop_prob: float, uncalibrated_prob: float, reference_kpa: float) -> None:
+                 crop_prob: float, uncalibrated_prob: float, reference_kpa: float, spread: float = 0.0) -> None:
     """A training batch (B, steps, 192) of raw windows of `sessions` (B,), in place: with
-    `crop_prob` a window becomes one touch of its session, with `uncalibrated_prob` its pressure
-    is scaled as an uncalibrated recording's. No random draw for an option that is off, so
-    older seeds give the same models."""
+    `crop_prob` a window becomes one touch of its session (with `spread`, its duration and
+    footprint jittered, `spread_shape`), with `uncalibrated_prob` its pressure is scaled as an
+    uncalibrated recording's; then a crop's pressure is jittered (`spread_pressure`). No random
+    draw for an option that is off, so older seeds give the same models."""
     cropped = np.zeros(len(raw), bool)
     if crop_prob > 0:
         for k in np.flatnonzero(rng.random(len(raw)) < crop_prob):
             crop = cropper.window(int(sessions[k]), rng)
             if crop is not None:
                 raw[k], cropped[k] = crop, True
+                if spread > 0:
+                    raw[k] = spread_shape(raw[k], rng, spread=spread)
     if uncalibrated_prob > 0:
         for k in np.flatnonzero(rng.random(len(raw)) < uncalibrated_prob):
             # a crop is a capture of its own (its peak); a window of a session, a part of that recording
             peak = None if cropped[k] else cropper.peak(int(sessions[k]))
             raw[k] = as_uncalibrated(raw[k], reference_kpa, peak=peak, step_s=cropper.step_s)
+    if spread > 0:
+        for k in np.flatnonzero(cropped):
+            raw[k] = spread_pressure(raw[k], rng, spread=spread)
+
+
+def _log_uniform(rng: np.random.Generator, half_range: float) -> float:
+    return float(np.exp(rng.uniform(-half_range, half_range)))
+
+
+def spread_shape(window: np.ndarray, rng: np.random.Generator, *, spread: float) -> np.ndarray:
+    """A (T, 192) onset-aligned crop played at a rate log-uniform within +-spread x the duration
+    spread (from its onset: the touch stays at the window's start) and its footprint scaled about
+    the patch's centre, both axes alike, so that its area varies log-uniformly within +-spread x the
+    area spread (`CAPTURE_LOG_SPREAD`). What comes from beyond the crop is "no touch" (0 kPa),
+    as the crop's padding is (`padded_window`), so a later uncalibrated gain leaves it at 0."""
+    rate = _log_uniform(rng, spread * CAPTURE_LOG_SPREAD["duration"])
+    out = time_rate(window, rate, offset=0.0, fill_kpa=0.0)
+    scale = _log_uniform(rng, spread * CAPTURE_LOG_SPREAD["area"] / 2)  # area goes with the scale squared
+    return warp(out, scale_rows=scale, scale_cols=scale, angle_rad=0.0, fill_kpa=0.0)
+
+
+def spread_pressure(window: np.ndarray, rng: np.random.Generator, *, spread: float) -> np.ndarray:
+    """A (T, 192) window with its pressure scaled by a gain log-uniform within +-spread x the
+    pressure spread (`CAPTURE_LOG_SPREAD`); after the uncalibrated scaling, whose one gain would
+    otherwise undo it (one gain on kPa, as the uncalibrated scaling's: no touch stays 0)."""
+    out = window.copy()
+    out[:, PRESSURE] *= np.float32(_log_uniform(rng, spread * CAPTURE_LOG_SPREAD["pressure"]))
+    return out
 
 
 def capture_windows(raw_by_session: list[np.ndarray], steps: int, *, norm: Normalisation, reference_kpa: float,

@@ -27,7 +27,7 @@ PAPER: dict[str, Any] = {
     "touch_crop_prob": 0.0, "uncalibrated_prob": 0.0, "encoder": "rate", "delta_threshold": 0.05, "class_weighted": False,
     "fit_window_steps": 0, "label_smoothing": 0.0, "weight_decay": 0.0,
     "norm_per": "", "rate_jitter": 0.0, "warp_scale": 0.0, "warp_rotate_deg": 0.0, "taxel_gain_jitter": 0.0,
-    "norm_per_typical": False,
+    "norm_per_typical": False, "val_capture_like_weight": 0.0, "capture_spread": 0.0,
 }
 
 # train's defaults before the ON/OFF events: the rate code alone, 5-s windows, no class weights, flips or shifts.

@@ -20,7 +20,7 @@ from etouch_tools.config import option
 from etouch_tools.errors import EtouchError, InvalidDataError, ModelError
 from etouch_tools.learn import metrics, person_norm, touch_features
 from etouch_tools.learn.augment import across_people, residual_warmth, spatial
-from etouch_tools.learn.capturelike import Splicer, TouchCropper, capture_like
+from etouch_tools.learn.capturelike import Splicer, TouchCropper, capture_like, capture_windows
 from etouch_tools.learn.dataset import SPLIT_NAMES, Dataset, assign_splits, index_map, load_dataset
 from etouch_tools.snn import lif
 from etouch_tools.snn.decision import fit_decision
@@ -90,6 +90,13 @@ class TrainConfig:
     warp_rotate_deg: float = 0.0  # and turned by U(-d, d) degrees
     taxel_gain_jitter: float = 0.0  # a smooth gain over the taxels within 1 +- j per training window
     norm_per_typical: bool = False  # norm_per: each group's pressure scale from its median session peak (person_norm.refit_like)
+    val_capture_like_weight: float = option(0.0, "Share of the validation score (model selection) measured on one touch of each "
+                                              "validation session cut and scaled like a segmented raw capture of a pressure-only "
+                                              "sensor.", min=0.0, max=1.0)
+    capture_spread: float = option(0.0, "Cropped (--touch-crop-prob) windows vary as much as real emotional touch varies within "
+                                     "one person and class (real-calib): duration, contact area and pressure jittered "
+                                     "log-uniformly by this multiple of the spread synthetic touch lacks (1: as measured; 0: off).",
+                                     min=0.0, max=2.0)
 
     @property
     def step_ns(self) -> int:
@@ -176,6 +183,18 @@ def pressure_only(w: Windows) -> Windows:
     x[:, :, TEMPERATURE] = 0.0
     x[:, :, ELECTROSTATIC] = 0.0
     return Windows(x, w.y, w.session, np.zeros_like(w.present))
+
+
+def capture_like_validation(ds: Dataset, indices: list[int], norm: Normalisation, steps: int, *, seed: int,
+                            step_s: float) -> tuple[Windows | None, np.ndarray | None]:
+    """One window per validation session as a segmented raw capture shows it (`capture_windows`,
+    the same crops every epoch) and their classes; (None, None) when no session has a touch."""
+    x, kept = capture_windows([ds.items[i].raw for i in indices], steps, norm=norm, reference_kpa=norm.pressure_typical_peak_kpa,
+                              rng=np.random.default_rng([seed, 0x7A1C]), step_s=step_s)
+    if not len(kept):
+        return None, None
+    y = ds.labels()[indices][kept]
+    return Windows(x, y, np.arange(len(kept)), np.zeros((len(kept), 2), bool)), y
 
 
 def _val_score(model: SNNModel, w: Windows, y: np.ndarray, cfg: TrainConfig) -> tuple[float, float]:
@@ -341,6 +360,9 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
                            step_s=cfg.step_ns / 1e9)
     w_po = cfg.val_pressure_only_weight
     va_po = pressure_only(va)
+    w_cl = cfg.val_capture_like_weight
+    va_cl, y_cl = capture_like_validation(ds, split["val"], norm, T, seed=cfg.seed, step_s=cfg.step_ns / 1e9) if w_cl > 0 \
+        else (None, None)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x7EA1]))
     net = SpikingNet(n_in=n_inputs(cfg.encoder), n_out=len(ds.class_names))
@@ -373,7 +395,8 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
             for k in np.flatnonzero(rng.random(len(idx)) < cfg.splice_prob):
                 raw[k], present[k] = splicer.window(int(tr.y[idx[k]]), rng)
             capture_like(raw, tr.session[idx], rng, cropper=cropper, crop_prob=cfg.touch_crop_prob,
-                         uncalibrated_prob=cfg.uncalibrated_prob, reference_kpa=norm.pressure_typical_peak_kpa)
+                         uncalibrated_prob=cfg.uncalibrated_prob, reference_kpa=norm.pressure_typical_peak_kpa,
+                         spread=cfg.capture_spread)
             if cfg.warmth_prob > 0:
                 raw = residual_warmth(raw, rng, prob=cfg.warmth_prob, max_c=cfg.warmth_max_c, step_s=cfg.step_ns / 1e9,
                                       cool_tau_s=cfg.warmth_cool_tau_s)
@@ -409,6 +432,12 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
             row.update(val_acc_full=val_acc, val_acc_pressure_only=po_acc)
             val_acc = (1 - w_po) * val_acc + w_po * po_acc
             val_loss = (1 - w_po) * val_loss + w_po * po_loss
+            row.update(val_acc=val_acc, val_loss=val_loss)
+        if w_cl > 0 and va_cl is not None:
+            cl_acc, cl_loss = _val_score(model, va_cl, y_cl, cfg)
+            row.update(val_acc_mixed=val_acc, val_acc_capture_like=cl_acc)
+            val_acc = (1 - w_cl) * val_acc + w_cl * cl_acc
+            val_loss = (1 - w_cl) * val_loss + w_cl * cl_loss
             row.update(val_acc=val_acc, val_loss=val_loss)
         history.append(row)
         if (val_acc, -val_loss) > best["score"]:

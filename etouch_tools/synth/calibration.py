@@ -204,6 +204,39 @@ def class_medians(trials: Iterable[Trial]) -> dict[str, dict[str, float]]:
     return {c: {s: float(np.median(v)) if v else np.nan for s, v in d.items()} for c, d in per.items()}
 
 
+def within_class_spread(trials: Iterable[Trial], *, min_trials: int = 3) -> dict[str, float]:
+    """statistic -> how much one person's trials of one class vary: the median over (person,
+    class) groups of at least `min_trials` trials of the interquartile ratio q75 / q25 of the
+    statistic (1: every trial alike; NaN: no group has it). Units cancel, so sensors compare."""
+    groups: dict[tuple[str, str], list[Trial]] = {}
+    for tr in trials:
+        groups.setdefault((tr.subject, tr.label), []).append(tr)
+    out = {}
+    for stat in STATS:
+        iqr = []
+        for group in groups.values():
+            v = np.array([tr.stats.get(stat, np.nan) for tr in group], np.float64)
+            v = v[np.isfinite(v) & (v > 0)]
+            if len(v) >= min_trials:
+                q25, q75 = np.quantile(np.log(v), [0.25, 0.75])
+                iqr.append(q75 - q25)
+        out[stat] = float(np.exp(np.median(iqr))) if iqr else np.nan
+    return out
+
+
+def missing_log_spread(real: dict[str, float], synthetic: dict[str, float]) -> dict[str, float]:
+    """statistic -> the log interquartile range to add to synthetic touch so that it varies as
+    much as real touch (`within_class_spread` of each): sqrt(ln(real)^2 - ln(synthetic)^2), as
+    independent spreads add in quadrature (0 when synthetic already varies as much). A
+    log-uniform jitter within +-a has interquartile log range a: a is the jitter's half-range."""
+    out = {}
+    for stat, r in real.items():
+        s = synthetic.get(stat, np.nan)
+        if np.isfinite(r) and np.isfinite(s):
+            out[stat] = float(np.sqrt(max(0.0, np.log(r) ** 2 - np.log(s) ** 2)))
+    return out
+
+
 # -- the side-by-side report ---------------------------------------------------------------------
 
 
