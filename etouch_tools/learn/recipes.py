@@ -47,6 +47,10 @@ RECIPES: dict[str, dict[str, Any]] = {
     "rate-fitted": {**RATE, "fit_window_steps": 40},
     # Windows like segmented raw captures (docs/calibration.md): one touch from its onset, uncalibrated scaling.
     "capture-like": {"touch_crop_prob": 0.5, "uncalibrated_prob": 1.0},
+    # issue 23 item 5: the shipped recipe with crops as varied as real-calib's touch (docs/calibration.md; c4 there)
+    "shipped-capture": {"warmth_prob": 0.3, "epochs": 120, "patience": 30, "class_weighted": False,
+                        "touch_crop_prob": 0.5, "uncalibrated_prob": 0.5, "pressure_only_prob": 0.3, "capture_spread": 1.0,
+                        "val_capture_like_weight": 0.5, "rate_jitter": 1.0, "zoom_prob": 0.3},
     # Across people (issue 23): each person's touch normalised with their own fit (learn/person_norm.py);
     # augmentation across people: rate, hand size and angle, a sensor's uneven gain, a wider gain range.
     "person-norm": {"norm_per": "subject"},
@@ -65,6 +69,9 @@ DESCRIPTIONS = {
     "rate": "the rate code alone, 5-s windows, no class weights, flips or shifts (train's defaults before the ON/OFF events)",
     "rate-fitted": "rate with the window fitted to short sessions in 40 steps",
     "capture-like": "train's defaults with --touch-crop-prob 0.5 --uncalibrated-prob 1.0 (windows like segmented raw captures)",
+    "shipped-capture": "shipped with --epochs 120 --patience 30, crops (0.5) scaled as uncalibrated captures (0.5) and jittered "
+                       "by real-calib's within-class spread (--capture-spread 1), pressure-only windows (0.3), selection half on "
+                       "capture-like crops, rate up to 2x either way, zoom 0.3",
     "person-norm": "train's defaults with each subject's touch normalised by its own fit, labels unused (held-out people: "
                    "fitted on their own touch, transductive)",
     "people-aug": "train's defaults with augmentation across people: rate up to 1.3x either way, hand scaled up to 16 % per "
