@@ -58,10 +58,13 @@ def touch_spans(raw_steps: np.ndarray, floor_kpa: float) -> list[tuple[int, int]
 class TouchCropper:
     """One touch of a training session, onset-aligned and padded to the window length."""
 
-    def __init__(self, raw_by_session: list[np.ndarray], steps: int, *, floor_kpa: float, step_s: float = 0.0) -> None:
+    def __init__(self, raw_by_session: list[np.ndarray], steps: int, *, floor_kpa: float, step_s: float = 0.0,
+                 step_peaks_by_session: list[np.ndarray] | None = None) -> None:
         self.steps = steps
         self.step_s = step_s  # the model step (s): a recorded peak is held 50 ms (0: 2 steps)
         self.raw = raw_by_session
+        # per session and step, the peak import records from the frames (`Item.step_peaks_kpa`; empty: from the steps)
+        self.step_peaks = step_peaks_by_session or [np.zeros(0)] * len(raw_by_session)
         self.floor_kpa = floor_kpa
         self._spans: list[list[tuple[int, int]]] | None = None  # found on first use: nothing to do when off
         self._peaks: dict[int, float] = {}
@@ -75,18 +78,33 @@ class TouchCropper:
     def peak(self, session: int) -> float:
         """The session's peak as `import` would record it (found on first use, then kept)."""
         if session not in self._peaks:
-            self._peaks[session] = session_peak(self.raw[session], step_s=self.step_s)
+            self._peaks[session] = self._recorded(session, 0, len(self.raw[session]))
         return self._peaks[session]
+
+    def _recorded(self, session: int, start: int, end: int) -> float:
+        """The peak `import` records for steps [start, end) cut as a capture: from the frames when
+        known (their held peak is above the steps': a step averages its frames), else from the steps."""
+        frames = self.step_peaks[session]
+        if len(frames) == len(self.raw[session]) and frames[start:end].max(initial=0.0) > 0:
+            return float(frames[start:end].max())
+        return session_peak(self.raw[session][start:end], step_s=self.step_s)
 
     def window(self, session: int, rng: np.random.Generator) -> np.ndarray | None:
         """(steps, 192) raw features, or None when the session has no touch."""
+        crop = self.crop(session, rng)
+        return None if crop is None else crop[0]
+
+    def crop(self, session: int, rng: np.random.Generator) -> tuple[np.ndarray, float] | None:
+        """(steps, 192) raw features of one touch and the peak `import` would record for it as a
+        capture of its own; None when the session has no touch."""
         spans = self.spans[session]
         if not spans:
             return None
         start, end = spans[int(rng.integers(0, len(spans)))]
         start = max(0, start - int(rng.integers(0, MAX_LEAD_STEPS + 1)))
         end = min(end + 1, len(self.raw[session]), start + self.steps)  # one step of release
-        return windows_from_steps(self.raw[session][start:end].astype(np.float32), self.steps)[0]
+        window = windows_from_steps(self.raw[session][start:end].astype(np.float32), self.steps)[0]
+        return window, self._recorded(session, start, end)
 
 
 def session_peak(raw_steps: np.ndarray, *, step_s: float = 0.0) -> float:
@@ -114,17 +132,18 @@ def capture_like(raw: np.ndarray, sessions: np.ndarray, rng: np.random.Generator
     uncalibrated recording's; then a crop's pressure is jittered (`spread_pressure`). No random
     draw for an option that is off, so older seeds give the same models."""
     cropped = np.zeros(len(raw), bool)
+    crop_peak = np.zeros(len(raw))
     if crop_prob > 0:
         for k in np.flatnonzero(rng.random(len(raw)) < crop_prob):
-            crop = cropper.window(int(sessions[k]), rng)
+            crop = cropper.crop(int(sessions[k]), rng)
             if crop is not None:
-                raw[k], cropped[k] = crop, True
+                (raw[k], crop_peak[k]), cropped[k] = crop, True
                 if spread > 0:
                     raw[k] = spread_shape(raw[k], rng, spread=spread)
     if uncalibrated_prob > 0:
         for k in np.flatnonzero(rng.random(len(raw)) < uncalibrated_prob):
             # a crop is a capture of its own (its peak); a window of a session, a part of that recording
-            peak = None if cropped[k] else cropper.peak(int(sessions[k]))
+            peak = (crop_peak[k] or None) if cropped[k] else cropper.peak(int(sessions[k]))
             raw[k] = as_uncalibrated(raw[k], reference_kpa, peak=peak, step_s=cropper.step_s)
     if spread > 0:
         for k in np.flatnonzero(cropped):
@@ -157,18 +176,20 @@ def spread_pressure(window: np.ndarray, rng: np.random.Generator, *, spread: flo
 
 
 def capture_windows(raw_by_session: list[np.ndarray], steps: int, *, norm: Normalisation, reference_kpa: float,
-                    rng: np.random.Generator, step_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                    rng: np.random.Generator, step_s: float = 0.0,
+                    step_peaks_by_session: list[np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Normalised (W, steps, 192) windows as a segmented capture of a pressure-only sensor in raw
     units reaches the model: one touch of each session from its onset, padded, scaled as an
     uncalibrated recording, temperature and electrostatic absent; and the sessions they came from
     (W,). Sessions without a touch give none. For fitting a decision (snn/decision.py) on such
     captures without real labels."""
-    cropper = TouchCropper(raw_by_session, steps, floor_kpa=norm.pressure_floor_kpa, step_s=step_s)
+    cropper = TouchCropper(raw_by_session, steps, floor_kpa=norm.pressure_floor_kpa, step_s=step_s,
+                           step_peaks_by_session=step_peaks_by_session)
     xs, kept = [], []
     for k in range(len(raw_by_session)):
-        crop = cropper.window(k, rng)
+        crop = cropper.crop(k, rng)
         if crop is not None:
-            raw = as_uncalibrated(crop, reference_kpa, step_s=step_s)[None]
+            raw = as_uncalibrated(crop[0], reference_kpa, peak=crop[1] or None, step_s=step_s)[None]
             xs.append(norm.apply(raw, temperature=False, electrostatic=False)[0])
             kept.append(k)
     if not xs:

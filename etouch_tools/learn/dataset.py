@@ -20,6 +20,7 @@ from etouch_tools.classes import check_class_names, label_key, names_of_label_ma
 from etouch_tools.dataset_dir import MANIFEST_NAME, has_manifest, member_path
 from etouch_tools.dataset_dir import read_manifest as _read_manifest
 from etouch_tools.errors import EtouchError, InvalidDataError
+from etouch_tools.session.model import step_held_peaks
 from etouch_tools.session.reader import SessionReader
 from etouch_tools.snn.features import N_FEATURES, Preprocessor
 
@@ -41,6 +42,9 @@ class Item:
     has_electrostatic: bool = True
     notes: tuple[str, ...] = ()
     label_map: tuple[str, ...] = ()  # the session's `label_map` metadata, id order (empty: none)
+    # per step, the peak `import` would record for frames from that step on (`step_held_peaks`, kPa);
+    # empty for recordings not in kPa (their steps are scaled already)
+    step_peaks_kpa: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 @dataclass
@@ -186,7 +190,13 @@ def _load_item(path: Path, *, step_ns: int, sub_steps: int, peak_kpa: float) -> 
     raw = np.concatenate([raw, last.astype(np.float64)]) if len(last) else raw
     if len(raw) == 0:
         raise InvalidDataError(f"{path}: shorter than one model step")
-    return Item(str(path), path, "", "", {}, raw, prep.has_temperature, prep.has_electrostatic, tuple(prep.notes), label_map)
+    peaks = np.zeros(0)
+    if layout.pressure_unit.strip().lower() in ("kpa", "") and len(block):
+        peaks = step_held_peaks(block.pressure_kpa.reshape(len(block), -1).max(axis=1), block.log_time_ns,
+                                origin_ns=int(block.log_time_ns[0]), step_ns=step_ns, n_steps=len(raw),
+                                rate_hz=layout.sample_rate_hz)
+    return Item(str(path), path, "", "", {}, raw, prep.has_temperature, prep.has_electrostatic, tuple(prep.notes), label_map,
+                step_peaks_kpa=peaks)
 
 
 def index_map(ds: Dataset, other: Dataset) -> np.ndarray:

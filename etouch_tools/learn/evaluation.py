@@ -105,7 +105,8 @@ def calibrate(model: SNNModel, data_dir: Path | str, *, split: str = CalibrateCo
     if capture_like:
         x, kept = capture_windows([ds.items[i].raw for i in idx], model.steps_per_window, norm=model.normalisation,
                                   reference_kpa=model.normalisation.pressure_typical_peak_kpa,
-                                  rng=np.random.default_rng([seed, 0xCA97]), step_s=model.step_ns / 1e9)
+                                  rng=np.random.default_rng([seed, 0xCA97]), step_s=model.step_ns / 1e9,
+                                  step_peaks_by_session=[ds.items[i].step_peaks_kpa for i in idx])
         y = ds.labels()[idx][kept] if len(kept) else np.zeros(0, int)
         windows = Windows(np.concatenate([windows.x, x]), np.concatenate([windows.y, y]),
                           np.concatenate([windows.session, kept]), np.concatenate([windows.present, np.zeros((len(y), 2), bool)]))

@@ -89,5 +89,7 @@ def per_group(ds: Dataset, indices: Iterable[int], column: str, target: Normalis
     items = list(ds.items)
     for i in idx:
         it = items[i]
-        items[i] = dataclasses.replace(it, raw=map_into(it.raw, fits[group_value(it, column)], target))
+        # the frames' peaks were in the old units: the crops then take their peak from the mapped steps
+        items[i] = dataclasses.replace(it, raw=map_into(it.raw, fits[group_value(it, column)], target),
+                                       step_peaks_kpa=np.zeros(0))
     return dataclasses.replace(ds, items=items), fits

@@ -190,7 +190,8 @@ def capture_like_validation(ds: Dataset, indices: list[int], norm: Normalisation
     """One window per validation session as a segmented raw capture shows it (`capture_windows`,
     the same crops every epoch) and their classes; (None, None) when no session has a touch."""
     x, kept = capture_windows([ds.items[i].raw for i in indices], steps, norm=norm, reference_kpa=norm.pressure_typical_peak_kpa,
-                              rng=np.random.default_rng([seed, 0x7A1C]), step_s=step_s)
+                              rng=np.random.default_rng([seed, 0x7A1C]), step_s=step_s,
+                              step_peaks_by_session=[ds.items[i].step_peaks_kpa for i in indices])
     if not len(kept):
         return None, None
     y = ds.labels()[indices][kept]
@@ -357,7 +358,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
 
     splicer = Splicer(ds, split["train"], T)
     cropper = TouchCropper([ds.items[i].raw for i in split["train"]], T, floor_kpa=norm.pressure_floor_kpa,
-                           step_s=cfg.step_ns / 1e9)
+                           step_s=cfg.step_ns / 1e9, step_peaks_by_session=[ds.items[i].step_peaks_kpa for i in split["train"]])
     w_po = cfg.val_pressure_only_weight
     va_po = pressure_only(va)
     w_cl = cfg.val_capture_like_weight

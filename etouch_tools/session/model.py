@@ -156,6 +156,23 @@ def recording_peak(frame_peaks: np.ndarray, *, rate_hz: float, hold_s: float = P
     return float(max(held.max(), 0.0))
 
 
+def step_held_peaks(frame_peaks: np.ndarray, log_time_ns: np.ndarray, *, origin_ns: int, step_ns: int, n_steps: int,
+                    rate_hz: float, hold_s: float = PEAK_HOLD_S) -> np.ndarray:
+    """(n_steps,) per model step, the highest pressure the frames' peaks hold for `hold_s` from a
+    frame of that step on (`recording_peak`'s rule): the recorded peak of any run of steps is the
+    maximum over them, as `import` would record it for a capture cut there (0: no frame)."""
+    peaks = np.asarray(frame_peaks, np.float64)
+    out = np.zeros(n_steps)
+    if not len(peaks) or n_steps <= 0:
+        return out
+    width = min(len(peaks), max(2, int(round(hold_s * rate_hz)) if rate_hz > 0 else 2))
+    held = np.lib.stride_tricks.sliding_window_view(peaks, width).min(axis=1)
+    step = (np.asarray(log_time_ns[:len(held)], np.int64) - origin_ns) // step_ns
+    keep = (step >= 0) & (step < n_steps)
+    np.maximum.at(out, step[keep], np.maximum(held[keep], 0.0))
+    return out
+
+
 _BLOCK_FIELDS = ("log_time_ns", "sequence", "pressure_kpa", "temperature_c", "electrostatic")
 
 
