@@ -86,7 +86,8 @@ def sources(model, synthetic: Path | None, real: list[str], *, seed: int) -> dic
         out["synthetic"] = (w.x, w.y)
         out["synthetic, pressure only"] = (pressure_only(w).x, w.y)
         x, kept = capture_windows([it.raw for it in ds.items], steps, norm=norm, reference_kpa=norm.pressure_typical_peak_kpa,
-                                  rng=np.random.default_rng([seed, 0xCA97]), step_s=model.step_ns / 1e9)
+                                  rng=np.random.default_rng([seed, 0xCA97]), step_s=model.step_ns / 1e9,
+                                  step_peaks_by_session=[it.step_peaks_kpa for it in ds.items])
         out["synthetic, capture-like"] = (x, ds.labels()[kept])
     for item in real:
         name, _, path = item.partition("=")
