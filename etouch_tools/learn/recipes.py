@@ -47,7 +47,7 @@ RECIPES: dict[str, dict[str, Any]] = {
     "rate-fitted": {**RATE, "fit_window_steps": 40},
     # Windows like segmented raw captures (docs/calibration.md): one touch from its onset, uncalibrated scaling.
     "capture-like": {"touch_crop_prob": 0.5, "uncalibrated_prob": 1.0},
-    # issue 23 item 5: the shipped recipe with crops as varied as real-calib's touch (docs/calibration.md; c4 there)
+    # issue 23 item 5: the shipped recipe with crops as varied as real-calib's touch (docs/calibration.md: c5 there)
     "shipped-capture": {"warmth_prob": 0.3, "epochs": 120, "patience": 30, "class_weighted": False,
                         "touch_crop_prob": 0.5, "uncalibrated_prob": 0.5, "pressure_only_prob": 0.3, "capture_spread": 1.0,
                         "val_capture_like_weight": 0.5, "rate_jitter": 1.0, "zoom_prob": 0.3},
