@@ -1,4 +1,4 @@
-"""`etouch-tools adapt`: fine-tune a model's readout on K labelled touches per class of one person."""
+"""`etouch-tools adapt`: adapt a model's readout to one person from K labelled touches per class."""
 
 from __future__ import annotations
 
@@ -23,8 +23,9 @@ def adapt(
                                        "0 (or left out) with --mode norm.")] = 0,
     subject: Annotated[str | None, typer.Option(help="Use only this subject's rows of the manifest.")] = None,
     mode: Annotated[str, typer.Option(help="readout (the model's normalisation kept), readout+norm (refitted on every touch "
-                                      "of the person, labels unused) or norm (that refit alone: no shots, no labels, the "
-                                      "weights kept).")] = "readout",
+                                      "of the person, labels unused), norm (that refit alone: no shots, no labels, the "
+                                      "weights kept) or prototype (no training: the shots' hidden spike counts give a "
+                                      "prototype per class, mixed into the readout).")] = "readout",
     seed: Annotated[int, typer.Option(help="Seed of the draw of the shots and of training.")] = 0,
     epochs: Annotated[int, typer.Option(min=1, help="Epochs of readout training (the shots choose the best).")] = 60,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a model already in --out (else refused before training).")] = False,
@@ -43,6 +44,12 @@ def adapt(
         return
     for name in a["classes_without_shots"]:
         warn(f"class {name!r} has no touch in {data_dir}{f' (subject {subject})' if subject else ''}: its readout learns no example")
+    if mode == "prototype":
+        p = a["prototype"]
+        console.print(f"wrote {out} ({new.model_id}) from {a['base_model']}: {len(report['files'])} shots ({shots} per "
+                      f"class), mode prototype: mix {p['mix']:g} ({p['mix_chosen_by']}), the network right on "
+                      f"{p['shots_accuracy']:.0%} of its shots", highlight=False)
+        return
     tr = new.card["training"]
     console.print(f"wrote {out} ({new.model_id}) from {a['base_model']}: {len(report['files'])} shots "
                   f"({shots} per class), mode {mode}, normalisation {a['normalisation']}; {tr['epochs_run']} epochs, "

@@ -15,7 +15,11 @@ scores the shots themselves (there is no labelled touch to spare for validation)
   typical peak that uncalibrated recordings are scaled to;
 - `norm`: that refit alone, no labels and no shots (`shots_per_class` 0): the weights are the
   model's, the card's normalisation the person's (what a model trained with `norm_per` expects
-  for a new person; `person_normalisation`).
+  for a new person; `person_normalisation`);
+- `prototype`: no gradient. The shots' hidden spike counts (the frozen network run on them) give
+  one prototype per class, mixed into the readout (`learn.prototypes`: the mix chosen on the
+  shots by leave one shot out, or equal parts for K = 1); the model's normalisation is kept and
+  its decision (fitted to the old readout) dropped.
 
 The new card's `adaptation` field records the base model, shots per class, seed, mode, subject
 and the files used (the shots, and the touches the normalisation was fitted on).
@@ -41,7 +45,7 @@ from etouch_tools.snn.features import Normalisation
 from etouch_tools.snn.model import SNNModel, load_model, save_model
 from etouch_tools.learn.training import TrainConfig, check_model_output, train
 
-MODES = ("readout", "readout+norm", "norm")
+MODES = ("readout", "readout+norm", "norm", "prototype")
 DEFAULT_EPOCHS = 60
 DEFAULT_LR = 1e-2  # a readout on few touches: few optimiser steps, so above train's 1e-3
 DEFAULT_BATCH = 8  # windows per step: several steps an epoch even for K = 1 (train's 32 would make one)
@@ -110,6 +114,9 @@ def adapt(model: SNNModel | Path | str, data_dir: Path | str, *, shots_per_class
     where = f"{data_dir}" + (f" ({column} {subject})" if subject is not None else "")
     shots = draw_shots(rows, tuple(base.class_names), shots_per_class=shots_per_class, seed=seed, where=where)
     used = [f for name in base.class_names for f in shots[name]]
+    if mode == "prototype":
+        return _prototype_adapt(base, data_dir, shots, shots_per_class=shots_per_class, subject=subject, column=column,
+                                seed=seed, out_dir=out_dir, command=command)
     cfg = _base_config(base, epochs=epochs, lr=lr, batch_size=batch_size, seed=seed)
     with tempfile.TemporaryDirectory(prefix="etouch-adapt-") as tmp:
         norm, norm_files = (base.normalisation, []) if mode == "readout" else _person_normalisation(base, data_dir, rows, cfg, Path(tmp))
@@ -178,3 +185,52 @@ def _person_normalisation(base: SNNModel, data_dir: Path, rows: list[dict[str, s
     fitted = refit_like(base.normalisation, [it.raw for it in ds.items], scale_quantile=cfg.pressure_scale_quantile,
                         typical=cfg.norm_per_typical)
     return fitted, [it.file for it in ds.items]
+
+
+def _prototype_adapt(base: SNNModel, data_dir: Path, shots: dict[str, list[str]], *, shots_per_class: int,
+                     subject: str | None, column: str, seed: int, out_dir: Path | str, command: str) -> tuple[SNNModel, dict[str, Any]]:
+    """Mode `prototype`: the readout mixed with the shots' prototypes (learn.prototypes); fc1 kept."""
+    from etouch_tools.learn.prototypes import fit_prototype_readout
+    from etouch_tools.learn.training import make_windows, session_predictions
+
+    used = [f for name in base.class_names for f in shots[name]]
+    with tempfile.TemporaryDirectory(prefix="etouch-adapt-") as tmp:
+        manifest = Path(tmp) / "shots.csv"
+        label_of = {f: name for name, fs in shots.items() for f in fs}
+        write_manifest(manifest, [{"file": f, "label": label_of[f]} for f in used], ("file", "label"))
+        ds = load_dataset(data_dir, step_ns=base.step_ns, sub_steps=base.sub_steps, manifest=manifest,
+                          uncalibrated_peak_kpa=base.normalisation.pressure_typical_peak_kpa, class_names=tuple(base.class_names))
+    if ds.skipped:
+        raise InvalidDataError(f"{data_dir}: a shot could not be read: {ds.skipped[0]}")
+    w = make_windows(ds, list(range(len(ds.items))), base.normalisation, base.steps_per_window, modalities=base.modalities)
+    hidden = _hidden_counts(base, w.x)
+    fit = fit_prototype_readout(base.arrays["fc2.weight"], base.arrays["fc2.bias"], hidden, w.session, w.y,
+                                steps=base.steps_per_window)
+    arrays = {**base.arrays, "fc2.weight": fit.weight, "fc2.bias": fit.bias}
+    prototype: dict[str, Any] = {
+        "mix": fit.mix, "scale": fit.scale,
+        "mix_scores": None if fit.mix_scores is None else {str(m): s for m, s in fit.mix_scores.items()},
+        "mix_chosen_by": "the default (a class has one shot)" if fit.mix_scores is None else "leave one shot out on the shots",
+        "hidden_windows": int(len(hidden))}
+    adaptation = {
+        "base_model": base.model_id, "shots_per_class": shots_per_class,
+        "seed": seed, "mode": "prototype", "subject": subject, "subject_column": column, "data_dir": data_dir.name,
+        "files": shots, "classes_without_shots": [name for name in base.class_names if not shots[name]],
+        "normalisation": "the base model's", "normalisation_files": [],
+        "prototype": prototype,
+        "decision": "identity (the base's decision was fitted to its own readout)", "command": command,
+    }
+    card = {k: v for k, v in base.card.items() if k not in ("decision", "model_id", "weights_sha256")}
+    # how the network itself answers its shots (its LIF readout saturates: the mix is exact only in currents)
+    probe = SNNModel(arrays, {**card, "model_id": "probe"})
+    shots_pred = session_predictions(probe, w, len(ds.items), seed=base.encoder_seed).argmax(1)
+    prototype["shots_accuracy"] = float((shots_pred == ds.labels()).mean())
+    new = save_model(out_dir, arrays, {**card, "model_id": "", "adaptation": adaptation})
+    return new, {"adaptation": adaptation, "files": used}
+
+
+def _hidden_counts(model: SNNModel, x: np.ndarray) -> np.ndarray:
+    """(windows, 128) hidden spike counts of the model on normalised windows (rate coding seeded as inference)."""
+    rng = np.random.default_rng(model.encoder_seed)
+    parts = [model.infer(x[start:start + 256], rng=rng).hidden_spikes.sum(axis=1) for start in range(0, len(x), 256)]
+    return np.concatenate(parts).astype(np.float64) if parts else np.zeros((0, 128))

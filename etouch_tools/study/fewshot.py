@@ -2,8 +2,8 @@
 
 For each held-out person (a value of the fold column): the base model is trained on the other
 people exactly as `study` trains a recipe (`harness._snn_fold`, the same folds); then for each K
-and each draw, `learn.adapt` fine-tunes its readout on K of that person's touches per class (drawn
-with the draw's seed) and the adapted model scores the rest of that person's touches, never the
+and each draw, `learn.adapt` adapts its readout to K of that person's touches per class (drawn
+with the draw's seed; fine-tuned, or mixed with the shots' prototypes in mode `prototype`) and the adapted model scores the rest of that person's touches, never the
 shots. K = 0 is the base model on all of the person's touches (the `study` row of the recipe).
 
 A person takes part in a K only when every class they performed has more than K touches (K shots
@@ -44,7 +44,8 @@ class FewShotConfig:
     """How the held-out person's shots are drawn and used: `run_fewshot`'s defaults (and `study --shots`' options)."""
 
     draws: int = option(5, "--shots: draws of the K touches per held-out person.", min=1)
-    mode: str = option(MODES[0], "--shots: readout, or readout+norm (normalisation refitted on the person's touches, labels unused).")
+    mode: str = option(MODES[0], "--shots: readout, readout+norm (normalisation refitted on the person's touches, labels "
+                                   "unused) or prototype (no training: the shots' hidden spike counts mixed into the readout).")
 
 
 def run_fewshot(data_dir: Path | str, *, shots: list[int] | tuple[int, ...] = (0, 1, 3, 5), draws: int = FewShotConfig.draws,
