@@ -117,7 +117,10 @@ def _best_mix(scores: dict[float, float]) -> float:
 def _leave_one_shot_out(w2: np.ndarray, b2: np.ndarray, hidden: np.ndarray, session: np.ndarray, labels: np.ndarray, *,
                         steps: int, scale: float) -> dict[float, float] | None:
     """m -> balanced accuracy of the shots, each predicted (argmax of its windows' mean mixed current
-    sums) with its own class's prototype made of the other shots; None when a class has one shot."""
+    sums) with its own class's prototype made of the other shots; None when a class has one shot.
+    Every other class leaves one shot out too (the one of the same rank in its class): with cosine
+    prototypes an average of more shots lies nearer any touch, so prototypes of K against one of
+    K - 1 would bias the choice against the prototypes."""
     sessions = np.unique(session)
     session_label = np.array([labels[session == s][0] for s in sessions], int)
     counts = np.bincount(session_label, minlength=len(w2))
@@ -126,8 +129,11 @@ def _leave_one_shot_out(w2: np.ndarray, b2: np.ndarray, hidden: np.ndarray, sess
     n_classes = len(w2)
     truth: list[int] = []
     predicted: dict[float, list[int]] = {m: [] for m in MIX_GRID}
+    members = {c: sessions[session_label == c] for c in np.flatnonzero(counts)}
     for s, c in zip(sessions, session_label, strict=True):
-        rest = session != s
+        rank = int(np.flatnonzero(members[c] == s)[0])
+        out = [own[rank % len(own)] for own in members.values()]  # s itself, and one of each other class
+        rest = ~np.isin(session, out)
         d = class_directions(hidden[rest], session[rest], labels[rest], n_classes)
         have = np.linalg.norm(d, axis=1) > 0
         h = hidden[session == s]

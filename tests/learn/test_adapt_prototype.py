@@ -126,3 +126,18 @@ def test_cli_prototype_writes_and_says_the_mix(blind_base: Path, data: Path, tmp
     again = runner.invoke(app, ["adapt", str(blind_base), str(data), "--shots", "1", "--mode", "prototype",
                                 "--subject", SUBJECT, "-o", str(out)])
     assert again.exit_code == 1 and "--overwrite" in again.output
+
+
+def test_leave_one_shot_out_is_not_biased_against_the_left_out_class() -> None:
+    """Weak class signal under a common activity: a prototype of K - 1 shots against K for the
+    other classes scored the left-out shot below chance (0.10 of 0.25); equal sizes do not."""
+    def weak(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        rng = np.random.default_rng(seed)
+        labels = np.repeat(np.arange(4), 3)
+        hidden = rng.poisson(3.0, (len(labels), 128)).astype(float)
+        for i, c in enumerate(labels):
+            hidden[i, 30 * c:30 * c + 30] += 0.5
+        return hidden, np.arange(len(labels)), labels
+
+    scores = [P._leave_one_shot_out(np.zeros((4, 128)), np.zeros(4), *weak(s), steps=STEPS, scale=1.0) for s in range(20)]
+    assert np.mean([s[1.0] for s in scores if s is not None]) > 0.25 + 0.03
