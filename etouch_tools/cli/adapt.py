@@ -1,4 +1,4 @@
-"""`etouch-tools adapt`: fine-tune a model's readout on K labelled touches per class of one person."""
+"""`etouch-tools adapt`: adapt a model's readout to one person from K labelled touches per class."""
 
 from __future__ import annotations
 
@@ -40,6 +40,12 @@ def adapt(
         return
     for name in a["classes_without_shots"]:
         warn(f"class {name!r} has no touch in {data_dir}{f' (subject {subject})' if subject else ''}: its readout learns no example")
+    if mode == "prototype":
+        p = a["prototype"]
+        console.print(f"wrote {out} ({new.model_id}) from {a['base_model']}: {len(report['files'])} shots ({shots} per "
+                      f"class), mode prototype: mix {p['mix']:g} ({p['mix_chosen_by']}), the network right on "
+                      f"{p['shots_accuracy']:.0%} of its shots", highlight=False)
+        return
     tr = new.card["training"]
     console.print(f"wrote {out} ({new.model_id}) from {a['base_model']}: {len(report['files'])} shots "
                   f"({shots} per class), mode {mode}, normalisation {a['normalisation']}; {tr['epochs_run']} epochs, "
