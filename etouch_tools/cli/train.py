@@ -58,6 +58,7 @@ def train(
     fit_window_steps: int = from_config(TrainConfig, "fit_window_steps"),
     label_smoothing: float = from_config(TrainConfig, "label_smoothing"),
     weight_decay: float = from_config(TrainConfig, "weight_decay"),
+    delta_noise_z: float = from_config(TrainConfig, "delta_noise_z"),
     calibrate: Annotated[bool, typer.Option("--calibrate", help="Fit the model's decision (temperature, class prior shift, unsure margin) on the validation sessions and store it in the card (docs/snn.md, 'The decision').")] = False,
 ) -> None:
     """Train the LIF network (192 inputs, 480 with --encoder rate+delta, 600 with rate+delta+global; 128 hidden; N outputs) (surrogate-gradient BPTT, cross-entropy, Adam) and write the model.

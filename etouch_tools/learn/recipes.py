@@ -27,7 +27,7 @@ PAPER: dict[str, Any] = {
     "touch_crop_prob": 0.0, "uncalibrated_prob": 0.0, "encoder": "rate", "delta_threshold": 0.05, "class_weighted": False,
     "fit_window_steps": 0, "label_smoothing": 0.0, "weight_decay": 0.0,
     "norm_per": "", "rate_jitter": 0.0, "warp_scale": 0.0, "warp_rotate_deg": 0.0, "taxel_gain_jitter": 0.0,
-    "norm_per_typical": False,
+    "norm_per_typical": False, "delta_noise_z": 0.0,
 }
 
 # train's defaults before the ON/OFF events: the rate code alone, 5-s windows, no class weights, flips or shifts.
@@ -35,6 +35,8 @@ RATE = {"encoder": "rate", "class_weighted": False, "flip_prob": 0.0, "max_shift
 
 PEOPLE_AUG = {"rate_jitter": 0.3, "warp_scale": 0.15, "warp_rotate_deg": 15.0, "taxel_gain_jitter": 0.2,
               "pressure_gain_jitter": 0.3}
+
+NOISY_PAD = {"delta_noise_z": 3.0, "flip_prob": 0.0, "max_shift_taxels": 0}
 
 RECIPES: dict[str, dict[str, Any]] = {
     "default": {},  # TrainConfig's defaults, whatever they are today
@@ -55,6 +57,10 @@ RECIPES: dict[str, dict[str, Any]] = {
     "person-norm+aug": {**PEOPLE_AUG, "norm_per": "subject"},
     # issue 23: the numbers the feature references see (load, area, centroid, speed) as spike inputs too
     "global": {"encoder": "rate+delta+global"},
+    # A small noisy pad (issue 23, ShearSense August): ON/OFF events only for changes above its noise (z = 3),
+    # and no mirrored or shifted images (they move the pad's fixed per-taxel noise pattern; docs/study.md)
+    "noisy-pad": NOISY_PAD,
+    "noisy-pad-global": {**NOISY_PAD, "encoder": "rate+delta+global"},
 }
 
 DESCRIPTIONS = {
@@ -72,6 +78,9 @@ DESCRIPTIONS = {
     "person-norm-peak": "person-norm with each person's pressure scale set by their median touch peak (relative to the "
                         "training part's), not the 99 % quantile of steps' peaks",
     "person-norm+aug": "person-norm and people-aug together",
+    "noisy-pad": "train's defaults with the ON/OFF threshold at least 3 x the pad's step-change noise (delta_noise_z 3; "
+                 "measured on the training sessions, 1.4826 x the median change; a quiet pad keeps 0.05), no flips or shifts",
+    "noisy-pad-global": "noisy-pad with the global channels of `global` (600 inputs)",
     "global": "train's defaults with --encoder rate+delta+global (plus 120 population-coded global channels: total load, "
               "contact area, centroid row and column, centroid speed and their rises and falls; 600 inputs)",
 }

@@ -24,7 +24,8 @@ from etouch_tools.learn.capturelike import Splicer, TouchCropper, capture_like
 from etouch_tools.learn.dataset import SPLIT_NAMES, Dataset, assign_splits, index_map, load_dataset
 from etouch_tools.snn import lif
 from etouch_tools.snn.decision import fit_decision
-from etouch_tools.snn.encode import check_encoder, encode, encoder_card, encoder_inputs, has_delta, n_inputs
+from etouch_tools.snn.encode import (check_encoder, encode, encoder_card, encoder_inputs, has_delta, n_inputs,
+                                     noise_delta_threshold)
 from etouch_tools.snn.features import ELECTROSTATIC, N_FEATURES, PRESSURE, TEMPERATURE, Normalisation, windows_from_steps
 from etouch_tools.snn.model import SNNModel, load_model, save_model
 
@@ -90,6 +91,9 @@ class TrainConfig:
     warp_rotate_deg: float = 0.0  # and turned by U(-d, d) degrees
     taxel_gain_jitter: float = 0.0  # a smooth gain over the taxels within 1 +- j per training window
     norm_per_typical: bool = False  # norm_per: each group's pressure scale from its median session peak (person_norm.refit_like)
+    delta_noise_z: float = option(0.0, "rate+delta(+global): the ON/OFF threshold is at least this many times the pad's "
+                                    "noise, 1.4826 x the median step-to-step change of normalised pressure over the training "
+                                    "sessions' taxels (recorded in the model); 0: --delta-threshold alone.", min=0.0)
 
     @property
     def step_ns(self) -> int:
@@ -106,6 +110,16 @@ def fitted_window(cfg: TrainConfig, train_steps: Sequence[int]) -> TrainConfig:
         return cfg
     step_ms = max(5.0, 5.0 * round(median_steps * cfg.step_ms / cfg.fit_window_steps / 5.0))
     return replace(cfg, step_ms=step_ms, sub_steps=int(step_ms // 5), steps_per_window=cfg.fit_window_steps)
+
+
+def noise_fitted_delta(cfg: TrainConfig, ds: Dataset, train_idx: list[int], norm: Normalisation) -> TrainConfig:
+    """cfg with its ON/OFF threshold raised to cfg.delta_noise_z x the pad's step-change noise
+    (`snn.encode.noise_delta_threshold`), measured on the training sessions normalised as the
+    network sees them; unchanged when delta_noise_z is 0 or the encoder has no ON/OFF events."""
+    if cfg.delta_noise_z <= 0 or not has_delta(cfg.encoder):
+        return cfg
+    pressure = [norm.apply(ds.items[i].raw)[:, PRESSURE] for i in train_idx]
+    return replace(cfg, delta_threshold=noise_delta_threshold(pressure, z=cfg.delta_noise_z, floor=cfg.delta_threshold))
 
 
 class StopRequest:
@@ -327,6 +341,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     if cfg.norm_per and normalisation is None:  # each group (person) normalised with its own fit, labels unused
         ds, person_fits = person_norm.per_group(ds, range(len(ds.items)), cfg.norm_per, norm,
                                                 scale_quantile=cfg.pressure_scale_quantile, typical=cfg.norm_per_typical)
+    enc_cfg = noise_fitted_delta(cfg, ds, split["train"], norm) if base is None else cfg  # fine-tuning keeps the model's
     T = cfg.steps_per_window
     tr = make_windows(ds, split["train"], None, T, hop=max(1, T // 2))
     mods = trained_modalities(ds, split["train"], cfg)
@@ -354,7 +369,11 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     trainable = [p for p in net.parameters() if p.requires_grad]
     opt = (torch.optim.AdamW(trainable, lr=cfg.lr, weight_decay=cfg.weight_decay) if cfg.weight_decay > 0
            else torch.optim.Adam(trainable, lr=cfg.lr))
-    card_base = make_card(cfg, norm, class_names=ds.class_names, modalities=mods)
+    card_base = make_card(enc_cfg, norm, class_names=ds.class_names, modalities=mods)
+    if enc_cfg.delta_threshold != cfg.delta_threshold:
+        card_base["encoder"]["delta_threshold_fit"] = {
+            "z": cfg.delta_noise_z, "floor": cfg.delta_threshold,
+            "rule": "max(floor, z x 1.4826 x median |x[t] - x[t-1]|) over the training sessions' normalised taxels"}
     best: dict[str, Any] = {"score": (-1.0, -np.inf), "arrays": net.arrays(), "epoch": 0, "val_acc": None}
     history: list[dict[str, Any]] = []
     epoch_s = []
@@ -385,7 +404,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
                                     warp_rotate_deg=cfg.warp_rotate_deg, taxel_gain_jitter=cfg.taxel_gain_jitter,
                                     fill_kpa=norm.pressure_floor_kpa)
             xb = augment(raw, present, cfg, rng, norm)
-            spikes = encode(xb, rng, kind=cfg.encoder, delta_threshold=cfg.delta_threshold)
+            spikes = encode(xb, rng, kind=cfg.encoder, delta_threshold=enc_cfg.delta_threshold)
             counts, _ = net(torch.from_numpy(np.ascontiguousarray(spikes.transpose(1, 0, 2), dtype=np.float32)))
             target = torch.from_numpy(tr.y[idx])
             loss = F.cross_entropy(counts, target, weight=class_weight, label_smoothing=cfg.label_smoothing)

@@ -142,6 +142,24 @@ def encode(windows: np.ndarray, rng: np.random.Generator, *, kind: str = "rate",
     return np.concatenate(parts, axis=2)
 
 
+NOISE_PER_MAD = 1.4826  # a normal distribution's standard deviation per median absolute deviation
+
+
+def step_change_noise(pressure: list[np.ndarray]) -> float:
+    """The noise of normalised pressure from one step to the next: 1.4826 x the median of
+    |x[t] - x[t-1]| over every taxel and step of the sessions given ((n_steps, 144) each). The
+    median is robust: touch changes few taxels, so on a noisy pad it measures the noise, and on a
+    quiet one (taxels at rest sit at 0) it is 0."""
+    changes = [np.abs(np.diff(np.asarray(p, np.float32), axis=0)).ravel() for p in pressure if len(p) > 1]
+    return float(NOISE_PER_MAD * np.median(np.concatenate(changes))) if changes else 0.0
+
+
+def noise_delta_threshold(pressure: list[np.ndarray], *, z: float, floor: float) -> float:
+    """The ON/OFF threshold for a pad's noise: z x its step-change noise (`step_change_noise`),
+    never below `floor` (the configured threshold) and below 1 (a change of the whole scale still fires)."""
+    return float(min(max(floor, z * step_change_noise(pressure)), 0.95))
+
+
 def _global_card() -> dict[str, Any]:
     return {"contact": GLOBAL_CONTACT, "levels": GLOBAL_LEVELS, "amount_ladder": list(AMOUNT_LADDER),
             "motion_ladder": list(MOTION_LADDER), "scalars": list(GLOBAL_SCALARS)}
