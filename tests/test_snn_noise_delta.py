@@ -70,3 +70,16 @@ def test_train_fits_the_threshold_and_the_model_encodes_with_it(tmp_path: Path) 
     assert card["training"]["config"]["delta_noise_z"] == 3.0
     assert load_model(tmp_path / "fitted").delta_threshold == fitted.delta_threshold  # classify reads the fitted one
     assert "delta_threshold_fit" not in json.loads((tmp_path / "plain" / "model.json").read_text())["encoder"]
+
+
+@pytest.mark.slow
+def test_on_the_quiet_synthetic_skin_the_fit_changes_nothing(tmp_path: Path) -> None:
+    from etouch_tools.synth.dataset import write_dataset
+
+    data = tmp_path / "data"
+    write_dataset(data, seed=5, per_class=6, subjects=4)
+    base = {"epochs": 1, "seed": 2}
+    plain, _ = train(data, TrainConfig(**base), out_dir=tmp_path / "plain")
+    fitted, _ = train(data, TrainConfig(**base, delta_noise_z=3.0), out_dir=tmp_path / "fitted")
+    assert fitted.delta_threshold == plain.delta_threshold == 0.05  # the synthetic skin's noise is far below it
+    assert fitted.weights_sha256 == plain.weights_sha256  # bit for bit the model train's defaults give
