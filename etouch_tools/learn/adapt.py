@@ -64,6 +64,8 @@ class AdaptConfig:
     epochs: int = option(60, "Epochs of readout training (the shots choose the best).", min=1)
     lr: float = 1e-2  # a readout on few touches: few optimiser steps, so above train's 1e-3
     batch_size: int = 8  # windows per step: several steps an epoch even for K = 1 (train's 32 would make one)
+
+
 _DRAW_TAG = 0xADA7  # the shots' draw: its own stream of the seed
 
 
