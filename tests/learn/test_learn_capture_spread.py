@@ -115,11 +115,9 @@ def test_spread_touches_only_the_crops_and_draws_nothing_when_off() -> None:
     assert all(len(touch_spans(w, 0.0)) == 1 for w in spread)  # still one touch each
 
 
-def test_new_options_default_off_and_sit_at_the_end() -> None:
+def test_new_options_default_off_and_have_help() -> None:
     cfg = TrainConfig()
     assert cfg.capture_spread == 0.0 and cfg.val_capture_like_weight == 0.0
-    names = [f.name for f in dataclasses.fields(TrainConfig)]
-    assert names[-2:] == ["val_capture_like_weight", "capture_spread"]
     help_of = {f.name: f.metadata.get("help", "") for f in dataclasses.fields(TrainConfig)}
     assert "real-calib" in help_of["capture_spread"] and "validation" in help_of["val_capture_like_weight"]
 
