@@ -462,7 +462,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
             val_acc = (1 - w_po) * val_acc + w_po * po_acc
             val_loss = (1 - w_po) * val_loss + w_po * po_loss
             row.update(val_acc=val_acc, val_loss=val_loss)
-        if w_cl > 0 and va_cl is not None:
+        if w_cl > 0 and va_cl is not None and y_cl is not None:
             cl_acc, cl_loss = _val_score(model, va_cl, y_cl, cfg)
             row.update(val_acc_mixed=val_acc, val_acc_capture_like=cl_acc)
             val_acc = (1 - w_cl) * val_acc + w_cl * cl_acc
