@@ -4,13 +4,25 @@ cache finds them again in the next process (closures would be compiled anew each
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 from numba.cpython.unsafe.numbers import trailing_zeros
 
+from etouch_tools.snn import encode as enc
 from etouch_tools.snn.lif import QUANT_BITS
+from etouch_tools.snn.series import COLS, ROWS
 
 ONES = np.uint64(0x0101010101010101)
+# the global channels' code (snn/encode.py's GLOBAL_RULE), frozen into the kernels as constants
+LADDERS = np.array([enc.AMOUNT_LADDER, enc.AMOUNT_LADDER, enc.MOTION_LADDER, enc.MOTION_LADDER, enc.MOTION_LADDER])
+CONTACT = float(enc.GLOBAL_CONTACT)
+LEVELS = enc.GLOBAL_LEVELS
+N_SCALARS = len(enc.GLOBAL_SCALARS)
+PW_BLOCK = 128  # numpy's pairwise summation block (PW_BLOCKSIZE)
+ROW_OF = np.repeat(np.arange(ROWS, dtype=np.float64), COLS)  # taxel i's row and column (row-major), as floats
+COL_OF = np.tile(np.arange(COLS, dtype=np.float64), ROWS)
 
 
 @njit(cache=True, nogil=True, inline="always")  # type: ignore[untyped-decorator]  # numba is not analysed
@@ -128,11 +140,154 @@ def uniforms_from_raw(raw: np.ndarray, out: np.ndarray) -> None:
         flat[j] = raw_uniform(raw, j)
 
 
+@njit(cache=True, nogil=True, inline="always")  # type: ignore[untyped-decorator]
+def clipped(x: np.ndarray, i: int) -> float:
+    """x[i] as float64, negatives 0: np.clip(x, 0, None) (NaN stays NaN, as there)."""
+    v = np.float64(x[i])
+    return 0.0 if v < 0.0 else v
+
+
+@njit(cache=True, nogil=True, inline="always")  # type: ignore[untyped-decorator]
+def block_sums(x: np.ndarray, start: int, n: int, acc: np.ndarray) -> tuple[float, float, float]:
+    """numpy's float64 sums of v, v * row and v * col over v = clipped x[start:start + n], n <= PW_BLOCK,
+    each in numpy's order: eight interleaved partial sums (taxels i, i + 8, ...) combined as a tree,
+    then the rest one by one; under 8 values, one running sum. acc: (3, 8) float64 scratch.
+    (numpy starts each partial sum from a value, these from 0: 0 + v = v, but for -0, which no
+    threshold tells from 0.)"""
+    if n < 8:
+        load = 0.0
+        rows = 0.0
+        cols = 0.0
+        for i in range(start, start + n):
+            v = clipped(x, i)
+            load += v
+            rows += v * ROW_OF[i]
+            cols += v * COL_OF[i]
+        return load, rows, cols
+    a0, a1, a2 = acc[0], acc[1], acc[2]
+    for j in range(8):
+        a0[j] = 0.0
+        a1[j] = 0.0
+        a2[j] = 0.0
+    whole = n - n % 8
+    for m in range(start, start + whole, 8):
+        for j in range(8):  # eight lanes: numba vectorises this
+            v = clipped(x, m + j)
+            a0[j] += v
+            a1[j] += v * ROW_OF[m + j]
+            a2[j] += v * COL_OF[m + j]
+    load = ((a0[0] + a0[1]) + (a0[2] + a0[3])) + ((a0[4] + a0[5]) + (a0[6] + a0[7]))
+    rows = ((a1[0] + a1[1]) + (a1[2] + a1[3])) + ((a1[4] + a1[5]) + (a1[6] + a1[7]))
+    cols = ((a2[0] + a2[1]) + (a2[2] + a2[3])) + ((a2[4] + a2[5]) + (a2[6] + a2[7]))
+    for i in range(start + whole, start + n):
+        v = clipped(x, i)
+        load += v
+        rows += v * ROW_OF[i]
+        cols += v * COL_OF[i]
+    return load, rows, cols
+
+
+PAIRWISE_MAX = 248  # the largest n whose pairwise halves are both single blocks: what `pressure_sums` reproduces
+
+
+@njit(cache=True, nogil=True, inline="always")  # type: ignore[untyped-decorator]
+def pressure_sums(x: np.ndarray, n: int, acc: np.ndarray) -> tuple[float, float, float]:
+    """numpy's pairwise float64 sums (`block_sums`) over taxels 0..n-1, n <= PAIRWISE_MAX: one block,
+    or two halves split at a multiple of 8. Not recursive: numba's cache does not load recursive kernels."""
+    if n <= PW_BLOCK:
+        return block_sums(x, 0, n, acc)
+    half = n // 2
+    half -= half % 8
+    l0, r0, c0 = block_sums(x, 0, half, acc)
+    l1, r1, c1 = block_sums(x, half, n - half, acc)
+    return l0 + l1, r0 + r1, c0 + c1
+
+
+@njit(cache=True, nogil=True, inline="always")  # type: ignore[untyped-decorator]
+def load_block(x: np.ndarray, start: int, n: int, acc: np.ndarray) -> float:
+    """`block_sums`' first sum alone (v), in the same order."""
+    if n < 8:
+        load = 0.0
+        for i in range(start, start + n):
+            load += clipped(x, i)
+        return load
+    a0 = acc[0]
+    for j in range(8):
+        a0[j] = 0.0
+    whole = n - n % 8
+    for m in range(start, start + whole, 8):
+        for j in range(8):
+            a0[j] += clipped(x, m + j)
+    load = ((a0[0] + a0[1]) + (a0[2] + a0[3])) + ((a0[4] + a0[5]) + (a0[6] + a0[7]))
+    for i in range(start + whole, start + n):
+        load += clipped(x, i)
+    return load
+
+
+@njit(cache=True, nogil=True, inline="always")  # type: ignore[untyped-decorator]
+def load_sum(x: np.ndarray, n: int, acc: np.ndarray) -> float:
+    """`pressure_sums`' load alone, in the same order."""
+    if n <= PW_BLOCK:
+        return load_block(x, 0, n, acc)
+    half = n // 2
+    half -= half % 8
+    return load_block(x, 0, half, acc) + load_block(x, half, n - half, acc)
+
+
+@njit(cache=True, nogil=True, inline="always")  # type: ignore[untyped-decorator]
+def ladder_bits(out: np.ndarray, at: int, value: float, s: int) -> None:
+    """out[at + k] = value >= LADDERS[s, k], k < LEVELS."""
+    for k in range(LEVELS):
+        out[at + k] = value >= LADDERS[s, k]
+
+
+@njit(cache=True, nogil=True)  # type: ignore[untyped-decorator]
+def global_step(x: np.ndarray, t: int, acc: np.ndarray, state: np.ndarray, out: np.ndarray, at: int) -> None:
+    """One step of `encode.global_encode` (GLOBAL_RULE) from x (the step's features, the first
+    ROWS * COLS the normalised pressure, float32) into out[at:at + N_GLOBAL], in float64 with
+    numpy's operations and order. state (float64, 8): the step before's load, area, row, col,
+    speed, touching; acc: (3, 8) float64 scratch."""
+    n = ROWS * COLS
+    in_contact = 0
+    for i in range(n):
+        in_contact += np.float64(x[i]) > CONTACT
+    area = np.rint(np.float64(in_contact) / n * n)  # the mean's share back to taxels, as encode does
+    touching = area >= 1.0
+    if touching:
+        load, rows, cols = pressure_sums(x, n, acc)
+    else:  # the centroid is not used out of contact: the load alone (a third of the work, most of a robot's day)
+        load, rows, cols = load_sum(x, n, acc), 0.0, 0.0
+    both = t > 0 and touching and state[5] > 0.0
+    w = 1e-9 if load < 1e-9 else load  # np.maximum(load, 1e-9), NaN kept
+    row = rows / w if touching else 0.0
+    col = cols / w if touching else 0.0
+    prev_row, prev_col = (state[2], state[3]) if t > 0 else (0.0, 0.0)
+    speed = math.hypot(row - prev_row, col - prev_col) if both else 0.0
+    series = (load, area, row, col, speed)
+    for s in range(N_SCALARS):
+        value = series[s]
+        change = value - state[s] if t > 0 else value - 0.0
+        if (s == 2 or s == 3) and not both:  # arriving or leaving is not moving
+            change = 0.0
+        ladder_bits(out, at + (N_SCALARS + s) * LEVELS, change, s)
+        ladder_bits(out, at + (2 * N_SCALARS + s) * LEVELS, -change, s)
+        if s == 2 or s == 3:  # place code: the centroid's bin, only in contact
+            b = np.floor(value * LEVELS / ROWS)
+            b = 0.0 if b < 0.0 else (LEVELS - 1.0 if b > LEVELS - 1.0 else b)
+            for k in range(LEVELS):
+                out[at + s * LEVELS + k] = touching and b == k
+        else:
+            ladder_bits(out, at + s * LEVELS, value, s)
+        state[s] = value
+    state[5] = 1.0 if touching else 0.0
+
+
 @njit(cache=True, nogil=True)  # type: ignore[untyped-decorator]
 def encode(windows: np.ndarray, raw: np.ndarray, draws: np.ndarray, n_delta: int, delta_threshold: float,
-           out: np.ndarray) -> None:
+           with_global: bool, out: np.ndarray) -> None:
     """rate (inputs 0..F-1: draw < feature; the draws from `raw` when it is not empty, else
-    `draws`) then, if n_delta, the ON and OFF events of features 0..n_delta-1."""
+    `draws`) then, if n_delta, the ON and OFF events of features 0..n_delta-1, then, if
+    with_global, the global channels of features 0..ROWS * COLS - 1 (the pressure; `global_step`)."""
     batch, steps, n_feat = windows.shape
     from_raw = raw.shape[0] > 0
     th = np.float32(delta_threshold)
@@ -141,6 +296,8 @@ def encode(windows: np.ndarray, raw: np.ndarray, draws: np.ndarray, n_delta: int
     low = np.uint64(0xFFFFFFFF)
     u = np.empty(n_feat, np.float32)
     change = np.empty(n_delta, np.float32)
+    acc = np.empty((3, 8), np.float64)
+    state = np.zeros(8, np.float64)
     for b in range(batch):
         for t in range(steps):
             x = windows[b, t]
@@ -171,11 +328,13 @@ def encode(windows: np.ndarray, raw: np.ndarray, draws: np.ndarray, n_delta: int
             off = row[n_feat + n_delta:n_feat + 2 * n_delta]
             for i in range(n_delta):
                 off[i] = change[i] < neg
+            if with_global:
+                global_step(x, t, acc, state, row, n_feat + 2 * n_delta)
 
 
 @njit(cache=True, nogil=True)  # type: ignore[untyped-decorator]
 def encode_network(windows: np.ndarray, raw: np.ndarray, draws: np.ndarray, n_delta: int, delta_threshold: float,
-                   w1_units: np.ndarray, b1_units: np.ndarray, w2_t: np.ndarray, b2: np.ndarray, beta: float,
+                   with_global: bool, w1_units: np.ndarray, b1_units: np.ndarray, w2_t: np.ndarray, b2: np.ndarray, beta: float,
                    threshold: float, spikes: np.ndarray, hidden: np.ndarray, out: np.ndarray, counts: np.ndarray) -> None:
-    encode(windows, raw, draws, n_delta, delta_threshold, spikes)
+    encode(windows, raw, draws, n_delta, delta_threshold, with_global, spikes)
     network(spikes, w1_units, b1_units, w2_t, b2, beta, threshold, hidden, out, counts)
