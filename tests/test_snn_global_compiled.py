@@ -183,3 +183,18 @@ def test_real_captures() -> None:
     model = global_model(3)
     assert_same(model.infer(windows, rng=np.random.default_rng(6), backend="numpy"),
                 model.infer(windows, rng=np.random.default_rng(6), backend="numba"))
+
+
+def test_the_exact_sums_are_the_pairwise_sums_where_they_apply() -> None:
+    # normalised pressure (0, or 2^-19 .. 1): every order of adding gives numpy's bits, so the
+    # kernel's reordered (vectorised) sums are used there; here against its numpy-order sums
+    from etouch_tools.snn import lif_numba_kernels as k
+
+    rng = np.random.default_rng(8)
+    acc = np.empty((3, 8))
+    x = rng.random((300, 192), dtype=np.float32) * (rng.random((300, 192)) < 0.6)
+    x[:100] = np.maximum(x[:100], np.float32(k.EXACT_FLOOR)) * (x[:100] > 0)  # values at the floor
+    x[100:110, :144] = 1.0
+    for row in x:
+        assert k.exact_sums(row, 144) == k.pressure_sums(row, 144, acc)
+    assert k.EXACT_FLOOR == 2.0**-19  # 12 x 12: 144 * 11 < 2^11, so multiples of 2^-42 stay exact

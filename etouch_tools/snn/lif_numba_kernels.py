@@ -21,6 +21,11 @@ CONTACT = float(enc.GLOBAL_CONTACT)
 LEVELS = enc.GLOBAL_LEVELS
 N_SCALARS = len(enc.GLOBAL_SCALARS)
 PW_BLOCK = 128  # numpy's pairwise summation block (PW_BLOCKSIZE)
+# Exact sums: taxels of 0 or in [EXACT_FLOOR, 1] are multiples of 2^-EXACT_BITS (float32: 24
+# significant bits), and every sum of them, times a row or column index, stays under 2^(53 - EXACT_BITS):
+# exact in float64 in any order of adding, so numpy's pairwise result is the exact one too.
+EXACT_BITS = 53 - int(np.ceil(np.log2(ROWS * COLS * max(ROWS - 1, COLS - 1, 1))))
+EXACT_FLOOR = 2.0 ** (23 - EXACT_BITS)
 ROW_OF = np.repeat(np.arange(ROWS, dtype=np.float64), COLS)  # taxel i's row and column (row-major), as floats
 COL_OF = np.tile(np.arange(COLS, dtype=np.float64), ROWS)
 
@@ -203,6 +208,21 @@ def pressure_sums(x: np.ndarray, n: int, acc: np.ndarray) -> tuple[float, float,
     return l0 + l1, r0 + r1, c0 + c1
 
 
+@njit(cache=True, nogil=True, fastmath={"reassoc"})  # type: ignore[untyped-decorator]
+def exact_sums(x: np.ndarray, n: int) -> tuple[float, float, float]:
+    """`pressure_sums` for a step whose every sum is exact (`global_step` checks): in any order the
+    same bits, so this one may reorder the additions (vectorised). Products are exact as well."""
+    load = 0.0
+    rows = 0.0
+    cols = 0.0
+    for i in range(n):
+        v = max(np.float64(x[i]), 0.0)
+        load += v
+        rows += v * ROW_OF[i]
+        cols += v * COL_OF[i]
+    return load, rows, cols
+
+
 @njit(cache=True, nogil=True, inline="always")  # type: ignore[untyped-decorator]
 def load_block(x: np.ndarray, start: int, n: int, acc: np.ndarray) -> float:
     """`block_sums`' first sum alone (v), in the same order."""
@@ -249,13 +269,18 @@ def global_step(x: np.ndarray, t: int, acc: np.ndarray, state: np.ndarray, out: 
     speed, touching; acc: (3, 8) float64 scratch."""
     n = ROWS * COLS
     in_contact = 0
+    exact = True
     for i in range(n):
-        in_contact += np.float64(x[i]) > CONTACT
+        v = np.float64(x[i])
+        in_contact += v > CONTACT
+        exact &= (v <= 0.0) | ((v >= EXACT_FLOOR) & (v <= 1.0))
     area = np.rint(np.float64(in_contact) / n * n)  # the mean's share back to taxels, as encode does
     touching = area >= 1.0
-    if touching:
+    if exact:  # normalised pressure, nearly always: exact sums, numpy's bits in any order
+        load, rows, cols = exact_sums(x, n)
+    elif touching:
         load, rows, cols = pressure_sums(x, n, acc)
-    else:  # the centroid is not used out of contact: the load alone (a third of the work, most of a robot's day)
+    else:  # the centroid is not used out of contact: the load alone
         load, rows, cols = load_sum(x, n, acc), 0.0, 0.0
     both = t > 0 and touching and state[5] > 0.0
     w = 1e-9 if load < 1e-9 else load  # np.maximum(load, 1e-9), NaN kept
