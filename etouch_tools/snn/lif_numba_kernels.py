@@ -256,9 +256,10 @@ def load_sum(x: np.ndarray, n: int, acc: np.ndarray) -> float:
 
 @njit(cache=True, nogil=True, inline="always")  # type: ignore[untyped-decorator]
 def ladder_bits(out: np.ndarray, at: int, value: float, s: int) -> None:
-    """out[at + k] = value >= LADDERS[s, k], k < LEVELS."""
+    """out[at + k] = value >= LADDERS[s, k], k < LEVELS (unsigned indices: no wraparound test)."""
+    base = np.uint64(at)
     for k in range(LEVELS):
-        out[at + k] = value >= LADDERS[s, k]
+        out[base + np.uint64(k)] = value >= LADDERS[s, k]
 
 
 @njit(cache=True, nogil=True)  # type: ignore[untyped-decorator]
@@ -299,8 +300,9 @@ def global_step(x: np.ndarray, t: int, acc: np.ndarray, state: np.ndarray, out: 
         if s == 2 or s == 3:  # place code: the centroid's bin, only in contact
             b = np.floor(value * LEVELS / ROWS)
             b = 0.0 if b < 0.0 else (LEVELS - 1.0 if b > LEVELS - 1.0 else b)
+            base = np.uint64(at + s * LEVELS)
             for k in range(LEVELS):
-                out[at + s * LEVELS + k] = touching and b == k
+                out[base + np.uint64(k)] = touching and b == k
         else:
             ladder_bits(out, at + s * LEVELS, value, s)
         state[s] = value
