@@ -273,8 +273,8 @@ def global_step(x: np.ndarray, t: int, acc: np.ndarray, state: np.ndarray, out: 
     exact = True
     for i in range(n):
         v = np.float64(x[i])
-        in_contact += v > CONTACT
-        exact &= (v <= 0.0) | ((v >= EXACT_FLOOR) & (v <= 1.0))
+        in_contact += int(v > CONTACT)
+        exact &= bool((v <= 0.0) | ((v >= EXACT_FLOOR) & (v <= 1.0)))
     area = np.rint(np.float64(in_contact) / n * n)  # the mean's share back to taxels, as encode does
     touching = area >= 1.0
     if exact:  # normalised pressure, nearly always: exact sums, numpy's bits in any order
