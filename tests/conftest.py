@@ -155,3 +155,19 @@ def interruptible() -> None:
     """`preexec_fn` for a child a test will Ctrl-C: a runner started in the background passes SIGINT on
     ignored, and Python keeps an ignored SIGINT ignored (nohup's rule), so restore the terminal's default."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def two_people_dataset(out: Path) -> Path:
+    """Two people with 3 sessions of each class (the generator's subjects, regrouped by turn)."""
+    from etouch_tools.dataset_dir import read_manifest, write_manifest
+    from etouch_tools.synth.dataset import write_dataset
+
+    write_dataset(out, seed=11, per_class=6, subjects=3, duration_s=2.0)
+    manifest = out / "manifest.csv"
+    columns, rows = read_manifest(manifest)
+    turn: dict[str, int] = {}
+    for row in rows:
+        row["subject"] = f"p{turn.get(row['label'], 0) % 2}"
+        turn[row["label"]] = turn.get(row["label"], 0) + 1
+    write_manifest(manifest, rows, columns, overwrite=True)
+    return out

@@ -10,6 +10,8 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from conftest import two_people_dataset
+
 from etouch_tools.cli import app
 from etouch_tools.study import run_study
 from etouch_tools.study.fewshot import run_fewshot
@@ -19,22 +21,7 @@ runner = CliRunner()
 
 @pytest.fixture(scope="module")
 def people(tmp_path_factory) -> Path:
-    """Two people with 3 sessions of each class (the generator's subjects, regrouped by turn)."""
-    from etouch_tools.synth.dataset import write_dataset
-
-    out = tmp_path_factory.mktemp("shots") / "data"
-    write_dataset(out, seed=11, per_class=6, subjects=3, duration_s=2.0)
-    with (out / "manifest.csv").open() as f:
-        rows = list(csv.DictReader(f))
-    turn: dict[str, int] = defaultdict(int)
-    for row in rows:
-        row["subject"] = f"p{turn[row['label']] % 2}"
-        turn[row["label"]] += 1
-    with (out / "manifest.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    return out
+    return two_people_dataset(tmp_path_factory.mktemp("shots") / "data")
 
 
 @pytest.fixture(scope="module")
