@@ -39,12 +39,16 @@ from etouch_tools.study.folds import Fold, group_folds
 from etouch_tools.study.harness import StudyConfig, _snn_fold, score_predictions, step_loader
 
 
+# adapt's modes that use the shots; `norm` reads no labels (measured by `study --recipe person-norm`)
+SHOT_MODES = tuple(m for m in MODES if m != "norm")
+
+
 @dataclass(frozen=True)
 class FewShotConfig:
     """How the held-out person's shots are drawn and used: `run_fewshot`'s defaults (and `study --shots`' options)."""
 
     draws: int = option(5, "--shots: draws of the K touches per held-out person.", min=1)
-    mode: str = option(MODES[0], "--shots: readout, readout+norm (normalisation refitted on the person's touches, labels "
+    mode: str = option(SHOT_MODES[0], "--shots: readout, readout+norm (normalisation refitted on the person's touches, labels "
                                    "unused) or prototype (no training: the shots' hidden spike counts mixed into the readout).")
 
 
@@ -57,9 +61,12 @@ def run_fewshot(data_dir: Path | str, *, shots: list[int] | tuple[int, ...] = (0
     ks = sorted(set(shots))
     if not ks or ks[0] < 0 or draws < 1:
         raise InvalidDataError(f"--shots {','.join(map(str, shots))} --draws {draws}: shots >= 0, at least one draw")
-    if recipe not in RECIPES or mode not in MODES:
+    if mode == "norm":
+        raise InvalidDataError("few-shot study: mode norm uses no shots (it refits the normalisation on the person's "
+                               "unlabelled touches); measure it with `study --recipe person-norm`")
+    if recipe not in RECIPES or mode not in SHOT_MODES:
         raise InvalidDataError(f"few-shot study: unknown recipe {recipe!r} or mode {mode!r} "
-                               f"(recipes: {', '.join(RECIPES)}; modes: {', '.join(MODES)})")
+                               f"(recipes: {', '.join(RECIPES)}; modes: {', '.join(SHOT_MODES)})")
     say = progress or (lambda line: None)
     base_cfg = TrainConfig()
     ds = load_dataset(data_dir, step_ns=base_cfg.step_ns, sub_steps=base_cfg.sub_steps)

@@ -111,3 +111,13 @@ def test_shearsense_shots_as_the_docs_show(tmp_path: Path) -> None:
         for r in csv.DictReader(f):
             per[r["subject"], r["label"]] += 1
     assert max(n for (subject, label), n in per.items() if subject != "P2" and label != "no") == 2
+
+
+def test_mode_norm_is_refused_before_any_training(people: Path) -> None:
+    """`norm` reads no labels, so it has no shots to measure: one line up front, not a failure
+    inside adapt after the first fold's base model was trained."""
+    result = runner.invoke(app, ["study", str(people), "--cv", "subject", "--shots", "0,1", "--shots-mode", "norm",
+                                 "--recipe", "default", "--seeds", "0", "--epochs", "1"])
+    assert result.exit_code != 0
+    assert "mode norm uses no shots" in result.output and "person-norm" in result.output
+    assert "held out" not in result.output  # nothing was trained
