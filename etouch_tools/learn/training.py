@@ -209,16 +209,20 @@ def pressure_only(w: Windows) -> Windows:
 
 
 def capture_like_validation(ds: Dataset, indices: list[int], norm: Normalisation, steps: int, *, seed: int,
-                            step_s: float) -> tuple[Windows | None, np.ndarray | None]:
+                            step_s: float) -> Windows | None:
     """One window per validation session as a segmented raw capture shows it (`capture_windows`,
-    the same crops every epoch) and their classes; (None, None) when no session has a touch."""
+    the same crops every epoch), each its own session, with its class; None when no session has a touch."""
     x, kept = capture_windows([ds.items[i].raw for i in indices], steps, norm=norm, reference_kpa=norm.pressure_typical_peak_kpa,
                               rng=np.random.default_rng([seed, 0x7A1C]), step_s=step_s,
                               step_peaks_by_session=[ds.items[i].step_peaks_kpa for i in indices])
     if not len(kept):
-        return None, None
-    y = ds.labels()[indices][kept]
-    return Windows(x, y, np.arange(len(kept)), np.zeros((len(kept), 2), bool)), y
+        return None
+    return Windows(x, ds.labels()[indices][kept], np.arange(len(kept)), np.zeros((len(kept), 2), bool))
+
+
+def _mixed(score: tuple[float, float], other: tuple[float, float], weight: float) -> tuple[float, float]:
+    """(accuracy, loss) with `weight` of another validation view's in it."""
+    return (1 - weight) * score[0] + weight * other[0], (1 - weight) * score[1] + weight * other[1]
 
 
 def _val_score(model: SNNModel, w: Windows, y: np.ndarray, cfg: TrainConfig) -> tuple[float, float]:
@@ -386,8 +390,7 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
     w_po = cfg.val_pressure_only_weight
     va_po = pressure_only(va)
     w_cl = cfg.val_capture_like_weight
-    va_cl, y_cl = capture_like_validation(ds, split["val"], norm, T, seed=cfg.seed, step_s=cfg.step_ns / 1e9) if w_cl > 0 \
-        else (None, None)
+    va_cl = capture_like_validation(ds, split["val"], norm, T, seed=cfg.seed, step_s=cfg.step_ns / 1e9) if w_cl > 0 else None
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x7EA1]))
     net = SpikingNet(n_in=n_inputs(cfg.encoder), n_out=len(ds.class_names))
@@ -459,14 +462,12 @@ def train(data_dir: Path | str, cfg: TrainConfig, *, out_dir: Path | str, init: 
         if w_po > 0:
             po_acc, po_loss = _val_score(model, va_po, y_val, cfg)
             row.update(val_acc_full=val_acc, val_acc_pressure_only=po_acc)
-            val_acc = (1 - w_po) * val_acc + w_po * po_acc
-            val_loss = (1 - w_po) * val_loss + w_po * po_loss
+            val_acc, val_loss = _mixed((val_acc, val_loss), (po_acc, po_loss), w_po)
             row.update(val_acc=val_acc, val_loss=val_loss)
-        if w_cl > 0 and va_cl is not None and y_cl is not None:
-            cl_acc, cl_loss = _val_score(model, va_cl, y_cl, cfg)
+        if va_cl is not None:
+            cl_acc, cl_loss = _val_score(model, va_cl, va_cl.y, cfg)
             row.update(val_acc_mixed=val_acc, val_acc_capture_like=cl_acc)
-            val_acc = (1 - w_cl) * val_acc + w_cl * cl_acc
-            val_loss = (1 - w_cl) * val_loss + w_cl * cl_loss
+            val_acc, val_loss = _mixed((val_acc, val_loss), (cl_acc, cl_loss), w_cl)
             row.update(val_acc=val_acc, val_loss=val_loss)
         history.append(row)
         if (val_acc, -val_loss) > best["score"]:

@@ -131,12 +131,11 @@ def test_capture_like_validation_gives_one_crop_per_session_with_a_touch() -> No
              in enumerate(zip(raws, ("stress", "neutral", "comfort")))]
     ds = Dataset(Path("."), items, "", ["file", "label"])
     norm = Normalisation(0.0, 40.0, 0.0, 0.0, 1.0, 0.0, 1.0, pressure_typical_peak_kpa=30.0)
-    w, y = capture_like_validation(ds, [0, 1, 2], norm, 40, seed=0, step_s=0.125)
-    assert w is not None and list(y) == [0, 2] and list(w.session) == [0, 1]  # the session without a touch gives none
+    w = capture_like_validation(ds, [0, 1, 2], norm, 40, seed=0, step_s=0.125)
+    assert w is not None and list(w.y) == [0, 2] and list(w.session) == [0, 1]  # the session without a touch gives none
     assert np.allclose(w.x[:, :, PRESSURE].max(axis=(1, 2)), 30.0 / 40.0)  # each scaled like an uncalibrated capture
     assert not w.present.any()  # pressure only
-    none, _ = capture_like_validation(ds, [1], norm, 40, seed=0, step_s=0.125)
-    assert none is None
+    assert capture_like_validation(ds, [1], norm, 40, seed=0, step_s=0.125) is None
 
 
 @pytest.mark.slow
