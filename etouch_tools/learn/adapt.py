@@ -132,15 +132,12 @@ def adapt(model: SNNModel | Path | str, data_dir: Path | str, *, shots_per_class
     shots = draw_shots(rows, tuple(base.class_names), shots_per_class=shots_per_class, seed=seed, where=where)
     used = [f for name in base.class_names for f in shots[name]]
     if mode == "prototype":
-        return _prototype_adapt(base, data_dir, shots, shots_per_class=shots_per_class, subject=subject, column=column,
+        return _prototype_adapt(base, data_dir, shots, used, shots_per_class=shots_per_class, subject=subject, column=column,
                                 seed=seed, out_dir=out_dir, command=command)
     cfg = _base_config(base, epochs=epochs, lr=lr, batch_size=batch_size, seed=seed)
     with tempfile.TemporaryDirectory(prefix="etouch-adapt-") as tmp:
         norm, norm_files = (base.normalisation, []) if mode == "readout" else _person_normalisation(base, data_dir, rows, cfg, Path(tmp))
-        label_of = {f: name for name, fs in shots.items() for f in fs}
-        manifest = Path(tmp) / "shots.csv"
-        write_manifest(manifest, [{"file": f, "label": label_of[f], "subject": subject or "", "split": "train"} for f in used],
-                       ("file", "label", "subject", "split"))
+        manifest = _shots_manifest(Path(tmp), shots, used, subject=subject)
         adaptation = {
             "base_model": base.model_id, "shots_per_class": shots_per_class, "seed": seed, "mode": mode,
             "subject": subject, "subject_column": column, "data_dir": data_dir.name, "files": shots,
@@ -204,17 +201,23 @@ def _person_normalisation(base: SNNModel, data_dir: Path, rows: list[dict[str, s
     return fitted, [it.file for it in ds.items]
 
 
-def _prototype_adapt(base: SNNModel, data_dir: Path, shots: dict[str, list[str]], *, shots_per_class: int,
+def _shots_manifest(tmp: Path, shots: dict[str, list[str]], used: list[str], *, subject: str | None) -> Path:
+    """The shots as a manifest in `tmp` (every one in the training part)."""
+    label_of = {f: name for name, fs in shots.items() for f in fs}
+    manifest = tmp / "shots.csv"
+    write_manifest(manifest, [{"file": f, "label": label_of[f], "subject": subject or "", "split": "train"} for f in used],
+                   ("file", "label", "subject", "split"))
+    return manifest
+
+
+def _prototype_adapt(base: SNNModel, data_dir: Path, shots: dict[str, list[str]], used: list[str], *, shots_per_class: int,
                      subject: str | None, column: str, seed: int, out_dir: Path | str, command: str) -> tuple[SNNModel, dict[str, Any]]:
     """Mode `prototype`: the readout mixed with the shots' prototypes (learn.prototypes); fc1 kept."""
     from etouch_tools.learn.prototypes import fit_prototype_readout
     from etouch_tools.learn.training import make_windows, session_predictions
 
-    used = [f for name in base.class_names for f in shots[name]]
     with tempfile.TemporaryDirectory(prefix="etouch-adapt-") as tmp:
-        manifest = Path(tmp) / "shots.csv"
-        label_of = {f: name for name, fs in shots.items() for f in fs}
-        write_manifest(manifest, [{"file": f, "label": label_of[f]} for f in used], ("file", "label"))
+        manifest = _shots_manifest(Path(tmp), shots, used, subject=subject)
         ds = load_dataset(data_dir, step_ns=base.step_ns, sub_steps=base.sub_steps, manifest=manifest,
                           uncalibrated_peak_kpa=base.normalisation.pressure_typical_peak_kpa, class_names=tuple(base.class_names))
     if ds.skipped:

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from etouch_tools.learn import metrics
 from etouch_tools.snn import lif
 
 MIX_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)  # 0: the base readout alone; 1: the prototypes alone
@@ -141,5 +142,4 @@ def _leave_one_shot_out(w2: np.ndarray, b2: np.ndarray, hidden: np.ndarray, sess
         for m in MIX_GRID:
             w, b = mixed_readout(w2, b2, d, have, mix=m, scale=scale)
             predicted[m].append(int((h @ w.T + steps * b).mean(0).argmax()))
-    y = np.array(truth)
-    return {m: float(np.mean([np.mean(np.array(p)[y == c] == c) for c in np.unique(y)])) for m, p in predicted.items()}
+    return {m: metrics.balanced_accuracy(np.array(truth), np.array(p)) for m, p in predicted.items()}
