@@ -156,7 +156,7 @@ def step_change_noise(pressure: list[np.ndarray]) -> float:
 
 def noise_delta_threshold(pressure: list[np.ndarray], *, z: float, floor: float) -> float:
     """The ON/OFF threshold for a pad's noise: z x its step-change noise (`step_change_noise`),
-    never below `floor` (the configured threshold) and below 1 (a change of the whole scale still fires)."""
+    never below `floor` (the configured threshold) and at most 0.95 (a change of the whole scale still fires)."""
     return float(min(max(floor, z * step_change_noise(pressure)), 0.95))
 
 
